@@ -1,0 +1,449 @@
+"""Read and write Biovision Hierarchy (BVH) motion files.
+
+A BVH file has a ``HIERARCHY`` (joints with ``OFFSET``, ``CHANNELS`` and ``End Site`` blocks) and
+a ``MOTION`` section (``Frames:``, ``Frame Time:``, then one row of channel values per frame).
+Each joint's rotation channels are composed in the order its own ``CHANNELS`` line lists them
+(intrinsic; see :mod:`torchhoi.skeleton`), so MotionBuilder-style (ZYX everywhere) and DAZ-style
+(ZXY joints under a ZYX root) files both read correctly; non-root joints may have position
+channels too.
+
+Inside the library, angles are radians and lengths are file units times ``scale``
+(:data:`CMU_UNIT` for the CMU/cgspeed MotionBuilder files, :data:`CENTIMETRE` for the DAZ ones).
+Text quirks that real files have are accepted: CRLF/LF/CR line endings mixed in one file, tabs,
+numbers such as ``.0083333``, ``-1.5e-14`` and ``-0.0``, trailing spaces, blank lines. Anything
+malformed raises :class:`BVHError` (a ``ValueError``) naming the line and what was expected.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from .skeleton import CHANNEL_NAMES, Skeleton
+
+__all__ = ["BVHError", "Clip", "CMU_UNIT", "CENTIMETRE", "INCH", "read_bvh", "parse_bvh",
+           "write_bvh", "format_bvh"]
+
+#: Metres per CMU ASF length unit, the unit of the cgspeed MotionBuilder-friendly CMU BVH files:
+#: (1 / 0.45) inch.
+CMU_UNIT = 0.0254 / 0.45
+#: Metres per centimetre (the cgspeed DAZ-friendly files).
+CENTIMETRE = 0.01
+#: Metres per inch.
+INCH = 0.0254
+
+# Characters a motion value may contain; rejects what Python's float() would also accept
+# ("1_000", "nan", "inf", "infinity") but no BVH writer produces.
+_NOT_NUMERIC = re.compile(r"[^0-9eE+\-.\s]")
+_CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
+# A channel whose range over frames 1.. stays below these (file units) is locked by default.
+_CONSTANT_DEGREES = 1e-4
+_CONSTANT_LENGTH = 1e-6
+
+
+class BVHError(ValueError):
+    """A malformed BVH file. ``line`` is the 1-based line number (``None`` if not applicable)."""
+
+    def __init__(self, message: str, line: int | None = None, source: str | None = None) -> None:
+        self.line = line
+        self.source = source
+        self.reason = message
+        where = source or "<bvh>"
+        super().__init__(f"{where}:{line}: {message}" if line is not None else f"{where}: {message}")
+
+
+@dataclass(frozen=True)
+class Clip:
+    """Motion samples for a :class:`~torchhoi.skeleton.Skeleton`.
+
+    Attributes:
+        dofs: ``(F, n_dofs)`` DOF vectors (radians, scaled lengths), one per frame.
+        frame_time: seconds between frames, as the file states it.
+    """
+
+    dofs: Tensor
+    frame_time: float
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.dofs.shape[0])
+
+    @property
+    def fps(self) -> float:
+        return 1.0 / self.frame_time
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first to the last frame."""
+        return max(self.n_frames - 1, 0) * self.frame_time
+
+    @property
+    def times(self) -> Tensor:
+        """``(F,)`` sample times in seconds, starting at 0."""
+        return torch.arange(self.n_frames, dtype=self.dofs.dtype, device=self.dofs.device) * self.frame_time
+
+    def trimmed(self, start: int = 0, stop: int | None = None) -> "Clip":
+        """The frames ``start:stop`` as a new clip."""
+        return Clip(self.dofs[start:stop], self.frame_time)
+
+
+# ---------------------------------------------------------------------------------- reading
+class _Tokens:
+    """Whitespace tokens of the hierarchy with their 1-based line numbers."""
+
+    def __init__(self, lines: list[str], source: str) -> None:
+        self.lines = lines
+        self.source = source
+        self.line = 0  # index of the next line to tokenize
+        self.pending: list[str] = []
+        self.pending_line = 0
+
+    def _fill(self) -> bool:
+        while not self.pending:
+            if self.line >= len(self.lines):
+                return False
+            self.pending = self.lines[self.line].split()
+            self.pending_line = self.line + 1
+            self.line += 1
+        return True
+
+    def error(self, message: str, line: int | None = None) -> BVHError:
+        return BVHError(message, self.pending_line if line is None else line, self.source)
+
+    def peek(self, expected: str) -> str:
+        if not self._fill():
+            raise BVHError(f"unexpected end of file; expected {expected}", len(self.lines), self.source)
+        return self.pending[0]
+
+    def next(self, expected: str) -> str:
+        tok = self.peek(expected)
+        self.pending.pop(0)
+        return tok
+
+    def expect(self, keyword: str) -> None:
+        tok = self.next(repr(keyword))
+        if tok.upper() != keyword.upper():
+            raise self.error(f"expected {keyword!r}, found {tok!r}")
+
+    def rest_of_line(self) -> list[str]:
+        rest, self.pending = self.pending, []
+        return rest
+
+    def number(self, what: str) -> float:
+        tok = self.next(what)
+        return _parse_number(tok, what, self.pending_line, self.source)
+
+    def integer(self, what: str) -> int:
+        tok = self.next(what)
+        try:
+            value = int(tok)
+        except ValueError:
+            raise self.error(f"expected {what} (an integer), found {tok!r}") from None
+        return value
+
+
+def _parse_number(tok: str, what: str, line: int, source: str) -> float:
+    if _NOT_NUMERIC.search(tok):
+        raise BVHError(f"expected {what} (a number), found {tok!r}", line, source)
+    try:
+        value = float(tok)
+    except ValueError:
+        raise BVHError(f"expected {what} (a number), found {tok!r}", line, source) from None
+    if not math.isfinite(value):
+        raise BVHError(f"{what} {tok!r} is out of range", line, source)
+    return value
+
+
+def _split_lines(text: str) -> list[str]:
+    return text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
+
+
+def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
+              source: str = "<string>") -> tuple[Skeleton, Clip]:
+    """Parse BVH text; see :func:`read_bvh`. ``source`` names the text in error messages."""
+    if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
+    lines = _split_lines(text.removeprefix("\ufeff"))
+    tokens = _Tokens(lines, source)
+    if not tokens._fill():
+        raise BVHError("empty file; expected 'HIERARCHY'", 1, source)
+    tokens.expect("HIERARCHY")
+
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[tuple[float, float, float]] = []
+    channels: list[tuple[str, ...]] = []
+    site_parents: list[int] = []
+    site_offsets: list[tuple[float, float, float]] = []
+    name_lines: dict[str, int] = {}
+
+    def offset() -> tuple[float, float, float]:
+        tokens.expect("OFFSET")
+        return (tokens.number("OFFSET x"), tokens.number("OFFSET y"), tokens.number("OFFSET z"))
+
+    def open_joint(keyword: str, parent: int) -> int:
+        line = tokens.pending_line
+        rest = tokens.rest_of_line()
+        opens_here = bool(rest) and rest[-1] == "{"
+        if opens_here:
+            rest = rest[:-1]
+        if not rest:
+            raise BVHError(f"expected a joint name after {keyword}", line, source)
+        name = " ".join(rest)
+        if name in name_lines:
+            raise BVHError(f"joint name {name!r} already used on line {name_lines[name]}", line, source)
+        name_lines[name] = line
+        if not opens_here:
+            tokens.expect("{")
+        off = offset()
+        ch: tuple[str, ...] = ()
+        if tokens.peek("CHANNELS, JOINT, End Site or '}'").upper() == "CHANNELS":
+            tokens.next("CHANNELS")
+            count = tokens.integer("the number of channels")
+            if not 0 <= count <= 6:
+                raise tokens.error(f"expected 0 to 6 channels, found {count}")
+            found = []
+            for k in range(count):
+                tok = tokens.next(f"channel {k + 1} of {count}")
+                canonical = _CHANNEL_LOOKUP.get(tok.lower())
+                if canonical is None:
+                    raise tokens.error(f"unknown channel {tok!r} (channel {k + 1} of {count}); "
+                                       f"expected one of {', '.join(CHANNEL_NAMES)}")
+                if canonical in found and canonical.endswith("position"):
+                    raise tokens.error(f"channel {canonical} listed twice")
+                found.append(canonical)
+            ch = tuple(found)
+        names.append(name)
+        parents.append(parent)
+        offsets.append(off)
+        channels.append(ch)
+        return len(names) - 1
+
+    # Iterative descent (an explicit stack), so deeply nested input cannot overflow Python's stack.
+    stack: list[int] = []
+    while True:
+        if not stack:
+            tok = tokens.next("'ROOT' or 'MOTION'")
+            key = tok.upper()
+            if key == "ROOT":
+                stack.append(open_joint("ROOT", -1))
+            elif key == "MOTION" and names:
+                break
+            else:
+                expected = "'ROOT' or 'MOTION'" if names else "'ROOT'"
+                raise tokens.error(f"expected {expected}, found {tok!r}")
+            continue
+        tok = tokens.next("JOINT, End Site or '}'")
+        key = tok.upper()
+        if key == "JOINT":
+            stack.append(open_joint("JOINT", stack[-1]))
+        elif key == "END":
+            tokens.expect("Site")
+            tokens.expect("{")
+            site_offsets.append(offset())
+            site_parents.append(stack[-1])
+            tokens.expect("}")
+        elif tok == "}":
+            stack.pop()
+        else:
+            raise tokens.error(f"expected JOINT, End Site or '}}' inside joint {names[stack[-1]]!r}, found {tok!r}")
+
+    # MOTION header. "Frames:" / "Frame Time:" may be written with or without space before the value.
+    tok = tokens.next("'Frames:'")
+    if tok.lower() == "frames:":
+        n_frames = tokens.integer("the frame count after 'Frames:'")
+    elif tok.lower().startswith("frames:"):
+        try:
+            n_frames = int(tok[7:])
+        except ValueError:
+            raise tokens.error(f"expected the frame count after 'Frames:', found {tok[7:]!r}") from None
+    else:
+        raise tokens.error(f"expected 'Frames:', found {tok!r}")
+    if n_frames < 0:
+        raise tokens.error(f"the frame count must not be negative, found {n_frames}")
+    tok = tokens.next("'Frame Time:'")
+    if tok.lower() != "frame":
+        raise tokens.error(f"expected 'Frame Time:', found {tok!r}")
+    tok = tokens.next("'Time:'")
+    if tok.lower() == "time:":
+        frame_time = tokens.number("the frame time")
+    elif tok.lower().startswith("time:"):
+        frame_time = _parse_number(tok[5:], "the frame time", tokens.pending_line, source)
+    else:
+        raise tokens.error(f"expected 'Frame Time:', found 'Frame {tok}'")
+    if not frame_time > 0:
+        raise tokens.error(f"the frame time must be positive, found {frame_time!r}")
+    if tokens.pending:
+        raise tokens.error(f"unexpected {tokens.pending[0]!r} after the frame time; motion rows start on the next line")
+
+    n_channels = sum(len(c) for c in channels)
+    values, row_lines = [], []
+    for index in range(tokens.line, len(lines)):
+        row = lines[index].split()
+        if not row:
+            continue
+        line = index + 1
+        if n_channels == 0:
+            raise BVHError("the hierarchy has no channels, so motion rows must be empty", line, source)
+        if len(row_lines) == n_frames:
+            raise BVHError(f"more motion rows than 'Frames: {n_frames}' announces", line, source)
+        if len(row) != n_channels:
+            raise BVHError(f"expected {n_channels} values in motion row {len(row_lines) + 1}, found {len(row)}",
+                           line, source)
+        if _NOT_NUMERIC.search(lines[index]):
+            bad = next(t for t in row if _NOT_NUMERIC.search(t))
+            raise BVHError(f"expected a number in motion row {len(row_lines) + 1}, found {bad!r}", line, source)
+        values.extend(row)
+        row_lines.append(line)
+    if len(row_lines) < n_frames and n_channels > 0:
+        raise BVHError(f"file ends after {len(row_lines)} of the {n_frames} motion rows that 'Frames:' announces",
+                       len(lines), source)
+    try:
+        data = np.array(values, dtype=np.float64).reshape(n_frames, n_channels)
+    except ValueError:
+        for k, tok in enumerate(values):
+            _parse_number(tok, f"a number in motion row {k // max(n_channels, 1) + 1}",
+                          row_lines[k // n_channels], source)
+        raise  # unreachable: some token failed above
+    if not np.isfinite(data).all():
+        k = int(np.flatnonzero(~np.isfinite(data.reshape(-1)))[0])
+        raise BVHError(f"value {values[k]!r} in motion row {k // n_channels + 1} is out of range",
+                       row_lines[k // n_channels], source)
+
+    skeleton = _build_skeleton(names, parents, offsets, channels, site_parents, site_offsets, data, scale)
+    dofs = torch.from_numpy(data).clone()
+    dofs = torch.where(skeleton.is_rotation_dof, torch.deg2rad(dofs), dofs * scale)
+    if drop_first_frame:
+        dofs = dofs[1:]
+    return skeleton, Clip(dofs, float(frame_time))
+
+
+def _build_skeleton(names, parents, offsets, channels, site_parents, site_offsets, data: np.ndarray,
+                    scale: float) -> Skeleton:
+    # Default editable mask: lock channels that never change after frame 0 (converters put a
+    # synthetic T-pose in frame 0; CMU's unrecorded fingers, collars and wrist twists stay constant).
+    # The DAZ conversions jitter such channels by ~1e-7 degrees, hence the tolerance.
+    motion = data[1:] if data.shape[0] >= 3 else data
+    is_rotation = np.array([c.endswith("rotation") for ch in channels for c in ch], dtype=bool)
+    tolerance = np.where(is_rotation, _CONSTANT_DEGREES, _CONSTANT_LENGTH)
+    constant = (np.ptp(motion, axis=0) <= tolerance) if motion.shape[0] >= 2 else \
+        np.zeros(data.shape[1], dtype=bool)
+    site_names = []
+    for p in site_parents:
+        base = f"{names[p]}_end"
+        site_names.append(base if base not in site_names else f"{base}{site_parents[:len(site_names)].count(p)}")
+    return Skeleton(
+        names, parents, torch.tensor(offsets, dtype=torch.float64).reshape(-1, 3) * scale, channels,
+        end_site_parents=site_parents,
+        end_site_offsets=torch.tensor(site_offsets, dtype=torch.float64).reshape(-1, 3) * scale,
+        end_site_names=site_names,
+        editable=torch.from_numpy(~constant),
+        source_scale=scale,
+    )
+
+
+def read_bvh(path: str | os.PathLike, scale: float = 1.0, *, drop_first_frame: bool = False) -> tuple[Skeleton, Clip]:
+    """Load a BVH file.
+
+    Args:
+        path: the file.
+        scale: metres (or whatever unit you want) per file length unit; :data:`CMU_UNIT` for
+            CMU/cgspeed MotionBuilder files, :data:`CENTIMETRE` for DAZ files. Default 1 keeps
+            file units.
+        drop_first_frame: drop frame 0 (cgspeed conversions put a synthetic T-pose there). By
+            default every frame of the file is kept.
+    Returns:
+        ``(skeleton, clip)``; ``clip.dofs`` is ``(F, skeleton.n_dofs)`` float64 in radians and
+        scaled lengths. The skeleton's editable mask locks the channels that are constant over
+        frames 1.. of the file.
+    Raises:
+        BVHError: malformed file (the message names the line). ``OSError`` if it cannot be read.
+
+    >>> skeleton, clip = read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=CMU_UNIT)  # doctest: +SKIP
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise BVHError(f"not UTF-8 text (byte 0x{raw[exc.start]:02x})", line, str(path)) from None
+    return parse_bvh(text, scale=scale, drop_first_frame=drop_first_frame, source=str(path))
+
+
+# ---------------------------------------------------------------------------------- writing
+def _fmt(x: float) -> str:
+    # repr is the shortest text that reads back to the same float64: lossless round trips.
+    return repr(float(x))
+
+
+def format_bvh(skeleton: Skeleton, clip: Clip, *, scale: float | None = None) -> str:
+    """BVH text for ``skeleton`` and ``clip``; see :func:`write_bvh`."""
+    scale = skeleton.source_scale if scale is None else float(scale)
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
+    if clip.dofs.dim() != 2 or clip.dofs.shape[-1] != skeleton.n_dofs:
+        raise ValueError(f"clip.dofs must have shape (frames, {skeleton.n_dofs}), got {tuple(clip.dofs.shape)}")
+    offsets = (skeleton.offsets.detach().cpu().double() / scale).tolist()
+    site_offsets = (skeleton.end_site_offsets.detach().cpu().double() / scale).tolist()
+    site_parents = skeleton.end_site_parents.tolist()
+    parents = skeleton.parents.tolist()
+    children: dict[int, list[int]] = {j: [] for j in range(-1, skeleton.n_joints)}
+    for j, p in enumerate(parents):
+        children[p].append(j)
+
+    sites_of: dict[int, list[int]] = {j: [] for j in range(skeleton.n_joints)}
+    for s, p in enumerate(site_parents):
+        sites_of[p].append(s)
+
+    out = ["HIERARCHY"]
+    # Depth-first with an explicit stack (no recursion limit); ("close", depth) entries emit "}".
+    stack: list[tuple[str, int, int]] = [("open", r, 0) for r in reversed(children[-1])]
+    while stack:
+        action, j, depth = stack.pop()
+        pad = "\t" * depth
+        if action == "close":
+            out.append(f"{pad}}}")
+            continue
+        out.append(f"{pad}{'ROOT' if parents[j] < 0 else 'JOINT'} {skeleton.joint_names[j]}")
+        out.append(f"{pad}{{")
+        out.append(f"{pad}\tOFFSET {' '.join(_fmt(v) for v in offsets[j])}")
+        ch = skeleton.channels[j]
+        out.append(f"{pad}\tCHANNELS {len(ch)}{''.join(' ' + c for c in ch)}")
+        for s in sites_of[j]:
+            out.extend([f"{pad}\tEnd Site", f"{pad}\t{{",
+                        f"{pad}\t\tOFFSET {' '.join(_fmt(v) for v in site_offsets[s])}", f"{pad}\t}}"])
+        stack.append(("close", j, depth))
+        stack.extend(("open", c, depth + 1) for c in reversed(children[j]))
+    dofs = clip.dofs.detach().cpu().double()
+    file_values = torch.where(skeleton.is_rotation_dof.cpu(), torch.rad2deg(dofs), dofs / scale)
+    out += ["MOTION", f"Frames: {clip.n_frames}", f"Frame Time: {_fmt(clip.frame_time)}"]
+    out += [" ".join(map(_fmt, row)) for row in file_values.tolist()]
+    return "\n".join(out) + "\n"
+
+
+def write_bvh(path: str | os.PathLike, skeleton: Skeleton, clip: Clip, *, scale: float | None = None) -> None:
+    """Write ``skeleton`` and ``clip`` as a BVH file, atomically (temporary file, then rename).
+
+    Args:
+        scale: library units per file unit, as in :func:`read_bvh`; default: the scale the
+            skeleton was read with (``skeleton.source_scale``), so read -> write -> read
+            reproduces the file's values. Values are written with full float64 precision.
+    """
+    text = format_bvh(skeleton, clip, scale=scale)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

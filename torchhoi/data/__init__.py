@@ -1,0 +1,37 @@
+"""Motion-capture clips shipped with torchhoi (see ``ATTRIBUTION.md`` in this folder).
+
+``CLIPS`` maps each shipped file name to the length scale (metres per file unit) to read it with.
+
+>>> import torchhoi
+>>> skeleton, clip = torchhoi.read_bvh(path("cmu_02_02_walk.bvh"), scale=CLIPS["cmu_02_02_walk.bvh"])
+>>> skeleton.n_joints, clip.n_frames
+(31, 299)
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..bvh import CENTIMETRE, CMU_UNIT
+
+__all__ = ["CLIPS", "path", "names"]
+
+_HERE = Path(__file__).resolve().parent
+
+#: Shipped clip -> metres per file length unit.
+CLIPS = {
+    "cmu_02_02_walk.bvh": CMU_UNIT,
+    "cmu_10_03_soccer_kick_daz.bvh": CENTIMETRE,
+    "cmu_124_01_baseball_pitch.bvh": CMU_UNIT,
+}
+
+
+def names() -> list[str]:
+    """The shipped clip file names."""
+    return sorted(CLIPS)
+
+
+def path(name: str) -> Path:
+    """Path of a shipped clip; ``KeyError`` lists the shipped names when ``name`` is unknown."""
+    if name not in CLIPS:
+        raise KeyError(f"no shipped clip {name!r}; shipped: {', '.join(names())}")
+    return _HERE / name
