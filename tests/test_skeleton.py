@@ -170,3 +170,13 @@ def test_a_skeleton_built_in_code_with_a_hinge():
     tip = skel.forward_kinematics(torch.tensor([a, b], dtype=D)).end_site_positions[0]
     torch.testing.assert_close(tip, torch.tensor([math.cos(a) + math.cos(a + b), math.sin(a) + math.sin(a + b), 0],
                                                  dtype=D))
+
+
+def test_state_dict_holds_the_skeleton_data_not_derived_indices(tiny_bvh):
+    skel, _ = torchhoi.read_bvh(tiny_bvh)
+    assert set(skel.state_dict()) == {"offsets", "parents", "is_rotation_dof", "end_site_parents",
+                                      "end_site_offsets", "editable"}
+    other, _ = torchhoi.read_bvh(tiny_bvh)
+    other.lock(["a"])
+    skel.load_state_dict(other.state_dict())
+    assert torch.equal(skel.editable, other.editable)

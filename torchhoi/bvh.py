@@ -252,6 +252,10 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
             tokens.expect("}")
         elif tok == "}":
             stack.pop()
+        elif key in ("MOTION", "ROOT"):
+            name = names[stack[-1]]
+            raise tokens.error(f"unbalanced braces: joint {name!r} (line {name_lines[name]}) is not closed "
+                               f"before {tok!r}; expected '}}'")
         else:
             raise tokens.error(f"expected JOINT, End Site or '}}' inside joint {names[stack[-1]]!r}, found {tok!r}")
 
@@ -366,7 +370,10 @@ def read_bvh(path: str | os.PathLike, scale: float = 1.0, *, drop_first_frame: b
     Raises:
         BVHError: malformed file (the message names the line). ``OSError`` if it cannot be read.
 
-    >>> skeleton, clip = read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=CMU_UNIT)  # doctest: +SKIP
+    >>> import torchhoi
+    >>> skeleton, clip = read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=CMU_UNIT)
+    >>> clip.dofs.shape, clip.fps
+    (torch.Size([299, 96]), 120.00048000192001)
     """
     path = Path(path)
     raw = path.read_bytes()

@@ -1,0 +1,34 @@
+"""python -m torchhoi info."""
+import subprocess
+import sys
+from pathlib import Path
+
+from torchhoi.cli import main
+
+
+def test_info_describes_every_shipped_clip(capsys):
+    assert main(["info"]) == 0
+    out = capsys.readouterr().out
+    assert "cmu_02_02_walk.bvh" in out and "cmu_10_03_soccer_kick_daz.bvh" in out
+    assert "31 joints, 7 end sites" in out and "43 joints, 14 end sites" in out
+    assert "132 channels, 54 editable" in out and "ZXY x42, ZYX x1" in out
+    assert "299 at 120 fps = 2.483 s" in out
+    assert "height 0.9" in out  # hips in metres
+
+
+def test_info_on_a_path_with_tree_and_errors(tmp_path, capsys, tiny_bvh):
+    assert main(["info", str(tiny_bvh), "--tree"]) == 0
+    out = capsys.readouterr().out
+    assert "file units (pass --scale)" in out and "b  [Xrotation]" in out
+    bad = tmp_path / "bad.bvh"
+    bad.write_text("HIERARCHY\nROOT r\n{\nOFFSET 0 0\n}\n")
+    assert main(["info", str(bad), str(tmp_path / "missing.bvh")]) == 1
+    out = capsys.readouterr().out
+    assert "bad.bvh:5: expected OFFSET z (a number), found '}'" in out
+    assert "missing.bvh" in out
+
+
+def test_module_entry_point_runs():
+    result = subprocess.run([sys.executable, "-m", "torchhoi", "info", "cmu_124_01_baseball_pitch.bvh"],
+                            capture_output=True, text=True, cwd=Path(__file__).parent, check=True)
+    assert "644 at 120 fps" in result.stdout
