@@ -1,0 +1,126 @@
+"""``SplineMotion``: one uniform cubic B-spline per DOF, fitted to a clip (Jain & Liu, section 5.1).
+
+Symbols: ``K`` control points per DOF, ``dt_k`` the knot interval (seconds; about ``knot_spacing``
+frames), ``u = (t - t0) / dt_k`` the spline parameter in ``[0, K - 3]``. Editable DOFs
+(``skeleton.editable``) have their control points in the parameter ``control`` ``(K, n_editable)``;
+locked DOFs keep theirs in the buffer ``locked_control``, so an edit never moves them.
+
+Euler channels are made continuous before fitting (:func:`~torchhoi.motion.angles.euler_filter`:
+no 360-degree wraps or gimbal flips reach the spline). Outside
+``[t0, t0 + (K - 3) dt_k]`` the motion is extrapolated by ``extrapolation="clamp"`` (hold the end
+pose, zero velocity; the default) or ``"linear"`` (continue with the end velocity, C1).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from ..bvh import Clip
+from ..skeleton import Skeleton
+from . import bspline
+from .angles import euler_filter
+from .base import MotionModel
+
+__all__ = ["SplineMotion"]
+
+
+class SplineMotion(MotionModel):
+    """DOFs as uniform cubic B-splines of time.
+
+    Args:
+        skeleton: whose DOFs are splined; its ``editable`` mask decides which control points are
+            parameters.
+        control: ``(K, n_dofs)`` control points, ``K >= 4``.
+        knot_interval: seconds between knots.
+        start_time: time of ``u = 0``.
+        extrapolation: ``"clamp"`` or ``"linear"`` (see the module docstring).
+    """
+
+    def __init__(self, skeleton: Skeleton, control: Tensor, knot_interval: float, *, start_time: float = 0.0,
+                 extrapolation: str = "clamp") -> None:
+        super().__init__(skeleton)
+        if control.dim() != 2 or control.shape[1] != skeleton.n_dofs or control.shape[0] < 4:
+            raise ValueError(f"control must be (K >= 4, {skeleton.n_dofs}), got {tuple(control.shape)}")
+        if not knot_interval > 0:
+            raise ValueError(f"knot_interval must be positive, got {knot_interval!r}")
+        if extrapolation not in ("clamp", "linear"):
+            raise ValueError(f"extrapolation must be 'clamp' or 'linear', got {extrapolation!r}")
+        editable = skeleton.editable.cpu()
+        self.knot_interval = float(knot_interval)
+        self.start_time = float(start_time)
+        self.extrapolation = extrapolation
+        self.control = nn.Parameter(control[:, editable].clone())
+        self.register_buffer("locked_control", control[:, ~editable].clone())
+        order = torch.cat([torch.nonzero(editable).flatten(), torch.nonzero(~editable).flatten()])
+        self.register_buffer("_dof_order", torch.argsort(order), persistent=False)
+        self.register_buffer("editable_dofs", torch.nonzero(editable).flatten(), persistent=False)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def fit(cls, skeleton: Skeleton, clip: Clip, knot_spacing: int = 12, *, extrapolation: str = "clamp",
+            unwrap: bool = True) -> "SplineMotion":
+        """Least-squares fit to every frame of ``clip`` with a knot at most every ``knot_spacing``
+        frames (the knot interval divides the clip's duration evenly, so the spline's domain is
+        exactly the clip's). Use ``read_bvh(..., drop_first_frame=True)`` for cgspeed files, whose
+        frame 0 is a synthetic T-pose that would otherwise be fitted too."""
+        if knot_spacing < 1:
+            raise ValueError(f"knot_spacing must be >= 1 frame, got {knot_spacing}")
+        if clip.n_frames < 2:
+            raise ValueError("fitting needs a clip of at least 2 frames")
+        dofs = clip.dofs.to(torch.float64)
+        if unwrap:
+            dofs = euler_filter(skeleton, dofs)
+        n_segments = max(1, math.ceil((clip.n_frames - 1) / knot_spacing))
+        interval = clip.duration / n_segments
+        u = clip.times.to(torch.float64) / interval
+        A = bspline.design_matrix(u, n_segments + 3)
+        control = torch.linalg.lstsq(A, dofs, driver="gelsd").solution
+        return cls(skeleton, control, interval, extrapolation=extrapolation)
+
+    # ------------------------------------------------------------------ evaluation
+    @property
+    def n_control(self) -> int:
+        return self.control.shape[0]
+
+    @property
+    def time_range(self) -> tuple[float, float]:
+        return self.start_time, self.start_time + (self.n_control - 3) * self.knot_interval
+
+    def control_points(self) -> Tensor:
+        """All control points ``(K, n_dofs)`` (editable and locked) in the DOF layout."""
+        return torch.cat([self.control, self.locked_control.to(self.control.dtype)], dim=1)[:, self._dof_order]
+
+    def _parameter(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        u = (t - self.start_time) / self.knot_interval
+        return u, u.clamp(0, self.n_control - 3)
+
+    def forward(self, t: Tensor) -> Tensor:
+        c = self.control_points()
+        u, u_in = self._parameter(t)
+        h = bspline.evaluate(c, u_in)
+        if self.extrapolation == "linear":
+            h = h + (u - u_in)[..., None] * bspline.evaluate(c, u_in, derivative=1)
+        return h
+
+    def velocity(self, t: Tensor) -> Tensor:
+        c = self.control_points()
+        u, u_in = self._parameter(t)
+        v = bspline.evaluate(c, u_in, derivative=1) / self.knot_interval
+        if self.extrapolation == "clamp":
+            v = v * (u == u_in)[..., None].to(v.dtype)
+        return v
+
+    def acceleration(self, t: Tensor) -> Tensor:
+        """``d2h/dt2`` ``(*t.shape, n_dofs)`` (zero outside the domain for both extrapolations)."""
+        c = self.control_points()
+        u, u_in = self._parameter(t)
+        a = bspline.evaluate(c, u_in, derivative=2) / self.knot_interval ** 2
+        return a * (u == u_in)[..., None].to(a.dtype)
+
+    def extra_repr(self) -> str:
+        start, end = self.time_range
+        return (f"control={tuple(self.control.shape)} of {self.n_control}x{self.n_dofs}, "
+                f"knot_interval={self.knot_interval:.4g}s, time_range=({start:.4g}, {end:.4g}), "
+                f"extrapolation={self.extrapolation!r}")
