@@ -21,6 +21,9 @@ _HERE = Path(__file__).resolve().parent
 CLIPS = {
     "cmu_02_02_walk.bvh": CMU_UNIT,
     "cmu_10_03_soccer_kick_daz.bvh": CENTIMETRE,
+    "cmu_11_01_soccer_kick_daz.bvh": CENTIMETRE,
+    "cmu_105_05_mummy_walk_trim.bvh": CMU_UNIT,
+    "cmu_105_24_hurt_leg_walk_trim.bvh": CMU_UNIT,
     "cmu_124_01_baseball_pitch.bvh": CMU_UNIT,
 }
 
