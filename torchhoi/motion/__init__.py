@@ -1,8 +1,33 @@
 """Motion models: differentiable maps from time to a skeleton's DOFs, and the body parts on them."""
 from .base import MotionModel
-from .angles import euler_filter, unwrap_angles
+from .angles import euler_filter, match_branches, unwrap_angles
+from .blend import BlendMotion, align_clip
+from .body_part import BodyPart, BodyPartState, body_part_states
+from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
+from .prior import DecoderMotion, pullback_metric
 from .rotation_orders import choose_rotation_orders, reorder_rotations
 from .spline import SplineMotion
+from .warp import TimeWarp
 
-__all__ = ["MotionModel", "SplineMotion", "choose_rotation_orders", "euler_filter", "reorder_rotations",
-           "unwrap_angles"]
+__all__ = [
+    "BlendMotion",
+    "BodyPart",
+    "BodyPartState",
+    "DecoderMotion",
+    "FootSkating",
+    "FootSkatingCleanup",
+    "MotionModel",
+    "SplineMotion",
+    "TimeWarp",
+    "align_clip",
+    "body_part_states",
+    "choose_rotation_orders",
+    "euler_filter",
+    "foot_parts",
+    "match_branches",
+    "measure_foot_skating",
+    "pullback_metric",
+    "remove_foot_skating",
+    "reorder_rotations",
+    "unwrap_angles",
+]

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from ..skeleton import Skeleton
 
-__all__ = ["unwrap_angles", "euler_filter"]
+__all__ = ["unwrap_angles", "euler_filter", "match_branches"]
 
 _TWO_PI = 2 * math.pi
 
@@ -60,4 +60,30 @@ def euler_filter(skeleton: Skeleton, dofs: Tensor) -> Tensor:
             a[f] = np.where(use_other, other, same)
             previous = a[f]
         out[:, idx] = a
+    return torch.from_numpy(out).to(dofs.dtype)
+
+
+def match_branches(skeleton: Skeleton, dofs: Tensor, frame: int, reference: Tensor) -> Tensor:
+    """Express a clip ``(F, n_dofs)`` on the Euler branches closest to a reference pose
+    ``(n_dofs,)`` at ``frame``: per Tait-Bryan joint the triple or its flip, per rotation channel a
+    multiple of 2*pi, each applied to every frame alike (so the clip stays continuous and its
+    poses unchanged). Needed before blending two clips, whose converters may have chosen
+    different but equivalent angles."""
+    out = dofs.detach().to(torch.float64).numpy().copy()
+    ref = reference.detach().to(torch.float64).numpy()
+    for j, channels in enumerate(skeleton.channels):
+        base = skeleton.dof_slices[skeleton.joint_names[j]].start
+        rot = [base + k for k, c in enumerate(channels) if c.endswith("rotation")]
+        if len(rot) == 3 and len({channels[k - base][0] for k in rot}) == 3:
+            a = out[:, rot]
+            flipped = np.array([math.pi, math.pi, math.pi]) + np.array([1.0, -1.0, 1.0]) * a
+            shift_a = _nearest(a[frame], ref[rot]) - a[frame]
+            shift_f = _nearest(flipped[frame], ref[rot]) - flipped[frame]
+            if np.abs(flipped[frame] + shift_f - ref[rot]).sum() < np.abs(a[frame] + shift_a - ref[rot]).sum():
+                out[:, rot] = flipped + shift_f
+            else:
+                out[:, rot] = a + shift_a
+        else:
+            for k in rot:
+                out[:, k] += _nearest(out[frame, k], ref[k]) - out[frame, k]
     return torch.from_numpy(out).to(dofs.dtype)

@@ -121,6 +121,6 @@ class SplineMotion(MotionModel):
 
     def extra_repr(self) -> str:
         start, end = self.time_range
-        return (f"control={tuple(self.control.shape)} of {self.n_control}x{self.n_dofs}, "
+        return (f"control={tuple(self.control.shape)} (editable DOFs of {self.n_dofs}), "
                 f"knot_interval={self.knot_interval:.4g}s, time_range=({start:.4g}, {end:.4g}), "
                 f"extrapolation={self.extrapolation!r}")

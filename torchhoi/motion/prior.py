@@ -1,0 +1,82 @@
+"""``DecoderMotion``: a learned motion prior (a VAE or diffusion decoder) as a motion model.
+
+Symbols: latent code ``z`` ``(L,)`` (the model's parameter, what an edit moves), a user decoder
+``f(z, t) -> h`` (an ``nn.Module`` taking ``z`` ``(..., L)`` and times ``(...)`` and returning DOFs
+``(..., n_dofs)``; frozen by default), and the skeleton's locked DOFs, which come from the buffer
+``locked_pose`` instead of the decoder. Velocity is ``torch.func.jvp`` of the decoder in ``t``.
+
+The prior can also set the edit's metric. :func:`pullback_metric` returns
+``G = sum_t J(t)^T W J(t)`` with ``J(t) = dh(t)/dz``: using ``G`` (or its diagonal) as the weight
+``D`` of the latent group in ``min du^T D du  s.t.  J du = b`` makes the step the smallest change
+*of the motion* (in DOF space, weighted by ``W``) that the decoder can express, instead of the
+smallest change of the code, so codes the decoder is insensitive to are not pushed around.
+"""
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from ..skeleton import Skeleton
+from .base import MotionModel
+
+__all__ = ["DecoderMotion", "pullback_metric"]
+
+
+class DecoderMotion(MotionModel):
+    """DOFs ``h(t) = f(z, t)`` from a decoder ``f`` (see the module docstring).
+
+    Args:
+        skeleton: the DOF layout the decoder outputs.
+        decoder: ``nn.Module`` with ``decoder(z, t) -> (..., n_dofs)``; it must be a pure tensor
+            function (no ``.item()``) for ``jacrev``/``vmap`` to pass through it.
+        latent: ``(L,)`` initial code, becomes the parameter ``latent``.
+        time_range: ``(start, end)`` seconds the decoder was trained on.
+        locked_pose: ``(n_dofs,)`` values of the locked DOFs (default zeros).
+        train_decoder: keep the decoder's own weights trainable (default: frozen).
+    """
+
+    def __init__(self, skeleton: Skeleton, decoder: nn.Module, latent: Tensor, *, time_range: tuple[float, float],
+                 locked_pose: Tensor | None = None, train_decoder: bool = False) -> None:
+        super().__init__(skeleton)
+        self.decoder = decoder
+        if not train_decoder:
+            decoder.requires_grad_(False)
+        latent = torch.as_tensor(latent)
+        if latent.dim() != 1:
+            raise ValueError(f"latent must be a vector (L,), got shape {tuple(latent.shape)}")
+        self.latent = nn.Parameter(latent.clone())
+        self._time_range = (float(time_range[0]), float(time_range[1]))
+        pose = torch.zeros(skeleton.n_dofs, dtype=latent.dtype) if locked_pose is None else \
+            torch.as_tensor(locked_pose, dtype=latent.dtype)
+        if pose.shape != (skeleton.n_dofs,):
+            raise ValueError(f"locked_pose must have shape ({skeleton.n_dofs},), got {tuple(pose.shape)}")
+        self.register_buffer("locked_pose", pose.clone())
+
+    @property
+    def time_range(self) -> tuple[float, float]:
+        return self._time_range
+
+    def forward(self, t: Tensor) -> Tensor:
+        z = self.latent.expand(*t.shape, self.latent.shape[0])
+        h = self.decoder(z, t)
+        if h.shape != (*t.shape, self.n_dofs):
+            raise ValueError(f"decoder returned shape {tuple(h.shape)}, expected {(*t.shape, self.n_dofs)}")
+        return torch.where(self.skeleton.editable, h, self.locked_pose.to(h.dtype))
+
+
+def pullback_metric(model: MotionModel, times: Tensor, *, parameter: str = "latent",
+                    dof_weights: Tensor | None = None) -> Tensor:
+    """``G = sum_t J(t)^T W J(t)`` ``(P, P)`` for the flattened parameter ``parameter`` of ``model``,
+    with ``J(t) = dh(t)/d(parameter)`` at ``times`` ``(T,)`` and ``W = diag(dof_weights)``
+    (default: 1 on editable DOFs, 0 on locked ones). Computed with one ``torch.func.jacrev``."""
+    params = dict(model.named_parameters())
+    if parameter not in params:
+        raise KeyError(f"model has no parameter {parameter!r}; it has {', '.join(params) or 'none'}")
+    value = params[parameter].detach()
+    w = model.skeleton.editable.to(value.dtype) if dof_weights is None else torch.as_tensor(dof_weights, dtype=value.dtype)
+
+    def dofs(p: Tensor) -> Tensor:
+        return torch.func.functional_call(model, {parameter: p}, (times,))
+
+    J = torch.func.jacrev(dofs)(value).reshape(times.numel(), model.n_dofs, value.numel())
+    return torch.einsum("tdp,d,tdq->pq", J, w, J)
