@@ -1,0 +1,41 @@
+"""Small scenes shared by the simulation tests."""
+import math
+
+import torch
+
+import torchhoi
+from torchhoi.motion import BodyPart, SplineMotion
+from torchhoi.sim import Ball, CapsuleCollider, Plane, Scene, SphereCollider
+
+D = torch.float64
+
+
+def rig(dofs_of_t, duration=3.0, fps=120):
+    """A two-joint rig (translating base, hinged arm) following ``dofs_of_t(t) -> (F, 4)``."""
+    skel = torchhoi.Skeleton(["base", "arm"], [-1, 0], torch.tensor([[0.0, 0, 0], [0.0, 0, 0]]),
+                             [("Xposition", "Yposition", "Zposition"), ("Zrotation",)])
+    t = torch.arange(0, int(duration * fps) + 1, dtype=D) / fps
+    return SplineMotion.fit(skel, torchhoi.Clip(dofs_of_t(t), 1 / fps))
+
+
+def paddle_scene(n_bounces_target: float = 2.9):
+    """A ball juggled on a moving spherical paddle: several paddle contacts and a ground."""
+    motion = rig(lambda t: torch.stack([0 * t, 0.9 + 0.05 * torch.sin(2 * math.pi * t / 0.55), 0 * t, 0 * t], -1))
+    s = Scene()
+    s.add_character("hand", motion)
+    s.add_collider("paddle", SphereCollider(BodyPart.on(motion, "arm"), 0.3, restitution=0.9))
+    s.add_ball("ball", Ball([0.01, 1.5, 0.0], [0.0, 0.0, 0.0], radius=0.05, restitution=0.97))
+    s.add_plane("ground", Plane())
+    return s
+
+
+def bat_scene(speed: float = 2.0, radius: float = 0.03):
+    """A ball thrown at a swinging capsule 'bat' on the rig's arm."""
+    motion = rig(lambda t: torch.stack([0 * t, 1.0 + 0 * t, 0 * t, 1.5 * torch.sin(speed * t) - 0.5], -1))
+    s = Scene()
+    s.add_character("batter", motion)
+    a = BodyPart.on(motion, "arm", [0.1, 0.0, 0.0])
+    s.add_collider("bat", CapsuleCollider(a, a.attach([0.7, 0.0, 0.0]), radius, restitution=0.8))
+    s.add_ball("ball", Ball([2.0, 1.6, 0.0], [-4.0, 1.0, 0.0], radius=0.04, restitution=0.9))
+    s.add_plane("ground", Plane())
+    return s

@@ -1,0 +1,21 @@
+"""Simulation: balls, planes and body-part colliders as one differentiable function S(t, u)."""
+from .bodies import Ball, CapsuleCollider, Plane, SphereCollider
+from .detect import DetectedEvent, detect_events
+from .scene import Grasp, Scene
+from .simulate import BallState, Event, Trajectory, replay, simulate
+
+__all__ = [
+    "Ball",
+    "BallState",
+    "CapsuleCollider",
+    "DetectedEvent",
+    "Event",
+    "Grasp",
+    "Plane",
+    "Scene",
+    "SphereCollider",
+    "Trajectory",
+    "detect_events",
+    "replay",
+    "simulate",
+]

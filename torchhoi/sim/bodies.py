@@ -1,0 +1,131 @@
+"""Balls, planes and body-part colliders: the parameters they own and their analytic gaps.
+
+Symbols: ball centre ``x``, radius ``r``, velocity ``v``, spin ``w`` (world frame), orientation
+``q`` (w, x, y, z); plane ``n . p = d`` with unit normal ``n`` (stored unnormalised: the normal
+may be a control parameter, the paper's contact normals); colliders on body parts: a sphere
+(centre point ``c``, radius ``r_c``) or a capsule (segment ``a b``, radius ``r_c``), their points
+being :class:`~torchhoi.motion.BodyPart` frames, so props (a bat) and body parts are alike.
+
+Signed gaps ``g`` (negative = penetrating) and contact normals (pointing from the surface to
+the ball) are plain torch functions of positions, so they are differentiable in everything.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from ..motion import BodyPart
+
+__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "plane_gap", "sphere_gap", "capsule_closest"]
+
+D = torch.float64
+
+
+def _parameter(value, shape: tuple[int, ...], what: str) -> nn.Parameter:
+    t = torch.as_tensor(value, dtype=D).clone()
+    if t.shape != shape:
+        raise ValueError(f"{what} must have shape {shape}, got {tuple(t.shape)}")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{what} must be finite, got {t.tolist()}")
+    return nn.Parameter(t)
+
+
+class Ball(nn.Module):
+    """A rigid ball; its initial state and restitution are parameters (part of the control u).
+
+    Args:
+        position, velocity: ``(3,)`` at the scene's start time.
+        spin: ``(3,)`` angular velocity (rad/s, world frame).
+        radius (m), mass (kg): fixed.
+        restitution: coefficient of restitution against anything (a pair's is the product of
+            the ball's and the surface's).
+        orientation: ``(4,)`` unit quaternion (w, x, y, z) at the start (a buffer).
+    """
+
+    def __init__(self, position, velocity, *, radius: float = 0.035, mass: float = 0.13, restitution: float = 0.8,
+                 spin=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0)) -> None:
+        super().__init__()
+        if not radius > 0 or not mass > 0:
+            raise ValueError(f"radius and mass must be positive, got {radius!r}, {mass!r}")
+        self.radius = float(radius)
+        self.mass = float(mass)
+        self.position = _parameter(position, (3,), "ball position")
+        self.velocity = _parameter(velocity, (3,), "ball velocity")
+        self.spin = _parameter(spin, (3,), "ball spin")
+        self.restitution = _parameter(restitution, (), "ball restitution")
+        q = torch.as_tensor(orientation, dtype=D)
+        self.register_buffer("orientation", q / q.norm())
+
+    @property
+    def inertia(self) -> float:
+        """Moment of inertia of a solid sphere, ``2/5 m r^2``."""
+        return 0.4 * self.mass * self.radius ** 2
+
+
+class Plane(nn.Module):
+    """A static plane ``n . p = offset`` (``n`` normalised on use); balls stay on the ``+n`` side."""
+
+    def __init__(self, normal=(0.0, 1.0, 0.0), offset: float = 0.0, *, restitution: float = 1.0) -> None:
+        super().__init__()
+        self.normal = _parameter(normal, (3,), "plane normal")
+        if float(self.normal.detach().norm()) < 1e-12:
+            raise ValueError("plane normal must not be zero")
+        self.offset = _parameter(offset, (), "plane offset")
+        self.restitution = _parameter(restitution, (), "plane restitution")
+
+    def unit_normal(self) -> Tensor:
+        return self.normal / torch.linalg.vector_norm(self.normal)
+
+
+class SphereCollider(nn.Module):
+    """A sphere of radius ``radius`` centred on a body part (or prop) point ``centre``."""
+
+    def __init__(self, centre: BodyPart, radius: float, *, restitution: float = 1.0) -> None:
+        super().__init__()
+        if not radius > 0:
+            raise ValueError(f"collider radius must be positive, got {radius!r}")
+        self.points: list[BodyPart] = [centre]
+        self.radius = float(radius)
+        self.restitution = _parameter(restitution, (), "collider restitution")
+
+
+class CapsuleCollider(nn.Module):
+    """A capsule: points within ``radius`` of the segment between body-part points ``a`` and ``b``
+    (a forearm, a shin, a bat)."""
+
+    def __init__(self, a: BodyPart, b: BodyPart, radius: float, *, restitution: float = 1.0) -> None:
+        super().__init__()
+        if not radius > 0:
+            raise ValueError(f"collider radius must be positive, got {radius!r}")
+        if a.motion is not b.motion:
+            raise ValueError("both capsule end points must ride on the same motion")
+        self.points = [a, b]
+        self.radius = float(radius)
+        self.restitution = _parameter(restitution, (), "collider restitution")
+
+
+# ----------------------------------------------------------------------------------- gaps
+def plane_gap(x: Tensor, radius: float, normal: Tensor, offset: Tensor) -> Tensor:
+    """``n . x - offset - r`` for centres ``x`` ``(..., 3)`` and a unit normal ``(3,)``."""
+    return (x * normal).sum(-1) - offset - radius
+
+
+def sphere_gap(x: Tensor, radius: float, c: Tensor, radius_c: float) -> tuple[Tensor, Tensor]:
+    """Gap ``|x - c| - r - r_c`` and unit normal ``(x - c) / |x - c|`` (from the collider to the ball)."""
+    d = x - c
+    dist = torch.linalg.vector_norm(d, dim=-1)
+    return dist - radius - radius_c, d / dist[..., None]
+
+
+def capsule_closest(x: Tensor, a: Tensor, b: Tensor) -> Tensor:
+    """Parameter ``s`` in [0, 1] of the point ``a + s (b - a)`` closest to ``x`` (all ``(..., 3)``)."""
+    ab = b - a
+    return (((x - a) * ab).sum(-1) / (ab * ab).sum(-1)).clamp(0.0, 1.0)
+
+
+def collider_points(colliders: Sequence[nn.Module]) -> list[BodyPart]:
+    """Every body-part point of ``colliders``, in order (sphere: 1, capsule: 2)."""
+    return [p for c in colliders for p in c.points]

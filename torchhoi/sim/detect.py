@@ -1,0 +1,352 @@
+"""Pass 1 of a simulation: find the event sequence on detached values (no gradients).
+
+Each ball is in one segment at a time: ``free`` (ballistic, ``x = x0 + v0 tau + g tau^2 / 2``),
+``rest`` (on a plane, sliding with gravity's tangential part, so it stops generating bounces: no
+Zeno loop) or ``held`` (riding on a grasping body part until its release time). The next event of
+a free or resting ball is the earliest approaching root of a gap:
+
+* against a plane: the closed-form root of a quadratic;
+* against a moving collider or another ball: a scan of the gap on the part paths' time grid
+  (:class:`~torchhoi.sim.paths.PartPaths`), where an interval is also searched when the gap could
+  dip below zero inside it (``(g_i + g_{i+1} - S dt) / 2 <= 0`` with ``S`` a bound on the relative
+  speed), so fast balls do not tunnel through thin parts; brackets are solved by the Illinois
+  method and polished by exact Newton steps.
+
+Only crossings from positive to non-positive gap count (approaching only; a pair that just
+touched separates first), positions are never nudged, and ties are broken by (time, kind, ball,
+other) and reported as ``simultaneous``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import torch
+from torch import Tensor
+
+from .bodies import capsule_closest, collider_points
+from .paths import PartPaths
+
+__all__ = ["DetectedEvent", "detect_events"]
+
+_KIND_RANK = {"release": 0, "plane": 1, "collider": 2, "catch": 2, "ball": 3}
+_TIME_TIE = 1e-12
+
+
+@dataclass(frozen=True)
+class DetectedEvent:
+    """One event of pass 1: ``kind`` is ``plane``, ``collider``, ``ball``, ``catch`` or ``release``;
+    ``other`` names the plane, collider, other ball, or (catch/release) the grasp."""
+
+    time: float
+    kind: str
+    ball: str
+    other: str
+    rests: bool = False
+    simultaneous: bool = False
+
+
+@dataclass
+class _Segment:
+    kind: str
+    radius: float
+    t0: float
+    x0: Tensor
+    v0: Tensor
+    a: Tensor
+    rest_plane: str | None = None
+    grasp: str | None = None
+    release: float = math.inf
+    offset: Tensor | None = field(default=None, repr=False)
+
+    def state(self, t: Tensor | float) -> tuple[Tensor, Tensor]:
+        tau = torch.as_tensor(t, dtype=torch.float64) - self.t0
+        tau = tau[..., None]
+        return self.x0 + self.v0 * tau + 0.5 * self.a * tau * tau, self.v0 + self.a * tau
+
+
+def _plane_root(seg: _Segment, n: Tensor, d: float, r: float, t_now: float) -> float | None:
+    A = 0.5 * float(n @ seg.a)
+    B = float(n @ seg.v0)
+    C = float(n @ seg.x0) - d - r
+    tau_now = t_now - seg.t0
+    if abs(A) < 1e-300:
+        roots = [-C / B] if B != 0 else []
+    else:
+        disc = B * B - 4 * A * C
+        if disc < 0:
+            return None
+        q = -0.5 * (B + math.copysign(math.sqrt(disc), B))
+        roots = [q / A] + ([C / q] if q != 0 else [])
+    good = [tau for tau in roots if tau >= tau_now - _TIME_TIE and 2 * A * tau + B < 0]
+    return seg.t0 + min(good) if good else None
+
+
+def _illinois(f, a: float, b: float, fa: float, fb: float, tol: float = 1e-13, iterations: int = 60) -> float:
+    """Root of ``f`` in ``[a, b]`` with ``fa > 0 >= fb`` (regula falsi, Illinois variant)."""
+    side = 0
+    for _ in range(iterations):
+        c = (a * fb - b * fa) / (fb - fa) if fb != fa else 0.5 * (a + b)
+        if not a < c < b:
+            c = 0.5 * (a + b)
+        fc = f(c)
+        if fc > 0:
+            a, fa = c, fc
+            if side == 1:
+                fb *= 0.5
+            side = 1
+        else:
+            b, fb = c, fc
+            if side == -1:
+                fa *= 0.5
+            side = -1
+        if b - a < tol or fc == 0:
+            break
+    return b  # the side with non-positive gap: the contact has been reached
+
+
+class _Detector:
+    def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float) -> None:
+        self.scene = scene
+        self.t_end = t_end
+        self.rest_speed = rest_speed
+        self.g = scene.gravity.detach()
+        self.ball_names = list(scene.balls)
+        self.balls = {n: scene.balls[n] for n in self.ball_names}
+        self.planes = {n: (p.unit_normal().detach(), float(p.offset.detach()), float(p.restitution.detach()))
+                       for n, p in scene.planes.items()}
+        self.colliders = dict(scene.colliders)
+        points = collider_points(list(self.colliders.values()))
+        self.point_index: dict[str, list[int]] = {}
+        k = 0
+        for name, c in self.colliders.items():
+            self.point_index[name] = list(range(k, k + len(c.points)))
+            k += len(c.points)
+        self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt)
+        self.catches = {(g.ball, g.collider): name for name, g in scene.grasps.items() if not g.held_from_start}
+        self.used_catches: set[str] = set()
+
+    # ---------------------------------------------------------------- gaps along a segment
+    def _collider_gap(self, name: str, x: Tensor, pos: Tensor, vel: Tensor):
+        """Gap, contact normal and contact-point velocity for ball centres ``x`` ``(N, 3)`` and the
+        collider's points ``pos``, ``vel`` ``(N, k, 3)``."""
+        c = self.colliders[name]
+        if len(c.points) == 1:
+            q, vq = pos[:, 0], vel[:, 0]
+        else:
+            s = capsule_closest(x, pos[:, 0], pos[:, 1])[:, None]
+            q = pos[:, 0] + s * (pos[:, 1] - pos[:, 0])
+            vq = vel[:, 0] + s * (vel[:, 1] - vel[:, 0])
+        d = x - q
+        dist = torch.linalg.vector_norm(d, dim=-1)
+        return dist - c.radius, d / dist[:, None], vq
+
+    def _scan(self, gap_and_speed, t0: float, t1: float, n: int, depth: int = 0) -> float | None:
+        """First approaching root of a gap on ``[t0, t1]`` sampled at ``n`` points (plus grid points)."""
+        grid = self.paths.times
+        inner = grid[(grid > t0) & (grid < t1)] if depth == 0 else torch.empty(0, dtype=torch.float64)
+        if depth > 0 or inner.numel() == 0:
+            inner = torch.linspace(t0, t1, n, dtype=torch.float64)[1:-1]
+        T = torch.cat([torch.tensor([t0], dtype=torch.float64), inner, torch.tensor([t1], dtype=torch.float64)])
+        g, speed = gap_and_speed(T)
+        dt = T[1:] - T[:-1]
+        bound = 1.5 * torch.maximum(speed[1:], speed[:-1]) * dt
+        crossing = (g[:-1] > 0) & (g[1:] <= 0)
+        unsafe = (g[:-1] > 0) & (g[1:] > 0) & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
+        for k in torch.nonzero(crossing | unsafe).flatten().tolist():
+            a, b = float(T[k]), float(T[k + 1])
+            if bool(crossing[k]):
+                return _illinois(lambda t: float(gap_and_speed(torch.tensor([t], dtype=torch.float64))[0][0]),
+                                 a, b, float(g[k]), float(g[k + 1]))
+            if depth < 8:
+                root = self._scan(gap_and_speed, a, b, 17, depth + 1)
+                if root is not None:
+                    return root
+        return None
+
+    def _collider_root(self, seg: _Segment, name: str, t_now: float, limit: float) -> float | None:
+        if limit <= t_now:
+            return None
+        idx = self.point_index[name]
+
+        def gap_and_speed(T: Tensor):
+            pos, vel = self.paths.at(T)
+            x, v = seg.state(T)
+            g, _, vq = self._collider_gap(name, x, pos[:, idx], vel[:, idx])
+            # relative speed bound: the contact point's, plus the spread of the segment's points (a
+            # swinging bat's tip moves faster than the point nearest the ball)
+            spread = torch.linalg.vector_norm(vel[:, idx][:, -1] - vel[:, idx][:, 0], dim=-1)
+            return g - seg.radius, torch.linalg.vector_norm(v - vq, dim=-1) + spread
+
+        root = self._scan(gap_and_speed, t_now, limit, 2)
+        if root is None:
+            return None
+        return self._polish(seg, name, root, t_now, limit)
+
+    def _polish(self, seg: _Segment, name: str, t: float, lo: float, hi: float) -> float:
+        """Two exact Newton steps on the gap (forward kinematics at the iterate)."""
+        idx = self.point_index[name]
+        for _ in range(2):
+            pos, vel = self.paths.exact(t, idx)
+            x, v = seg.state(torch.tensor([t], dtype=torch.float64))
+            g, n, vq = self._collider_gap(name, x, pos[None], vel[None])
+            g = float(g[0]) - seg.radius
+            g_dot = float((n[0] * (v[0] - vq[0])).sum())
+            if g_dot >= 0:
+                break
+            step = t - g / g_dot
+            if not lo <= step <= hi:
+                break
+            t = step
+        return t
+
+    def _ball_root(self, si: _Segment, sj: _Segment, t_now: float, limit: float) -> float | None:
+        if limit <= t_now:
+            return None
+        reach = si.radius + sj.radius
+
+        def gap_and_speed(T: Tensor):
+            xi, vi = si.state(T)
+            xj, vj = sj.state(T)
+            return torch.linalg.vector_norm(xi - xj, dim=-1) - reach, torch.linalg.vector_norm(vi - vj, dim=-1)
+
+        return self._scan(gap_and_speed, t_now, limit, 2)
+
+    # ---------------------------------------------------------------- the event loop
+    def run(self, max_events: int) -> list[DetectedEvent]:
+        scene = self.scene
+        segs: dict[str, _Segment] = {}
+        for name in self.ball_names:
+            b = self.balls[name]
+            segs[name] = _Segment("free", b.radius, scene.start_time, b.position.detach().clone(),
+                                  b.velocity.detach().clone(), self.g.clone())
+        for gname, grasp in scene.grasps.items():
+            if grasp.held_from_start:
+                seg = segs[grasp.ball]
+                segs[grasp.ball] = replace(seg, kind="held", grasp=gname, release=float(grasp.release_time.detach()),
+                                           offset=grasp.offset.detach())
+
+        events: list[DetectedEvent] = []
+        t_now = scene.start_time
+        while True:
+            best = None
+            for i, name in enumerate(self.ball_names):
+                seg = segs[name]
+                if seg.kind == "held":
+                    cand = (seg.release, _KIND_RANK["release"], i, seg.grasp, "release")
+                    best = cand if best is None or cand < best else best
+                    continue
+                limit = self.t_end if best is None else min(self.t_end, best[0] + _TIME_TIE)
+                for pname, (n, d, _e) in self.planes.items():
+                    if not scene.collides(name, pname) or (seg.kind == "rest" and seg.rest_plane == pname):
+                        continue
+                    t = _plane_root(seg, n, d, seg.radius, t_now)
+                    if t is not None and t <= limit:
+                        cand = (t, _KIND_RANK["plane"], i, pname, "plane")
+                        if best is None or cand < best:
+                            best, limit = cand, min(limit, t + _TIME_TIE)
+                for cname in self.colliders:
+                    if not scene.collides(name, cname):
+                        continue
+                    t = self._collider_root(seg, cname, t_now, limit)
+                    if t is not None:
+                        grasp = self.catches.get((name, cname))
+                        catching = grasp is not None and grasp not in self.used_catches and \
+                            t >= scene.grasps[grasp].catch_after
+                        cand = (t, _KIND_RANK["catch" if catching else "collider"], i, grasp if catching else cname,
+                                "catch" if catching else "collider")
+                        if best is None or cand < best:
+                            best, limit = cand, min(limit, t + _TIME_TIE)
+                for j in range(i + 1, len(self.ball_names)):
+                    other = self.ball_names[j]
+                    if segs[other].kind == "held" or not scene.collides(name, other):
+                        continue
+                    t = self._ball_root(seg, segs[other], t_now, limit)
+                    if t is not None:
+                        cand = (t, _KIND_RANK["ball"], i, other, "ball")
+                        if best is None or cand < best:
+                            best, limit = cand, min(limit, t + _TIME_TIE)
+            if best is None or best[0] > self.t_end:
+                return events
+            if len(events) >= max_events:
+                raise RuntimeError(f"more than {max_events} events before t = {self.t_end:g} s (last at "
+                                   f"{events[-1].time:.6g} s, {events[-1].kind} {events[-1].ball}/{events[-1].other})")
+            t, _rank, i, other, kind = best
+            ball = self.ball_names[i]
+            simultaneous = bool(events) and abs(events[-1].time - t) <= _TIME_TIE
+            if simultaneous:
+                events[-1] = replace(events[-1], simultaneous=True)
+            rests = self._apply(segs, kind, ball, other, t)
+            events.append(DetectedEvent(t, kind, ball, other, rests, simultaneous))
+            t_now = t
+
+    def _apply(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool:
+        seg = segs[ball]
+        b = self.balls[ball]
+        e_ball = float(b.restitution.detach())
+        radius = b.radius
+        if kind == "release":
+            grasp = self.scene.grasps[other]
+            idx = self.point_index[grasp.collider][0]
+            x, v = self._held_state(idx, seg.offset, t)
+            segs[ball] = _Segment("free", radius, t, x, v, self.g.clone())
+            return False
+        x, v = seg.state(t)
+        if kind == "plane":
+            n, _d, e_plane = self.planes[other]
+            e = e_ball * e_plane
+            vn = float(n @ v)
+            v_new = v - (1 + e) * vn * n
+            gn = float(n @ self.g)
+            rests = gn < 0 and -e * vn <= self.rest_speed
+            if rests:
+                segs[ball] = _Segment("rest", radius, t, x, v - vn * n, self.g - gn * n, rest_plane=other)
+            else:
+                segs[ball] = _Segment("free", radius, t, x, v_new, self.g.clone())
+            return rests
+        if kind in ("collider", "catch"):
+            cname = other if kind == "collider" else self.scene.grasps[other].collider
+            idx = self.point_index[cname]
+            pos, vel = self.paths.exact(t, idx)
+            _, n, vq = self._collider_gap(cname, x[None], pos[None], vel[None])
+            n, vq = n[0], vq[0]
+            if kind == "catch":
+                self.used_catches.add(other)
+                state = self._point_state(idx[0], t)
+                offset = state.rotation.T @ (x - state.position)
+                hold = float(self.scene.grasps[other].hold.detach())
+                segs[ball] = _Segment("held", radius, t, x, v, self.g.clone(), grasp=other, release=t + hold,
+                                      offset=offset)
+            else:
+                e = e_ball * float(self.colliders[cname].restitution.detach())
+                rel = v - vq
+                segs[ball] = _Segment("free", radius, t, x, v - (1 + e) * float(n @ rel) * n, self.g.clone())
+            return False
+        if kind == "ball":
+            so = segs[other]
+            xo, vo = so.state(t)
+            bo = self.balls[other]
+            n = (x - xo) / torch.linalg.vector_norm(x - xo)
+            e = e_ball * float(bo.restitution.detach())
+            vn = float(n @ (v - vo))
+            impulse = -(1 + e) * vn / (1 / b.mass + 1 / bo.mass)
+            segs[ball] = _Segment("free", radius, t, x, v + impulse / b.mass * n, self.g.clone())
+            segs[other] = _Segment("free", bo.radius, t, xo, vo - impulse / bo.mass * n, self.g.clone())
+            return False
+        raise AssertionError(kind)
+
+    def _point_state(self, index: int, t: float):
+        from ..motion import body_part_states
+        s = body_part_states([self.paths.points[index]], torch.tensor(t, dtype=torch.float64))[0]
+        return type(s)(*(f.detach() for f in s))
+
+    def _held_state(self, index: int, offset: Tensor, t: float) -> tuple[Tensor, Tensor]:
+        s = self._point_state(index, t)
+        arm = s.rotation @ offset
+        return s.position + arm, s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1)
+
+
+def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
+                  max_events: int = 10_000) -> list[DetectedEvent]:
+    """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only)."""
+    return _Detector(scene, t_end, grid_dt, rest_speed).run(max_events)

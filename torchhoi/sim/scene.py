@@ -1,0 +1,213 @@
+"""``Scene``: characters, balls, planes, colliders and grasps; its parameters are the control u.
+
+The scene is an ``nn.Module`` whose parameters, in named groups, are the paper's control vector
+``u = {alpha, c, c', u_r}``: each character's motion parameters (spline control points, blend
+weights, time warps), each ball's initial state and restitution, plane normals and offsets,
+collider restitutions, grasp timings. Each group has a weight (the diagonal metric ``D`` of the
+edit) and can be frozen; :meth:`Scene.flatten` / :meth:`Scene.unflatten` map the unfrozen
+parameters to and from one flat vector for ``torch.func.functional_call``. ``scene(t_end)``
+simulates (see :mod:`torchhoi.sim.simulate`).
+"""
+from __future__ import annotations
+
+from typing import Iterable
+
+import torch
+from torch import Tensor, nn
+
+from ..motion import BodyPart, MotionModel
+from .bodies import Ball, CapsuleCollider, Plane, SphereCollider, _parameter
+
+__all__ = ["Scene", "Grasp"]
+
+
+class Grasp(nn.Module):
+    """A ball held by a collider's first point (a hand).
+
+    Either held from the scene's start (``release_time`` given: the ball rides at ``offset`` in the
+    part's frame until then), or caught at its first contact with the collider after
+    ``catch_after`` seconds and held for ``hold`` seconds. ``release_time``, ``hold`` and
+    ``offset`` are parameters (group ``grasps.<name>.timing`` / ``.offset``).
+    """
+
+    def __init__(self, ball: str, collider: str, *, release_time: float | None = None, hold: float | None = None,
+                 catch_after: float = 0.0, offset=(0.0, 0.0, 0.0)) -> None:
+        super().__init__()
+        if (release_time is None) == (hold is None):
+            raise ValueError("give exactly one of release_time (held from the start) or hold (caught, then held)")
+        self.ball = ball
+        self.collider = collider
+        self.held_from_start = release_time is not None
+        self.catch_after = float(catch_after)
+        if self.held_from_start:
+            self.release_time = _parameter(release_time, (), "grasp release_time")
+            self.offset = _parameter(offset, (3,), "grasp offset")
+        else:
+            if not hold > 0:
+                raise ValueError(f"hold must be positive, got {hold!r}")
+            self.hold = _parameter(hold, (), "grasp hold")
+
+
+class Scene(nn.Module):
+    """The whole scene; build it with the ``add_*`` methods.
+
+    Args:
+        gravity: ``(3,)`` m/s^2 (a buffer; +Y up by convention).
+        start_time: when the balls' initial states hold.
+    """
+
+    def __init__(self, *, gravity=(0.0, -9.81, 0.0), start_time: float = 0.0) -> None:
+        super().__init__()
+        self.register_buffer("gravity", torch.as_tensor(gravity, dtype=torch.float64).clone())
+        self.start_time = float(start_time)
+        self.characters = nn.ModuleDict()
+        self.balls = nn.ModuleDict()
+        self.planes = nn.ModuleDict()
+        self.colliders = nn.ModuleDict()
+        self.grasps = nn.ModuleDict()
+        self._weights: dict[str, float] = {}
+        self._frozen: set[str] = set()
+        self._excluded: set[frozenset[str]] = set()
+
+    # ------------------------------------------------------------------ building
+    def _check_name(self, name: str) -> None:
+        if not name or "." in name:
+            raise ValueError(f"names must be non-empty and contain no '.', got {name!r}")
+        for table in (self.characters, self.balls, self.planes, self.colliders, self.grasps):
+            if name in table:
+                raise ValueError(f"name {name!r} is already used in the scene")
+
+    def add_character(self, name: str, motion: MotionModel) -> MotionModel:
+        self._check_name(name)
+        self.characters[name] = motion
+        return motion
+
+    def add_ball(self, name: str, ball: Ball) -> Ball:
+        self._check_name(name)
+        self.balls[name] = ball
+        return ball
+
+    def add_plane(self, name: str, plane: Plane) -> Plane:
+        self._check_name(name)
+        self.planes[name] = plane
+        return plane
+
+    def add_collider(self, name: str, collider: SphereCollider | CapsuleCollider) -> nn.Module:
+        self._check_name(name)
+        motions = [m for m in self.characters.values()]
+        for p in collider.points:
+            if not any(p.motion is m for m in motions):
+                raise ValueError(f"collider {name!r} rides on a motion that is not a character of the scene; "
+                                 "add the character first")
+        self.colliders[name] = collider
+        return collider
+
+    def add_grasp(self, name: str, grasp: Grasp) -> Grasp:
+        self._check_name(name)
+        if grasp.ball not in self.balls:
+            raise KeyError(f"grasp {name!r}: no ball {grasp.ball!r}")
+        if grasp.collider not in self.colliders:
+            raise KeyError(f"grasp {name!r}: no collider {grasp.collider!r}")
+        self.grasps[name] = grasp
+        return grasp
+
+    def exclude_pair(self, a: str, b: str) -> None:
+        """Never let ``a`` and ``b`` (ball, plane or collider names) collide."""
+        self._excluded.add(frozenset((a, b)))
+
+    def collides(self, a: str, b: str) -> bool:
+        return frozenset((a, b)) not in self._excluded
+
+    @property
+    def end_time(self) -> float:
+        """The earliest end of the characters' motions (the scene's natural horizon)."""
+        ends = [m.time_range[1] for m in self.characters.values()]
+        return min(ends) if ends else self.start_time + 5.0
+
+    # ------------------------------------------------------------------ groups and u
+    @staticmethod
+    def group_of(parameter: str) -> str:
+        """The group a parameter belongs to, e.g. ``balls.b1.state`` or ``characters.juggler.motion``."""
+        parts = parameter.split(".")
+        kind, owner, leaf = parts[0], parts[1], parts[-1]
+        if kind == "characters":
+            if leaf == "alpha_param":
+                return f"characters.{owner}.blend"
+            if "warps" in parts or leaf in ("target_start", "log_increments"):
+                return f"characters.{owner}.timing"
+            return f"characters.{owner}.motion"
+        if kind == "balls":
+            return f"balls.{owner}.{'restitution' if leaf == 'restitution' else 'state'}"
+        if kind == "planes":
+            return f"planes.{owner}.{'restitution' if leaf == 'restitution' else 'geometry'}"
+        if kind == "grasps":
+            return f"grasps.{owner}.{'offset' if leaf == 'offset' else 'timing'}"
+        return f"{kind}.{owner}.{leaf}"
+
+    def groups(self) -> dict[str, list[str]]:
+        """Group name -> names of the trainable parameters in it (frozen groups included)."""
+        out: dict[str, list[str]] = {}
+        for name, p in self.named_parameters():
+            if p.requires_grad:
+                out.setdefault(self.group_of(name), []).append(name)
+        return out
+
+    def set_weight(self, group: str, weight: float) -> None:
+        """Weight of ``group`` in the edit's metric ``D`` (larger = more expensive to change)."""
+        if group not in self.groups():
+            raise KeyError(f"no group {group!r}; groups: {', '.join(self.groups())}")
+        if not weight > 0:
+            raise ValueError(f"weights must be positive, got {weight!r}")
+        self._weights[group] = float(weight)
+
+    def freeze(self, *groups: str) -> None:
+        known = self.groups()
+        for g in groups:
+            if g not in known:
+                raise KeyError(f"no group {g!r}; groups: {', '.join(known)}")
+            self._frozen.add(g)
+
+    def unfreeze(self, *groups: str) -> None:
+        self._frozen.difference_update(groups)
+
+    def control_names(self) -> list[str]:
+        """Unfrozen parameter names, in the order of the flat control vector."""
+        return [n for g, names in self.groups().items() if g not in self._frozen for n in names]
+
+    def flatten(self) -> Tensor:
+        """The flat control vector ``u`` (detached) of the unfrozen parameters."""
+        params = dict(self.named_parameters())
+        names = self.control_names()
+        if not names:
+            return torch.zeros(0, dtype=torch.float64)
+        return torch.cat([params[n].detach().reshape(-1).to(torch.float64) for n in names])
+
+    def unflatten(self, u: Tensor) -> dict[str, Tensor]:
+        """``{name: tensor}`` for :func:`torch.func.functional_call` from a flat ``u``."""
+        params = dict(self.named_parameters())
+        names = self.control_names()
+        needed = sum(params[n].numel() for n in names)
+        if u.shape[-1] != needed:
+            raise ValueError(f"u has {u.shape[-1]} entries, the unfrozen parameters need {needed}")
+        out, offset = {}, 0
+        for n in names:
+            size = params[n].numel()
+            out[n] = u[offset: offset + size].reshape(params[n].shape)
+            offset += size
+        return out
+
+    def metric(self) -> Tensor:
+        """Diagonal of ``D`` over the flat ``u``: each entry gets its group's weight (default 1)."""
+        params = dict(self.named_parameters())
+        weights = [torch.full((params[n].numel(),), self._weights.get(self.group_of(n), 1.0), dtype=torch.float64)
+                   for n in self.control_names()]
+        return torch.cat(weights) if weights else torch.zeros(0, dtype=torch.float64)
+
+    def forward(self, t_end: float | None = None, **options):
+        """Simulate to ``t_end`` (default :attr:`end_time`); see :func:`torchhoi.sim.simulate`."""
+        from .simulate import simulate
+        return simulate(self, t_end, **options)
+
+    def body_parts(self) -> Iterable[BodyPart]:
+        for c in self.colliders.values():
+            yield from c.points

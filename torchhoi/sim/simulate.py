@@ -1,0 +1,318 @@
+"""``simulate``: detect, then differentiate: the scene's trajectory ``S(t, u)`` with exact gradients.
+
+Pass 1 (:func:`~torchhoi.sim.detect.detect_events`) finds the event sequence on detached values.
+Pass 2 (:func:`replay`) rebuilds the trajectory from the parameters as a plain tensor program
+that follows that sequence. Each event attaches its gradient with one Newton step on its gap
+(Jain & Liu, sections 4 and 6.2; DESIGN.md section 2 items 2 and 4)::
+
+    t_c = t* - g(t*, q(t*; u); u) / g_dot          (g_dot detached)
+
+whose value is ``t*`` and whose derivative is exactly ``dt_c/du = -g_u / g_t`` (implicit function
+theorem). Body-part states for all event times come from one batched forward-kinematics call at
+the detached times ``t*``, extended to ``t_c`` to first order (``c(t_c) = c(t*) + c_dot (t_c - t*)``,
+value unchanged, derivative exact). Impulses (eq. 4 and 9), in the moving part's frame::
+
+    v_rel = v - v_part,   v+ = v - (1 + e) (v_rel . n) n         (parts and planes)
+    ball-ball: j = -(1 + e) ((v_a - v_b) . n) / (1/m_a + 1/m_b),  v_a += j n / m_a,  v_b -= j n / m_b
+
+with ``e`` the product of the two restitutions. Grasps ride on the part (``x = c + R o`` with the
+local offset ``o`` fixed at the catch) and release from the part's state at the release time.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+from ..motion import BodyPart, body_part_states
+from ..rotations import quat_integrate, skew
+from .bodies import capsule_closest, collider_points
+from .detect import DetectedEvent, detect_events
+
+__all__ = ["simulate", "replay", "Trajectory", "Event", "BallState"]
+
+_ACCEL_STEP = 1e-5  # central-difference step (s) for the detached part accelerations
+
+
+class BallState(NamedTuple):
+    """``position``, ``velocity`` ``(..., 3)``, ``orientation`` ``(..., 4)`` (w, x, y, z), ``spin`` ``(..., 3)``."""
+
+    position: Tensor
+    velocity: Tensor
+    orientation: Tensor
+    spin: Tensor
+
+
+class _Segment(NamedTuple):
+    kind: str  # "free" | "rest" | "held"
+    t0: Tensor
+    x0: Tensor
+    v0: Tensor
+    a: Tensor
+    point: BodyPart | None = None
+    offset: Tensor | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Event:
+    """An event of the differentiable trajectory: ``time`` is a tensor (value = the detected time,
+    gradient = the implicit-function derivative); ``before`` / ``after`` are the ball's
+    ``(position, velocity)``; ``other_after`` the other ball's for ball-ball impacts."""
+
+    time: Tensor
+    kind: str
+    ball: str
+    other: str
+    before: tuple[Tensor, Tensor]
+    after: tuple[Tensor, Tensor]
+    rests: bool = False
+    simultaneous: bool = False
+    other_after: tuple[Tensor, Tensor] | None = None
+
+
+class Trajectory:
+    """The simulated scene: events in time order and the state of every ball at any time."""
+
+    def __init__(self, scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
+                 t_end: float) -> None:
+        self.scene = scene
+        self.events = events
+        self.segments = segments
+        self.detected = detected
+        self.t_end = t_end
+
+    @property
+    def signature(self) -> tuple[tuple[str, str, str], ...]:
+        """The contact sequence ``((kind, ball, other), ...)``: edits compare it before and after."""
+        return tuple((e.kind, e.ball, e.other) for e in self.detected)
+
+    def contact_times(self) -> Tensor:
+        """``(E,)`` differentiable event times."""
+        if not self.events:
+            return torch.zeros(0, dtype=torch.float64)
+        return torch.stack([e.time for e in self.events])
+
+    def state(self, ball: str, t: Tensor) -> BallState:
+        """The ball's state at times ``t`` (any shape), differentiable in ``t`` and the parameters."""
+        if ball not in self.segments:
+            raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
+        t = torch.as_tensor(t, dtype=torch.float64)
+        segs = self.segments[ball]
+        starts = torch.stack([s.t0.detach() for s in segs])
+        # segment index by comparisons (vmap-safe): the last segment starting at or before t
+        index = ((t.detach()[..., None] >= starts).sum(-1) - 1).clamp(0, len(segs) - 1)
+        t0 = torch.stack([s.t0 for s in segs])[index]
+        x0 = torch.stack([s.x0 for s in segs])[index]
+        v0 = torch.stack([s.v0 for s in segs])[index]
+        a = torch.stack([s.a for s in segs])[index]
+        tau = (t - t0)[..., None]
+        position = x0 + v0 * tau + 0.5 * a * tau * tau
+        velocity = v0 + a * tau
+        for k, s in enumerate(segs):
+            if s.kind != "held":
+                continue
+            state = s.point.state(t)
+            arm = (state.rotation @ s.offset[..., None]).squeeze(-1)
+            held = (index == k)[..., None]
+            position = torch.where(held, state.position + arm, position)
+            velocity = torch.where(held, state.linear_velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1),
+                                   velocity)
+        b = self.scene.balls[ball]
+        spin = b.spin.expand(*t.shape, 3)
+        orientation = quat_integrate(b.orientation.expand(*t.shape, 4), spin, t - self.scene.start_time)
+        return BallState(position, velocity, orientation, spin)
+
+    def positions(self, t: Tensor) -> Tensor:
+        """``(..., B, 3)`` positions of all balls (scene order) at times ``t``."""
+        return torch.stack([self.state(b, t).position for b in self.segments], dim=-2)
+
+    def __repr__(self) -> str:
+        kinds: dict[str, int] = {}
+        for e in self.detected:
+            kinds[e.kind] = kinds.get(e.kind, 0) + 1
+        return f"Trajectory({len(self.events)} events {kinds}, t_end={self.t_end:g})"
+
+
+def _part_states(scene, detected: Sequence[DetectedEvent]):
+    """Differentiable states of every collider point at the detected times of part events, plus
+    detached linear and angular accelerations (central differences)."""
+    points = collider_points(list(scene.colliders.values()))
+    times = [e.time for e in detected if e.kind in ("collider", "catch", "release")]
+    if not points or not times:
+        return points, {}
+    T = torch.tensor(times, dtype=torch.float64)
+    h = _ACCEL_STEP
+    states = body_part_states(points, torch.cat([T, T - h, T + h]))
+    n = T.shape[0]
+    out = {}
+    for p, s in zip(points, states):
+        acc = ((s.linear_velocity[2 * n:] - s.linear_velocity[n:2 * n]) / (2 * h)).detach()
+        ang_acc = ((s.angular_velocity[2 * n:] - s.angular_velocity[n:2 * n]) / (2 * h)).detach()
+        out[id(p)] = (s.position[:n], s.rotation[:n], s.linear_velocity[:n], s.angular_velocity[:n], acc, ang_acc)
+    return points, {"times": times, "states": out}
+
+
+class _PointAt(NamedTuple):
+    position: Tensor
+    rotation: Tensor
+    velocity: Tensor
+    angular_velocity: Tensor
+
+
+def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor) -> _PointAt:
+    """A collider point's state at ``t* + delta`` (first order in ``delta``, whose value is ~0)."""
+    p, R, v, w, acc, ang_acc = (x[slot] for x in parts["states"][id(point)])
+    return _PointAt(p + v.detach() * delta, R + skew(w.detach()) @ R.detach() * delta, v + acc * delta, w + ang_acc * delta)
+
+
+def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None) -> Trajectory:
+    """Pass 2: the differentiable trajectory that follows ``detected`` (pure tensor program; works
+    under ``jacrev``, ``jacfwd`` and ``vmap``). Its values are exact at the parameters the events
+    were detected with; at other parameters it is one Newton step (first order) from them."""
+    g = scene.gravity
+    t_end = scene.end_time if t_end is None else t_end
+    _points, parts = _part_states(scene, detected)
+    slot_of = {}
+    if parts:
+        for k, e in enumerate([e for e in detected if e.kind in ("collider", "catch", "release")]):
+            slot_of[id(e)] = k
+    start = torch.tensor(scene.start_time, dtype=torch.float64)
+    current: dict[str, _Segment] = {}
+    segments: dict[str, list[_Segment]] = {}
+    catch_time: dict[str, Tensor] = {}
+    for name, b in scene.balls.items():
+        current[name] = _Segment("free", start, b.position, b.velocity, g)
+    for gname, grasp in scene.grasps.items():
+        if grasp.held_from_start:
+            point = scene.colliders[grasp.collider].points[0]
+            s = point.state(start)
+            arm = s.rotation @ grasp.offset
+            current[grasp.ball] = _Segment("held", start, s.position + arm,
+                                           s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
+                                           g, point, grasp.offset)
+            catch_time[gname] = start
+    for name in scene.balls:
+        segments[name] = [current[name]]
+
+    def begin(ball: str, seg: _Segment) -> None:
+        current[ball] = seg
+        segments[ball].append(seg)
+
+    events: list[Event] = []
+    for e in detected:
+        seg = current[e.ball]
+        ball = scene.balls[e.ball]
+        t_star = torch.tensor(e.time, dtype=torch.float64)
+        if e.kind == "release":
+            grasp = scene.grasps[e.other]
+            t_r = grasp.release_time if grasp.held_from_start else catch_time[e.other] + grasp.hold
+            point = seg.point
+            state = _point_at(parts, point, slot_of[id(e)], t_r - t_star)
+            arm = state.rotation @ seg.offset
+            x = state.position + arm
+            v = state.velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1)
+            begin(e.ball, _Segment("free", t_r, x, v, g))
+            events.append(Event(t_r, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
+            continue
+
+        def at(s: _Segment, t: Tensor) -> tuple[Tensor, Tensor]:
+            tau = t - s.t0
+            return s.x0 + s.v0 * tau + 0.5 * s.a * tau * tau, s.v0 + s.a * tau
+
+        x_s, v_s = at(seg, t_star)
+        if e.kind == "plane":
+            plane = scene.planes[e.other]
+            n = plane.unit_normal()
+            gap = (n * x_s).sum() - plane.offset - ball.radius
+            gap_dot = (n * v_s).sum()
+        elif e.kind in ("collider", "catch"):
+            cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
+            collider = scene.colliders[cname]
+            slot = slot_of[id(e)]
+            pts = [_point_at(parts, p, slot, torch.zeros((), dtype=torch.float64)) for p in collider.points]
+
+            def contact(x: Tensor, pts: list[_PointAt]):
+                if len(pts) == 1:
+                    q, vq = pts[0].position, pts[0].velocity
+                else:
+                    s = capsule_closest(x, pts[0].position, pts[1].position)
+                    q = pts[0].position + s * (pts[1].position - pts[0].position)
+                    vq = pts[0].velocity + s * (pts[1].velocity - pts[0].velocity)
+                d = x - q
+                dist = torch.linalg.vector_norm(d)
+                return dist - collider.radius - ball.radius, d / dist, vq
+
+            gap, n, vq = contact(x_s, pts)
+            gap_dot = (n * (v_s - vq)).sum()
+        elif e.kind == "ball":
+            other_seg = current[e.other]
+            xo_s, vo_s = at(other_seg, t_star)
+            d = x_s - xo_s
+            dist = torch.linalg.vector_norm(d)
+            gap = dist - ball.radius - scene.balls[e.other].radius
+            gap_dot = ((d / dist) * (v_s - vo_s)).sum()
+        else:
+            raise AssertionError(e.kind)
+
+        t_c = t_star - gap / gap_dot.detach()  # the implicit-function Newton step
+        x, v = at(seg, t_c)
+        e_ball = ball.restitution
+        if e.kind == "plane":
+            plane = scene.planes[e.other]
+            vn = (n * v).sum()
+            if e.rests:
+                gn = (n * g).sum()
+                v_new, a_new, kind = v - vn * n, g - gn * n, "rest"
+            else:
+                v_new, a_new, kind = v - (1 + e_ball * plane.restitution) * vn * n, g, "free"
+            begin(e.ball, _Segment(kind, t_c, x, v_new, a_new))
+            events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), e.rests, e.simultaneous))
+        elif e.kind in ("collider", "catch"):
+            delta = t_c - t_star
+            pts_c = [_point_at(parts, p, slot, delta) for p in collider.points]
+            _, n_c, vq_c = contact(x, pts_c)
+            if e.kind == "catch":
+                anchor = pts_c[0]
+                offset = anchor.rotation.transpose(-1, -2) @ (x - anchor.position)
+                catch_time[e.other] = t_c
+                begin(e.ball, _Segment("held", t_c, x, v, g, collider.points[0], offset))
+                events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
+            else:
+                rel = v - vq_c
+                v_new = v - (1 + e_ball * collider.restitution) * (n_c * rel).sum() * n_c
+                begin(e.ball, _Segment("free", t_c, x, v_new, g))
+                events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous))
+        else:
+            other = scene.balls[e.other]
+            xo, vo = at(other_seg, t_c)
+            d = x - xo
+            n_b = d / torch.linalg.vector_norm(d)
+            vn = (n_b * (v - vo)).sum()
+            j = -(1 + e_ball * other.restitution) * vn / (1 / ball.mass + 1 / other.mass)
+            v_new, vo_new = v + j / ball.mass * n_b, vo - j / other.mass * n_b
+            begin(e.ball, _Segment("free", t_c, x, v_new, g))
+            begin(e.other, _Segment("free", t_c, xo, vo_new, g))
+            events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
+                                other_after=(xo, vo_new)))
+    return Trajectory(scene, events, segments, list(detected), t_end)
+
+
+def simulate(scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
+             max_events: int = 10_000) -> Trajectory:
+    """Simulate ``scene`` from its start time to ``t_end`` (default ``scene.end_time``).
+
+    Args:
+        grid_dt: spacing (s) of the sampled body-part paths that event detection scans.
+        rest_speed: a bounce off a floor-like plane (gravity pushing into it) leaving slower than
+            this (m/s) puts the ball at rest on it (it then slides with gravity's tangential
+            part and generates no further bounces there).
+        max_events: give up (``RuntimeError``) beyond this many events.
+    Returns:
+        :class:`Trajectory`; ``torch.func.jacrev`` of anything computed from it (through
+        ``torch.func.functional_call(scene, params, (t_end,))``) gives exact first derivatives.
+    """
+    t_end = scene.end_time if t_end is None else float(t_end)
+    detected = detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events)
+    return replay(scene, detected, t_end)
