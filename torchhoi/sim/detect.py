@@ -58,6 +58,7 @@ class _Segment:
     grasp: str | None = None
     release: float = math.inf
     offset: Tensor | None = field(default=None, repr=False)
+    released_from: str | None = None  # the collider that just let go: masked until they separate
 
     def state(self, t: Tensor | float) -> tuple[Tensor, Tensor]:
         tau = torch.as_tensor(t, dtype=torch.float64) - self.t0
@@ -123,6 +124,7 @@ class _Detector:
             self.point_index[name] = list(range(k, k + len(c.points)))
             k += len(c.points)
         self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt)
+        self.release_separation = 1e-3  # m a released ball must move off its hand before they can touch
         self.catches = {(g.ball, g.collider): name for name, g in scene.grasps.items() if not g.held_from_start}
         self.used_catches: set[str] = set()
 
@@ -141,8 +143,10 @@ class _Detector:
         dist = torch.linalg.vector_norm(d, dim=-1)
         return dist - c.radius, d / dist[:, None], vq
 
-    def _scan(self, gap_and_speed, t0: float, t1: float, n: int, depth: int = 0) -> float | None:
-        """First approaching root of a gap on ``[t0, t1]`` sampled at ``n`` points (plus grid points)."""
+    def _scan(self, gap_and_speed, t0: float, t1: float, n: int, depth: int = 0, arm_gap: float = 0.0) -> float | None:
+        """First approaching root of a gap on ``[t0, t1]`` sampled at ``n`` points (plus grid points).
+        With ``arm_gap > 0`` (a pair that was just released) only roots after the gap first
+        exceeded ``arm_gap`` count: the pair must separate before it can touch again."""
         grid = self.paths.times
         inner = grid[(grid > t0) & (grid < t1)] if depth == 0 else torch.empty(0, dtype=torch.float64)
         if depth > 0 or inner.numel() == 0:
@@ -151,20 +155,22 @@ class _Detector:
         g, speed = gap_and_speed(T)
         dt = T[1:] - T[:-1]
         bound = 1.5 * torch.maximum(speed[1:], speed[:-1]) * dt
-        crossing = (g[:-1] > 0) & (g[1:] <= 0)
-        unsafe = (g[:-1] > 0) & (g[1:] > 0) & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
+        armed = torch.cummax((g > arm_gap).to(torch.int8), 0).values.bool()[:-1]
+        crossing = armed & (g[:-1] > 0) & (g[1:] <= 0)
+        unsafe = armed & (g[:-1] > 0) & (g[1:] > 0) & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
         for k in torch.nonzero(crossing | unsafe).flatten().tolist():
             a, b = float(T[k]), float(T[k + 1])
             if bool(crossing[k]):
                 return _illinois(lambda t: float(gap_and_speed(torch.tensor([t], dtype=torch.float64))[0][0]),
                                  a, b, float(g[k]), float(g[k + 1]))
             if depth < 8:
-                root = self._scan(gap_and_speed, a, b, 17, depth + 1)
+                root = self._scan(gap_and_speed, a, b, 17, depth + 1)  # armed from here on
                 if root is not None:
                     return root
         return None
 
-    def _collider_root(self, seg: _Segment, name: str, t_now: float, limit: float) -> float | None:
+    def _collider_root(self, seg: _Segment, name: str, t_now: float, limit: float,
+                       arm_gap: float = 0.0) -> float | None:
         if limit <= t_now:
             return None
         idx = self.point_index[name]
@@ -178,7 +184,7 @@ class _Detector:
             spread = torch.linalg.vector_norm(vel[:, idx][:, -1] - vel[:, idx][:, 0], dim=-1)
             return g - seg.radius, torch.linalg.vector_norm(v - vq, dim=-1) + spread
 
-        root = self._scan(gap_and_speed, t_now, limit, 2)
+        root = self._scan(gap_and_speed, t_now, limit, 2, arm_gap=arm_gap)
         if root is None:
             return None
         return self._polish(seg, name, root, t_now, limit)
@@ -248,7 +254,8 @@ class _Detector:
                 for cname in self.colliders:
                     if not scene.collides(name, cname):
                         continue
-                    t = self._collider_root(seg, cname, t_now, limit)
+                    arm = self.release_separation if seg.released_from == cname else 0.0
+                    t = self._collider_root(seg, cname, t_now, limit, arm)
                     if t is not None:
                         grasp = self.catches.get((name, cname))
                         catching = grasp is not None and grasp not in self.used_catches and \
@@ -289,7 +296,7 @@ class _Detector:
             grasp = self.scene.grasps[other]
             idx = self.point_index[grasp.collider][0]
             x, v = self._held_state(idx, seg.offset, t)
-            segs[ball] = _Segment("free", radius, t, x, v, self.g.clone())
+            segs[ball] = _Segment("free", radius, t, x, v, self.g.clone(), released_from=grasp.collider)
             return False
         x, v = seg.state(t)
         if kind == "plane":

@@ -26,6 +26,7 @@ from typing import NamedTuple, Sequence
 import torch
 from torch import Tensor
 
+from .._functional import call_with, current_tensors
 from ..motion import BodyPart, body_part_states
 from ..rotations import quat_integrate, skew
 from .bodies import capsule_closest, collider_points
@@ -78,6 +79,9 @@ class Trajectory:
     def __init__(self, scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
                  t_end: float) -> None:
         self.scene = scene
+        # The parameters the trajectory was computed with (inside torch.func.functional_call: the
+        # swapped ones), for what is evaluated lazily: held balls ride on the motion at query time.
+        self._tensors = current_tensors(scene)
         self.events = events
         self.segments = segments
         self.detected = detected
@@ -113,15 +117,15 @@ class Trajectory:
         for k, s in enumerate(segs):
             if s.kind != "held":
                 continue
-            state = s.point.state(t)
+            state = call_with(self.scene, self._tensors, s.point.state, t)
             arm = (state.rotation @ s.offset[..., None]).squeeze(-1)
             held = (index == k)[..., None]
             position = torch.where(held, state.position + arm, position)
             velocity = torch.where(held, state.linear_velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1),
                                    velocity)
-        b = self.scene.balls[ball]
-        spin = b.spin.expand(*t.shape, 3)
-        orientation = quat_integrate(b.orientation.expand(*t.shape, 4), spin, t - self.scene.start_time)
+        spin = self._tensors[f"balls.{ball}.spin"].expand(*t.shape, 3)
+        q0 = self._tensors[f"balls.{ball}.orientation"]
+        orientation = quat_integrate(q0.expand(*t.shape, 4), spin, t - self.scene.start_time)
         return BallState(position, velocity, orientation, spin)
 
     def positions(self, t: Tensor) -> Tensor:

@@ -1,0 +1,126 @@
+"""Balls against moving body parts, fast balls against thin parts, grasps and releases."""
+import math
+
+import pytest
+import torch
+from torch.func import jacrev
+
+from sim_scenes import bat_scene, paddle_scene, rig
+from torchhoi.motion import BodyPart
+from torchhoi.sim import Ball, CapsuleCollider, Grasp, Scene, SphereCollider, simulate
+
+D = torch.float64
+
+
+def jacobian_and_fd(scene, t_end, times, ball="ball", eps=1e-6):
+    u = scene.flatten()
+    T = torch.as_tensor(times, dtype=D)
+
+    def run(u):
+        return torch.func.functional_call(scene, scene.unflatten(u), (t_end,))
+
+    signature = simulate(scene, t_end).signature
+    J = jacrev(lambda u: run(u).state(ball, T).position)(u)
+    cols = []
+    for e in torch.eye(u.numel(), dtype=D):
+        plus, minus = run(u + eps * e), run(u - eps * e)
+        # the finite differences must not cross a change of story
+        assert plus.signature == signature and minus.signature == signature
+        cols.append((plus.state(ball, T).position - minus.state(ball, T).position) / (2 * eps))
+    return J, torch.stack(cols, -1).detach(), signature
+
+
+def test_paddle_jacobian_through_several_contacts_matches_central_differences():
+    s = paddle_scene()
+    J, fd, signature = jacobian_and_fd(s, 1.3, [0.3, 0.8, 1.25])
+    assert [k for k, _, _ in signature].count("collider") >= 3
+    assert s.flatten().numel() > 100  # the paddle's spline control points are in u
+    torch.testing.assert_close(J, fd, atol=1e-6 * fd.abs().max(), rtol=0)
+    assert J.abs().max() > 1.0  # the motion really steers the ball
+
+
+def test_capsule_bat_jacobian_matches_central_differences():
+    s = bat_scene()
+    J, fd, signature = jacobian_and_fd(s, 0.9, [0.6, 0.85])
+    assert signature[0] == ("collider", "ball", "bat")
+    torch.testing.assert_close(J, fd, atol=1e-6 * fd.abs().max(), rtol=0)
+
+
+def test_impulse_is_in_the_moving_parts_frame():
+    s = bat_scene()
+    traj = simulate(s, 0.9)
+    e = traj.events[0]
+    collider = s.colliders["bat"]
+    a, b = (p.state(e.time.detach()) for p in collider.points)
+    x, v_before = e.before
+    v_after = e.after[1]
+    seg = b.position - a.position
+    s_param = ((x - a.position) @ seg / (seg @ seg)).clamp(0, 1)
+    q = a.position + s_param * seg
+    n = (x - q) / (x - q).norm()
+    vq = a.linear_velocity + s_param * (b.linear_velocity - a.linear_velocity)
+    e_total = s.balls["ball"].restitution * collider.restitution
+    rel_before, rel_after = ((v_before - vq) @ n), ((v_after - vq) @ n)
+    assert rel_before < 0 and rel_after.item() == pytest.approx(-e_total.item() * rel_before.item(), rel=1e-9)
+    assert ((x - q).norm() - 0.03 - 0.04).abs() < 1e-9  # touching: gap zero at the event
+
+
+def test_fast_ball_does_not_tunnel_through_a_thin_part():
+    motion = rig(lambda t: torch.stack([0 * t, 1.0 + 0 * t, 0 * t, 0.2 * t], -1))
+    s = Scene(gravity=(0.0, 0.0, 0.0))
+    s.add_character("post", motion)
+    a = BodyPart.on(motion, "arm", [0.0, -0.3, 0.0])
+    s.add_collider("rod", CapsuleCollider(a, BodyPart.on(motion, "arm", [0.0, 0.3, 0.0]), 0.004))
+    s.add_ball("ball", Ball([3.0, 1.05, 0.0], [-60.0, 0.0, 0.0], radius=0.01, restitution=1.0))
+    traj = simulate(s, 0.2, grid_dt=1 / 120)  # the ball moves 0.5 m per grid step; the rod is 8 mm thick
+    assert traj.signature == (("collider", "ball", "rod"),)
+    assert traj.events[0].after[1][0] > 50.0
+
+
+def test_ball_held_from_the_start_and_released():
+    motion = rig(lambda t: torch.stack([0.3 * t, 1.0 + 0.5 * t, 0 * t, 2.0 * t], -1))
+    s = Scene()
+    s.add_character("hand", motion)
+    s.add_collider("palm", SphereCollider(BodyPart.on(motion, "arm", [0.1, 0.0, 0.0]), 0.03))
+    s.add_ball("ball", Ball([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], radius=0.035))
+    s.add_grasp("throw", Grasp("ball", "palm", release_time=0.5, offset=[0.0, 0.05, 0.0]))
+    s.exclude_pair("ball", "palm")
+    traj = simulate(s, 1.0)
+    assert traj.signature == (("release", "ball", "throw"),)
+    t = torch.tensor([0.2, 0.45], dtype=D)
+    palm = s.colliders["palm"].points[0].state(t)
+    held = palm.position + (palm.rotation @ torch.tensor([0.0, 0.05, 0.0], dtype=D)[:, None]).squeeze(-1)
+    torch.testing.assert_close(traj.state("ball", t).position, held)
+    # after release: a ballistic flight from the hand's state
+    x_r, v_r = traj.events[0].after
+    later = traj.state("ball", torch.tensor(0.8, dtype=D))
+    torch.testing.assert_close(later.position, x_r + 0.3 * v_r + 0.5 * s.gravity * 0.09)
+    J, fd, _ = jacobian_and_fd(s, 1.0, [0.8])
+    torch.testing.assert_close(J, fd, atol=1e-6 * fd.abs().max(), rtol=0)
+    release_col = s.control_names().index("grasps.throw.release_time")
+    assert J[..., sum(s.get_parameter(n).numel() for n in s.control_names()[:release_col])].abs().max() > 0.1
+
+
+def test_ball_caught_held_and_released():
+    # the palm bobs; released while decelerating faster than gravity, the ball is thrown up
+    motion = rig(lambda t: torch.stack([0 * t, 1.0 + 0.25 * torch.sin(8 * t), 0 * t, 0.5 * t], -1))
+    s = Scene()
+    s.add_character("hand", motion)
+    s.add_collider("palm", SphereCollider(BodyPart.on(motion, "arm"), 0.04))
+    s.add_ball("ball", Ball([0.02, 2.0, 0.0], [0.0, 0.0, 0.0], radius=0.035))
+    s.add_grasp("catch", Grasp("ball", "palm", hold=0.45))
+    traj = simulate(s, 1.5)
+    assert [k for k, _, _ in traj.signature] == ["catch", "release", "collider"]  # lands on the palm again
+    t_c, t_r, t_land = (e.time.item() for e in traj.events)
+    assert t_r == pytest.approx(t_c + 0.45, abs=1e-12)
+    # while held, the ball keeps its offset in the palm's frame
+    t = torch.linspace(t_c + 0.01, t_r - 0.01, 5, dtype=D)
+    palm = s.colliders["palm"].points[0].state(t)
+    local = (palm.rotation.transpose(-1, -2) @ (traj.state("ball", t).position - palm.position)[..., None]).squeeze(-1)
+    torch.testing.assert_close(local, local[:1].expand(5, 3), atol=1e-12, rtol=0)
+    assert local[0].norm().item() == pytest.approx(0.075, abs=1e-9)
+    # thrown: it rises above the palm after the release
+    assert traj.state("ball", torch.tensor(t_r + 0.1, dtype=D)).position[1] > \
+        s.colliders["palm"].points[0].state(torch.tensor(t_r + 0.1, dtype=D)).position[1] + 0.1
+    J, fd, _ = jacobian_and_fd(s, 1.5, [t_r + 0.1, 1.45])
+    torch.testing.assert_close(J, fd, atol=1e-6 * fd.abs().max(), rtol=0)

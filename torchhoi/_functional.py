@@ -1,0 +1,32 @@
+"""Call any function of a module with its parameters swapped (``torch.func.functional_call``
+only calls ``forward``); used where results are evaluated lazily after a functional call
+(trajectories) or where a Jacobian is taken of something other than ``forward``."""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import torch
+from torch import Tensor, nn
+
+
+class _Call(nn.Module):
+    def __init__(self, module: nn.Module, fn: Callable[..., Any]) -> None:
+        super().__init__()
+        self.module = module
+        self.fn = fn
+
+    def forward(self, *args):
+        return self.fn(*args)
+
+
+def call_with(module: nn.Module, tensors: dict[str, Tensor], fn: Callable[..., Any], *args):
+    """``fn(*args)`` while ``module``'s parameters/buffers named in ``tensors`` are replaced."""
+    return torch.func.functional_call(_Call(module, fn), {f"module.{k}": v for k, v in tensors.items()}, args,
+                                      strict=False, tie_weights=False)
+
+
+def current_tensors(module: nn.Module) -> dict[str, Tensor]:
+    """The module's parameters and buffers as they are now (inside a functional call: the swapped ones)."""
+    out = dict(module.named_parameters(remove_duplicate=False))
+    out.update(dict(module.named_buffers(remove_duplicate=False)))
+    return out
