@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -59,6 +60,24 @@ class _Segment:
     release: float = math.inf
     offset: Tensor | None = field(default=None, repr=False)
     released_from: str | None = None  # the collider that just let go: masked until they separate
+    _floats: tuple | None = field(default=None, repr=False)
+
+    def _plain(self) -> tuple:
+        if self._floats is None:
+            x0, v0, a = self.x0.tolist(), self.v0.tolist(), self.a.tolist()
+            self._floats = (x0, v0, a, np.array(x0), np.array(v0), np.array(a))
+        return self._floats
+
+    def state_np(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, _, _, x0, v0, a = self._plain()
+        tau = (t - self.t0)[:, None]
+        return x0 + v0 * tau + 0.5 * a * tau * tau, v0 + a * tau
+
+    def scalar_state(self, t: float) -> tuple[list[float], list[float]]:
+        x0, v0, a = self._plain()[:3]
+        tau = t - self.t0
+        return ([x0[c] + v0[c] * tau + 0.5 * a[c] * tau * tau for c in range(3)],
+                [v0[c] + a[c] * tau for c in range(3)])
 
     def state(self, t: Tensor | float) -> tuple[Tensor, Tensor]:
         tau = torch.as_tensor(t, dtype=torch.float64) - self.t0
@@ -143,30 +162,48 @@ class _Detector:
         dist = torch.linalg.vector_norm(d, dim=-1)
         return dist - c.radius, d / dist[:, None], vq
 
-    def _scan(self, gap_and_speed, t0: float, t1: float, n: int, depth: int = 0, arm_gap: float = 0.0) -> float | None:
-        """First approaching root of a gap on ``[t0, t1]`` sampled at ``n`` points (plus grid points).
+    def _scan(self, gap_and_speed, gap_scalar, t0: float, t1: float, arm_gap: float = 0.0,
+              armed_at_start: bool = False, depth: int = 0) -> tuple[float | None, bool]:
+        """First approaching root of a gap on ``[t0, t1]``: sampled at the grid times (or, inside a
+        suspect interval, at 17 points), refined by the Illinois method on ``gap_scalar``.
+
         With ``arm_gap > 0`` (a pair that was just released) only roots after the gap first
-        exceeded ``arm_gap`` count: the pair must separate before it can touch again."""
-        grid = self.paths.times
-        inner = grid[(grid > t0) & (grid < t1)] if depth == 0 else torch.empty(0, dtype=torch.float64)
-        if depth > 0 or inner.numel() == 0:
-            inner = torch.linspace(t0, t1, n, dtype=torch.float64)[1:-1]
-        T = torch.cat([torch.tensor([t0], dtype=torch.float64), inner, torch.tensor([t1], dtype=torch.float64)])
+        exceeded ``arm_gap`` count: the pair must separate before it can touch again. Returns the
+        root (or None) and whether the pair is armed at ``t1``."""
+        if depth == 0:
+            grid = self.paths.np_times
+            lo, hi = np.searchsorted(grid, t0, side="right"), np.searchsorted(grid, t1, side="left")
+            T = np.concatenate([[t0], grid[lo:hi], [t1]])
+        else:
+            T = np.linspace(t0, t1, 17)
         g, speed = gap_and_speed(T)
-        dt = T[1:] - T[:-1]
-        bound = 1.5 * torch.maximum(speed[1:], speed[:-1]) * dt
-        armed = torch.cummax((g > arm_gap).to(torch.int8), 0).values.bool()[:-1]
-        crossing = armed & (g[:-1] > 0) & (g[1:] <= 0)
-        unsafe = armed & (g[:-1] > 0) & (g[1:] > 0) & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
-        for k in torch.nonzero(crossing | unsafe).flatten().tolist():
+        bound = 1.5 * np.maximum(speed[1:], speed[:-1]) * np.diff(T)
+        armed_all = np.maximum.accumulate(g > arm_gap) | armed_at_start
+        armed = armed_all[:-1]
+        positive = armed & (g[:-1] > 0)
+        crossing = positive & (g[1:] <= 0)
+        unsafe = positive & (g[1:] > 0) & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
+        for k in np.flatnonzero(crossing | unsafe):
             a, b = float(T[k]), float(T[k + 1])
-            if bool(crossing[k]):
-                return _illinois(lambda t: float(gap_and_speed(torch.tensor([t], dtype=torch.float64))[0][0]),
-                                 a, b, float(g[k]), float(g[k + 1]))
+            if crossing[k]:
+                return _illinois(gap_scalar, a, b, float(g[k]), float(g[k + 1])), True
             if depth < 8:
-                root = self._scan(gap_and_speed, a, b, 17, depth + 1)  # armed from here on
+                root, _ = self._scan(gap_and_speed, gap_scalar, a, b, arm_gap, True, depth + 1)
                 if root is not None:
-                    return root
+                    return root, True
+        return None, bool(armed_all[-1])
+
+    def _scan_chunked(self, gap_and_speed, gap_scalar, t0: float, t1: float, arm_gap: float = 0.0) -> float | None:
+        """:meth:`_scan` over ``[t0, t1]`` in chunks that double from 32 grid steps: most roots are near."""
+        chunk = 32 * self.paths.dt
+        armed = False
+        start = t0
+        while start < t1:
+            stop = min(t1, start + chunk)
+            root, armed = self._scan(gap_and_speed, gap_scalar, start, stop, arm_gap, armed)
+            if root is not None:
+                return root
+            start, chunk = stop, 2 * chunk
         return None
 
     def _collider_root(self, seg: _Segment, name: str, t_now: float, limit: float,
@@ -174,17 +211,36 @@ class _Detector:
         if limit <= t_now:
             return None
         idx = self.point_index[name]
+        radius = self.colliders[name].radius + seg.radius
+        capsule = len(idx) == 2
 
-        def gap_and_speed(T: Tensor):
-            pos, vel = self.paths.at(T)
-            x, v = seg.state(T)
-            g, _, vq = self._collider_gap(name, x, pos[:, idx], vel[:, idx])
-            # relative speed bound: the contact point's, plus the spread of the segment's points (a
-            # swinging bat's tip moves faster than the point nearest the ball)
-            spread = torch.linalg.vector_norm(vel[:, idx][:, -1] - vel[:, idx][:, 0], dim=-1)
-            return g - seg.radius, torch.linalg.vector_norm(v - vq, dim=-1) + spread
+        def gap_and_speed(T: np.ndarray):
+            pos, vel = self.paths.at_np(T, idx)
+            x, v = seg.state_np(T)
+            if capsule:
+                ab = pos[:, 1] - pos[:, 0]
+                s = np.clip(((x - pos[:, 0]) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)[:, None]
+                q = pos[:, 0] + s * ab
+                vq = vel[:, 0] + s * (vel[:, 1] - vel[:, 0])
+                # the segment's far points may move faster than the one nearest the ball (a bat tip)
+                spread = np.linalg.norm(vel[:, 1] - vel[:, 0], axis=-1)
+            else:
+                q, vq, spread = pos[:, 0], vel[:, 0], 0.0
+            return np.linalg.norm(x - q, axis=-1) - radius, np.linalg.norm(v - vq, axis=-1) + spread
 
-        root = self._scan(gap_and_speed, t_now, limit, 2, arm_gap=arm_gap)
+        def gap_scalar(t: float) -> float:
+            pos, _ = self.paths.at_scalar(t, idx)
+            x, _ = seg.scalar_state(t)
+            q = pos[0]
+            if capsule:
+                a, b = pos
+                ab = [b[c] - a[c] for c in range(3)]
+                s = sum((x[c] - a[c]) * ab[c] for c in range(3)) / sum(ab[c] * ab[c] for c in range(3))
+                s = min(max(s, 0.0), 1.0)
+                q = [a[c] + s * ab[c] for c in range(3)]
+            return math.sqrt(sum((x[c] - q[c]) ** 2 for c in range(3))) - radius
+
+        root = self._scan_chunked(gap_and_speed, gap_scalar, t_now, limit, arm_gap)
         if root is None:
             return None
         return self._polish(seg, name, root, t_now, limit)
@@ -204,6 +260,8 @@ class _Detector:
             if not lo <= step <= hi:
                 break
             t = step
+            if abs(g) < 1e-12:
+                break
         return t
 
     def _ball_root(self, si: _Segment, sj: _Segment, t_now: float, limit: float) -> float | None:
@@ -211,12 +269,17 @@ class _Detector:
             return None
         reach = si.radius + sj.radius
 
-        def gap_and_speed(T: Tensor):
-            xi, vi = si.state(T)
-            xj, vj = sj.state(T)
-            return torch.linalg.vector_norm(xi - xj, dim=-1) - reach, torch.linalg.vector_norm(vi - vj, dim=-1)
+        def gap_and_speed(T: np.ndarray):
+            xi, vi = si.state_np(T)
+            xj, vj = sj.state_np(T)
+            return np.linalg.norm(xi - xj, axis=-1) - reach, np.linalg.norm(vi - vj, axis=-1)
 
-        return self._scan(gap_and_speed, t_now, limit, 2)
+        def gap_scalar(t: float) -> float:
+            xi, _ = si.scalar_state(t)
+            xj, _ = sj.scalar_state(t)
+            return math.sqrt(sum((xi[c] - xj[c]) ** 2 for c in range(3))) - reach
+
+        return self._scan_chunked(gap_and_speed, gap_scalar, t_now, limit)
 
     # ---------------------------------------------------------------- the event loop
     def run(self, max_events: int) -> list[DetectedEvent]:
@@ -234,7 +297,13 @@ class _Detector:
 
         events: list[DetectedEvent] = []
         t_now = scene.start_time
+        # First roots per pair over the whole remaining horizon, kept while neither ball's segment
+        # changes: an event touches one or two balls, so only their pairs are searched again.
+        roots: dict[tuple[str, str, str], float | None] = {}
+        changed = set(self.ball_names)
         while True:
+            for key in [k for k in roots if k[0] in changed or (k[1] == "ball" and k[2] in changed)]:
+                del roots[key]
             best = None
             for i, name in enumerate(self.ball_names):
                 seg = segs[name]
@@ -242,37 +311,42 @@ class _Detector:
                     cand = (seg.release, _KIND_RANK["release"], i, seg.grasp, "release")
                     best = cand if best is None or cand < best else best
                     continue
-                limit = self.t_end if best is None else min(self.t_end, best[0] + _TIME_TIE)
                 for pname, (n, d, _e) in self.planes.items():
                     if not scene.collides(name, pname) or (seg.kind == "rest" and seg.rest_plane == pname):
                         continue
-                    t = _plane_root(seg, n, d, seg.radius, t_now)
-                    if t is not None and t <= limit:
+                    key = (name, "plane", pname)
+                    if key not in roots:
+                        roots[key] = _plane_root(seg, n, d, seg.radius, t_now)
+                    t = roots[key]
+                    if t is not None:
                         cand = (t, _KIND_RANK["plane"], i, pname, "plane")
-                        if best is None or cand < best:
-                            best, limit = cand, min(limit, t + _TIME_TIE)
+                        best = cand if best is None or cand < best else best
                 for cname in self.colliders:
                     if not scene.collides(name, cname):
                         continue
-                    arm = self.release_separation if seg.released_from == cname else 0.0
-                    t = self._collider_root(seg, cname, t_now, limit, arm)
+                    key = (name, "collider", cname)
+                    if key not in roots:
+                        arm = self.release_separation if seg.released_from == cname else 0.0
+                        roots[key] = self._collider_root(seg, cname, t_now, self.t_end, arm)
+                    t = roots[key]
                     if t is not None:
                         grasp = self.catches.get((name, cname))
                         catching = grasp is not None and grasp not in self.used_catches and \
                             t >= scene.grasps[grasp].catch_after
                         cand = (t, _KIND_RANK["catch" if catching else "collider"], i, grasp if catching else cname,
                                 "catch" if catching else "collider")
-                        if best is None or cand < best:
-                            best, limit = cand, min(limit, t + _TIME_TIE)
+                        best = cand if best is None or cand < best else best
                 for j in range(i + 1, len(self.ball_names)):
                     other = self.ball_names[j]
                     if segs[other].kind == "held" or not scene.collides(name, other):
                         continue
-                    t = self._ball_root(seg, segs[other], t_now, limit)
+                    key = (name, "ball", other)
+                    if key not in roots:
+                        roots[key] = self._ball_root(seg, segs[other], t_now, self.t_end)
+                    t = roots[key]
                     if t is not None:
                         cand = (t, _KIND_RANK["ball"], i, other, "ball")
-                        if best is None or cand < best:
-                            best, limit = cand, min(limit, t + _TIME_TIE)
+                        best = cand if best is None or cand < best else best
             if best is None or best[0] > self.t_end:
                 return events
             if len(events) >= max_events:
@@ -286,6 +360,7 @@ class _Detector:
             rests = self._apply(segs, kind, ball, other, t)
             events.append(DetectedEvent(t, kind, ball, other, rests, simultaneous))
             t_now = t
+            changed = {ball, other} if kind == "ball" else {ball}
 
     def _apply(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool:
         seg = segs[ball]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -32,6 +33,14 @@ class PartPaths:
             self.velocities = torch.stack([s.linear_velocity for s in states], 1).detach()
         else:
             self.positions = self.velocities = torch.zeros(n, 0, 3, dtype=torch.float64)
+        # NumPy and plain-float copies for the scans and the scalar root refinement (a tensor op
+        # costs microseconds, several times a NumPy op on these small arrays). tolist() works on
+        # tensors inside torch.func transforms, .numpy() does not.
+        self._p = self.positions.tolist()
+        self._v = self.velocities.tolist()
+        self.np_times = np.array(self.times.tolist())
+        self.np_positions = np.array(self._p).reshape(n, -1, 3)
+        self.np_velocities = np.array(self._v).reshape(n, -1, 3)
 
     def at(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """Interpolated positions and velocities ``(N, P, 3)`` at times ``t`` ``(N,)`` (clamped to the grid)."""
@@ -43,6 +52,34 @@ class PartPaths:
         s2, s3 = s * s, s * s * s
         pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
         vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / self.dt
+        return pos, vel
+
+    def at_np(self, t: np.ndarray, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`at` in NumPy for some points: ``(N, len(indices), 3)``."""
+        u = np.clip((t - self.start) / self.dt, 0, self.np_times.shape[0] - 1)
+        i = np.minimum(u.astype(np.int64), self.np_times.shape[0] - 2)
+        s = (u - i)[:, None, None]
+        P, V = self.np_positions[:, indices], self.np_velocities[:, indices]
+        p0, p1, m0, m1 = P[i], P[i + 1], V[i] * self.dt, V[i + 1] * self.dt
+        s2, s3 = s * s, s * s * s
+        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+        vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / self.dt
+        return pos, vel
+
+    def at_scalar(self, t: float, indices: Sequence[int]) -> tuple[list[list[float]], list[list[float]]]:
+        """:meth:`at` for one time and some points, in plain floats."""
+        u = min(max((t - self.start) / self.dt, 0.0), len(self._p) - 1)
+        i = min(int(u), len(self._p) - 2)
+        s = u - i
+        s2, s3 = s * s, s * s * s
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+        d00, d10, d01, d11 = 6 * s2 - 6 * s, 3 * s2 - 4 * s + 1, -6 * s2 + 6 * s, 3 * s2 - 2 * s
+        dt = self.dt
+        pos, vel = [], []
+        for k in indices:
+            p0, p1, v0, v1 = self._p[i][k], self._p[i + 1][k], self._v[i][k], self._v[i + 1][k]
+            pos.append([h00 * p0[c] + h10 * dt * v0[c] + h01 * p1[c] + h11 * dt * v1[c] for c in range(3)])
+            vel.append([(d00 * p0[c] + d01 * p1[c]) / dt + d10 * v0[c] + d11 * v1[c] for c in range(3)])
         return pos, vel
 
     def exact(self, t: float, indices: Sequence[int]) -> tuple[Tensor, Tensor]:

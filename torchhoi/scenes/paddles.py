@@ -1,0 +1,40 @@
+"""Three paddles keeping three balls in the air: a compact many-contact scene for tests and benchmarks.
+
+One articulated "character" whose three arms (joints ``p0 p1 p2``, 1 m apart) each carry a
+spherical paddle and bob up and down with slightly different periods, a ball above each paddle,
+and the ground. Every ball bounces on its paddle several times a second, so a 3-second run has
+over 20 ball-part contacts, and the spline control points (about 300 of them) are all in u.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..bvh import Clip
+from ..motion import BodyPart, SplineMotion
+from ..skeleton import Skeleton
+from ..sim import Ball, Plane, Scene, SphereCollider
+
+__all__ = ["three_paddles"]
+
+
+def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 120) -> Scene:
+    """The scene; ``duration`` seconds of paddle motion, splines with a knot every ``knot_spacing`` frames."""
+    names = ["base", "p0", "p1", "p2"]
+    offsets = torch.tensor([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], dtype=torch.float64)
+    channels = [("Xposition", "Yposition", "Zposition")] + [("Yposition", "Zrotation")] * 3
+    skeleton = Skeleton(names, [-1, 0, 0, 0], offsets, channels)
+    t = torch.arange(0, int(round(duration * fps)) + 1, dtype=torch.float64) / fps
+    columns = [0 * t, 0.9 + 0 * t, 0 * t]
+    for k, period in enumerate((0.50, 0.53, 0.56)):
+        columns += [0.05 * torch.sin(2 * math.pi * t / period + k), 0.02 * torch.sin(2 * math.pi * t / 1.7 + k)]
+    motion = SplineMotion.fit(skeleton, Clip(torch.stack(columns, -1), 1 / fps), knot_spacing)
+    scene = Scene()
+    scene.add_character("paddler", motion)
+    for k in range(3):
+        scene.add_collider(f"paddle{k}", SphereCollider(BodyPart.on(motion, f"p{k}"), 0.3, restitution=0.9))
+        scene.add_ball(f"ball{k}", Ball([offsets[k + 1, 0].item() + 0.002 * (k - 1), 1.45 + 0.05 * k, 0.0],
+                                        [0.0, 0.0, 0.0], radius=0.05, restitution=0.97))
+    scene.add_plane("ground", Plane())
+    return scene
