@@ -43,21 +43,33 @@ class Ball(nn.Module):
         restitution: coefficient of restitution against anything (a pair's is the product of
             the ball's and the surface's).
         orientation: ``(4,)`` unit quaternion (w, x, y, z) at the start (a buffer).
+        drag: aerodynamic drag per unit mass, ``k_d`` (1/m): ``dv/dt = -k_d |v| v`` (0: none).
+        lift: Magnus coefficient ``k_m``: ``dv/dt = k_m (spin x v)`` (0: none). With either
+            non-zero the ball flies by the ODE of :mod:`torchhoi.sim.flight`.
     """
 
     def __init__(self, position, velocity, *, radius: float = 0.035, mass: float = 0.13, restitution: float = 0.8,
-                 spin=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0)) -> None:
+                 spin=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0), drag: float = 0.0,
+                 lift: float = 0.0) -> None:
         super().__init__()
         if not radius > 0 or not mass > 0:
             raise ValueError(f"radius and mass must be positive, got {radius!r}, {mass!r}")
+        if not drag >= 0:
+            raise ValueError(f"drag must be >= 0, got {drag!r}")
         self.radius = float(radius)
         self.mass = float(mass)
+        self.drag = float(drag)
+        self.lift = float(lift)
         self.position = _parameter(position, (3,), "ball position")
         self.velocity = _parameter(velocity, (3,), "ball velocity")
         self.spin = _parameter(spin, (3,), "ball spin")
         self.restitution = _parameter(restitution, (), "ball restitution")
         q = torch.as_tensor(orientation, dtype=D)
         self.register_buffer("orientation", q / q.norm())
+
+    @property
+    def has_air_forces(self) -> bool:
+        return self.drag != 0.0 or self.lift != 0.0
 
     @property
     def inertia(self) -> float:

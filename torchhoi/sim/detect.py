@@ -26,6 +26,7 @@ import torch
 from torch import Tensor
 
 from .bodies import capsule_closest, collider_points
+from .flight import AirForces, ode_flight
 from .paths import PartPaths
 
 __all__ = ["DetectedEvent", "detect_events"]
@@ -60,6 +61,7 @@ class _Segment:
     release: float = math.inf
     offset: Tensor | None = field(default=None, repr=False)
     released_from: str | None = None  # the collider that just let go: masked until they separate
+    ode: tuple | None = field(default=None, repr=False)  # (forces, sample times, X, V) of an ODE flight
     _floats: tuple | None = field(default=None, repr=False)
 
     def _plain(self) -> tuple:
@@ -68,18 +70,38 @@ class _Segment:
             self._floats = (x0, v0, a, np.array(x0), np.array(v0), np.array(a))
         return self._floats
 
+    def _hermite(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ODE flights: cubic Hermite interpolation of the solver's samples."""
+        _, T, X, V = self.ode
+        i = np.clip(np.searchsorted(T, t, side="right") - 1, 0, T.shape[0] - 2)
+        h = (T[i + 1] - T[i])[:, None]
+        s = (t - T[i])[:, None] / h
+        p0, p1, m0, m1 = X[i], X[i + 1], V[i] * h, V[i + 1] * h
+        s2, s3 = s * s, s * s * s
+        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+        vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
+        return pos, vel
+
     def state_np(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.ode is not None:
+            return self._hermite(np.asarray(t, dtype=np.float64))
         _, _, _, x0, v0, a = self._plain()
         tau = (t - self.t0)[:, None]
         return x0 + v0 * tau + 0.5 * a * tau * tau, v0 + a * tau
 
     def scalar_state(self, t: float) -> tuple[list[float], list[float]]:
+        if self.ode is not None:
+            x, v = self._hermite(np.array([t]))
+            return x[0].tolist(), v[0].tolist()
         x0, v0, a = self._plain()[:3]
         tau = t - self.t0
         return ([x0[c] + v0[c] * tau + 0.5 * a[c] * tau * tau for c in range(3)],
                 [v0[c] + a[c] * tau for c in range(3)])
 
     def state(self, t: Tensor | float) -> tuple[Tensor, Tensor]:
+        if self.ode is not None:
+            x, v = ode_flight(self.ode[0], self.x0, self.v0, self.t0, torch.as_tensor(t, dtype=torch.float64).reshape(1))
+            return x[0], v[0]
         tau = torch.as_tensor(t, dtype=torch.float64) - self.t0
         tau = tau[..., None]
         return self.x0 + self.v0 * tau + 0.5 * self.a * tau * tau, self.v0 + self.a * tau
@@ -126,13 +148,16 @@ def _illinois(f, a: float, b: float, fa: float, fb: float, tol: float = 1e-13, i
 
 
 class _Detector:
-    def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float) -> None:
+    def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto") -> None:
+        if flight not in ("auto", "ode"):
+            raise ValueError(f"flight must be 'auto' or 'ode', got {flight!r}")
         self.scene = scene
         self.t_end = t_end
         self.rest_speed = rest_speed
         self.g = scene.gravity.detach()
         self.ball_names = list(scene.balls)
         self.balls = {n: scene.balls[n] for n in self.ball_names}
+        self.ode_balls = {n for n, b in self.balls.items() if flight == "ode" or b.has_air_forces}
         self.planes = {n: (p.unit_normal().detach(), float(p.offset.detach()), float(p.restitution.detach()))
                        for n, p in scene.planes.items()}
         self.colliders = dict(scene.colliders)
@@ -146,6 +171,34 @@ class _Detector:
         self.release_separation = 1e-3  # m a released ball must move off its hand before they can touch
         self.catches = {(g.ball, g.collider): name for name, g in scene.grasps.items() if not g.held_from_start}
         self.used_catches: set[str] = set()
+
+    def _free(self, ball: str, t: float, x: Tensor, v: Tensor, **kw) -> _Segment:
+        """A free flight from ``(t, x, v)``: ballistic, or sampled from the ODE over the rest of
+        the horizon (at the grid times) for balls with air forces."""
+        b = self.balls[ball]
+        seg = _Segment("free", b.radius, t, x, v, self.g.clone(), **kw)
+        if ball in self.ode_balls:
+            forces = AirForces(self.g, b.drag, b.lift, b.spin.detach())
+            grid = self.paths.times
+            times = torch.cat([grid[grid > t], torch.tensor([max(self.t_end, t) + self.paths.dt], dtype=torch.float64)])
+            X, V = ode_flight(forces, x, v, t, times)
+            T = np.concatenate([[t], np.array(times.tolist())])
+            seg.ode = (forces, T, np.array([x.tolist()] + X.tolist()), np.array([v.tolist()] + V.tolist()))
+        return seg
+
+    def _sampled_plane_root(self, seg: _Segment, n: Tensor, d: float, t_now: float) -> float | None:
+        """Plane root of an ODE flight: the gap scan on its samples (no closed form)."""
+        nn_ = np.array(n.tolist())
+
+        def gap_and_speed(T: np.ndarray):
+            x, v = seg.state_np(T)
+            return x @ nn_ - d - seg.radius, np.abs(v @ nn_)
+
+        def gap_scalar(t: float) -> float:
+            x, _ = seg.scalar_state(t)
+            return sum(x[c] * float(nn_[c]) for c in range(3)) - d - seg.radius
+
+        return self._scan_chunked(gap_and_speed, gap_scalar, t_now, self.t_end)
 
     # ---------------------------------------------------------------- gaps along a segment
     def _collider_gap(self, name: str, x: Tensor, pos: Tensor, vel: Tensor):
@@ -287,8 +340,7 @@ class _Detector:
         segs: dict[str, _Segment] = {}
         for name in self.ball_names:
             b = self.balls[name]
-            segs[name] = _Segment("free", b.radius, scene.start_time, b.position.detach().clone(),
-                                  b.velocity.detach().clone(), self.g.clone())
+            segs[name] = self._free(name, scene.start_time, b.position.detach().clone(), b.velocity.detach().clone())
         for gname, grasp in scene.grasps.items():
             if grasp.held_from_start:
                 seg = segs[grasp.ball]
@@ -316,7 +368,8 @@ class _Detector:
                         continue
                     key = (name, "plane", pname)
                     if key not in roots:
-                        roots[key] = _plane_root(seg, n, d, seg.radius, t_now)
+                        roots[key] = self._sampled_plane_root(seg, n, d, t_now) if seg.ode is not None else \
+                            _plane_root(seg, n, d, seg.radius, t_now)
                     t = roots[key]
                     if t is not None:
                         cand = (t, _KIND_RANK["plane"], i, pname, "plane")
@@ -371,7 +424,7 @@ class _Detector:
             grasp = self.scene.grasps[other]
             idx = self.point_index[grasp.collider][0]
             x, v = self._held_state(idx, seg.offset, t)
-            segs[ball] = _Segment("free", radius, t, x, v, self.g.clone(), released_from=grasp.collider)
+            segs[ball] = self._free(ball, t, x, v, released_from=grasp.collider)
             return False
         x, v = seg.state(t)
         if kind == "plane":
@@ -384,7 +437,7 @@ class _Detector:
             if rests:
                 segs[ball] = _Segment("rest", radius, t, x, v - vn * n, self.g - gn * n, rest_plane=other)
             else:
-                segs[ball] = _Segment("free", radius, t, x, v_new, self.g.clone())
+                segs[ball] = self._free(ball, t, x, v_new)
             return rests
         if kind in ("collider", "catch"):
             cname = other if kind == "collider" else self.scene.grasps[other].collider
@@ -402,7 +455,7 @@ class _Detector:
             else:
                 e = e_ball * float(self.colliders[cname].restitution.detach())
                 rel = v - vq
-                segs[ball] = _Segment("free", radius, t, x, v - (1 + e) * float(n @ rel) * n, self.g.clone())
+                segs[ball] = self._free(ball, t, x, v - (1 + e) * float(n @ rel) * n)
             return False
         if kind == "ball":
             so = segs[other]
@@ -412,8 +465,8 @@ class _Detector:
             e = e_ball * float(bo.restitution.detach())
             vn = float(n @ (v - vo))
             impulse = -(1 + e) * vn / (1 / b.mass + 1 / bo.mass)
-            segs[ball] = _Segment("free", radius, t, x, v + impulse / b.mass * n, self.g.clone())
-            segs[other] = _Segment("free", bo.radius, t, xo, vo - impulse / bo.mass * n, self.g.clone())
+            segs[ball] = self._free(ball, t, x, v + impulse / b.mass * n)
+            segs[other] = self._free(other, t, xo, vo - impulse / bo.mass * n)
             return False
         raise AssertionError(kind)
 
@@ -429,6 +482,7 @@ class _Detector:
 
 
 def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
-                  max_events: int = 10_000) -> list[DetectedEvent]:
-    """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only)."""
-    return _Detector(scene, t_end, grid_dt, rest_speed).run(max_events)
+                  max_events: int = 10_000, flight: str = "auto") -> list[DetectedEvent]:
+    """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only).
+    ``flight="ode"`` flies every ball by the ODE (else only balls with air forces)."""
+    return _Detector(scene, t_end, grid_dt, rest_speed, flight).run(max_events)

@@ -31,6 +31,7 @@ from ..motion import BodyPart, body_part_states
 from ..rotations import quat_integrate, skew
 from .bodies import capsule_closest, collider_points
 from .detect import DetectedEvent, detect_events
+from .flight import AirForces, ode_flight
 
 __all__ = ["simulate", "replay", "Trajectory", "Event", "BallState"]
 
@@ -54,6 +55,7 @@ class _Segment(NamedTuple):
     a: Tensor
     point: BodyPart | None = None
     offset: Tensor | None = None
+    forces: AirForces | None = None  # an ODE flight (air forces) instead of the closed form
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,6 +117,22 @@ class Trajectory:
         position = x0 + v0 * tau + 0.5 * a * tau * tau
         velocity = v0 + a * tau
         for k, s in enumerate(segs):
+            if s.forces is not None:  # ODE flight: integrate to the query times in this segment
+                inside = (index == k).reshape(-1)
+                if not bool(inside.any()):
+                    continue
+                flat = t.reshape(-1)
+                chosen = torch.nonzero(inside).flatten()
+                order = torch.argsort(flat.detach()[chosen])
+                xs, vs = ode_flight(s.forces, s.x0, s.v0, s.t0, flat[chosen][order])
+                rank = torch.empty_like(order)
+                rank[order] = torch.arange(order.numel())
+                full_x = torch.zeros(flat.shape[0], 3, dtype=torch.float64).index_put((chosen,), xs[rank])
+                full_v = torch.zeros(flat.shape[0], 3, dtype=torch.float64).index_put((chosen,), vs[rank])
+                mask = inside.reshape(*t.shape, 1)
+                position = torch.where(mask, full_x.reshape(*t.shape, 3), position)
+                velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)
+                continue
             if s.kind != "held":
                 continue
             state = call_with(self.scene, self._tensors, s.point.state, t)
@@ -171,7 +189,7 @@ def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor) -> _PointA
     return _PointAt(p + v.detach() * delta, R + skew(w.detach()) @ R.detach() * delta, v + acc * delta, w + ang_acc * delta)
 
 
-def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None) -> Trajectory:
+def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto") -> Trajectory:
     """Pass 2: the differentiable trajectory that follows ``detected`` (pure tensor program; works
     under ``jacrev``, ``jacfwd`` and ``vmap``). Its values are exact at the parameters the events
     were detected with; at other parameters it is one Newton step (first order) from them."""
@@ -186,8 +204,13 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None)
     current: dict[str, _Segment] = {}
     segments: dict[str, list[_Segment]] = {}
     catch_time: dict[str, Tensor] = {}
+    def free(ball: str, t0: Tensor, x: Tensor, v: Tensor) -> _Segment:
+        b = scene.balls[ball]
+        forces = AirForces(g, b.drag, b.lift, b.spin) if flight == "ode" or b.has_air_forces else None
+        return _Segment("free", t0, x, v, g, forces=forces)
+
     for name, b in scene.balls.items():
-        current[name] = _Segment("free", start, b.position, b.velocity, g)
+        current[name] = free(name, start, b.position, b.velocity)
     for gname, grasp in scene.grasps.items():
         if grasp.held_from_start:
             point = scene.colliders[grasp.collider].points[0]
@@ -217,13 +240,24 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None)
             arm = state.rotation @ seg.offset
             x = state.position + arm
             v = state.velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1)
-            begin(e.ball, _Segment("free", t_r, x, v, g))
+            begin(e.ball, free(e.ball, t_r, x, v))
             events.append(Event(t_r, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
             continue
 
         def at(s: _Segment, t: Tensor) -> tuple[Tensor, Tensor]:
+            if s.forces is not None:
+                x, v = ode_flight(s.forces, s.x0, s.v0, s.t0, t.reshape(1))
+                return x[0], v[0]
             tau = t - s.t0
             return s.x0 + s.v0 * tau + 0.5 * s.a * tau * tau, s.v0 + s.a * tau
+
+        def at_contact(s: _Segment, x_s: Tensor, v_s: Tensor, t_c: Tensor) -> tuple[Tensor, Tensor]:
+            """The state at ``t_c``: closed form, or (ODE) first order from ``t*`` (value exact)."""
+            if s.forces is None:
+                return at(s, t_c)
+            delta = t_c - t_star
+            acc = s.forces(t_star, (x_s, v_s))[1].detach()
+            return x_s + v_s.detach() * delta, v_s + acc * delta
 
         x_s, v_s = at(seg, t_star)
         if e.kind == "plane":
@@ -261,7 +295,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None)
             raise AssertionError(e.kind)
 
         t_c = t_star - gap / gap_dot.detach()  # the implicit-function Newton step
-        x, v = at(seg, t_c)
+        x, v = at_contact(seg, x_s, v_s, t_c)
         e_ball = ball.restitution
         if e.kind == "plane":
             plane = scene.planes[e.other]
@@ -271,7 +305,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None)
                 v_new, a_new, kind = v - vn * n, g - gn * n, "rest"
             else:
                 v_new, a_new, kind = v - (1 + e_ball * plane.restitution) * vn * n, g, "free"
-            begin(e.ball, _Segment(kind, t_c, x, v_new, a_new))
+            begin(e.ball, _Segment(kind, t_c, x, v_new, a_new) if e.rests else free(e.ball, t_c, x, v_new))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), e.rests, e.simultaneous))
         elif e.kind in ("collider", "catch"):
             delta = t_c - t_star
@@ -286,25 +320,25 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None)
             else:
                 rel = v - vq_c
                 v_new = v - (1 + e_ball * collider.restitution) * (n_c * rel).sum() * n_c
-                begin(e.ball, _Segment("free", t_c, x, v_new, g))
+                begin(e.ball, free(e.ball, t_c, x, v_new))
                 events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous))
         else:
             other = scene.balls[e.other]
-            xo, vo = at(other_seg, t_c)
+            xo, vo = at_contact(other_seg, xo_s, vo_s, t_c)
             d = x - xo
             n_b = d / torch.linalg.vector_norm(d)
             vn = (n_b * (v - vo)).sum()
             j = -(1 + e_ball * other.restitution) * vn / (1 / ball.mass + 1 / other.mass)
             v_new, vo_new = v + j / ball.mass * n_b, vo - j / other.mass * n_b
-            begin(e.ball, _Segment("free", t_c, x, v_new, g))
-            begin(e.other, _Segment("free", t_c, xo, vo_new, g))
+            begin(e.ball, free(e.ball, t_c, x, v_new))
+            begin(e.other, free(e.other, t_c, xo, vo_new))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
                                 other_after=(xo, vo_new)))
     return Trajectory(scene, events, segments, list(detected), t_end)
 
 
 def simulate(scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
-             max_events: int = 10_000) -> Trajectory:
+             max_events: int = 10_000, flight: str = "auto") -> Trajectory:
     """Simulate ``scene`` from its start time to ``t_end`` (default ``scene.end_time``).
 
     Args:
@@ -313,10 +347,13 @@ def simulate(scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, res
             this (m/s) puts the ball at rest on it (it then slides with gravity's tangential
             part and generates no further bounces there).
         max_events: give up (``RuntimeError``) beyond this many events.
+        flight: ``"auto"`` (closed-form ballistic flight, the ODE of :mod:`torchhoi.sim.flight`
+            for balls with drag or lift) or ``"ode"`` (every ball by the ODE; autograd only).
     Returns:
         :class:`Trajectory`; ``torch.func.jacrev`` of anything computed from it (through
         ``torch.func.functional_call(scene, params, (t_end,))``) gives exact first derivatives.
     """
     t_end = scene.end_time if t_end is None else float(t_end)
-    detected = detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events)
-    return replay(scene, detected, t_end)
+    detected = detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
+                             flight=flight)
+    return replay(scene, detected, t_end, flight=flight)

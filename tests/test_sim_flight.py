@@ -1,0 +1,77 @@
+"""Closed-form ballistic flight against the torchdiffeq ODE flight with drag and Magnus lift."""
+import math
+
+import pytest
+import torch
+from torch.func import jacrev
+
+from torchhoi.sim import Ball, Plane, Scene, simulate
+
+D = torch.float64
+
+
+def bouncing(drag=0.0, lift=0.0, spin=(0.0, 0.0, 0.0)):
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 1.0, 0.0], [1.5, 2.0, 0.3], radius=0.1, restitution=0.8, drag=drag, lift=lift,
+                         spin=spin))
+    s.add_plane("ground", Plane([0.02, 1.0, 0.0]))
+    s.add_plane("wall", Plane([-1.0, 0.0, 0.0], -1.2, restitution=0.9))
+    return s
+
+
+def test_without_air_forces_ode_and_closed_form_agree():
+    s = bouncing()
+    closed, ode = simulate(s, 1.6), simulate(s, 1.6, flight="ode")
+    assert closed.signature == ode.signature and len(closed.events) >= 3
+    T = torch.linspace(0, 1.6, 33, dtype=D)
+    torch.testing.assert_close(ode.positions(T), closed.positions(T), atol=1e-8, rtol=0)
+    torch.testing.assert_close(ode.contact_times(), closed.contact_times(), atol=1e-8, rtol=0)
+    # and their Jacobians: jacrev through the closed form, autograd through torchdiffeq
+    u = s.flatten()
+    t = torch.tensor([1.5], dtype=D)
+
+    def final(u, flight):
+        return torch.func.functional_call(s, s.unflatten(u), (1.6,), {"flight": flight}).state("b", t).position[0]
+
+    J_closed = jacrev(lambda u: final(u, "auto"))(u)
+    J_ode = torch.autograd.functional.jacobian(lambda u: final(u, "ode"), u)
+    torch.testing.assert_close(J_ode, J_closed, atol=1e-7, rtol=0)
+
+
+def test_drag_reaches_terminal_velocity():
+    k = 0.5
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 100.0, 0.0], [0.0, 0.0, 0.0], drag=k))
+    traj = simulate(s, 6.0)
+    v = traj.state("b", torch.tensor(6.0, dtype=D)).velocity
+    # closed form of dv/dt = -g + k v^2 from rest: v(t) = -sqrt(g/k) tanh(sqrt(g k) t)
+    g = 9.81
+    assert v[1].item() == pytest.approx(-math.sqrt(g / k) * math.tanh(math.sqrt(g * k) * 6.0), rel=1e-8)
+
+
+def test_magnus_lift_curves_a_spinning_ball():
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 1.0, 0.0], [10.0, 3.0, 0.0], spin=(0.0, 30.0, 0.0), lift=0.01))
+    traj = simulate(s, 0.5)
+    x = traj.state("b", torch.tensor(0.5, dtype=D)).position
+    assert x[2] < -0.05  # spin +y, velocity +x: lift along y x x = -z
+    assert abs(x[0] - 5.0) < 0.1
+
+
+def test_jacobian_through_an_ode_flight_with_drag_matches_central_differences():
+    s = bouncing(drag=0.05, lift=0.002, spin=(0.0, 20.0, 0.0))
+    u = s.flatten()
+    t = torch.tensor([1.5], dtype=D)
+    signature = simulate(s, 1.6).signature
+    assert len(signature) >= 3
+
+    def final(u):
+        traj = torch.func.functional_call(s, s.unflatten(u), (1.6,))
+        assert traj.signature == signature
+        return traj.state("b", t).position[0]
+
+    J = torch.autograd.functional.jacobian(final, u)
+    eps = 1e-6
+    with torch.no_grad():
+        fd = torch.stack([(final(u + eps * e) - final(u - eps * e)) / (2 * eps) for e in torch.eye(u.numel(), dtype=D)], -1)
+    torch.testing.assert_close(J, fd, atol=1e-6 * fd.abs().max(), rtol=0)
