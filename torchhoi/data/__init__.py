@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..bvh import CENTIMETRE, CMU_UNIT
 
-__all__ = ["CLIPS", "path", "names"]
+__all__ = ["CLIPS", "RECORDINGS", "path", "names"]
 
 _HERE = Path(__file__).resolve().parent
 
@@ -28,13 +28,17 @@ CLIPS = {
 }
 
 
+#: Shipped marker recordings (Qualisys TSV; read with ``torchhoi.qualisys.read_qualisys_tsv``).
+RECORDINGS = ("jugglebot_5_ball_slice.tsv",)
+
+
 def names() -> list[str]:
-    """The shipped clip file names."""
+    """The shipped BVH clip file names."""
     return sorted(CLIPS)
 
 
 def path(name: str) -> Path:
-    """Path of a shipped clip; ``KeyError`` lists the shipped names when ``name`` is unknown."""
-    if name not in CLIPS:
-        raise KeyError(f"no shipped clip {name!r}; shipped: {', '.join(names())}")
+    """Path of a shipped clip or recording; ``KeyError`` lists the shipped names when unknown."""
+    if name not in CLIPS and name not in RECORDINGS:
+        raise KeyError(f"no shipped file {name!r}; shipped: {', '.join(names() + list(RECORDINGS))}")
     return _HERE / name

@@ -1,6 +1,7 @@
 """Simulation: balls, planes and body-part colliders as one differentiable function S(t, u)."""
 from .bodies import Ball, CapsuleCollider, Plane, SphereCollider
 from .detect import DetectedEvent, detect_events
+from .fit import FlightFit, fit_flights, flight_windows
 from .scene import Grasp, Scene
 from .simulate import BallState, Event, Trajectory, replay, simulate
 
@@ -10,12 +11,15 @@ __all__ = [
     "CapsuleCollider",
     "DetectedEvent",
     "Event",
+    "FlightFit",
     "Grasp",
     "Plane",
     "Scene",
     "SphereCollider",
     "Trajectory",
     "detect_events",
+    "fit_flights",
+    "flight_windows",
     "replay",
     "simulate",
 ]
