@@ -1,6 +1,6 @@
 """Three paddles keeping three balls in the air: a compact many-contact scene for tests and benchmarks.
 
-One articulated "character" whose three arms (joints ``p0 p1 p2``, 1 m apart) each carry a
+One articulated "character" whose three arms (joints ``p0 p1 p2``, 3 m apart) each carry a
 spherical paddle and bob up and down with slightly different periods, a ball above each paddle,
 and the ground. Every ball bounces on its paddle several times a second, so a 3-second run has
 over 20 ball-part contacts, and the spline control points (about 300 of them) are all in u.
@@ -22,7 +22,7 @@ __all__ = ["three_paddles"]
 def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 120) -> Scene:
     """The scene; ``duration`` seconds of paddle motion, splines with a knot every ``knot_spacing`` frames."""
     names = ["base", "p0", "p1", "p2"]
-    offsets = torch.tensor([[0.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], dtype=torch.float64)
+    offsets = torch.tensor([[0.0, 0.0, 0.0], [-3.0, 0.0, 0.0], [0.0, 0.0, 0.0], [3.0, 0.0, 0.0]], dtype=torch.float64)
     channels = [("Xposition", "Yposition", "Zposition")] + [("Yposition", "Zrotation")] * 3
     skeleton = Skeleton(names, [-1, 0, 0, 0], offsets, channels)
     t = torch.arange(0, int(round(duration * fps)) + 1, dtype=torch.float64) / fps
@@ -33,8 +33,13 @@ def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 1
     scene = Scene()
     scene.add_character("paddler", motion)
     for k in range(3):
-        scene.add_collider(f"paddle{k}", SphereCollider(BodyPart.on(motion, f"p{k}"), 0.3, restitution=0.9))
-        scene.add_ball(f"ball{k}", Ball([offsets[k + 1, 0].item() + 0.002 * (k - 1), 1.45 + 0.05 * k, 0.0],
+        # a wide, gently curved paddle (a 2.5 m sphere whose top is 0.3 m above the joint; 3 m
+        # apart they do not overlap): a small convex paddle amplifies any lateral error bounce
+        # after bounce (chaos: |dx_T/du| grows ~3x per bounce on a 0.3 m sphere), and so would
+        # the finite differences the benchmark compares with
+        scene.add_collider(f"paddle{k}", SphereCollider(BodyPart.on(motion, f"p{k}", [0.0, -2.2, 0.0]), 2.5,
+                                                        restitution=1.0))
+        scene.add_ball(f"ball{k}", Ball([offsets[k + 1, 0].item() + 0.002 * (k - 1), 1.3 + 0.03 * k, 0.0],
                                         [0.0, 0.0, 0.0], radius=0.05, restitution=0.97))
     scene.add_plane("ground", Plane())
     return scene

@@ -410,10 +410,24 @@ class _Detector:
             simultaneous = bool(events) and abs(events[-1].time - t) <= _TIME_TIE
             if simultaneous:
                 events[-1] = replace(events[-1], simultaneous=True)
+            self._check_chatter(events, kind, ball, other, t)
             rests = self._apply(segs, kind, ball, other, t)
             events.append(DetectedEvent(t, kind, ball, other, rests, simultaneous))
             t_now = t
             changed = {ball, other} if kind == "ball" else {ball}
+
+    def _check_chatter(self, events: list[DetectedEvent], kind: str, ball: str, other: str, t: float,
+                       count: int = 50, gap: float = 1e-3) -> None:
+        """A ball coming to rest on a moving part bounces ever faster (Zeno); planes have a rest
+        state, moving parts do not, so say so instead of running into ``max_events``."""
+        if kind != "collider" or len(events) < count:
+            return
+        recent = events[-count:]
+        if all(e.kind == kind and e.ball == ball and e.other == other for e in recent) and \
+                t - recent[0].time < count * gap:
+            raise RuntimeError(f"ball {ball!r} is coming to rest on collider {other!r} near t = {t:.4f} s "
+                               f"({count} contacts in {1000 * (t - recent[0].time):.1f} ms): resting on a moving "
+                               "part is not modelled; add a Grasp to carry it, or raise the restitution")
 
     def _apply(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool:
         seg = segs[ball]
