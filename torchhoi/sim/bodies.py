@@ -46,16 +46,19 @@ class Ball(nn.Module):
         drag: aerodynamic drag per unit mass, ``k_d`` (1/m): ``dv/dt = -k_d |v| v`` (0: none).
         lift: Magnus coefficient ``k_m``: ``dv/dt = k_m (spin x v)`` (0: none). With either
             non-zero the ball flies by the ODE of :mod:`torchhoi.sim.flight`.
+        friction: Coulomb coefficient at impacts with planes and parts (0: frictionless, spin
+            never changes); see :mod:`torchhoi.sim.impulse`.
     """
 
     def __init__(self, position, velocity, *, radius: float = 0.035, mass: float = 0.13, restitution: float = 0.8,
                  spin=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0), drag: float = 0.0,
-                 lift: float = 0.0) -> None:
+                 lift: float = 0.0, friction: float = 0.0) -> None:
         super().__init__()
         if not radius > 0 or not mass > 0:
             raise ValueError(f"radius and mass must be positive, got {radius!r}, {mass!r}")
-        if not drag >= 0:
-            raise ValueError(f"drag must be >= 0, got {drag!r}")
+        if not drag >= 0 or not friction >= 0:
+            raise ValueError(f"drag and friction must be >= 0, got {drag!r}, {friction!r}")
+        self.friction = float(friction)
         self.radius = float(radius)
         self.mass = float(mass)
         self.drag = float(drag)

@@ -27,6 +27,7 @@ from torch import Tensor
 
 from .bodies import capsule_closest, collider_points
 from .flight import AirForces, ode_flight
+from .impulse import surface_impulse
 from .paths import PartPaths
 
 __all__ = ["DetectedEvent", "detect_events"]
@@ -61,6 +62,7 @@ class _Segment:
     release: float = math.inf
     offset: Tensor | None = field(default=None, repr=False)
     released_from: str | None = None  # the collider that just let go: masked until they separate
+    w: Tensor | None = field(default=None, repr=False)  # spin (world frame), constant in flight
     ode: tuple | None = field(default=None, repr=False)  # (forces, sample times, X, V) of an ODE flight
     _floats: tuple | None = field(default=None, repr=False)
 
@@ -172,13 +174,13 @@ class _Detector:
         self.catches = {(g.ball, g.collider): name for name, g in scene.grasps.items() if not g.held_from_start}
         self.used_catches: set[str] = set()
 
-    def _free(self, ball: str, t: float, x: Tensor, v: Tensor, **kw) -> _Segment:
-        """A free flight from ``(t, x, v)``: ballistic, or sampled from the ODE over the rest of
-        the horizon (at the grid times) for balls with air forces."""
+    def _free(self, ball: str, t: float, x: Tensor, v: Tensor, w: Tensor, **kw) -> _Segment:
+        """A free flight from ``(t, x, v)`` with spin ``w``: ballistic, or sampled from the ODE over
+        the rest of the horizon (at the grid times) for balls with air forces."""
         b = self.balls[ball]
-        seg = _Segment("free", b.radius, t, x, v, self.g.clone(), **kw)
+        seg = _Segment("free", b.radius, t, x, v, self.g.clone(), w=w, **kw)
         if ball in self.ode_balls:
-            forces = AirForces(self.g, b.drag, b.lift, b.spin.detach())
+            forces = AirForces(self.g, b.drag, b.lift, w)
             grid = self.paths.times
             times = torch.cat([grid[grid > t], torch.tensor([max(self.t_end, t) + self.paths.dt], dtype=torch.float64)])
             X, V = ode_flight(forces, x, v, t, times)
@@ -340,7 +342,8 @@ class _Detector:
         segs: dict[str, _Segment] = {}
         for name in self.ball_names:
             b = self.balls[name]
-            segs[name] = self._free(name, scene.start_time, b.position.detach().clone(), b.velocity.detach().clone())
+            segs[name] = self._free(name, scene.start_time, b.position.detach().clone(), b.velocity.detach().clone(),
+                                    b.spin.detach().clone())
         for gname, grasp in scene.grasps.items():
             if grasp.held_from_start:
                 seg = segs[grasp.ball]
@@ -437,21 +440,22 @@ class _Detector:
         if kind == "release":
             grasp = self.scene.grasps[other]
             idx = self.point_index[grasp.collider][0]
-            x, v = self._held_state(idx, seg.offset, t)
-            segs[ball] = self._free(ball, t, x, v, released_from=grasp.collider)
+            x, v, w = self._held_state(idx, seg.offset, t)
+            segs[ball] = self._free(ball, t, x, v, w, released_from=grasp.collider)
             return False
         x, v = seg.state(t)
         if kind == "plane":
             n, _d, e_plane = self.planes[other]
             e = e_ball * e_plane
             vn = float(n @ v)
-            v_new = v - (1 + e) * vn * n
+            v_new, w_new = surface_impulse(v, seg.w, n, torch.zeros(3, dtype=torch.float64), radius, e, b.friction)
             gn = float(n @ self.g)
             rests = gn < 0 and -e * vn <= self.rest_speed
             if rests:
-                segs[ball] = _Segment("rest", radius, t, x, v - vn * n, self.g - gn * n, rest_plane=other)
+                segs[ball] = _Segment("rest", radius, t, x, v_new - float(n @ v_new) * n, self.g - gn * n,
+                                      rest_plane=other, w=w_new)
             else:
-                segs[ball] = self._free(ball, t, x, v_new)
+                segs[ball] = self._free(ball, t, x, v_new, w_new)
             return rests
         if kind in ("collider", "catch"):
             cname = other if kind == "collider" else self.scene.grasps[other].collider
@@ -465,11 +469,11 @@ class _Detector:
                 offset = state.rotation.T @ (x - state.position)
                 hold = float(self.scene.grasps[other].hold.detach())
                 segs[ball] = _Segment("held", radius, t, x, v, self.g.clone(), grasp=other, release=t + hold,
-                                      offset=offset)
+                                      offset=offset, w=seg.w)
             else:
                 e = e_ball * float(self.colliders[cname].restitution.detach())
-                rel = v - vq
-                segs[ball] = self._free(ball, t, x, v - (1 + e) * float(n @ rel) * n)
+                v_new, w_new = surface_impulse(v, seg.w, n, vq, radius, e, b.friction)
+                segs[ball] = self._free(ball, t, x, v_new, w_new)
             return False
         if kind == "ball":
             so = segs[other]
@@ -479,8 +483,8 @@ class _Detector:
             e = e_ball * float(bo.restitution.detach())
             vn = float(n @ (v - vo))
             impulse = -(1 + e) * vn / (1 / b.mass + 1 / bo.mass)
-            segs[ball] = self._free(ball, t, x, v + impulse / b.mass * n)
-            segs[other] = self._free(other, t, xo, vo - impulse / bo.mass * n)
+            segs[ball] = self._free(ball, t, x, v + impulse / b.mass * n, seg.w)
+            segs[other] = self._free(other, t, xo, vo - impulse / bo.mass * n, so.w)
             return False
         raise AssertionError(kind)
 
@@ -489,10 +493,11 @@ class _Detector:
         s = body_part_states([self.paths.points[index]], torch.tensor(t, dtype=torch.float64))[0]
         return type(s)(*(f.detach() for f in s))
 
-    def _held_state(self, index: int, offset: Tensor, t: float) -> tuple[Tensor, Tensor]:
+    def _held_state(self, index: int, offset: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
         s = self._point_state(index, t)
         arm = s.rotation @ offset
-        return s.position + arm, s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1)
+        return (s.position + arm, s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
+                s.angular_velocity)
 
 
 def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,

@@ -28,10 +28,11 @@ from torch import Tensor
 
 from .._functional import call_with, current_tensors
 from ..motion import BodyPart, body_part_states
-from ..rotations import quat_integrate, skew
+from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import capsule_closest, collider_points
 from .detect import DetectedEvent, detect_events
 from .flight import AirForces, ode_flight
+from .impulse import surface_impulse
 
 __all__ = ["simulate", "replay", "Trajectory", "Event", "BallState"]
 
@@ -53,8 +54,11 @@ class _Segment(NamedTuple):
     x0: Tensor
     v0: Tensor
     a: Tensor
+    w: Tensor  # spin (world frame), constant over the segment
+    q0: Tensor  # orientation (w, x, y, z) at the segment's start
     point: BodyPart | None = None
     offset: Tensor | None = None
+    point_q0: Tensor | None = None  # the holding part's orientation at the segment's start
     forces: AirForces | None = None  # an ODE flight (air forces) instead of the closed form
 
 
@@ -141,9 +145,16 @@ class Trajectory:
             position = torch.where(held, state.position + arm, position)
             velocity = torch.where(held, state.linear_velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1),
                                    velocity)
-        spin = self._tensors[f"balls.{ball}.spin"].expand(*t.shape, 3)
-        q0 = self._tensors[f"balls.{ball}.orientation"]
-        orientation = quat_integrate(q0.expand(*t.shape, 4), spin, t - self.scene.start_time)
+        spin = torch.stack([s.w for s in segs])[index]
+        orientation = quat_integrate(torch.stack([s.q0 for s in segs])[index], spin, t - t0)
+        for k, s in enumerate(segs):
+            if s.kind == "held":  # turns with the hand: q = q_hand(t) q_hand(t0)^-1 q0
+                state = call_with(self.scene, self._tensors, s.point.state, t)
+                q_hand = matrix_to_quat(state.rotation)
+                q_rel = quat_mul(quat_conjugate(s.point_q0), s.q0)
+                held = (index == k)[..., None]
+                orientation = torch.where(held, quat_mul(q_hand, q_rel), orientation)
+                spin = torch.where(held, state.angular_velocity, spin)
         return BallState(position, velocity, orientation, spin)
 
     def positions(self, t: Tensor) -> Tensor:
@@ -204,21 +215,29 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
     current: dict[str, _Segment] = {}
     segments: dict[str, list[_Segment]] = {}
     catch_time: dict[str, Tensor] = {}
-    def free(ball: str, t0: Tensor, x: Tensor, v: Tensor) -> _Segment:
+    def free(ball: str, t0: Tensor, x: Tensor, v: Tensor, w: Tensor, q0: Tensor) -> _Segment:
         b = scene.balls[ball]
-        forces = AirForces(g, b.drag, b.lift, b.spin) if flight == "ode" or b.has_air_forces else None
-        return _Segment("free", t0, x, v, g, forces=forces)
+        forces = AirForces(g, b.drag, b.lift, w) if flight == "ode" or b.has_air_forces else None
+        return _Segment("free", t0, x, v, g, w, q0, forces=forces)
+
+    def orientation_at(seg: _Segment, t: Tensor, hand_rotation: Tensor | None = None) -> Tensor:
+        """The ball's orientation at ``t`` within ``seg`` (held: turning with the hand)."""
+        if seg.kind == "held":
+            return quat_mul(matrix_to_quat(hand_rotation), quat_mul(quat_conjugate(seg.point_q0), seg.q0))
+        return quat_integrate(seg.q0, seg.w, t - seg.t0)
 
     for name, b in scene.balls.items():
-        current[name] = free(name, start, b.position, b.velocity)
+        current[name] = free(name, start, b.position, b.velocity, b.spin, b.orientation)
     for gname, grasp in scene.grasps.items():
         if grasp.held_from_start:
             point = scene.colliders[grasp.collider].points[0]
             s = point.state(start)
             arm = s.rotation @ grasp.offset
+            b = scene.balls[grasp.ball]
             current[grasp.ball] = _Segment("held", start, s.position + arm,
                                            s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
-                                           g, point, grasp.offset)
+                                           g, s.angular_velocity, b.orientation, point, grasp.offset,
+                                           matrix_to_quat(s.rotation))
             catch_time[gname] = start
     for name in scene.balls:
         segments[name] = [current[name]]
@@ -240,7 +259,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             arm = state.rotation @ seg.offset
             x = state.position + arm
             v = state.velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1)
-            begin(e.ball, free(e.ball, t_r, x, v))
+            begin(e.ball, free(e.ball, t_r, x, v, state.angular_velocity, orientation_at(seg, t_r, state.rotation)))
             events.append(Event(t_r, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
             continue
 
@@ -297,15 +316,18 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
         t_c = t_star - gap / gap_dot.detach()  # the implicit-function Newton step
         x, v = at_contact(seg, x_s, v_s, t_c)
         e_ball = ball.restitution
+        q_c = orientation_at(seg, t_c) if seg.kind != "held" else None
         if e.kind == "plane":
             plane = scene.planes[e.other]
-            vn = (n * v).sum()
+            v_new, w_new = surface_impulse(v, seg.w, n, torch.zeros_like(v), ball.radius,
+                                           e_ball * plane.restitution, ball.friction)
             if e.rests:
                 gn = (n * g).sum()
-                v_new, a_new, kind = v - vn * n, g - gn * n, "rest"
+                v_rest = v_new - (n * v_new).sum() * n
+                begin(e.ball, _Segment("rest", t_c, x, v_rest, g - gn * n, w_new, q_c))
+                v_new = v_rest
             else:
-                v_new, a_new, kind = v - (1 + e_ball * plane.restitution) * vn * n, g, "free"
-            begin(e.ball, _Segment(kind, t_c, x, v_new, a_new) if e.rests else free(e.ball, t_c, x, v_new))
+                begin(e.ball, free(e.ball, t_c, x, v_new, w_new, q_c))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), e.rests, e.simultaneous))
         elif e.kind in ("collider", "catch"):
             delta = t_c - t_star
@@ -315,12 +337,13 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
                 anchor = pts_c[0]
                 offset = anchor.rotation.transpose(-1, -2) @ (x - anchor.position)
                 catch_time[e.other] = t_c
-                begin(e.ball, _Segment("held", t_c, x, v, g, collider.points[0], offset))
+                begin(e.ball, _Segment("held", t_c, x, v, g, anchor.angular_velocity, q_c, collider.points[0], offset,
+                                       matrix_to_quat(anchor.rotation)))
                 events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
             else:
-                rel = v - vq_c
-                v_new = v - (1 + e_ball * collider.restitution) * (n_c * rel).sum() * n_c
-                begin(e.ball, free(e.ball, t_c, x, v_new))
+                v_new, w_new = surface_impulse(v, seg.w, n_c, vq_c, ball.radius, e_ball * collider.restitution,
+                                               ball.friction)
+                begin(e.ball, free(e.ball, t_c, x, v_new, w_new, q_c))
                 events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous))
         else:
             other = scene.balls[e.other]
@@ -330,8 +353,8 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             vn = (n_b * (v - vo)).sum()
             j = -(1 + e_ball * other.restitution) * vn / (1 / ball.mass + 1 / other.mass)
             v_new, vo_new = v + j / ball.mass * n_b, vo - j / other.mass * n_b
-            begin(e.ball, free(e.ball, t_c, x, v_new))
-            begin(e.other, free(e.other, t_c, xo, vo_new))
+            begin(e.ball, free(e.ball, t_c, x, v_new, seg.w, q_c))
+            begin(e.other, free(e.other, t_c, xo, vo_new, other_seg.w, orientation_at(other_seg, t_c)))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
                                 other_after=(xo, vo_new)))
     return Trajectory(scene, events, segments, list(detected), t_end)
