@@ -28,7 +28,7 @@ from torch import Tensor
 from .bodies import capsule_closest, collider_points
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
-from .paths import PartPaths
+from .paths import PartPaths, hermite_np
 
 __all__ = ["DetectedEvent", "detect_events"]
 
@@ -75,14 +75,7 @@ class _Segment:
     def _hermite(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ODE flights: cubic Hermite interpolation of the solver's samples."""
         _, T, X, V = self.ode
-        i = np.clip(np.searchsorted(T, t, side="right") - 1, 0, T.shape[0] - 2)
-        h = (T[i + 1] - T[i])[:, None]
-        s = (t - T[i])[:, None] / h
-        p0, p1, m0, m1 = X[i], X[i + 1], V[i] * h, V[i + 1] * h
-        s2, s3 = s * s, s * s * s
-        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
-        vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
-        return pos, vel
+        return hermite_np(T, X, V, t)
 
     def state_np(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.ode is not None:

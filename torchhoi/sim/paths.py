@@ -15,7 +15,20 @@ from torch import Tensor
 
 from ..motion import BodyPart, body_part_states
 
-__all__ = ["PartPaths"]
+__all__ = ["PartPaths", "hermite_np"]
+
+
+def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Cubic Hermite interpolation of samples ``X``, ``V`` ``(S, ...)`` at increasing times ``T``
+    ``(S,)``, evaluated (with its derivative) at times ``t`` ``(N,)`` inside ``[T[0], T[-1]]``."""
+    i = np.clip(np.searchsorted(T, t, side="right") - 1, 0, T.shape[0] - 2)
+    h = (T[i + 1] - T[i]).reshape(-1, *([1] * (X.ndim - 1)))
+    s = (t - T[i]).reshape(h.shape) / h
+    p0, p1, m0, m1 = X[i], X[i + 1], V[i] * h, V[i + 1] * h
+    s2, s3 = s * s, s * s * s
+    pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
+    vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
+    return pos, vel
 
 
 class PartPaths:
@@ -56,15 +69,8 @@ class PartPaths:
 
     def at_np(self, t: np.ndarray, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`at` in NumPy for some points: ``(N, len(indices), 3)``."""
-        u = np.clip((t - self.start) / self.dt, 0, self.np_times.shape[0] - 1)
-        i = np.minimum(u.astype(np.int64), self.np_times.shape[0] - 2)
-        s = (u - i)[:, None, None]
-        P, V = self.np_positions[:, indices], self.np_velocities[:, indices]
-        p0, p1, m0, m1 = P[i], P[i + 1], V[i] * self.dt, V[i + 1] * self.dt
-        s2, s3 = s * s, s * s * s
-        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
-        vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / self.dt
-        return pos, vel
+        return hermite_np(self.np_times, self.np_positions[:, indices], self.np_velocities[:, indices],
+                          np.clip(t, self.start, self.end))
 
     def at_scalar(self, t: float, indices: Sequence[int]) -> tuple[list[list[float]], list[list[float]]]:
         """:meth:`at` for one time and some points, in plain floats."""
