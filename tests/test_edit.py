@@ -1,0 +1,254 @@
+"""The editor: exact linear steps, the D-metric minimum, redundancy, drags, no drift, contacts kept,
+inequalities, story changes, undo, refusals, sessions and exports."""
+import math
+
+import pytest
+import torch
+
+import torchhoi
+from sim_scenes import paddle_scene
+from torchhoi.edit import (BallState, Clearance, Collision, EditError, Editor, PartState, SessionError, export_balls_csv,
+                           export_bvh, export_events_csv, export_npz, load_session, save_session, solve_kkt)
+from torchhoi.sim import Ball, Plane, Scene
+
+D = torch.float64
+
+
+def free_flight():
+    s = Scene()
+    s.add_ball("a", Ball([0.0, 1.0, 0.0], [1.0, 3.0, 0.0]))
+    s.add_ball("b", Ball([3.0, 1.0, 0.0], [-1.0, 3.0, 0.5]))
+    s.exclude_pair("a", "b")
+    return s
+
+
+def bouncing():
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 1.0, 0.0], [1.0, 2.0, 0.3], radius=0.1, restitution=0.8))
+    s.add_plane("ground", Plane())
+    s.add_plane("wall", Plane([-1.0, 0.0, 0.0], -1.5, restitution=0.9))
+    return s
+
+
+def state_at(editor, ball, t):
+    return editor.trajectory().state(ball, torch.tensor(t, dtype=D)).position
+
+
+def test_one_step_satisfies_linear_constraints_exactly():
+    ed = Editor(free_flight(), 1.0, max_drag=math.inf)
+    ed.add(BallState("a_at_half", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallState("b_velocity", ball="b", time=0.8, target=[0.0, 0.0], quantity="velocity", axes="xy"))
+    report = ed.step()
+    assert report.accepted and report.eps == 1.0
+    assert max(report.residuals.values()) < 1e-12
+    torch.testing.assert_close(state_at(ed, "a", 0.5), torch.tensor([0.7, 2.0, 0.1], dtype=D), atol=1e-12, rtol=0)
+
+
+def test_step_is_the_minimum_norm_solution_in_the_metric():
+    torch.manual_seed(0)
+    J = torch.randn(3, 8, dtype=D)
+    b = torch.randn(3, dtype=D)
+    Dm = torch.rand(8, dtype=D) + 0.5
+    sol = solve_kkt(J, b, Dm)
+    closed = (J / Dm).T @ torch.linalg.solve((J / Dm) @ J.T, b)  # D^-1 J^T (J D^-1 J^T)^-1 b
+    torch.testing.assert_close(sol.du, closed)
+    # any other solution of J du = b costs more in the metric
+    null = torch.linalg.svd(J).Vh[3:]
+    other = sol.du + null.T @ torch.randn(5, dtype=D)
+    torch.testing.assert_close(J @ other, b)
+    assert (other * Dm * other).sum() > (sol.du * Dm * sol.du).sum()
+    # in the editor: a heavier group moves less (the ground's offset vs the ball's initial state)
+    moved = {}
+    for weight in (1.0, 100.0):
+        scene = bouncing()
+        scene.set_weight("planes.ground.geometry", weight)
+        ed = Editor(scene, 1.5, max_drag=math.inf)
+        x = state_at(ed, "b", 1.0)
+        ed.add(BallState("grab", ball="b", time=1.0, target=(x + 0.01).tolist()))
+        assert ed.step().accepted
+        moved[weight] = abs(scene.planes["ground"].offset.item())
+    assert 0 < moved[100.0] < 0.1 * moved[1.0]
+
+
+def test_redundant_rows_are_handled():
+    ed = Editor(free_flight(), 1.0, max_drag=math.inf)
+    ed.add(BallState("one", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallState("again", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallState("x_only", ball="a", time=0.5, target=[0.7], axes="x"))
+    report = ed.step()
+    assert report.accepted and max(report.residuals.values()) < 1e-12
+
+
+def test_conflicting_constraints_are_refused_by_name_and_nothing_changes():
+    ed = Editor(free_flight(), 1.0)
+    ed.add(BallState("here", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallState("there", ball="a", time=0.5, target=[0.9], axes="x"))
+    u = ed.scene.flatten()
+    with pytest.raises(EditError, match="here, there conflict"):
+        ed.step()
+    assert torch.equal(ed.scene.flatten(), u) and ed.history_position == 0
+
+
+def test_bad_targets_are_refused_and_nothing_changes():
+    ed = Editor(bouncing(), 1.5)
+    ed.add(BallState("pin", ball="b", time=1.0, target=state_at(ed, "b", 1.0).tolist()))
+    u = ed.scene.flatten()
+    target = list(ed.constraints["pin"].target)
+    for bad in ([float("nan"), 0.0, 0.0], [float("inf"), 1.0, 1.0], [1.0, 2.0]):
+        with pytest.raises(EditError):
+            ed.step({"pin": bad})
+        assert torch.equal(ed.scene.flatten(), u) and ed.constraints["pin"].target == target
+    with pytest.raises(EditError, match="no constraint 'nope'"):
+        ed.step({"nope": [0.0, 0.0, 0.0]})
+    with pytest.raises(ValueError, match="finite"):
+        BallState("x", ball="b", time=float("nan"), target=[0.0, 0.0, 0.0])
+    with pytest.raises(EditError, match="already exists"):
+        ed.add(BallState("pin", ball="b", time=0.2, target=[0.0, 0.0, 0.0]))
+    with pytest.raises(EditError, match="cannot be evaluated"):
+        ed.add(Collision("ghost", ball="b", other="ground", occurrence=99, event_kind="plane"))
+
+
+def test_drag_converges_to_its_target():
+    ed = Editor(bouncing(), 1.5)
+    start = state_at(ed, "b", 1.2)
+    ed.add(BallState("grab", ball="b", time=1.2, target=start.tolist()))
+    goal = start + torch.tensor([0.03, 0.08, -0.05], dtype=D)
+    reports = ed.drag("grab", goal.tolist())
+    assert reports[-1].accepted and len(reports) >= 2  # more than max_drag away: several steps
+    torch.testing.assert_close(state_at(ed, "b", 1.2), goal, atol=1e-9, rtol=0)
+
+
+def test_many_random_edits_do_not_drift():
+    torch.manual_seed(1)
+    ed = Editor(bouncing(), 1.5, max_drag=0.01)
+    pin = state_at(ed, "b", 0.4)
+    ed.add(BallState("pin", ball="b", time=0.4, target=pin.tolist()))
+    handle = state_at(ed, "b", 1.3)
+    ed.add(BallState("handle", ball="b", time=1.3, target=handle.tolist(), axes="xyz"))
+    worst = 0.0
+    for _ in range(500):
+        handle = handle + 0.002 * torch.randn(3, dtype=D)
+        report = ed.step({"handle": handle.tolist()})
+        if report.accepted:
+            worst = max(worst, report.residuals["pin"])
+    assert worst < 1e-8
+    assert ed.residuals()["pin"] < 1e-8
+
+
+def test_floating_collision_keeps_its_contact_while_its_time_moves():
+    scene = paddle_scene()
+    ed = Editor(scene, 1.0)
+    traj = ed.trajectory()
+    first = [e for e in traj.events if e.kind == "collider"][0]
+    ed.add(Collision("keep", ball="ball", other="paddle", occurrence=0))
+    apex_t = first.time.item() + 0.15
+    x = traj.state("ball", torch.tensor(apex_t, dtype=D)).position
+    ed.add(BallState("after", ball="ball", time=apex_t, target=x.tolist()))
+    ed.drag("after", (x + torch.tensor([0.0, 0.02, 0.0], dtype=D)).tolist())
+    new = [e for e in ed.trajectory().events if e.kind == "collider"][0]
+    assert abs(new.time.item() - first.time.item()) > 1e-4  # the contact moved in time ...
+    assert ed.trajectory().signature[0] == ("collider", "ball", "paddle")  # ... and it is still there
+    # fixing its time holds it there instead
+    fixed = Editor(paddle_scene(), 1.0)
+    fixed.add(Collision("keep", ball="ball", other="paddle", occurrence=0, time=first.time.item()))
+    fixed.add(BallState("after", ball="ball", time=apex_t, target=x.tolist()))
+    fixed.drag("after", (x + torch.tensor([0.0, 0.02, 0.0], dtype=D)).tolist())
+    kept = [e for e in fixed.trajectory().events if e.kind == "collider"][0]
+    assert abs(kept.time.item() - first.time.item()) < 1e-9
+
+
+def test_clearance_inequality_holds():
+    s = Scene(gravity=(0.0, 0.0, 0.0))
+    s.add_ball("a", Ball([0.0, 1.0, 0.0], [1.0, 0.0, 0.0]))
+    s.add_ball("b", Ball([2.0, 1.2, 0.0], [-1.0, 0.0, 0.0]))
+    s.exclude_pair("a", "b")
+    ed = Editor(s, 2.0)
+    ed.add(Clearance("apart", ball="a", other="b", start=0.5, end=1.5, distance=0.5, samples=21))
+    assert ed.residuals()["apart"] > 0.2  # they pass 0.2 m apart
+    for _ in range(3):
+        ed.step()
+    traj = ed.trajectory()
+    t = torch.linspace(0.5, 1.5, 101, dtype=D)
+    gap = (traj.state("a", t).position - traj.state("b", t).position).norm(dim=-1)
+    assert gap.min() > 0.5 - 1e-3  # between the 21 samples it may dip by a hair
+    assert ed.residuals()["apart"] < 1e-9
+
+
+def test_a_story_change_is_detected_and_handled():
+    scene = paddle_scene()
+    ed = Editor(scene, 1.0, max_drag=1.0)
+    signature = ed.trajectory().signature
+    x = ed.trajectory().state("ball", torch.tensor(0.1, dtype=D)).position
+    ed.add(BallState("throw", ball="ball", time=0.1, target=x.tolist()))
+    report = ed.step({"throw": (x + torch.tensor([0.9, 0.0, 0.0], dtype=D)).tolist()})  # off the paddle
+    assert report.signature_changed
+    assert ed.trajectory().signature == signature  # a shorter step kept the story, or none was taken
+    if not report.accepted:
+        assert ed.signature_changes_rejected == 1 and "different story" in report.reason
+
+
+def test_undo_and_redo_restore_parameters_bit_for_bit():
+    ed = Editor(bouncing(), 1.5)
+    x = state_at(ed, "b", 1.0)
+    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    states = [ed.scene.flatten().clone()]
+    for k in range(3):
+        ed.step({"grab": (x + 0.01 * (k + 1)).tolist()})
+        states.append(ed.scene.flatten().clone())
+    assert ed.history == ["start", "step", "step", "step"]
+    ed.undo(2)
+    assert torch.equal(ed.scene.flatten(), states[1])
+    ed.redo()
+    assert torch.equal(ed.scene.flatten(), states[2])
+    ed.undo(2)
+    assert torch.equal(ed.scene.flatten(), states[0])
+    with pytest.raises(EditError, match="cannot undo"):
+        ed.undo()
+    ed.redo(3)
+    assert torch.equal(ed.scene.flatten(), states[3])
+
+
+def test_session_round_trip_and_corrupt_files(tmp_path):
+    ed = Editor(bouncing(), 1.5)
+    x = state_at(ed, "b", 1.0)
+    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(Collision("first", ball="b", other="ground", occurrence=0, event_kind="plane"))
+    ed.step({"grab": (x + 0.02).tolist()})
+    path = tmp_path / "s.pt"
+    save_session(ed, path)
+    again = load_session(path, bouncing())
+    assert torch.equal(again.scene.flatten(), ed.scene.flatten())
+    assert again.names() == ["grab", "first"] and again.constraints["grab"].target == ed.constraints["grab"].target
+    assert again.history == ed.history
+    again.undo()
+    assert torch.equal(again.scene.flatten(), bouncing().flatten())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.pt"]  # no temporary files left
+    path.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(SessionError, match="not a readable torchhoi session"):
+        load_session(path, bouncing())
+    future = {"format": "torchhoi.session", "version": 99}
+    torch.save(future, path)
+    with pytest.raises(SessionError, match="newer"):
+        load_session(path, bouncing())
+    torch.save({"format": "something else"}, path)
+    with pytest.raises(SessionError, match="not a torchhoi session"):
+        load_session(path, bouncing())
+
+
+def test_exports(tmp_path):
+    scene = paddle_scene()
+    ed = Editor(scene, 1.0)
+    export_bvh(ed, "hand", tmp_path / "hand.bvh", fps=60)
+    skel, clip = torchhoi.read_bvh(tmp_path / "hand.bvh")
+    motion = scene.characters["hand"]
+    with torch.no_grad():
+        torch.testing.assert_close(clip.dofs, motion(clip.times), atol=1e-9, rtol=0)
+    export_balls_csv(ed, tmp_path / "balls.csv", fps=50)
+    lines = (tmp_path / "balls.csv").read_text().splitlines()
+    assert lines[0] == "t,ball,x,y,z,vx,vy,vz" and len(lines) == 1 + 51
+    export_events_csv(ed, tmp_path / "events.csv")
+    assert (tmp_path / "events.csv").read_text().splitlines()[1].split(",")[1] == "collider"
+    export_npz(ed, tmp_path / "all.npz", fps=50)
+    import numpy as np
+    data = np.load(tmp_path / "all.npz")
+    assert data["positions"].shape == (51, 1, 3) and data["event_kinds"][0] == "collider"

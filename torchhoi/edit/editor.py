@@ -1,0 +1,312 @@
+"""``Editor``: constraints in, drift-free minimum-change steps out, with undo, redo and history.
+
+One step (Jain & Liu section 4, eq. 6-8, plus what the paper lacks):
+
+1. Evaluate every active constraint ``C_i(u)`` on the simulated trajectory and its rows
+   ``J = dC/du`` with one ``torch.func.jacrev`` over the flat ``u`` (scene parameters).
+2. Targets: preserved constraints ask for ``J du = -C(u)`` (a Gauss-Newton projection: they are
+   re-satisfied every step, so nothing drifts); drags ask for ``J du = target - current``,
+   limited to ``max_drag`` per step; violated inequality rows join as equalities (active set).
+3. ``du = argmin du^T D du  s.t.  J du = b`` (:func:`~torchhoi.edit.kkt.solve_kkt`); rows that
+   cannot all hold are refused by name.
+4. ``u <- u + eps du`` with ``eps = 1, 1/2, ...`` until the contact sequence (the signature) is
+   unchanged; if no step keeps the story, the step is refused and reported.
+
+A refused step, a NaN target or an error of any kind leaves the scene's parameters exactly as
+they were. Accepted steps go on a history that :meth:`undo` / :meth:`redo` walk bit for bit.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from .._functional import call_with
+from ..sim import simulate
+from .constraints import Constraint
+from .kkt import solve_kkt
+
+__all__ = ["Editor", "EditError", "StepReport"]
+
+
+class EditError(ValueError):
+    """An edit that cannot be taken (bad target, conflicting constraints); nothing was changed."""
+
+
+@dataclass(frozen=True)
+class StepReport:
+    """What one step did: ``accepted``; the step length ``eps``; the signature ``changed`` on some
+    try (and was then avoided or refused); ``residuals`` (max |C| per constraint after the step);
+    ``milliseconds`` the whole step took; ``reason`` when refused."""
+
+    accepted: bool
+    eps: float
+    tries: int
+    residuals: dict[str, float]
+    milliseconds: float
+    n_rows: int
+    reason: str = ""
+    signature_changed: bool = False
+
+
+@dataclass
+class _History:
+    states: list[Tensor] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)
+    position: int = 0
+
+
+class Editor:
+    """Edit a :class:`~torchhoi.sim.Scene` through constraints.
+
+    Args:
+        scene: the scene (its parameters are changed in place by accepted steps).
+        t_end: simulation horizon (default ``scene.end_time``).
+        max_drag: largest change a drag asks of its target per step (m, or m/s).
+        drift_free: ``False`` gives the paper's plain linearised update (preserved rows ask for
+            ``J du = 0``), which drifts; for comparison only.
+        simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
+    """
+
+    def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
+                 max_halvings: int = 6, **simulate_options) -> None:
+        self.scene = scene
+        self.t_end = scene.end_time if t_end is None else float(t_end)
+        self.max_drag = float(max_drag)
+        self.drift_free = drift_free
+        self.max_halvings = int(max_halvings)
+        self.simulate_options = simulate_options
+        self.constraints: dict[str, Constraint] = {}
+        self._history = _History([scene.flatten().clone()], ["start"], 0)
+        self.signature_changes_rejected = 0
+
+    # ------------------------------------------------------------------ constraints
+    def add(self, constraint: Constraint) -> str:
+        """Add a constraint (its name must be new); it must be evaluable on the current story."""
+        if constraint.name in self.constraints:
+            raise EditError(f"a constraint named {constraint.name!r} already exists")
+        try:
+            _, values = self._evaluate(self.scene.flatten(), [constraint])
+        except (LookupError, KeyError, ValueError) as exc:
+            raise EditError(f"constraint {constraint.name!r} cannot be evaluated: {exc}") from None
+        if not torch.isfinite(values).all():
+            raise EditError(f"constraint {constraint.name!r} evaluates to non-finite values")
+        self.constraints[constraint.name] = constraint
+        return constraint.name
+
+    def remove(self, name: str) -> Constraint:
+        if name not in self.constraints:
+            raise KeyError(f"no constraint {name!r}; constraints: {', '.join(self.constraints) or 'none'}")
+        return self.constraints.pop(name)
+
+    def names(self) -> list[str]:
+        return list(self.constraints)
+
+    def residuals(self) -> dict[str, float]:
+        """Max |C| of every constraint now (for inequalities, the worst violation, 0 if satisfied)."""
+        _, values = self._evaluate(self.scene.flatten(), list(self.constraints.values()), split=True)
+        return values
+
+    def trajectory(self):
+        return simulate(self.scene, self.t_end, **self.simulate_options)
+
+    # ------------------------------------------------------------------ evaluation
+    def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False):
+        params = self.scene.unflatten(u)
+
+        def run():
+            traj = simulate(self.scene, self.t_end, **self.simulate_options)
+            return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
+
+        traj, values = call_with(self.scene, params, run)
+        if split:
+            out = {}
+            for c, v in zip(constraints, values):
+                v = v.detach()
+                worst = v.clamp(min=0) if c.inequality else v.abs()
+                out[c.name] = float(worst.max()) if v.numel() else 0.0
+            return traj, out
+        return traj, torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
+
+    def _rows(self, u: Tensor, constraints: list[Constraint]):
+        """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the signature."""
+        box = {}
+
+        def f(x: Tensor):
+            traj, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints))
+            box["signature"] = traj.signature
+            box["sizes"] = [v.numel() for v in values]
+            flat = torch.cat(values) if values else x[:0]
+            return flat, flat.detach()
+
+        J, C = torch.func.jacrev(f, has_aux=True)(u)
+        return J, C, box["sizes"], box["signature"]
+
+    def _run(self, constraints):
+        traj = simulate(self.scene, self.t_end, **self.simulate_options)
+        return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
+
+    @staticmethod
+    def _required(signature: tuple, constraints) -> list[str]:
+        """Names of constraints whose required event is missing from ``signature``."""
+        missing = []
+        for c in constraints:
+            need = c.required_event()
+            if need is None:
+                continue
+            kind, ball, other, occurrence = need
+            if sum((k, b, o) == (kind, ball, other) for k, b, o in signature) <= occurrence:
+                missing.append(c.name)
+        return missing
+
+    # ------------------------------------------------------------------ steps
+    def step(self, drags: dict[str, object] | None = None, *, label: str = "step") -> StepReport:
+        """One edit step. ``drags`` gives constraints new targets (a drag: the constraint then
+        moves toward it by at most ``max_drag`` per step); every other constraint is re-satisfied
+        (its residual is the step's target, so nothing drifts). A refused step changes nothing."""
+        began = time.perf_counter()
+        new_targets = {}
+        for name, target in (drags or {}).items():
+            if name not in self.constraints:
+                raise EditError(f"no constraint {name!r} to drag; constraints: {', '.join(self.constraints) or 'none'}")
+            t = torch.as_tensor(target, dtype=torch.float64).reshape(-1)
+            if not torch.isfinite(t).all():
+                raise EditError(f"drag target for {name!r} is not finite: {t.tolist()}")
+            c = self.constraints[name]
+            if not hasattr(c, "target") or len(c.target) != t.numel():
+                raise EditError(f"constraint {name!r} takes a target of {len(getattr(c, 'target', []))} values, "
+                                f"got {t.numel()}")
+            new_targets[name] = t.tolist()
+        old_targets = {n: list(self.constraints[n].target) for n in new_targets}
+        try:
+            for n, t in new_targets.items():
+                self.constraints[n].target = t
+            report = self._step(label, began)
+        except BaseException:
+            for n, t in old_targets.items():
+                self.constraints[n].target = t
+            raise
+        if not report.accepted:
+            for n, t in old_targets.items():
+                self.constraints[n].target = t
+        return report
+
+    def _step(self, label: str, began: float) -> StepReport:
+        constraints = list(self.constraints.values())
+        u0 = self.scene.flatten()
+        if constraints:
+            J, C, sizes, signature = self._rows(u0, constraints)
+        else:
+            J, C, sizes = torch.zeros(0, u0.numel(), dtype=torch.float64), torch.zeros(0, dtype=torch.float64), []
+            signature = self.trajectory().signature
+        missing = self._required(signature, constraints)
+        if missing:
+            raise EditError(f"constraints {missing} refer to events missing from the current story")
+        D = self.scene.metric()
+        b_parts, keep_parts, owners = [], [], []
+        offset = 0
+        for c, k in zip(constraints, sizes):
+            value = C[offset: offset + k]
+            if c.inequality:
+                b_parts.append(-value)  # an active row is held on its boundary, g + J du = 0
+                keep_parts.append(torch.zeros(k, dtype=torch.bool))  # joins the active set below
+            else:
+                want = -value if self.drift_free else torch.zeros_like(value)
+                norm = float(want.norm()) if k else 0.0
+                if norm > self.max_drag:  # a drag: approach the target a bounded amount per step
+                    want = want * (self.max_drag / norm)
+                b_parts.append(want)
+                keep_parts.append(torch.ones(k, dtype=torch.bool))
+            owners += [c.name] * k
+            offset += k
+        b = torch.cat(b_parts) if b_parts else torch.zeros(0, dtype=torch.float64)
+        keep = torch.cat(keep_parts) if keep_parts else torch.zeros(0, dtype=torch.bool)
+        inequality = torch.tensor([self.constraints[o].inequality for o in owners], dtype=torch.bool)
+        # Primal active set for the inequality rows: solve, then add the most violated predicted
+        # row (held on its boundary) and solve again, until no row is predicted to be violated.
+        last_added, previous = None, None
+        for _ in range(4 * int(inequality.sum()) + 1):
+            idx = torch.nonzero(keep).flatten()
+            sol = solve_kkt(J[idx], b[idx], D)
+            if sol.conflicting and last_added is not None and \
+                    all(bool(inequality[int(idx[i])]) for i in sol.conflicting):
+                # nearly parallel boundary rows (neighbouring samples) that cannot all be held
+                # exactly: keep the previous solution; the next Gauss-Newton step refines it
+                keep[last_added] = False
+                sol = previous
+                break
+            if sol.conflicting:
+                names = sorted({owners[int(idx[i])] for i in sol.conflicting})
+                raise EditError(f"the constraints cannot all hold: {', '.join(names)} conflict "
+                                f"(largest row miss {float(sol.residual.abs().max()):.3g}); nothing was changed")
+            violation = torch.where(~keep & inequality, C + J @ sol.du, torch.full_like(C, -math.inf))
+            if not bool((violation > 1e-9).any()):
+                break
+            last_added, previous = int(violation.argmax()), sol
+            keep[last_added] = True
+        if not torch.isfinite(sol.du).all():
+            raise EditError("the step is not finite; nothing was changed")
+        eps, changed = 1.0, False
+        for tries in range(1, self.max_halvings + 2):
+            u1 = u0 + eps * sol.du
+            traj, _ = self._evaluate(u1, [])
+            if traj.signature == signature:
+                break
+            changed = True
+            eps *= 0.5
+        else:
+            self.signature_changes_rejected += 1
+            return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
+                              int(keep.sum()), "every step length changes the contact sequence: the edit needs a "
+                              "different story", True)
+        self._apply(u1)
+        self._push(u1, label)
+        return StepReport(True, eps, tries, self.residuals(), (time.perf_counter() - began) * 1e3, int(keep.sum()),
+                          signature_changed=changed)
+
+    def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
+        """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
+        (max |C| within ``tol``) or ``max_steps`` pass; stops at the first refused step."""
+        reports = [self.step({name: target}, label=f"drag {name}")]
+        while reports[-1].accepted and max(reports[-1].residuals.values()) > tol and len(reports) < max_steps:
+            reports.append(self.step(label=f"drag {name}"))
+        return reports
+
+    # ------------------------------------------------------------------ history
+    def _apply(self, u: Tensor) -> None:
+        params = dict(self.scene.named_parameters())
+        with torch.no_grad():
+            for name, value in self.scene.unflatten(u).items():
+                params[name].copy_(value)
+
+    def _push(self, u: Tensor, label: str) -> None:
+        h = self._history
+        del h.states[h.position + 1:], h.labels[h.position + 1:]
+        h.states.append(u.detach().clone())
+        h.labels.append(label)
+        h.position += 1
+
+    @property
+    def history(self) -> list[str]:
+        """Labels of the states, oldest first; ``history_position`` is the current one."""
+        return list(self._history.labels)
+
+    @property
+    def history_position(self) -> int:
+        return self._history.position
+
+    def undo(self, steps: int = 1) -> None:
+        if steps > self._history.position:
+            raise EditError(f"cannot undo {steps} steps: only {self._history.position} in the history")
+        self._history.position -= steps
+        self._apply(self._history.states[self._history.position])
+
+    def redo(self, steps: int = 1) -> None:
+        h = self._history
+        if h.position + steps >= len(h.states):
+            raise EditError(f"cannot redo {steps} steps: only {len(h.states) - 1 - h.position} undone")
+        h.position += steps
+        self._apply(h.states[h.position])

@@ -1,0 +1,51 @@
+"""The edit step's linear algebra: the smallest change in the metric ``D`` that meets the rows.
+
+Symbols: rows ``J`` ``(m, n)`` (constraint Jacobians stacked), targets ``b`` ``(m,)``, diagonal
+metric ``D`` ``(n,)`` (positive weights). Jain & Liu eq. 7::
+
+    min du^T D du   s.t.  J du = b     =>   du = D^-1 J^T (J D^-1 J^T)^-1 b     (Schur complement)
+
+``J D^-1 J^T`` is only ``m x m``. Redundant rows (rank-deficient ``J``) are handled by a
+Levenberg-damped, SVD-based solve; rows that cannot all hold (``b`` outside the range of ``J``)
+are reported by name instead of being silently least-squared.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+__all__ = ["KKTSolution", "solve_kkt"]
+
+
+@dataclass(frozen=True)
+class KKTSolution:
+    """``du`` ``(n,)``; ``rank`` of the scaled rows; ``residual`` ``(m,)`` = ``J du - b`` (zero
+    when the rows are consistent); ``conflicting`` row indices that could not be met."""
+
+    du: Tensor
+    rank: int
+    residual: Tensor
+    conflicting: list[int]
+
+
+def solve_kkt(J: Tensor, b: Tensor, D: Tensor, *, rtol: float = 1e-10, conflict_tol: float = 1e-9) -> KKTSolution:
+    """Minimum-``D``-norm solution of ``J du = b`` (see the module docstring)."""
+    if J.dim() != 2 or b.shape != (J.shape[0],) or D.shape != (J.shape[1],):
+        raise ValueError(f"shapes must be J (m, n), b (m,), D (n,); got {tuple(J.shape)}, {tuple(b.shape)}, "
+                         f"{tuple(D.shape)}")
+    if not (D > 0).all():
+        raise ValueError("the metric D must be positive")
+    if J.shape[0] == 0:
+        return KKTSolution(torch.zeros(J.shape[1], dtype=J.dtype), 0, b, [])
+    scale = D.rsqrt()
+    A = J * scale  # J D^-1/2: then du = D^-1/2 pinv(A) b
+    U, S, Vh = torch.linalg.svd(A, full_matrices=False)
+    keep = S > rtol * S.max() if S.numel() else S.bool()
+    rank = int(keep.sum())
+    coeff = torch.where(keep, (U.T @ b) / torch.where(keep, S, torch.ones_like(S)), torch.zeros_like(S))
+    du = scale * (Vh.T @ coeff)
+    residual = J @ du - b
+    bad = residual.abs() > conflict_tol * (1.0 + b.abs().max())
+    return KKTSolution(du, rank, residual, torch.nonzero(bad).flatten().tolist())
