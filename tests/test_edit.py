@@ -177,12 +177,14 @@ def test_clearance_inequality_holds():
 def test_a_story_change_is_detected_and_handled():
     scene = paddle_scene()
     ed = Editor(scene, 1.0, max_drag=1.0)
-    signature = ed.trajectory().signature
+    before = ed.trajectory()
     x = ed.trajectory().state("ball", torch.tensor(0.1, dtype=D)).position
     ed.add(BallState("throw", ball="ball", time=0.1, target=x.tolist()))
     report = ed.step({"throw": (x + torch.tensor([0.9, 0.0, 0.0], dtype=D)).tolist()})  # off the paddle
     assert report.signature_changed
-    assert ed.trajectory().signature == signature  # a shorter step kept the story, or none was taken
+    # a shorter step kept the story (events in the last story_guard seconds may come and go), or none was taken
+    assert before.same_story(ed.trajectory(), tail=ed.story_guard)
+    assert not before.same_story(before.__class__(before.scene, before.events, before.segments, [], before.t_end))
     if not report.accepted:
         assert ed.signature_changes_rejected == 1 and "different story" in report.reason
 
@@ -252,3 +254,27 @@ def test_exports(tmp_path):
     import numpy as np
     data = np.load(tmp_path / "all.npz")
     assert data["positions"].shape == (51, 1, 3) and data["event_kinds"][0] == "collider"
+
+
+def test_a_contact_becomes_a_grasp():
+    from sim_scenes import rig
+    from torchhoi.motion import BodyPart
+    from torchhoi.sim import SphereCollider
+    motion = rig(lambda t: torch.stack([0 * t, 1.0 + 0.25 * torch.sin(8 * t), 0 * t, 0.5 * t], -1))
+    s = Scene()
+    s.add_character("hand", motion)
+    s.add_collider("palm", SphereCollider(BodyPart.on(motion, "arm"), 0.04))
+    s.add_ball("ball", Ball([0.02, 2.0, 0.0], [0.0, 0.0, 0.0], radius=0.035))
+    ed = Editor(s, 1.5)
+    before = ed.trajectory()
+    assert before.signature[0] == ("collider", "ball", "palm")
+    u_before = s.flatten()
+    with pytest.raises(EditError, match="no #5"):
+        ed.add_grasp_at("catch", "ball", "palm", hold=0.45, occurrence=5)
+    ed.add_grasp_at("catch", "ball", "palm", hold=0.45)
+    after = ed.trajectory()
+    assert [k for k, _, _ in after.signature][:2] == ["catch", "release"]
+    assert after.events[0].time.item() == pytest.approx(before.events[0].time.item(), abs=1e-12)
+    assert "grasps.catch.hold" in s.control_names() and ed.history[-1] == "grasp catch"
+    ed.undo()
+    assert torch.equal(s.flatten()[:u_before.numel()], u_before)

@@ -1,6 +1,7 @@
 """Benchmarks measured side by side in one run (medians, one thread); prints JSON.
 
     .venv/bin/python tools/bench.py sim [--json] [--repeats 5] [--duration 3.0]
+    .venv/bin/python tools/bench.py edit [--json] [--steps 30]
 
 ``sim``: the three-paddle scene (3 balls, moving spherical paddles, >= 20 ball-part contacts,
 >= 200 controls). Rows are the 3 balls' positions at 4 times. It reports the forward simulation,
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import time
 
@@ -80,15 +82,69 @@ def bench_sim(repeats: int, duration: float, fd_eps: float = 1e-7) -> dict:
     }
 
 
+def _edit_session(drift_free: bool, steps: int) -> tuple[dict, object]:
+    """A scripted session on the three-paddle scene with a grasp: pin two balls, keep contacts
+    (floating, and one at a fixed time), drag a third ball around a small circle."""
+    from torchhoi.edit import BallState, Collision, Editor
+
+    duration = 2.0
+    scene = three_paddles(duration, with_grasp=True)
+    editor = Editor(scene, duration, max_drag=0.02, drift_free=drift_free)
+    traj = editor.trajectory()
+
+    def at(ball: str, t: float) -> list[float]:
+        return traj.state(ball, torch.tensor(t, dtype=torch.float64)).position.tolist()
+
+    editor.add(BallState("pin_ball0", ball="ball0", time=1.0, target=at("ball0", 1.0)))
+    editor.add(BallState("pin_ball2", ball="ball2", time=1.5, target=at("ball2", 1.5)))
+    first_ball3 = next(e for e in traj.events if e.ball == "ball3" and e.kind == "collider")
+    editor.add(Collision("ball3_lands", ball="ball3", other="paddle1", occurrence=0,
+                         time=float(first_ball3.time.detach())))
+    for ball, paddle in (("ball0", "paddle0"), ("ball1", "paddle1"), ("ball2", "paddle2")):
+        editor.add(Collision(f"keep_{ball}", ball=ball, other=paddle, occurrence=1))
+    centre = torch.tensor(at("ball1", 1.2), dtype=torch.float64)
+    editor.add(BallState("drag_ball1", ball="ball1", time=1.2, target=centre.tolist()))
+    reports = []
+    for k in range(steps):
+        angle = 2 * math.pi * k / steps
+        target = centre + 0.03 * torch.tensor([math.cos(angle) - 1.0, math.sin(angle), 0.0], dtype=torch.float64)
+        reports.append(editor.step({"drag_ball1": target.tolist()}))
+    preserved = {n: r for n, r in editor.residuals().items() if n != "drag_ball1"}
+    return {"reports": reports, "preserved": preserved, "n_controls": scene.flatten().numel(),
+            "rows": reports[-1].n_rows}, editor
+
+
+def bench_edit(steps: int) -> dict:
+    ours, editor = _edit_session(True, steps)
+    paper, _ = _edit_session(False, steps)
+    accepted = [r for r in ours["reports"] if r.accepted]
+    return {
+        "scene": "three_paddles(with_grasp=True)",
+        "n_controls": ours["n_controls"],
+        "n_balls": len(editor.scene.balls),
+        "n_constraints": len(editor.constraints),
+        "n_constraint_rows": ours["rows"],
+        "n_steps": len(ours["reports"]),
+        "n_accepted": len(accepted),
+        "step_ms_median": round(statistics.median(r.milliseconds for r in ours["reports"]), 1),
+        "max_residual_final": max(ours["preserved"].values()),
+        "max_residual_drift_paper": max(paper["preserved"].values()),
+        "signature_changes_rejected": editor.signature_changes_rejected,
+        "steps_shortened_to_keep_the_story": sum(r.signature_changed and r.accepted for r in ours["reports"]),
+        "threads": torch.get_num_threads(),
+    }
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["sim"])
+    parser.add_argument("what", choices=["sim", "edit"])
+    parser.add_argument("--steps", type=int, default=30, help="edit: number of drag steps")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output too)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--duration", type=float, default=3.0)
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    result = bench_sim(args.repeats, args.duration)
+    result = bench_sim(args.repeats, args.duration) if args.what == "sim" else bench_edit(args.steps)
     print(json.dumps(result, indent=None if args.json else 2))
     return result
 

@@ -9,7 +9,8 @@ One step (Jain & Liu section 4, eq. 6-8, plus what the paper lacks):
    limited to ``max_drag`` per step; violated inequality rows join as equalities (active set).
 3. ``du = argmin du^T D du  s.t.  J du = b`` (:func:`~torchhoi.edit.kkt.solve_kkt`); rows that
    cannot all hold are refused by name.
-4. ``u <- u + eps du`` with ``eps = 1, 1/2, ...`` until the contact sequence (the signature) is
+4. ``u <- u + eps du`` with ``eps = 1, 1/2, ...`` until every ball's own contact sequence
+   (``Trajectory.story``: the signature up to the interleaving of independent balls) is
    unchanged; if no step keeps the story, the step is refused and reported.
 
 A refused step, a NaN target or an error of any kind leaves the scene's parameters exactly as
@@ -54,7 +55,7 @@ class StepReport:
 
 @dataclass
 class _History:
-    states: list[Tensor] = field(default_factory=list)
+    states: list[dict[str, Tensor]] = field(default_factory=list)  # control name -> value
     labels: list[str] = field(default_factory=list)
     position: int = 0
 
@@ -66,21 +67,24 @@ class Editor:
         scene: the scene (its parameters are changed in place by accepted steps).
         t_end: simulation horizon (default ``scene.end_time``).
         max_drag: largest change a drag asks of its target per step (m, or m/s).
+        story_guard: events in the last ``story_guard`` seconds of the horizon may come and go
+            (an edit pushes them across it) without counting as a change of story.
         drift_free: ``False`` gives the paper's plain linearised update (preserved rows ask for
             ``J du = 0``), which drifts; for comparison only.
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
     """
 
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
-                 max_halvings: int = 6, **simulate_options) -> None:
+                 max_halvings: int = 6, story_guard: float = 0.1, **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
         self.drift_free = drift_free
         self.max_halvings = int(max_halvings)
+        self.story_guard = float(story_guard)
         self.simulate_options = simulate_options
         self.constraints: dict[str, Constraint] = {}
-        self._history = _History([scene.flatten().clone()], ["start"], 0)
+        self._history = _History([self._snapshot()], ["start"], 0)
         self.signature_changes_rejected = 0
 
     # ------------------------------------------------------------------ constraints
@@ -114,12 +118,22 @@ class Editor:
         return simulate(self.scene, self.t_end, **self.simulate_options)
 
     # ------------------------------------------------------------------ evaluation
-    def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False):
+    def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False, missing_ok: bool = False):
+        """Simulate at ``u`` and evaluate ``constraints`` (with ``missing_ok``, a constraint whose
+        event is gone from the story evaluates to NaN instead of raising: that trial is refused)."""
         params = self.scene.unflatten(u)
+
+        def value(c: Constraint, traj) -> Tensor:
+            try:
+                return c.residual(traj, self.scene).reshape(-1)
+            except LookupError:
+                if not missing_ok:
+                    raise
+                return torch.full((1,), math.nan, dtype=torch.float64)
 
         def run():
             traj = simulate(self.scene, self.t_end, **self.simulate_options)
-            return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
+            return traj, [value(c, traj) for c in constraints]
 
         traj, values = call_with(self.scene, params, run)
         if split:
@@ -132,12 +146,12 @@ class Editor:
         return traj, torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
 
     def _rows(self, u: Tensor, constraints: list[Constraint]):
-        """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the signature."""
+        """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the trajectory."""
         box = {}
 
         def f(x: Tensor):
             traj, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints))
-            box["signature"] = traj.signature
+            box["signature"] = traj
             box["sizes"] = [v.numel() for v in values]
             flat = torch.cat(values) if values else x[:0]
             return flat, flat.detach()
@@ -150,15 +164,16 @@ class Editor:
         return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
 
     @staticmethod
-    def _required(signature: tuple, constraints) -> list[str]:
-        """Names of constraints whose required event is missing from ``signature``."""
+    def _required(story: tuple, constraints) -> list[str]:
+        """Names of constraints whose required event is missing from ``story`` (Trajectory.story)."""
+        per_ball = dict(story)
         missing = []
         for c in constraints:
             need = c.required_event()
             if need is None:
                 continue
             kind, ball, other, occurrence = need
-            if sum((k, b, o) == (kind, ball, other) for k, b, o in signature) <= occurrence:
+            if sum(e == (kind, other) for e in per_ball.get(ball, ())) <= occurrence:
                 missing.append(c.name)
         return missing
 
@@ -184,7 +199,7 @@ class Editor:
         try:
             for n, t in new_targets.items():
                 self.constraints[n].target = t
-            report = self._step(label, began)
+            report = self._step(label, began, set(new_targets))
         except BaseException:
             for n, t in old_targets.items():
                 self.constraints[n].target = t
@@ -194,15 +209,15 @@ class Editor:
                 self.constraints[n].target = t
         return report
 
-    def _step(self, label: str, began: float) -> StepReport:
+    def _step(self, label: str, began: float, dragged: set[str]) -> StepReport:
         constraints = list(self.constraints.values())
         u0 = self.scene.flatten()
         if constraints:
             J, C, sizes, signature = self._rows(u0, constraints)
         else:
             J, C, sizes = torch.zeros(0, u0.numel(), dtype=torch.float64), torch.zeros(0, dtype=torch.float64), []
-            signature = self.trajectory().signature
-        missing = self._required(signature, constraints)
+            signature = self.trajectory()
+        missing = self._required(signature.story, constraints)
         if missing:
             raise EditError(f"constraints {missing} refer to events missing from the current story")
         D = self.scene.metric()
@@ -214,7 +229,8 @@ class Editor:
                 b_parts.append(-value)  # an active row is held on its boundary, g + J du = 0
                 keep_parts.append(torch.zeros(k, dtype=torch.bool))  # joins the active set below
             else:
-                want = -value if self.drift_free else torch.zeros_like(value)
+                # the paper's plain update asks only the dragged constraints to move (drifts)
+                want = -value if self.drift_free or c.name in dragged else torch.zeros_like(value)
                 norm = float(want.norm()) if k else 0.0
                 if norm > self.max_drag:  # a drag: approach the target a bounded amount per step
                     want = want * (self.max_drag / norm)
@@ -252,8 +268,9 @@ class Editor:
         eps, changed = 1.0, False
         for tries in range(1, self.max_halvings + 2):
             u1 = u0 + eps * sol.du
-            traj, _ = self._evaluate(u1, [])
-            if traj.signature == signature:
+            traj, values = self._evaluate(u1, constraints, missing_ok=True)
+            residuals = self._split(values, constraints, sizes)
+            if signature.same_story(traj, tail=self.story_guard):
                 break
             changed = True
             eps *= 0.5
@@ -262,10 +279,44 @@ class Editor:
             return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                               int(keep.sum()), "every step length changes the contact sequence: the edit needs a "
                               "different story", True)
-        self._apply(u1)
+        if self.drift_free:
+            u1, residuals = self._correct(u1, values, residuals, J, keep, owners, sizes, constraints, dragged,
+                                          signature, D)
         self._push(u1, label)
-        return StepReport(True, eps, tries, self.residuals(), (time.perf_counter() - began) * 1e3, int(keep.sum()),
+        return StepReport(True, eps, tries, residuals, (time.perf_counter() - began) * 1e3, int(keep.sum()),
                           signature_changed=changed)
+
+    def _correct(self, u1, values, residuals, J, keep, owners, sizes, constraints, dragged, signature, D, *,
+                 iterations: int = 2, tol: float = 1e-11):
+        """Chord corrections after a step: the step's rows ``J`` with the preserved constraints'
+        new residuals as targets (dragged rows asked to stay), so that each accepted step leaves
+        the preserved constraints at ~1e-11 instead of the O(|du|^2) a single Gauss-Newton step
+        leaves. Each try costs one simulation; a try that changes the story is dropped."""
+        preserved = [c for c in constraints if c.name not in dragged]
+        idx = torch.nonzero(keep).flatten()
+        hold = torch.tensor([o in dragged for o in owners], dtype=torch.bool)
+        for _ in range(iterations):
+            if not preserved or max(residuals[c.name] for c in preserved) <= tol or not torch.isfinite(values).all():
+                break
+            sol = solve_kkt(J[idx], torch.where(hold, torch.zeros_like(values), -values)[idx], D)
+            u2 = u1 + sol.du
+            traj, new_values = self._evaluate(u2, constraints, missing_ok=True)
+            new_residuals = self._split(new_values, constraints, sizes)
+            worse = max(new_residuals[c.name] for c in preserved) >= max(residuals[c.name] for c in preserved)
+            if not signature.same_story(traj, tail=self.story_guard) or worse:
+                break
+            u1, values, residuals = u2, new_values, new_residuals
+        return u1, residuals
+
+    @staticmethod
+    def _split(values: Tensor, constraints: list[Constraint], sizes: list[int]) -> dict[str, float]:
+        out, offset = {}, 0
+        for c, k in zip(constraints, sizes):
+            v = values[offset: offset + k].detach()
+            offset += k
+            worst = v.clamp(min=0) if c.inequality else v.abs()
+            out[c.name] = float(worst.max()) if k else 0.0
+        return out
 
     def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
@@ -276,18 +327,46 @@ class Editor:
         return reports
 
     # ------------------------------------------------------------------ history
+    def _snapshot(self) -> dict[str, Tensor]:
+        params = dict(self.scene.named_parameters())
+        return {n: params[n].detach().clone() for n in self.scene.control_names()}
+
     def _apply(self, u: Tensor) -> None:
+        self._apply_values(self.scene.unflatten(u))
+
+    def _apply_values(self, values: dict[str, Tensor]) -> None:
         params = dict(self.scene.named_parameters())
         with torch.no_grad():
-            for name, value in self.scene.unflatten(u).items():
-                params[name].copy_(value)
+            for name, value in values.items():
+                if name in params:  # a parameter added later (a grasp's hold) keeps its value
+                    params[name].copy_(value)
 
-    def _push(self, u: Tensor, label: str) -> None:
+    def _push(self, u: Tensor | None, label: str) -> None:
         h = self._history
         del h.states[h.position + 1:], h.labels[h.position + 1:]
-        h.states.append(u.detach().clone())
+        if u is not None:
+            self._apply(u)
+        h.states.append(self._snapshot())
         h.labels.append(label)
         h.position += 1
+
+    def add_grasp_at(self, name: str, ball: str, collider: str, *, hold: float, occurrence: int = 0) -> None:
+        """Turn the ``occurrence``-th contact of ``ball`` with ``collider`` into a catch, held
+        for ``hold`` seconds and then released (the paper's grasp). This changes the story on
+        purpose; the new ``grasps.<name>.hold`` joins u. Undo does not remove the grasp (it
+        restores the other parameters)."""
+        if not hold > 0 or not math.isfinite(hold):
+            raise EditError(f"hold must be a positive number of seconds, got {hold!r}")
+        traj = self.trajectory()
+        contacts = [e for e in traj.events if (e.kind, e.ball, e.other) == ("collider", ball, collider)]
+        if occurrence >= len(contacts):
+            raise EditError(f"the story has {len(contacts)} contacts of {ball!r} with {collider!r}, "
+                            f"no #{occurrence}")
+        from ..sim import Grasp
+        t_c = float(contacts[occurrence].time.detach())
+        previous = contacts[occurrence - 1].time.item() if occurrence else self.scene.start_time
+        self.scene.add_grasp(name, Grasp(ball, collider, hold=hold, catch_after=0.5 * (previous + t_c)))
+        self._push(None, f"grasp {name}")
 
     @property
     def history(self) -> list[str]:
@@ -302,11 +381,11 @@ class Editor:
         if steps > self._history.position:
             raise EditError(f"cannot undo {steps} steps: only {self._history.position} in the history")
         self._history.position -= steps
-        self._apply(self._history.states[self._history.position])
+        self._apply_values(self._history.states[self._history.position])
 
     def redo(self, steps: int = 1) -> None:
         h = self._history
         if h.position + steps >= len(h.states):
             raise EditError(f"cannot redo {steps} steps: only {len(h.states) - 1 - h.position} undone")
         h.position += steps
-        self._apply(h.states[h.position])
+        self._apply_values(h.states[h.position])

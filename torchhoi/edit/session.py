@@ -55,7 +55,7 @@ def save_session(editor: Editor, path: str | os.PathLike) -> None:
         "control_names": editor.scene.control_names(),
         "u": editor.scene.flatten(),
         "constraints": [c.spec() for c in editor.constraints.values()],
-        "history": [s.clone() for s in h.states],
+        "history": [{k: v.clone() for k, v in s.items()} for s in h.states],
         "labels": list(h.labels),
         "position": h.position,
         "t_end": editor.t_end,
@@ -78,7 +78,7 @@ def load_session(path: str | os.PathLike, scene, **editor_options) -> Editor:
     if payload["control_names"] != scene.control_names():
         raise SessionError(f"{path}: the session was made for a scene with other control parameters")
     editor = Editor(scene, payload["t_end"], **editor_options)
-    editor._history.states = [s.clone() for s in payload["history"]]
+    editor._history.states = [dict(s) for s in payload["history"]]
     editor._history.labels = list(payload["labels"])
     editor._history.position = int(payload["position"])
     editor._apply(payload["u"])

@@ -14,13 +14,15 @@ import torch
 from ..bvh import Clip
 from ..motion import BodyPart, SplineMotion
 from ..skeleton import Skeleton
-from ..sim import Ball, Plane, Scene, SphereCollider
+from ..sim import Ball, Grasp, Plane, Scene, SphereCollider
 
 __all__ = ["three_paddles"]
 
 
-def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 120) -> Scene:
-    """The scene; ``duration`` seconds of paddle motion, splines with a knot every ``knot_spacing`` frames."""
+def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 120, with_grasp: bool = False) -> Scene:
+    """The scene; ``duration`` seconds of paddle motion, splines with a knot every ``knot_spacing``
+    frames. ``with_grasp`` adds a small "hand" sphere riding beside the middle paddle that holds a
+    fourth ball until 0.3 s and then drops it onto that paddle."""
     names = ["base", "p0", "p1", "p2"]
     offsets = torch.tensor([[0.0, 0.0, 0.0], [-3.0, 0.0, 0.0], [0.0, 0.0, 0.0], [3.0, 0.0, 0.0]], dtype=torch.float64)
     channels = [("Xposition", "Yposition", "Zposition")] + [("Yposition", "Zrotation")] * 3
@@ -42,4 +44,10 @@ def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 1
         scene.add_ball(f"ball{k}", Ball([offsets[k + 1, 0].item() + 0.002 * (k - 1), 1.3 + 0.03 * k, 0.0],
                                         [0.0, 0.0, 0.0], radius=0.05, restitution=0.97))
     scene.add_plane("ground", Plane())
+    if with_grasp:
+        hand = BodyPart.on(motion, "p1", [0.6, 0.7, 0.0])
+        scene.add_collider("hand", SphereCollider(hand, 0.03))
+        scene.add_ball("ball3", Ball([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], radius=0.04, restitution=0.97))
+        scene.add_grasp("drop", Grasp("ball3", "hand", release_time=0.3, offset=[0.0, -0.08, 0.0]))
+        scene.exclude_pair("ball3", "hand")
     return scene

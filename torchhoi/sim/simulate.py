@@ -98,6 +98,40 @@ class Trajectory:
         """The contact sequence ``((kind, ball, other), ...)``: edits compare it before and after."""
         return tuple((e.kind, e.ball, e.other) for e in self.detected)
 
+    @property
+    def story(self) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
+        """Each ball's own event sequence ``((ball, ((kind, other), ...)), ...)``: the signature up
+        to the interleaving of independent balls' events (a ball-ball impact is in both). Two
+        trajectories with the same story differ by a smooth change of ``u``; the editor compares it."""
+        return self.story_until(float("inf"))
+
+    def story_until(self, t: float) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
+        """:attr:`story` of the events before time ``t``."""
+        return tuple((b, tuple((k, o) for k, o, _ in seq)) for b, seq in self.timed_story(t).items())
+
+    def timed_story(self, t: float = float("inf")) -> dict[str, list[tuple[str, str, float]]]:
+        """Per ball, its events ``(kind, other, time)`` before ``t``."""
+        per_ball: dict[str, list[tuple[str, str, float]]] = {b: [] for b in self.segments}
+        for e in (e for e in self.detected if e.time < t):
+            per_ball[e.ball].append((e.kind, e.other, e.time))
+            if e.kind == "ball":
+                per_ball[e.other].append(("ball", e.ball, e.time))
+        return per_ball
+
+    def same_story(self, other: "Trajectory", *, tail: float = 0.0) -> bool:
+        """Whether ``other`` tells the same story: per ball the same events in the same order,
+        except events within ``tail`` seconds of the horizon, which may come and go."""
+        cut = self.t_end - tail
+        mine, theirs = self.timed_story(), other.timed_story()
+        for ball in mine:
+            a, b = mine[ball], theirs.get(ball, [])
+            n = min(len(a), len(b))
+            if [x[:2] for x in a[:n]] != [x[:2] for x in b[:n]]:
+                return False
+            if any(x[2] < cut for x in a[n:] + b[n:]):
+                return False
+        return set(mine) == set(theirs)
+
     def contact_times(self) -> Tensor:
         """``(E,)`` differentiable event times."""
         if not self.events:
