@@ -278,3 +278,29 @@ def test_a_contact_becomes_a_grasp():
     assert "grasps.catch.hold" in s.control_names() and ed.history[-1] == "grasp catch"
     ed.undo()
     assert torch.equal(s.flatten()[:u_before.numel()], u_before)
+
+
+def test_dragging_a_body_part_keeps_a_planted_foot():
+    skel, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
+                                   drop_first_frame=True)
+    from torchhoi.motion import BodyPart, SplineMotion
+    motion = SplineMotion.fit(skel, clip)
+    s = Scene()
+    s.add_character("walker", motion)
+    ed = Editor(s, 2.0, max_drag=math.inf)
+    hand = BodyPart.on(motion, "RightHand")
+    foot = BodyPart.on(motion, "LeftFoot")
+    times = [0.9, 1.0, 1.1]
+    with torch.no_grad():
+        x = hand.state(torch.tensor(1.0, dtype=D)).position
+        planted = foot.state(torch.tensor(times, dtype=D)).position[:, [0, 2]]
+    ed.add(PartState("hand", character="walker", joint="RightHand", time=1.0, target=x.tolist()))
+    from torchhoi.edit import FootPlant
+    ed.add(FootPlant("left_foot", character="walker", joint="LeftFoot", times=times,
+                     target=planted.mean(0).tolist()))
+    goal = x + torch.tensor([0.0, 0.05, 0.05], dtype=D)
+    ed.drag("hand", goal.tolist())
+    with torch.no_grad():
+        torch.testing.assert_close(hand.state(torch.tensor(1.0, dtype=D)).position, goal, atol=1e-9, rtol=0)
+        feet = foot.state(torch.tensor(times, dtype=D)).position[:, [0, 2]]
+    torch.testing.assert_close(feet, planted.mean(0).expand(3, 2), atol=1e-9, rtol=0)
