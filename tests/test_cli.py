@@ -32,3 +32,16 @@ def test_module_entry_point_runs():
     result = subprocess.run([sys.executable, "-m", "torchhoi", "info", "cmu_124_01_baseball_pitch.bvh"],
                             capture_output=True, text=True, cwd=Path(__file__).parent, check=True)
     assert "644 at 120 fps" in result.stdout
+
+
+def test_render_command_lists_and_writes_png_and_gif(tmp_path, capsys):
+    assert main(["render", "--list"]) == 0
+    listed = capsys.readouterr().out
+    assert "kick" in listed and "paddles" in listed
+    assert main(["render", "kick", "--out", str(tmp_path), "--gif", "--fps", "4"]) == 0
+    import imageio.v3 as iio
+    image = iio.imread(tmp_path / "kick.png")
+    assert image.shape == (480, 640, 3) and image.std() > 10
+    frames = iio.imread(tmp_path / "kick.gif", index=None)
+    assert frames.shape[0] == 7  # 1.6 s at 4 fps
+    assert main(["render", "nosuch", "--out", str(tmp_path)]) == 2

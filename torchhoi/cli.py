@@ -1,5 +1,8 @@
 """The ``python -m torchhoi`` command line.
 
+``render --list`` names the built-in scenes; ``render SCENE --out DIR [--time T] [--gif]`` writes
+``DIR/SCENE.png`` (and ``DIR/SCENE.gif``) off-screen.
+
 ``info [CLIP ...] [--scale S] [--tree]`` describes BVH clips (shipped names or paths): skeleton,
 DOF layout, rotation orders, frames and duration, units, and a few sanity numbers in metres (hip
 height, floor, how far the root travels). With no clip it describes every shipped clip.
@@ -54,6 +57,38 @@ def describe_clip(path: Path, scale: float | None, tree: bool = False) -> str:
     return "\n".join(lines)
 
 
+def render(args) -> int:
+    """``render --list`` or ``render SCENE --out DIR [--time T] [--gif]``: off-screen PNG (and GIF)."""
+    from .scenes import SCENES
+
+    if args.list or not args.scene:
+        for name, (_, horizon, about) in SCENES.items():
+            print(f"{name:10s} {about} ({horizon:g} s)")
+        return 0 if args.list else 2
+    if args.scene not in SCENES:
+        print(f"error: no built-in scene {args.scene!r}; try: {', '.join(SCENES)}")
+        return 2
+    from .edit import Editor
+    from .viz import Viewer, export_movie, render_png
+
+    build, horizon, _ = SCENES[args.scene]
+    args.out.mkdir(parents=True, exist_ok=True)
+    viewer = Viewer(Editor(build(), horizon), off_screen=True, interactive=False,
+                    window_size=(args.width, args.height))
+    try:
+        t = horizon * 0.7 if args.time is None else args.time
+        png = args.out / f"{args.scene}.png"
+        render_png(viewer, png, t)
+        print(f"wrote {png} (t = {t:.3f} s)")
+        if args.gif:
+            gif = args.out / f"{args.scene}.gif"
+            n = export_movie(viewer, gif, fps=args.fps)
+            print(f"wrote {gif} ({n} frames at {args.fps:g} fps)")
+    finally:
+        viewer.close()
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m torchhoi", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -61,8 +96,19 @@ def main(argv: list[str] | None = None) -> int:
     info.add_argument("clips", nargs="*", help=f"paths or shipped names ({', '.join(data.names())})")
     info.add_argument("--scale", type=float, default=None, help="metres per file length unit")
     info.add_argument("--tree", action="store_true", help="print the joint tree with channels")
+    rend = sub.add_parser("render", help="render a built-in scene off-screen to PNG (and GIF)")
+    rend.add_argument("scene", nargs="?", help="built-in scene name (see --list)")
+    rend.add_argument("--list", action="store_true", help="name the built-in scenes")
+    rend.add_argument("--out", type=Path, default=Path("out"), help="output folder")
+    rend.add_argument("--time", type=float, default=None, help="time of the PNG (s)")
+    rend.add_argument("--gif", action="store_true", help="also write the whole clip as a GIF")
+    rend.add_argument("--fps", type=float, default=15.0, help="GIF frame rate")
+    rend.add_argument("--width", type=int, default=640)
+    rend.add_argument("--height", type=int, default=480)
     args = parser.parse_args(argv)
 
+    if args.command == "render":
+        return render(args)
     if args.command == "info":
         status = 0
         for name in args.clips or data.names():

@@ -1,0 +1,116 @@
+"""The pyvista viewer, off-screen: geometry follows the simulation, real interactor events edit,
+renders are not blank, movies are written. pytest turns every warning (pyvista reports callback
+exceptions as warnings) into an error."""
+import numpy as np
+import pytest
+import torch
+
+from sim_scenes import paddle_scene
+import torchhoi.viz as viz  # the viewer extra is part of the test install: a missing pyvista fails here
+from torchhoi.edit import Editor
+
+D = torch.float64
+
+
+@pytest.fixture
+def viewer():
+    v = viz.Viewer(Editor(paddle_scene(), 1.0), off_screen=True)
+    yield v
+    v.close()
+
+
+def world_to_display(viewer, point):
+    r = viewer.plotter.renderer
+    r.SetWorldPoint(*[float(c) for c in point], 1.0)
+    r.WorldToDisplay()
+    x, y, _ = r.GetDisplayPoint()
+    return int(round(x)), int(round(y))
+
+
+def test_geometry_follows_simulation_and_kinematics(viewer):
+    scene = viewer.scene
+    names = set(viewer.plotter.actors)
+    assert {"ball:ball", "trail:ball", "collider:paddle:0", "skeleton:hand", "ground", "contacts"} <= names
+    viewer.set_time(0.37)
+    t = torch.tensor(0.37, dtype=D)
+    with torch.no_grad():
+        x = viewer.trajectory.state("ball", t).position.numpy()
+        c = scene.colliders["paddle"].points[0].state(t).position.numpy()
+        frames = scene.characters["hand"].kinematics(t, with_velocity=False)
+    np.testing.assert_allclose(np.asarray(viewer.ball_actors["ball"].user_matrix)[:3, 3], x, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(viewer.collider_actors["paddle"][0].user_matrix)[:3, 3], c, atol=1e-12)
+    bones = viewer.bone_meshes["character:hand"].points
+    np.testing.assert_allclose(bones[: frames.positions.shape[0]], frames.positions.numpy(), atol=1e-6)
+    trail = viewer.trail_meshes["ball"].points
+    assert trail.shape[0] == 61  # 1 s at 60 samples per second, built once, moved in place
+    n_actors = len(viewer.plotter.actors)
+    viewer.set_time(0.8)
+    viewer.refresh()
+    assert len(viewer.plotter.actors) == n_actors  # nothing re-added
+
+
+def test_render_is_not_blank_and_a_dragged_ball_moves_in_the_image(viewer):
+    viewer.set_time(0.5)
+    before = viewer.render().astype(float)
+    assert before.std() > 10 and (before < 250).mean() > 0.05  # not a blank frame
+    x = viewer.trajectory.state("ball", torch.tensor(0.5, dtype=D)).position.detach()
+    viewer.drag_ball("ball", (x + torch.tensor([0.0, 0.05, 0.0], dtype=D)).tolist())
+    assert viewer.last_report.accepted
+    after = viewer.render().astype(float)
+    changed = np.abs(after - before).sum(-1) > 60
+    assert changed.mean() > 0.0005  # the ball (and its trail) moved on screen
+    moved = viewer.trajectory.state("ball", torch.tensor(0.5, dtype=D)).position.detach()
+    assert (moved - x)[1] > 0.01  # up (a step may be shortened to keep the story)
+
+
+def test_a_real_mouse_drag_of_the_ball_handle_edits_the_scene(viewer):
+    viewer.set_time(0.5)
+    viewer.render()
+    start = viewer.trajectory.state("ball", torch.tensor(0.5, dtype=D)).position.detach()
+    x, y = world_to_display(viewer, start)
+    iren = viewer.plotter.iren
+    iren._mouse_left_button_press(x, y)
+    iren._mouse_move(x, y + 6)
+    iren._mouse_move(x, y + 12)
+    iren._mouse_left_button_release(x, y + 12)
+    assert viewer.editor.history[-1] == "drag ball"
+    assert any(n.startswith("drag:ball@") for n in viewer.editor.constraints)
+    moved = viewer.trajectory.state("ball", torch.tensor(0.5, dtype=D)).position.detach()
+    assert moved[1] > start[1] + 1e-3  # dragged up on screen -> up in the world
+
+
+def press(viewer, key):
+    """A real key press through the VTK interactor (pyvista's bindings listen to KeyPressEvent)."""
+    interactor = viewer.plotter.iren.interactor
+    interactor.SetKeySym(key)
+    interactor.SetKeyCode(key if len(key) == 1 else " ")
+    interactor.InvokeEvent("KeyPressEvent")
+
+
+def test_slider_and_keys(viewer):
+    rep = viewer.slider.GetRepresentation()
+    rep.SetValue(0.63)
+    viewer.slider.InvokeEvent("InteractionEvent")
+    assert viewer.time == pytest.approx(0.63)
+    press(viewer, "p")  # pin the selected ball here
+    assert any(n.startswith("pin:ball@0.63") for n in viewer.editor.constraints)
+    viewer.set_time(0.0)
+    press(viewer, "c")  # keep its next contact with the paddle
+    assert any(n.startswith("keep:ball/paddle#0") for n in viewer.editor.constraints)
+    x = viewer.trajectory.state("ball", torch.tensor(0.0, dtype=D)).position.detach()
+    viewer.drag_ball("ball", (x + torch.tensor([0.01, 0.0, 0.0], dtype=D)).tolist())
+    edited = viewer.scene.flatten().clone()
+    press(viewer, "u")
+    assert not torch.equal(viewer.scene.flatten(), edited)
+    press(viewer, "r")
+    assert torch.equal(viewer.scene.flatten(), edited)
+    panel = viewer.panel.GetText(2)
+    assert "pin:ball@0.63" in panel and "last step" in panel
+
+
+def test_png_and_gif_export(viewer, tmp_path):
+    image = viz.render_png(viewer, tmp_path / "a.png", 0.4)
+    assert image.shape == (480, 640, 3) and (tmp_path / "a.png").stat().st_size > 1000
+    n = viz.export_movie(viewer, tmp_path / "a.gif", fps=5, progress=False)
+    assert n == 6 and (tmp_path / "a.gif").stat().st_size > 1000
+    assert viewer.frames_per_second(5) > 1.0

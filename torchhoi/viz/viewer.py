@@ -1,0 +1,299 @@
+"""``Viewer``: a thin pyvista adapter over an :class:`~torchhoi.edit.Editor`.
+
+Everything is built once and then moved in place: balls, collider spheres and capsule ends are
+actors whose ``user_matrix`` is set from the simulated or forward-kinematics state; skeleton bones,
+ball trajectories and contact markers are PolyData whose ``points`` are overwritten. All logic
+lives in plain methods (``set_time``, ``drag_ball``, ``pin_selected``, ``keep_next_contact``,
+``grasp_next_contact``, ``undo``, ``redo``) that tests call directly; the widget and key callbacks
+only forward to them (pyvista turns exceptions in callbacks into warnings, so tests also fail on
+warnings). Rendering: off-screen with EGL (``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow``),
+MSAA off by default (4x faster on llvmpipe, DESIGN.md section 2 item 8).
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import torch
+
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+import pyvista as pv  # noqa: E402  (the environment variable must be set first)
+
+from ..edit import BallState, Collision, EditError, Editor  # noqa: E402
+from ..sim import CapsuleCollider  # noqa: E402
+
+__all__ = ["Viewer"]
+
+D = torch.float64
+_BALL_COLOURS = ["orange", "deepskyblue", "limegreen", "magenta", "gold", "tomato"]
+
+
+def _translation(p) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, 3] = np.asarray(p, dtype=float)
+    return m
+
+
+class Viewer:
+    """Display and edit ``editor``'s scene (see the module docstring).
+
+    Args:
+        editor: the :class:`~torchhoi.edit.Editor` (or a scene, for which one is made).
+        off_screen: render without a window (tests, movies, CI).
+        window_size: pixels.
+        msaa: multi-sample anti-aliasing (prettier, slower).
+        trajectory_fps: samples per second of the ball trajectory polylines.
+    """
+
+    def __init__(self, editor, *, off_screen: bool = False, window_size=(640, 480), msaa: bool = False,
+                 trajectory_fps: float = 60.0, interactive: bool = True) -> None:
+        self.editor = editor if isinstance(editor, Editor) else Editor(editor)
+        self.scene = self.editor.scene
+        self.plotter = pv.Plotter(off_screen=off_screen, window_size=list(window_size))
+        if not msaa:
+            self.plotter.disable_anti_aliasing()
+        self.trajectory_fps = float(trajectory_fps)
+        self.time = self.scene.start_time
+        self.selected: str | None = next(iter(self.scene.balls), None)
+        self.last_report = None
+        self.message = ""
+        self.playing = False
+        self.ball_actors, self.collider_actors, self.bone_meshes, self.trail_meshes = {}, {}, {}, {}
+        self._build()
+        self.refresh()
+        self.frame_camera()
+        if interactive:
+            self._add_interaction()
+
+    # ------------------------------------------------------------------ building
+    def _build(self) -> None:
+        p = self.plotter
+        p.set_background("white")
+        self.ground = pv.Plane(center=(0, 0, 0), direction=(0, 1, 0), i_size=12, j_size=12)
+        p.add_mesh(self.ground, color="#d8d8d0", name="ground")
+        for k, (name, ball) in enumerate(self.scene.balls.items()):
+            colour = _BALL_COLOURS[k % len(_BALL_COLOURS)]
+            self.ball_actors[name] = p.add_mesh(pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16),
+                                                color=colour, name=f"ball:{name}")
+            trail = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
+            self.trail_meshes[name] = trail
+            p.add_mesh(trail, color=colour, line_width=2, name=f"trail:{name}")
+        for name, collider in self.scene.colliders.items():
+            actors = [p.add_mesh(pv.Sphere(radius=collider.radius, theta_resolution=16, phi_resolution=12),
+                                 color="steelblue", opacity=0.6, name=f"collider:{name}:{k}")
+                      for k in range(len(collider.points))]
+            if isinstance(collider, CapsuleCollider):
+                shaft = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
+                p.add_mesh(shaft, color="steelblue", line_width=6, name=f"collider:{name}:shaft")
+                self.bone_meshes[f"shaft:{name}"] = shaft
+            self.collider_actors[name] = actors
+        for name, motion in self.scene.characters.items():
+            skeleton = motion.skeleton
+            parents = skeleton.parents.tolist()
+            lines = [x for j, q in enumerate(parents) if q >= 0 for x in (2, q, j)]
+            sites = [x for s, q in enumerate(skeleton.end_site_parents.tolist())
+                     for x in (2, q, skeleton.n_joints + s)]
+            bones = pv.PolyData(np.zeros((skeleton.n_joints + skeleton.n_end_sites, 3)),
+                                lines=np.array(lines + sites, dtype=np.int64))
+            self.bone_meshes[f"character:{name}"] = bones
+            p.add_mesh(bones, color="#404048", line_width=5, name=f"skeleton:{name}")
+        self.markers = pv.PolyData(np.zeros((1, 3)))
+        p.add_mesh(self.markers, color="crimson", point_size=9, render_points_as_spheres=True, name="contacts")
+        self.panel = p.add_text("", position="upper_left", font_size=9, color="black", name="panel")
+
+    def frame_camera(self) -> None:
+        """A camera preset that frames the ball trajectories and the characters over the whole
+        clip, seen from the front-left and a little above."""
+        pts = [m.points for m in self.trail_meshes.values()]
+        with torch.no_grad():
+            for motion in self.scene.characters.values():
+                start, end = motion.time_range
+                frames = motion.kinematics(torch.linspace(start, end, 9, dtype=D), with_velocity=False)
+                pts.append(frames.positions.reshape(-1, 3).numpy())
+        pts = np.concatenate(pts) if pts else np.zeros((1, 3))
+        lo, hi = pts.min(0), pts.max(0)
+        centre = (lo + hi) / 2
+        size = float(np.linalg.norm(hi - lo)) + 0.5
+        self.plotter.camera.focal_point = centre.tolist()
+        self.plotter.camera.position = (centre + size * np.array([0.9, 0.6, 1.25])).tolist()
+        self.plotter.camera.up = (0.0, 1.0, 0.0)
+        self.plotter.camera.view_angle = 30.0
+        extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 2.0
+        self.ground.copy_from(pv.Plane(center=(centre[0], 0.0, centre[2]), direction=(0, 1, 0), i_size=extent,
+                                       j_size=extent))
+
+    def _add_interaction(self) -> None:
+        p = self.plotter
+        start, end = self.scene.start_time, self.editor.t_end
+        self.slider = p.add_slider_widget(self.set_time, [start, end], value=self.time, title="time (s)",
+                                          pointa=(0.25, 0.08), pointb=(0.95, 0.08), style="modern",
+                                          interaction_event="always")
+        self.handles = {}
+        for name, ball in self.scene.balls.items():
+            centre = self.trajectory.state(name, torch.tensor(self.time, dtype=D)).position.detach().tolist()
+            self.handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_ball(n, c), center=centre,
+                                                     radius=ball.radius * 1.6, color="yellow",
+                                                     interaction_event="end", test_callback=False)
+        for key, fn in (("u", self.undo), ("r", self.redo), ("p", self.pin_selected), ("c", self.keep_next_contact),
+                        ("g", self.grasp_next_contact), ("n", self.select_next_ball), ("space", self.toggle_play)):
+            p.add_key_event(key, fn)
+
+    # ------------------------------------------------------------------ state -> geometry
+    def refresh(self) -> None:
+        """Re-simulate after an edit: trajectories, contact markers, then the pose at ``time``."""
+        self.trajectory = self.editor.trajectory()
+        self._residuals = self.editor.residuals() if self.editor.constraints else {}
+        start, end = self.scene.start_time, self.editor.t_end
+        n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
+        t = torch.linspace(start, end, n, dtype=D)
+        with torch.no_grad():
+            for name, trail in self.trail_meshes.items():
+                pts = self.trajectory.state(name, t).position.numpy()
+                if trail.n_points != n:
+                    trail.copy_from(pv.PolyData(pts, lines=np.concatenate([[n], np.arange(n)])))
+                else:
+                    trail.points[:] = pts
+            contacts = [e.after[0].detach().numpy() for e in self.trajectory.events]
+        self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
+        self.set_time(self.time)
+
+    def set_time(self, t: float) -> None:
+        """Show the scene at time ``t`` (the slider calls this)."""
+        self.time = float(min(max(t, self.scene.start_time), self.editor.t_end))
+        tt = torch.tensor(self.time, dtype=D)
+        with torch.no_grad():
+            for name, actor in self.ball_actors.items():
+                actor.user_matrix = _translation(self.trajectory.state(name, tt).position.numpy())
+            for name, collider in self.scene.colliders.items():
+                centres = [pt.state(tt).position.numpy() for pt in collider.points]
+                for actor, c in zip(self.collider_actors[name], centres):
+                    actor.user_matrix = _translation(c)
+                if f"shaft:{name}" in self.bone_meshes:
+                    self.bone_meshes[f"shaft:{name}"].points[:] = np.array(centres)
+            for name, motion in self.scene.characters.items():
+                frames = motion.kinematics(tt, with_velocity=False)
+                pts = torch.cat([frames.positions, frames.end_site_positions]).numpy()
+                self.bone_meshes[f"character:{name}"].points[:] = pts
+        if hasattr(self, "handles"):
+            for name, handle in self.handles.items():
+                handle.SetCenter(*self.trajectory.state(name, tt).position.detach().tolist())
+        self._update_panel()
+
+    def _update_panel(self) -> None:
+        lines = [f"t = {self.time:.3f} s   selected: {self.selected}   [n]ext [p]in [c]ontact [g]rasp [u]ndo [r]edo"]
+        for name, value in self._residuals.items():
+            lines.append(f"{name}: |C| = {value:.2e}")
+        if self.last_report is not None:
+            r = self.last_report
+            lines.append(f"last step: {'accepted' if r.accepted else 'refused'} in {r.milliseconds:.0f} ms"
+                         + (" (shortened to keep the story)" if r.accepted and r.signature_changed else "")
+                         + (f": {r.reason}" if r.reason else ""))
+        if self.message:
+            lines.append(self.message)
+        self.panel.SetText(2, "\n".join(lines))
+
+    # ------------------------------------------------------------------ edits (called by widgets, keys, tests)
+    def drag_ball(self, ball: str, target) -> None:
+        """Drag ``ball`` at the current time toward ``target`` (x, y, z): one editor step."""
+        name = f"drag:{ball}@{self.time:.4f}"
+        target = [float(v) for v in target]
+        if name not in self.editor.constraints:
+            current = self.trajectory.state(ball, torch.tensor(self.time, dtype=D)).position.detach().tolist()
+            self.editor.add(BallState(name, ball=ball, time=self.time, target=current))
+        self.selected = ball
+        try:
+            self.last_report = self.editor.step({name: target}, label=f"drag {ball}")
+            self.message = ""
+        except EditError as exc:
+            self.message = f"refused: {exc}"
+        self.refresh()
+
+    def select_next_ball(self) -> None:
+        names = list(self.scene.balls)
+        if names:
+            self.selected = names[(names.index(self.selected) + 1) % len(names)] if self.selected in names else names[0]
+        self._update_panel()
+
+    def pin_selected(self) -> None:
+        """Pin the selected ball's position at the current time."""
+        if self.selected is None:
+            return
+        x = self.trajectory.state(self.selected, torch.tensor(self.time, dtype=D)).position.detach().tolist()
+        self.editor.add(BallState(f"pin:{self.selected}@{self.time:.4f}", ball=self.selected, time=self.time, target=x))
+        self._residuals = self.editor.residuals()
+        self._update_panel()
+
+    def _next_contact(self):
+        for e in self.trajectory.events:
+            if e.ball == self.selected and e.kind == "collider" and float(e.time.detach()) >= self.time:
+                same = [f for f in self.trajectory.events if (f.kind, f.ball, f.other) == (e.kind, e.ball, e.other)]
+                return e, same.index(e)
+        return None, None
+
+    def keep_next_contact(self) -> None:
+        """Keep the selected ball's next contact with a body part (floating collision)."""
+        e, k = self._next_contact()
+        if e is None:
+            self.message = f"{self.selected} has no contact after t = {self.time:.3f} s"
+        else:
+            self.editor.add(Collision(f"keep:{e.ball}/{e.other}#{k}", ball=e.ball, other=e.other, occurrence=k))
+            self._residuals = self.editor.residuals()
+        self._update_panel()
+
+    def grasp_next_contact(self, hold: float = 0.25) -> None:
+        """Turn the selected ball's next contact into a catch held ``hold`` seconds."""
+        e, k = self._next_contact()
+        if e is None:
+            self.message = f"{self.selected} has no contact after t = {self.time:.3f} s"
+            self._update_panel()
+            return
+        self.editor.add_grasp_at(f"grasp{len(self.scene.grasps)}", e.ball, e.other, hold=hold, occurrence=k)
+        self.refresh()
+
+    def undo(self) -> None:
+        try:
+            self.editor.undo()
+        except EditError as exc:
+            self.message = str(exc)
+        self.refresh()
+
+    def redo(self) -> None:
+        try:
+            self.editor.redo()
+        except EditError as exc:
+            self.message = str(exc)
+        self.refresh()
+
+    def toggle_play(self) -> None:
+        self.playing = not self.playing
+        if self.playing:
+            self.plotter.add_timer_event(max_steps=10_000, duration=33, callback=self._tick)
+
+    def _tick(self, _step) -> None:
+        if self.playing:
+            t = self.time + 1 / 30
+            self.set_time(self.scene.start_time if t > self.editor.t_end else t)
+            self.plotter.render()
+
+    # ------------------------------------------------------------------ output
+    def render(self) -> np.ndarray:
+        """The current image ``(H, W, 3)`` uint8."""
+        self.plotter.render()
+        return self.plotter.screenshot(return_img=True)
+
+    def show(self, **kwargs):
+        """Open the window (or, in Jupyter, ``jupyter_backend="trame"``)."""
+        return self.plotter.show(**kwargs)
+
+    def close(self) -> None:
+        self.plotter.close()
+
+    def frames_per_second(self, n: int = 30) -> float:
+        """Redraw rate while scrubbing time (pose update + render), measured over ``n`` frames."""
+        times = np.linspace(self.scene.start_time, self.editor.t_end, n)
+        t0 = time.perf_counter()
+        for t in times:
+            self.set_time(float(t))
+            self.plotter.render()
+        return n / (time.perf_counter() - t0)
