@@ -84,6 +84,27 @@ class _Segment:
         tau = (t - self.t0)[:, None]
         return x0 + v0 * tau + 0.5 * a * tau * tau, v0 + a * tau
 
+    def box(self, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounds of the centre over ``[t0, t1]`` (exact for the closed form)."""
+        if self.ode is not None:
+            _, T, X, _ = self.ode
+            inside = X[(T >= t0) & (T <= t1)]
+            ends = self.state_np(np.array([t0, t1]))[0]
+            pts = np.concatenate([inside, ends]) if inside.size else ends
+            return pts.min(0), pts.max(0)
+        _, _, _, x0, v0, a = self._plain()
+        taus = [t0 - self.t0, t1 - self.t0]
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        for c in range(3):
+            cand = list(taus)
+            if a[c] != 0:
+                vertex = -v0[c] / a[c]
+                if taus[0] < vertex < taus[1]:
+                    cand.append(vertex)
+            vals = [x0[c] + v0[c] * u + 0.5 * a[c] * u * u for u in cand]
+            lo[c], hi[c] = min(vals), max(vals)
+        return lo, hi
+
     def scalar_state(self, t: float) -> tuple[list[float], list[float]]:
         if self.ode is not None:
             x, v = self._hermite(np.array([t]))
@@ -261,6 +282,13 @@ class _Detector:
         idx = self.point_index[name]
         radius = self.colliders[name].radius + seg.radius
         capsule = len(idx) == 2
+        # Broad phase: no contact is possible if the ball's and the collider's bounds over the
+        # window are farther apart than the radii (the collider's from its sampled path, padded
+        # by what cubic interpolation can add between samples).
+        lo_b, hi_b = seg.box(t_now, limit)
+        lo_c, hi_c = self.paths.box(t_now, limit, idx)
+        if np.any(lo_b - hi_c > radius) or np.any(lo_c - hi_b > radius):
+            return None
 
         def gap_and_speed(T: np.ndarray):
             pos, vel = self.paths.at_np(T, idx)
@@ -316,6 +344,10 @@ class _Detector:
         if limit <= t_now:
             return None
         reach = si.radius + sj.radius
+        lo_i, hi_i = si.box(t_now, limit)
+        lo_j, hi_j = sj.box(t_now, limit)
+        if np.any(lo_i - hi_j > reach) or np.any(lo_j - hi_i > reach):
+            return None
 
         def gap_and_speed(T: np.ndarray):
             xi, vi = si.state_np(T)

@@ -72,6 +72,19 @@ class PartPaths:
         return hermite_np(self.np_times, self.np_positions[:, indices], self.np_velocities[:, indices],
                           np.clip(t, self.start, self.end))
 
+    def box(self, t0: float, t1: float, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the points' paths over ``[t0, t1]``: the samples inside and around it, padded
+        by the largest displacement between neighbouring samples (what the Hermite curve between
+        two samples can add is at most about a quarter of it)."""
+        n = self.np_times.shape[0]
+        i0 = max(int(np.floor((t0 - self.start) / self.dt)), 0)
+        i1 = min(int(np.ceil((t1 - self.start) / self.dt)) + 1, n)
+        if i1 <= i0:
+            i0, i1 = max(min(i0, n - 1), 0), max(min(i0, n - 1), 0) + 1
+        P = self.np_positions[i0:i1, indices].reshape(-1, 3)
+        step = np.abs(self.np_velocities[i0:i1, indices]).max() * self.dt if i1 > i0 else 0.0
+        return P.min(0) - step, P.max(0) + step
+
     def at_scalar(self, t: float, indices: Sequence[int]) -> tuple[list[list[float]], list[list[float]]]:
         """:meth:`at` for one time and some points, in plain floats."""
         u = min(max((t - self.start) / self.dt, 0.0), len(self._p) - 1)
