@@ -114,3 +114,22 @@ def test_png_and_gif_export(viewer, tmp_path):
     n = viz.export_movie(viewer, tmp_path / "a.gif", fps=5, progress=False)
     assert n == 6 and (tmp_path / "a.gif").stat().st_size > 1000
     assert viewer.frames_per_second(5) > 1.0
+
+
+def test_dragging_a_body_part_handle_changes_the_motion(viewer):
+    viewer.set_time(0.3)
+    viewer.render()
+    point = viewer.scene.colliders["paddle"].points[0]
+    with torch.no_grad():
+        start = point.state(torch.tensor(0.3, dtype=D)).position
+    control = viewer.scene.characters["hand"].control.detach().clone()
+    x, y = world_to_display(viewer, start)
+    iren = viewer.plotter.iren
+    iren._mouse_left_button_press(x, y)
+    iren._mouse_move(x + 8, y)
+    iren._mouse_left_button_release(x + 8, y)
+    assert viewer.editor.history[-1] == "drag paddle"
+    assert not torch.equal(viewer.scene.characters["hand"].control.detach(), control)
+    with torch.no_grad():
+        moved = point.state(torch.tensor(0.3, dtype=D)).position
+    assert (moved - start).norm() > 1e-3

@@ -3,7 +3,7 @@
 Everything is built once and then moved in place: balls, collider spheres and capsule ends are
 actors whose ``user_matrix`` is set from the simulated or forward-kinematics state; skeleton bones,
 ball trajectories and contact markers are PolyData whose ``points`` are overwritten. All logic
-lives in plain methods (``set_time``, ``drag_ball``, ``pin_selected``, ``keep_next_contact``,
+lives in plain methods (``set_time``, ``drag_ball``, ``drag_part``, ``pin_selected``, ``keep_next_contact``,
 ``grasp_next_contact``, ``undo``, ``redo``) that tests call directly; the widget and key callbacks
 only forward to them (pyvista turns exceptions in callbacks into warnings, so tests also fail on
 warnings). Rendering: off-screen with EGL (``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow``),
@@ -20,7 +20,7 @@ import torch
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 
-from ..edit import BallState, Collision, EditError, Editor  # noqa: E402
+from ..edit import BallState, Collision, EditError, Editor, PartState  # noqa: E402
 from ..sim import CapsuleCollider  # noqa: E402
 
 __all__ = ["Viewer"]
@@ -135,6 +135,13 @@ class Viewer:
             self.handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_ball(n, c), center=centre,
                                                      radius=ball.radius * 1.6, color="yellow",
                                                      interaction_event="end", test_callback=False)
+        self.part_handles = {}
+        for name, collider in self.scene.colliders.items():  # body parts are dragged by their colliders
+            point = collider.points[0]
+            centre = point.state(torch.tensor(self.time, dtype=D)).position.detach().tolist()
+            self.part_handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_part(n, c), center=centre,
+                                                          radius=collider.radius * 1.3, color="lightgreen",
+                                                          interaction_event="end", test_callback=False)
         for key, fn in (("u", self.undo), ("r", self.redo), ("p", self.pin_selected), ("c", self.keep_next_contact),
                         ("g", self.grasp_next_contact), ("n", self.select_next_ball), ("space", self.toggle_play)):
             p.add_key_event(key, fn)
@@ -178,6 +185,9 @@ class Viewer:
         if hasattr(self, "handles"):
             for name, handle in self.handles.items():
                 handle.SetCenter(*self.trajectory.state(name, tt).position.detach().tolist())
+            for name, handle in self.part_handles.items():
+                with torch.no_grad():
+                    handle.SetCenter(*self.scene.colliders[name].points[0].state(tt).position.tolist())
         self._update_panel()
 
     def _update_panel(self) -> None:
@@ -204,6 +214,25 @@ class Viewer:
         self.selected = ball
         try:
             self.last_report = self.editor.step({name: target}, label=f"drag {ball}")
+            self.message = ""
+        except EditError as exc:
+            self.message = f"refused: {exc}"
+        self.refresh()
+
+    def drag_part(self, collider: str, target) -> None:
+        """Drag the body part carrying ``collider`` (its first point) at the current time toward
+        ``target``: one editor step on the character's motion."""
+        point = self.scene.colliders[collider].points[0]
+        character = next(n for n, m in self.scene.characters.items() if m is point.motion)
+        joint = point.motion.skeleton.joint_names[point.joint]
+        name = f"drag:{collider}@{self.time:.4f}"
+        if name not in self.editor.constraints:
+            with torch.no_grad():
+                current = point.state(torch.tensor(self.time, dtype=D)).position.tolist()
+            self.editor.add(PartState(name, character=character, joint=joint, offset=point.offset.tolist(),
+                                      time=self.time, target=current))
+        try:
+            self.last_report = self.editor.step({name: [float(v) for v in target]}, label=f"drag {collider}")
             self.message = ""
         except EditError as exc:
             self.message = f"refused: {exc}"
