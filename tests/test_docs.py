@@ -1,0 +1,36 @@
+"""Code in the README and the docs runs: every ```python block that is marked runnable."""
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def python_blocks(path: Path) -> list[str]:
+    return re.findall(r"```python\n(.*?)```", path.read_text(), flags=re.S)
+
+
+def test_readme_example_runs(tmp_path, monkeypatch):
+    blocks = python_blocks(ROOT / "README.md")
+    assert blocks, "the README shows the API in a python block"
+    monkeypatch.chdir(tmp_path)  # the example writes walk_copy.bvh
+    namespace: dict = {}
+    exec(compile(blocks[0], "README.md", "exec"), namespace)
+    assert (tmp_path / "walk_copy.bvh").exists()
+    assert namespace["frames"].positions.shape == (299, 31, 3)
+
+
+def test_motion_docs_body_part_example_runs():
+    import torch
+
+    import torchhoi
+    from torchhoi.motion import BodyPart, SplineMotion, body_part_states
+
+    blocks = [b for b in python_blocks(ROOT / "docs" / "motion.md") if "BodyPart.on(motion" in b]
+    assert len(blocks) == 1
+    skel, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
+                                   drop_first_frame=True)
+    motion = SplineMotion.fit(skel, clip)
+    namespace = {"BodyPart": BodyPart, "motion": motion, "body_part_states": body_part_states,
+                 "t": torch.linspace(0.2, 1.0, 5, dtype=torch.float64), "foot": BodyPart.on(motion, "LeftFoot")}
+    exec(compile(blocks[0], "docs/motion.md", "exec"), namespace)
+    assert namespace["s"].position.shape == (5, 3) and len(namespace["states"]) == 3
