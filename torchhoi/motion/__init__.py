@@ -3,6 +3,7 @@ from .base import MotionModel
 from .angles import euler_filter, match_branches, unwrap_angles
 from .blend import BlendMotion, align_clip
 from .body_part import BodyPart, BodyPartState, body_part_states
+from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
 from .prior import DecoderMotion, pullback_metric
 from .rotation_orders import choose_rotation_orders, reorder_rotations
@@ -24,6 +25,8 @@ __all__ = [
     "choose_rotation_orders",
     "euler_filter",
     "foot_parts",
+    "key_pose_clip",
+    "key_pose_motion",
     "match_branches",
     "measure_foot_skating",
     "pullback_metric",
