@@ -45,7 +45,9 @@ def test_periodic_repeats_are_smooth_and_the_spline_follows(walker):
         v = motion.velocity(t)[:, arm]
     # the spline (a knot every 0.1 s) rounds the 0.5 s cycle's peaks by well under a degree
     torch.testing.assert_close(h[:3], torch.full((3,), math.radians(-30.0), dtype=D), atol=1e-2, rtol=0)
-    assert abs(v[3] - v[4]) < 0.05 * abs(v).max() + 1e-3  # no kink where the cycle closes
+    with torch.no_grad():
+        peak = motion.velocity(torch.linspace(0, 1.5, 301, dtype=D))[:, arm].abs().max()
+    assert peak > 1.0 and abs(v[3] - v[4]) < 0.01 * peak  # no kink where the cycle closes
 
 
 def test_bad_keys_are_refused(walker):
