@@ -164,3 +164,25 @@ def test_scene_groups_weights_and_flattening():
         s.add_plane("b", Plane())
     with pytest.raises(ValueError, match="finite"):
         Ball([0.0, float("nan"), 0.0], [0.0, 0.0, 0.0])
+
+
+def test_a_ball_starting_on_the_ground_rests_and_one_starting_inside_is_refused():
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 0.1, 0.0], [1.0, 0.0, 0.0], radius=0.1))
+    s.add_plane("ground", Plane())
+    traj = simulate(s, 1.0)
+    assert traj.signature == (("rest", "b", "ground"),)
+    state = traj.state("b", torch.tensor([0.5, 1.0], dtype=D))
+    torch.testing.assert_close(state.position, torch.tensor([[0.5, 0.1, 0.0], [1.0, 0.1, 0.0]], dtype=D))
+    # gradients still flow: the resting ball's x at t = 1 moves with its initial x and vx
+    u = s.flatten()
+    J = torch.func.jacrev(lambda u: torch.func.functional_call(s, s.unflatten(u), (1.0,))
+                          .state("b", torch.tensor(1.0, dtype=D)).position)(u)
+    names = s.control_names()
+    col = sum(s.get_parameter(n).numel() for n in names[:names.index("balls.b.velocity")])
+    assert J[0, col].item() == pytest.approx(1.0)
+    inside = Scene()
+    inside.add_ball("b", Ball([0.0, 0.05, 0.0], [0.0, 0.0, 0.0], radius=0.1))
+    inside.add_plane("ground", Plane())
+    with pytest.raises(ValueError, match="starts 0.05 m inside plane 'ground'"):
+        simulate(inside, 1.0)

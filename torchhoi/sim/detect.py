@@ -38,8 +38,9 @@ _TIME_TIE = 1e-12
 
 @dataclass(frozen=True)
 class DetectedEvent:
-    """One event of pass 1: ``kind`` is ``plane``, ``collider``, ``ball``, ``catch`` or ``release``;
-    ``other`` names the plane, collider, other ball, or (catch/release) the grasp."""
+    """One event of pass 1: ``kind`` is ``plane``, ``collider``, ``ball``, ``catch``, ``release``
+    or ``rest`` (a ball that starts at rest on a plane); ``other`` names the plane, collider,
+    other ball, or (catch/release) the grasp."""
 
     time: float
     kind: str
@@ -375,7 +376,7 @@ class _Detector:
                 segs[grasp.ball] = replace(seg, kind="held", grasp=gname, release=float(grasp.release_time.detach()),
                                            offset=grasp.offset.detach())
 
-        events: list[DetectedEvent] = []
+        events: list[DetectedEvent] = self._initial_contacts(segs)
         t_now = scene.start_time
         # First roots per pair over the whole remaining horizon, kept while neither ball's segment
         # changes: an event touches one or two balls, so only their pairs are searched again.
@@ -443,6 +444,37 @@ class _Detector:
             events.append(DetectedEvent(t, kind, ball, other, rests, simultaneous))
             t_now = t
             changed = {ball, other} if kind == "ball" else {ball}
+
+    def _initial_contacts(self, segs: dict[str, _Segment]) -> list[DetectedEvent]:
+        """Balls that start touching a floor-like plane and not leaving it start at rest on it
+        (a ``rest`` event at the start time); a ball that starts inside a plane or a collider is
+        an error the user must fix, not something to resolve silently."""
+        events = []
+        t0 = self.scene.start_time
+        for name, seg in segs.items():
+            if seg.kind != "free":
+                continue
+            for pname, (n, d, _e) in self.planes.items():
+                if not self.scene.collides(name, pname):
+                    continue
+                gap = float(n @ seg.x0) - d - seg.radius
+                if gap < -1e-9:
+                    raise ValueError(f"ball {name!r} starts {-gap:.4g} m inside plane {pname!r}")
+                vn, gn = float(n @ seg.v0), float(n @ self.g)
+                if gap <= 1e-9 and gn < 0 and vn <= self.rest_speed:
+                    segs[name] = _Segment("rest", seg.radius, t0, seg.x0, seg.v0 - vn * n, self.g - gn * n,
+                                          rest_plane=pname, w=seg.w)
+                    events.append(DetectedEvent(t0, "rest", name, pname, True))
+                    break
+            for cname in self.colliders:
+                if not self.scene.collides(name, cname):
+                    continue
+                pos, vel = self.paths.exact(t0, self.point_index[cname])
+                g, _, _ = self._collider_gap(cname, seg.x0[None], pos[None], vel[None])
+                if float(g[0]) - seg.radius < -1e-9:
+                    raise ValueError(f"ball {name!r} starts {seg.radius - float(g[0]):.4g} m inside collider "
+                                     f"{cname!r}; move it out, or hold it with a Grasp")
+        return events
 
     def _check_chatter(self, events: list[DetectedEvent], kind: str, ball: str, other: str, t: float,
                        count: int = 50, gap: float = 1e-3) -> None:

@@ -312,6 +312,13 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             acc = s.forces(t_star, (x_s, v_s))[1].detach()
             return x_s + v_s.detach() * delta, v_s + acc * delta
 
+        if e.kind == "rest":  # starts at rest on a plane: no impact, no Newton step
+            plane = scene.planes[e.other]
+            n = plane.unit_normal()
+            v_rest = seg.v0 - (n * seg.v0).sum() * n
+            begin(e.ball, _Segment("rest", seg.t0, seg.x0, v_rest, g - (n * g).sum() * n, seg.w, seg.q0))
+            events.append(Event(seg.t0, e.kind, e.ball, e.other, (seg.x0, seg.v0), (seg.x0, v_rest), True))
+            continue
         x_s, v_s = at(seg, t_star)
         if e.kind == "plane":
             plane = scene.planes[e.other]
