@@ -39,3 +39,17 @@ def bat_scene(speed: float = 2.0, radius: float = 0.03):
     s.add_ball("ball", Ball([2.0, 1.6, 0.0], [-4.0, 1.0, 0.0], radius=0.04, restitution=0.9))
     s.add_plane("ground", Plane())
     return s
+
+
+def catching_scene(hold=None):
+    """A bobbing palm under a falling ball; with ``hold`` the palm catches it (a Grasp) and,
+    released while decelerating faster than gravity, throws it up again."""
+    from torchhoi.sim import Grasp
+    motion = rig(lambda t: torch.stack([0 * t, 1.0 + 0.25 * torch.sin(8 * t), 0 * t, 0.5 * t], -1))
+    s = Scene()
+    s.add_character("hand", motion)
+    s.add_collider("palm", SphereCollider(BodyPart.on(motion, "arm"), 0.04))
+    s.add_ball("ball", Ball([0.02, 2.0, 0.0], [0.0, 0.0, 0.0], radius=0.035))
+    if hold is not None:
+        s.add_grasp("catch", Grasp("ball", "palm", hold=hold))
+    return s

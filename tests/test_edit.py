@@ -257,14 +257,8 @@ def test_exports(tmp_path):
 
 
 def test_a_contact_becomes_a_grasp():
-    from sim_scenes import rig
-    from torchhoi.motion import BodyPart
-    from torchhoi.sim import SphereCollider
-    motion = rig(lambda t: torch.stack([0 * t, 1.0 + 0.25 * torch.sin(8 * t), 0 * t, 0.5 * t], -1))
-    s = Scene()
-    s.add_character("hand", motion)
-    s.add_collider("palm", SphereCollider(BodyPart.on(motion, "arm"), 0.04))
-    s.add_ball("ball", Ball([0.02, 2.0, 0.0], [0.0, 0.0, 0.0], radius=0.035))
+    from sim_scenes import catching_scene
+    s = catching_scene()
     ed = Editor(s, 1.5)
     before = ed.trajectory()
     assert before.signature[0] == ("collider", "ball", "palm")

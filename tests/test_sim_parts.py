@@ -5,7 +5,7 @@ import pytest
 import torch
 from torch.func import jacrev
 
-from sim_scenes import bat_scene, paddle_scene, rig
+from sim_scenes import bat_scene, catching_scene, paddle_scene, rig
 from torchhoi.motion import BodyPart
 from torchhoi.sim import Ball, CapsuleCollider, Grasp, Scene, SphereCollider, simulate
 
@@ -103,12 +103,7 @@ def test_ball_held_from_the_start_and_released():
 
 def test_ball_caught_held_and_released():
     # the palm bobs; released while decelerating faster than gravity, the ball is thrown up
-    motion = rig(lambda t: torch.stack([0 * t, 1.0 + 0.25 * torch.sin(8 * t), 0 * t, 0.5 * t], -1))
-    s = Scene()
-    s.add_character("hand", motion)
-    s.add_collider("palm", SphereCollider(BodyPart.on(motion, "arm"), 0.04))
-    s.add_ball("ball", Ball([0.02, 2.0, 0.0], [0.0, 0.0, 0.0], radius=0.035))
-    s.add_grasp("catch", Grasp("ball", "palm", hold=0.45))
+    s = catching_scene(hold=0.45)
     traj = simulate(s, 1.5)
     assert [k for k, _, _ in traj.signature] == ["catch", "release", "collider"]  # lands on the palm again
     t_c, t_r, t_land = (e.time.item() for e in traj.events)

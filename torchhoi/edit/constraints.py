@@ -43,6 +43,16 @@ def _finite(values, what: str) -> list[float]:
     return out
 
 
+def _check_state_target(c) -> None:
+    """Validate and normalise the ``quantity``, ``time``, ``target`` and ``axes`` of a state constraint."""
+    if c.quantity not in ("position", "velocity"):
+        raise ValueError(f"quantity must be 'position' or 'velocity', got {c.quantity!r}")
+    c.time = _finite([c.time], "time")[0]
+    c.target = _finite(c.target, "target")
+    if len(c.target) != len(_axes(c.axes)):
+        raise ValueError(f"target needs {len(c.axes)} values for axes {c.axes!r}, got {len(c.target)}")
+
+
 @dataclass
 class Constraint:
     """Base: ``name``; ``residual(traj, scene)`` returns ``C (k,)``; ``inequality`` means ``C <= 0``."""
@@ -73,12 +83,7 @@ class BallState(Constraint):
     axes: str = "xyz"
 
     def __post_init__(self) -> None:
-        if self.quantity not in ("position", "velocity"):
-            raise ValueError(f"quantity must be 'position' or 'velocity', got {self.quantity!r}")
-        self.time = _finite([self.time], "time")[0]
-        self.target = _finite(self.target, "target")
-        if len(self.target) != len(_axes(self.axes)):
-            raise ValueError(f"target needs {len(self.axes)} values for axes {self.axes!r}, got {len(self.target)}")
+        _check_state_target(self)
 
     def current(self, traj, scene) -> Tensor:
         state = traj.state(self.ball, torch.tensor(self.time, dtype=D))
@@ -101,13 +106,8 @@ class PartState(Constraint):
     axes: str = "xyz"
 
     def __post_init__(self) -> None:
-        if self.quantity not in ("position", "velocity"):
-            raise ValueError(f"quantity must be 'position' or 'velocity', got {self.quantity!r}")
-        self.time = _finite([self.time], "time")[0]
         self.offset = _finite(self.offset, "offset")
-        self.target = _finite(self.target, "target")
-        if len(self.target) != len(_axes(self.axes)):
-            raise ValueError(f"target needs {len(self.axes)} values for axes {self.axes!r}, got {len(self.target)}")
+        _check_state_target(self)
 
     def part(self, scene) -> BodyPart:
         if self.character not in scene.characters:

@@ -281,15 +281,14 @@ class Viewer:
         self.refresh()
 
     def undo(self) -> None:
-        try:
-            self.editor.undo()
-        except EditError as exc:
-            self.message = str(exc)
-        self.refresh()
+        self._history_move(self.editor.undo)
 
     def redo(self) -> None:
+        self._history_move(self.editor.redo)
+
+    def _history_move(self, move) -> None:
         try:
-            self.editor.redo()
+            move()
         except EditError as exc:
             self.message = str(exc)
         self.refresh()
