@@ -1,5 +1,4 @@
 """Balls against moving body parts, fast balls against thin parts, grasps and releases."""
-import math
 
 import pytest
 import torch

@@ -38,7 +38,7 @@ def describe_clip(path: Path, scale: float | None, tree: bool = False) -> str:
     lines = [
         f"{path.name}",
         f"  skeleton   {skeleton.n_joints} joints, {skeleton.n_end_sites} end sites, root {skeleton.joint_names[0]!r}",
-        f"  rotation   orders per joint: " + ", ".join(f"{o} x{n}" for o, n in sorted(orders.items())),
+        "  rotation   orders per joint: " + ", ".join(f"{o} x{n}" for o, n in sorted(orders.items())),
         f"  DOFs       {skeleton.n_dofs} channels, {int(skeleton.editable.sum())} editable "
         f"({skeleton.n_dofs - int(skeleton.editable.sum())} constant after frame 0 are locked)",
         f"  frames     {clip.n_frames} at {clip.fps:.4g} fps = {clip.duration:.3f} s "

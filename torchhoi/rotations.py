@@ -21,7 +21,8 @@ their gradients stay finite at exactly zero.
 """
 from __future__ import annotations
 
-import math
+import math  # noqa: F401  (the doctests use it)
+
 
 import torch
 from torch import Tensor

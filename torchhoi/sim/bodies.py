@@ -11,7 +11,6 @@ the ball) are plain torch functions of positions, so they are differentiable in 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import torch
