@@ -298,3 +298,22 @@ def test_dragging_a_body_part_keeps_a_planted_foot():
         torch.testing.assert_close(hand.state(torch.tensor(1.0, dtype=D)).position, goal, atol=1e-9, rtol=0)
         feet = foot.state(torch.tensor(times, dtype=D)).position[:, [0, 2]]
     torch.testing.assert_close(feet, planted.mean(0).expand(3, 2), atol=1e-9, rtol=0)
+
+
+def test_reusing_the_detected_events_gives_the_same_rows():
+    ed = Editor(bouncing(), 1.5)
+    x = state_at(ed, "b", 1.0)
+    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.step({"grab": (x + 0.01).tolist()})  # leaves the events at the new u cached
+    u = ed.scene.flatten()
+    constraints = list(ed.constraints.values())
+    J_cached, C_cached, _, _ = ed._rows(u, constraints)
+    ed._recent = []
+    J_fresh, C_fresh, _, _ = ed._rows(u, constraints)
+    assert torch.equal(J_cached, J_fresh) and torch.equal(C_cached, C_fresh)
+    # a frozen parameter changed behind the editor's back is not served from the cache
+    ed._evaluate(u, constraints)
+    with torch.no_grad():
+        ed.scene.planes["wall"].offset.fill_(-1.4)
+    ed.scene.freeze("planes.wall.geometry")
+    assert ed._context().numel() > 0

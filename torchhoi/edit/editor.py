@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from .._functional import call_with
-from ..sim import simulate
+from ..sim import replay, simulate
 from .constraints import Constraint
 from .kkt import solve_kkt
 
@@ -136,6 +136,8 @@ class Editor:
             return traj, [value(c, traj) for c in constraints]
 
         traj, values = call_with(self.scene, params, run)
+        key = (u.detach().clone(), self._context())
+        self._recent = ([(key, traj.detected)] + getattr(self, "_recent", []))[:4]
         if split:
             out = {}
             for c, v in zip(constraints, values):
@@ -149,8 +151,14 @@ class Editor:
         """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the trajectory."""
         box = {}
 
+        # The events at u were usually just detected (the previous step's trial ends where this
+        # step starts): then only the differentiable replay runs under jacrev, no detection.
+        context = self._context()
+        detected = next((d for (v, c), d in getattr(self, "_recent", [])
+                         if torch.equal(v, u) and torch.equal(c, context)), None)
+
         def f(x: Tensor):
-            traj, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints))
+            traj, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints, detected))
             box["signature"] = traj
             box["sizes"] = [v.numel() for v in values]
             flat = torch.cat(values) if values else x[:0]
@@ -159,8 +167,20 @@ class Editor:
         J, C = torch.func.jacrev(f, has_aux=True)(u)
         return J, C, box["sizes"], box["signature"]
 
-    def _run(self, constraints):
-        traj = simulate(self.scene, self.t_end, **self.simulate_options)
+    def _context(self) -> Tensor:
+        """Everything besides u that detection depends on: frozen parameters and float buffers
+        (a cached event sequence is reused only if these are unchanged too)."""
+        controls = set(self.scene.control_names())
+        parts = [p.detach().reshape(-1) for n, p in self.scene.named_parameters() if n not in controls]
+        parts += [b.detach().reshape(-1).to(torch.float64) for _, b in self.scene.named_buffers()
+                  if b.is_floating_point()]
+        return torch.cat(parts) if parts else torch.zeros(0, dtype=torch.float64)
+
+    def _run(self, constraints, detected=None):
+        if detected is None:
+            traj = simulate(self.scene, self.t_end, **self.simulate_options)
+        else:
+            traj = replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
         return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
 
     @staticmethod
