@@ -312,8 +312,10 @@ def test_reusing_the_detected_events_gives_the_same_rows():
     J_fresh, C_fresh, _, _ = ed._rows(u, constraints)
     assert torch.equal(J_cached, J_fresh) and torch.equal(C_cached, C_fresh)
     # a frozen parameter changed behind the editor's back is not served from the cache
+    ed.scene.freeze("planes.wall.geometry")
+    u = ed.scene.flatten()
     ed._evaluate(u, constraints)
+    assert ed._cached_events(u) is not None
     with torch.no_grad():
         ed.scene.planes["wall"].offset.fill_(-1.4)
-    ed.scene.freeze("planes.wall.geometry")
-    assert ed._context().numel() > 0
+    assert ed._cached_events(u) is None

@@ -153,9 +153,7 @@ class Editor:
 
         # The events at u were usually just detected (the previous step's trial ends where this
         # step starts): then only the differentiable replay runs under jacrev, no detection.
-        context = self._context()
-        detected = next((d for (v, c), d in getattr(self, "_recent", [])
-                         if torch.equal(v, u) and torch.equal(c, context)), None)
+        detected = self._cached_events(u)
 
         def f(x: Tensor):
             traj, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints, detected))
@@ -166,6 +164,12 @@ class Editor:
 
         J, C = torch.func.jacrev(f, has_aux=True)(u)
         return J, C, box["sizes"], box["signature"]
+
+    def _cached_events(self, u: Tensor):
+        """The event sequence detected at ``u`` in the same context, if one of the last few is."""
+        context = self._context()
+        return next((d for (v, c), d in getattr(self, "_recent", [])
+                     if torch.equal(v, u) and torch.equal(c, context)), None)
 
     def _context(self) -> Tensor:
         """Everything besides u that detection depends on: frozen parameters and float buffers
