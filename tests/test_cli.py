@@ -43,5 +43,5 @@ def test_render_command_lists_and_writes_png_and_gif(tmp_path, capsys):
     image = iio.imread(tmp_path / "kick.png")
     assert image.shape == (480, 640, 3) and image.std() > 10
     frames = iio.imread(tmp_path / "kick.gif", index=None)
-    assert frames.shape[0] == 7  # 1.6 s at 4 fps
+    assert frames.shape[0] == 6  # the volley from its toss (0.6 s) to 1.9 s, at 4 fps
     assert main(["render", "nosuch", "--out", str(tmp_path)]) == 2

@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
-# Set up .venv and run the main job: describe the shipped clips, then render the built-in
-# soccer-kick scene off-screen to out/kick.png and out/kick.gif.
+# Set up .venv and run the main job: edit the built-in scenes with their scripted sessions and
+# write before/after GIFs, the edited motions (BVH), ball trajectories and out/report.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install_system_deps.sh
 bash tools/setup_env.sh viewer
-.venv/bin/python -m torchhoi info
-exec .venv/bin/python -m torchhoi render kick --out "${1:-out}" --gif
+exec .venv/bin/python -m torchhoi demo --out "${1:-out}"

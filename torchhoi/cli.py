@@ -1,6 +1,7 @@
 """The ``python -m torchhoi`` command line.
 
-``render --list`` names the built-in scenes; ``render SCENE --out DIR [--time T] [--gif]`` writes
+``demo [SCENE ...] --out DIR`` edits the built-in scenes with their scripted sessions and writes
+before/after GIFs, BVH, CSV and ``report.json``; ``render --list`` names the built-in scenes; ``render SCENE --out DIR [--time T] [--gif]`` writes
 ``DIR/SCENE.png`` (and ``DIR/SCENE.gif``) off-screen.
 
 ``info [CLIP ...] [--scale S] [--tree]`` describes BVH clips (shipped names or paths): skeleton,
@@ -62,8 +63,8 @@ def render(args) -> int:
     from .scenes import SCENES
 
     if args.list or not args.scene:
-        for name, (_, horizon, about) in SCENES.items():
-            print(f"{name:10s} {about} ({horizon:g} s)")
+        for name, entry in SCENES.items():
+            print(f"{name:10s} {entry.about} ({entry.horizon:g} s)")
         return 0 if args.list else 2
     if args.scene not in SCENES:
         print(f"error: no built-in scene {args.scene!r}; try: {', '.join(SCENES)}")
@@ -71,7 +72,7 @@ def render(args) -> int:
     from .edit import Editor
     from .viz import Viewer, export_movie, render_png
 
-    build, horizon, _ = SCENES[args.scene]
+    build, horizon = SCENES[args.scene].build, SCENES[args.scene].horizon
     args.out.mkdir(parents=True, exist_ok=True)
     viewer = Viewer(Editor(build(), horizon), off_screen=True, interactive=False,
                     window_size=(args.width, args.height))
@@ -96,6 +97,11 @@ def main(argv: list[str] | None = None) -> int:
     info.add_argument("clips", nargs="*", help=f"paths or shipped names ({', '.join(data.names())})")
     info.add_argument("--scale", type=float, default=None, help="metres per file length unit")
     info.add_argument("--tree", action="store_true", help="print the joint tree with channels")
+    demo = sub.add_parser("demo", help="edit the built-in scenes with their scripted sessions, render before/after")
+    demo.add_argument("scenes", nargs="*", help="scene names (default: all; see render --list)")
+    demo.add_argument("--out", type=Path, default=Path("out"), help="output folder")
+    demo.add_argument("--no-video", action="store_true", help="skip the GIFs")
+    demo.add_argument("--fps", type=float, default=12.0, help="GIF frame rate")
     rend = sub.add_parser("render", help="render a built-in scene off-screen to PNG (and GIF)")
     rend.add_argument("scene", nargs="?", help="built-in scene name (see --list)")
     rend.add_argument("--list", action="store_true", help="name the built-in scenes")
@@ -109,6 +115,20 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.command == "render":
         return render(args)
+    if args.command == "demo":
+        from .demo import run_demo
+
+        try:
+            report = run_demo(args.scenes, args.out, video=not args.no_video, fps=args.fps)
+        except KeyError as exc:
+            print(f"error: {exc.args[0]}")
+            return 2
+        for name, r in report["scenes"].items():
+            print(f"{name}: {r['edit_steps']} edit steps ({r['accepted_steps']} accepted, median "
+                  f"{r['step_ms_median']:.0f} ms), {r['n_contacts']} contacts, {r['n_controls']} controls, "
+                  f"max residual {r['max_residual']:.2e}")
+        print(f"wrote {report['report']}")
+        return 0
     if args.command == "info":
         status = 0
         for name in args.clips or data.names():

@@ -51,3 +51,32 @@ def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 1
         scene.add_grasp("drop", Grasp("ball3", "hand", release_time=0.3, offset=[0.0, -0.08, 0.0]))
         scene.exclude_pair("ball3", "hand")
     return scene
+
+
+def keep_juggling(editor, *, steps: int = 12) -> list:
+    """Pin two balls at chosen times, keep each ball's second paddle contact, and drag the middle
+    ball a few centimetres around a circle: every other contact stays consistent."""
+    import math
+
+    import torch
+
+    from ..edit import BallState, Collision
+
+    traj = editor.trajectory()
+
+    def at(ball: str, t: float) -> list[float]:
+        return traj.state(ball, torch.tensor(t, dtype=torch.float64)).position.detach().tolist()
+
+    editor.add(BallState("pin_ball0", ball="ball0", time=1.0, target=at("ball0", 1.0)))
+    editor.add(BallState("pin_ball2", ball="ball2", time=1.5, target=at("ball2", 1.5)))
+    for k in range(3):
+        editor.add(Collision(f"keep_ball{k}", ball=f"ball{k}", other=f"paddle{k}", occurrence=1))
+    centre = torch.tensor(at("ball1", 1.2), dtype=torch.float64)
+    editor.add(BallState("drag_ball1", ball="ball1", time=1.2, target=centre.tolist()))
+    reports = []
+    for k in range(steps):
+        angle = 2 * math.pi * (k + 1) / steps
+        target = centre + 0.03 * torch.tensor([math.cos(angle) - 1.0, math.sin(angle), 0.0], dtype=torch.float64)
+        reports.append(editor.step({"drag_ball1": target.tolist()}, label="drag ball1"))
+    reports += editor.drag("drag_ball1", centre.tolist(), max_steps=5)  # back home, all satisfied
+    return reports
