@@ -25,3 +25,14 @@ def test_pose_and_write(tmp_path, capsys):
                                     scale=torchhoi.CENTIMETRE, drop_first_frame=True)
     changed = (clip.dofs - original.dofs).abs().amax(0) > 1e-9
     assert [skel.dof_names[i] for i in torch.nonzero(changed).flatten()] == ["head.Yrotation"]
+
+
+def test_train_throws_learns_through_the_simulator(capsys):
+    result = load("train_throws").main(["--steps", "20", "--throws", "2"])
+    assert result["loss"][-1] < 0.1 * result["loss"][0]
+    assert "learnt release times" in capsys.readouterr().out
+
+
+def test_learned_prior_and_pose_examples_have_a_main():
+    for name in ("learned_prior", "pose_and_write", "train_throws"):
+        assert callable(load(name).main)
