@@ -118,3 +118,11 @@ def test_ball_caught_held_and_released():
         s.colliders["palm"].points[0].state(torch.tensor(t_r + 0.1, dtype=D)).position[1] + 0.1
     J, fd, _ = jacobian_and_fd(s, 1.5, [t_r + 0.1, 1.45])
     torch.testing.assert_close(J, fd, atol=1e-6 * fd.abs().max(), rtol=0)
+
+
+def test_the_same_hand_catches_a_ball_twice_with_two_grasps():
+    s = catching_scene(hold=0.45)
+    s.add_grasp("again", Grasp("ball", "palm", hold=0.2, catch_after=1.0))
+    traj = simulate(s, 1.8)
+    kinds = [(k, o) for k, _, o in traj.signature]
+    assert kinds[:4] == [("catch", "catch"), ("release", "catch"), ("catch", "again"), ("release", "again")]

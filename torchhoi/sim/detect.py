@@ -186,7 +186,12 @@ class _Detector:
             k += len(c.points)
         self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt)
         self.release_separation = 1e-3  # m a released ball must move off its hand before they can touch
-        self.catches = {(g.ball, g.collider): name for name, g in scene.grasps.items() if not g.held_from_start}
+        # Catching grasps per (ball, collider), in order of their catch_after (a ball may be caught
+        # by the same hand several times: one Grasp per catch).
+        self.catches: dict[tuple[str, str], list[str]] = {}
+        for gname, g in sorted(scene.grasps.items(), key=lambda item: item[1].catch_after):
+            if not g.held_from_start:
+                self.catches.setdefault((g.ball, g.collider), []).append(gname)
         self.used_catches: set[str] = set()
 
     def _free(self, ball: str, t: float, x: Tensor, v: Tensor, w: Tensor, **kw) -> _Segment:
@@ -412,9 +417,9 @@ class _Detector:
                         roots[key] = self._collider_root(seg, cname, t_now, self.t_end, arm)
                     t = roots[key]
                     if t is not None:
-                        grasp = self.catches.get((name, cname))
-                        catching = grasp is not None and grasp not in self.used_catches and \
-                            t >= scene.grasps[grasp].catch_after
+                        grasp = next((g for g in self.catches.get((name, cname), [])
+                                      if g not in self.used_catches and t >= scene.grasps[g].catch_after), None)
+                        catching = grasp is not None
                         cand = (t, _KIND_RANK["catch" if catching else "collider"], i, grasp if catching else cname,
                                 "catch" if catching else "collider")
                         best = cand if best is None or cand < best else best
