@@ -10,8 +10,8 @@ def python_blocks(path: Path) -> list[str]:
 
 
 def test_readme_example_runs(tmp_path, monkeypatch):
-    blocks = python_blocks(ROOT / "README.md")
-    assert blocks, "the README shows the API in a python block"
+    blocks = [b for b in python_blocks(ROOT / "README.md") if "read_bvh" in b]
+    assert len(blocks) == 1, "the README shows the foundation API in one python block"
     monkeypatch.chdir(tmp_path)  # the example writes walk_copy.bvh
     namespace: dict = {}
     exec(compile(blocks[0], "README.md", "exec"), namespace)
@@ -34,3 +34,21 @@ def test_motion_docs_body_part_example_runs():
                  "t": torch.linspace(0.2, 1.0, 5, dtype=torch.float64), "foot": BodyPart.on(motion, "LeftFoot")}
     exec(compile(blocks[0], "docs/motion.md", "exec"), namespace)
     assert namespace["s"].position.shape == (5, 3) and len(namespace["states"]) == 3
+
+
+def test_readme_viewer_example_builds_the_viewer(monkeypatch):
+    import torchhoi.viz as viz
+
+    blocks = [b for b in python_blocks(ROOT / "README.md") if "Viewer(" in b]
+    assert len(blocks) == 1
+    shown = []
+    monkeypatch.setattr(viz.Viewer, "show", lambda self, **kw: shown.append(self))
+    original = viz.Viewer.__init__
+
+    def off_screen(self, editor, **kw):
+        original(self, editor, off_screen=True, **kw)
+
+    monkeypatch.setattr(viz.Viewer, "__init__", off_screen)
+    exec(compile(blocks[0], "README.md", "exec"), {})
+    assert len(shown) == 1 and shown[0].scene.balls
+    shown[0].close()
