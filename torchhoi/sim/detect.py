@@ -185,6 +185,7 @@ class _Detector:
             self.point_index[name] = list(range(k, k + len(c.points)))
             k += len(c.points)
         self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt)
+        self._points_at: dict[tuple[str, float], tuple[Tensor, Tensor]] = {}  # polished contacts
         self.release_separation = 1e-3  # m a released ball must move off its hand before they can touch
         # Catching grasps per (ball, collider), in order of their catch_after (a ball may be caught
         # by the same hand several times: one Grasp per catch).
@@ -328,23 +329,20 @@ class _Detector:
         return self._polish(seg, name, root, t_now, limit)
 
     def _polish(self, seg: _Segment, name: str, t: float, lo: float, hi: float) -> float:
-        """Two exact Newton steps on the gap (forward kinematics at the iterate)."""
+        """One exact Newton step on the gap (forward kinematics at the root of the interpolated
+        paths, whose error is O(dt^4): one step leaves ~1e-15). The collider's points at the
+        polished time (first order from the evaluation) are kept for the impulse."""
         idx = self.point_index[name]
-        for _ in range(2):
-            pos, vel = self.paths.exact(t, idx)
-            x, v = seg.state(torch.tensor([t], dtype=torch.float64))
-            g, n, vq = self._collider_gap(name, x, pos[None], vel[None])
-            g = float(g[0]) - seg.radius
-            g_dot = float((n[0] * (v[0] - vq[0])).sum())
-            if g_dot >= 0:
-                break
-            step = t - g / g_dot
-            if not lo <= step <= hi:
-                break
-            t = step
-            if abs(g) < 1e-12:
-                break
-        return t
+        pos, vel = self.paths.exact(t, idx)
+        x, v = seg.state(torch.tensor([t], dtype=torch.float64))
+        g, n, vq = self._collider_gap(name, x, pos[None], vel[None])
+        g = float(g[0]) - seg.radius
+        g_dot = float((n[0] * (v[0] - vq[0])).sum())
+        t_new = t - g / g_dot if g_dot < 0 else t
+        if not lo <= t_new <= hi:
+            t_new = t
+        self._points_at[(name, t_new)] = (pos + vel * (t_new - t), vel)
+        return t_new
 
     def _ball_root(self, si: _Segment, sj: _Segment, t_now: float, limit: float) -> float | None:
         if limit <= t_now:
@@ -522,7 +520,7 @@ class _Detector:
         if kind in ("collider", "catch"):
             cname = other if kind == "collider" else self.scene.grasps[other].collider
             idx = self.point_index[cname]
-            pos, vel = self.paths.exact(t, idx)
+            pos, vel = self._points_at.pop((cname, t), None) or self.paths.exact(t, idx)
             _, n, vq = self._collider_gap(cname, x[None], pos[None], vel[None])
             n, vq = n[0], vq[0]
             if kind == "catch":
