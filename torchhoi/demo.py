@@ -53,6 +53,7 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
         residuals = editor.residuals()
         if viewer is not None:
             viewer.refresh()
+            viewer.frame_camera()
             export_movie(viewer, folder / "after.gif", fps=fps, progress=progress)
             files.append(str(folder / "after.gif"))
             viewer.close()

@@ -5,6 +5,7 @@ Residuals are evaluated on a trajectory inside the editor's functional call, so 
 
 * :class:`BallState` / :class:`PartState`: a ball's or a body part's position or velocity
   (any subset of axes) at a time: pins it, or, with a moving target, drags it (eq. 6 and 11).
+* :class:`BallOnPart`: a ball at a body part at a time (a throw that must land in a hand).
 * :class:`Collision`: keep a detected contact (the ``occurrence``-th event of a ball with a
   plane, collider or ball). Floating (eq. 12): the contact must persist, time and place free;
   with ``time`` fixed it also keeps its time (one row ``t_c - time``).
@@ -24,7 +25,7 @@ from torch import Tensor
 
 from ..motion import BodyPart
 
-__all__ = ["Constraint", "BallState", "PartState", "Collision", "Clearance", "FootPlant", "from_spec"]
+__all__ = ["Constraint", "BallState", "PartState", "BallOnPart", "Collision", "Clearance", "FootPlant", "from_spec"]
 
 D = torch.float64
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -134,6 +135,30 @@ def _event(traj, kind: str, ball: str, other: str, occurrence: int):
 
 
 @dataclass
+class BallOnPart(Constraint):
+    """The ball sits on a body part at ``time``: its centre is at the part point plus a world-frame
+    ``offset`` (e.g. ``(0, r_ball + r_hand, 0)``: resting on a palm). Both may move: it couples
+    the ball's flight and the character's motion (a throw that must land in the other hand)."""
+
+    ball: str = ""
+    character: str = ""
+    joint: str = ""
+    part_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    time: float = 0.0
+    offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def __post_init__(self) -> None:
+        self.time = _finite([self.time], "time")[0]
+        self.part_offset = _finite(self.part_offset, "part_offset")
+        self.offset = _finite(self.offset, "offset")
+
+    def residual(self, traj, scene) -> Tensor:
+        t = torch.tensor(self.time, dtype=D)
+        part = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
+        return traj.state(self.ball, t).position - part.state(t).position - torch.tensor(self.offset, dtype=D)
+
+
+@dataclass
 class Collision(Constraint):
     """Keep the ``occurrence``-th ``kind`` event of ``ball`` with ``other``; ``time`` fixes its time."""
 
@@ -203,7 +228,7 @@ class FootPlant(Constraint):
         return (p - torch.tensor(self.target, dtype=D)).reshape(-1)
 
 
-_TYPES = {c.__name__: c for c in (BallState, PartState, Collision, Clearance, FootPlant)}
+_TYPES = {c.__name__: c for c in (BallState, PartState, BallOnPart, Collision, Clearance, FootPlant)}
 
 
 def from_spec(spec: dict) -> Constraint:

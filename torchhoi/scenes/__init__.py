@@ -1,6 +1,7 @@
 """Built-in scenes (each from the public API only)."""
 from typing import Callable, NamedTuple
 
+from .juggling import make_it_juggle, three_ball_juggling
 from .kick import kick_higher, soccer_kick
 from .paddles import keep_juggling, three_paddles
 
@@ -17,8 +18,11 @@ class BuiltinScene(NamedTuple):
 #: Built-in scenes by name.
 SCENES = {
     "kick": BuiltinScene(soccer_kick, 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher),
+    "juggling": BuiltinScene(three_ball_juggling, 1.8, "three-ball juggling authored from a crude pretend-juggling "
+                             "motion (real CMU skeleton)", make_it_juggle),
     "paddles": BuiltinScene(lambda: three_paddles(2.0), 2.0, "three moving paddles keeping three balls in the air",
                             keep_juggling),
 }
 
-__all__ = ["SCENES", "BuiltinScene", "keep_juggling", "kick_higher", "soccer_kick", "three_paddles"]
+__all__ = ["SCENES", "BuiltinScene", "keep_juggling", "kick_higher", "make_it_juggle", "soccer_kick",
+           "three_ball_juggling", "three_paddles"]

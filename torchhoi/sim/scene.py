@@ -115,6 +115,10 @@ class Scene(nn.Module):
         """Never let ``a`` and ``b`` (ball, plane or collider names) collide."""
         self._excluded.add(frozenset((a, b)))
 
+    def allow_pair(self, a: str, b: str) -> None:
+        """Let ``a`` and ``b`` collide again (undoes :meth:`exclude_pair`)."""
+        self._excluded.discard(frozenset((a, b)))
+
     def collides(self, a: str, b: str) -> bool:
         return frozenset((a, b)) not in self._excluded
 

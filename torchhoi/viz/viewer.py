@@ -105,13 +105,19 @@ class Viewer:
     def frame_camera(self) -> None:
         """A camera preset that frames the ball trajectories and the characters over the whole
         clip, seen from the front-left and a little above."""
-        pts = [m.points for m in self.trail_meshes.values()]
+        bodies = []
         with torch.no_grad():
             for motion in self.scene.characters.values():
                 start, end = motion.time_range
                 frames = motion.kinematics(torch.linspace(start, end, 9, dtype=D), with_velocity=False)
-                pts.append(frames.positions.reshape(-1, 3).numpy())
-        pts = np.concatenate(pts) if pts else np.zeros((1, 3))
+                bodies.append(frames.positions.reshape(-1, 3).numpy())
+        trails = np.concatenate([m.points for m in self.trail_meshes.values()]) if self.trail_meshes else \
+            np.zeros((0, 3))
+        if bodies:  # balls that fly far away (a crude throw) should not shrink the characters
+            b = np.concatenate(bodies)
+            near = np.all((trails > b.min(0) - 4.0) & (trails < b.max(0) + 4.0), axis=1)
+            trails = trails[near]
+        pts = np.concatenate(bodies + [trails]) if bodies or trails.size else np.zeros((1, 3))
         lo, hi = pts.min(0), pts.max(0)
         centre = (lo + hi) / 2
         size = float(np.linalg.norm(hi - lo)) + 0.5
