@@ -25,6 +25,7 @@ CLIPS = {
     "cmu_105_05_mummy_walk_trim.bvh": CMU_UNIT,
     "cmu_105_24_hurt_leg_walk_trim.bvh": CMU_UNIT,
     "cmu_124_01_baseball_pitch.bvh": CMU_UNIT,
+    "cmu_124_07_baseball_swing_trim.bvh": CMU_UNIT,
 }
 
 

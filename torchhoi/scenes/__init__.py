@@ -1,6 +1,7 @@
 """Built-in scenes (each from the public API only)."""
 from typing import Callable, NamedTuple
 
+from .baseball import baseball, pitch_to_the_bat
 from .juggling import make_it_juggle, three_ball_juggling
 from .kick import kick_higher, soccer_kick
 from .paddles import keep_juggling, three_paddles
@@ -17,6 +18,8 @@ class BuiltinScene(NamedTuple):
 
 #: Built-in scenes by name.
 SCENES = {
+    "baseball": BuiltinScene(baseball, 4.6, "a CMU pitcher (124_01) and batter (124_07): the pitch is edited to meet "
+                             "the bat", pitch_to_the_bat),
     "kick": BuiltinScene(soccer_kick, 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher),
     "juggling": BuiltinScene(three_ball_juggling, 1.8, "three-ball juggling authored from a crude pretend-juggling "
                              "motion (real CMU skeleton)", make_it_juggle),
@@ -24,5 +27,5 @@ SCENES = {
                             keep_juggling),
 }
 
-__all__ = ["SCENES", "BuiltinScene", "keep_juggling", "kick_higher", "make_it_juggle", "soccer_kick",
+__all__ = ["SCENES", "BuiltinScene", "baseball", "keep_juggling", "pitch_to_the_bat", "kick_higher", "make_it_juggle", "soccer_kick",
            "three_ball_juggling", "three_paddles"]
