@@ -5,6 +5,7 @@ from .baseball import baseball, pitch_to_the_bat
 from .juggling import make_it_juggle, three_ball_juggling
 from .kick import kick_higher, soccer_kick
 from .paddles import keep_juggling, three_paddles
+from .passing import make_them_pass, two_jugglers
 
 
 class BuiltinScene(NamedTuple):
@@ -23,9 +24,10 @@ SCENES = {
     "kick": BuiltinScene(soccer_kick, 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher),
     "juggling": BuiltinScene(three_ball_juggling, 1.8, "three-ball juggling authored from a crude pretend-juggling "
                              "motion (real CMU skeleton)", make_it_juggle),
+    "passing": BuiltinScene(two_jugglers, 2.4, "two crude jugglers passing six balls", make_them_pass),
     "paddles": BuiltinScene(lambda: three_paddles(2.0), 2.0, "three moving paddles keeping three balls in the air",
                             keep_juggling),
 }
 
 __all__ = ["SCENES", "BuiltinScene", "baseball", "keep_juggling", "pitch_to_the_bat", "kick_higher", "make_it_juggle", "soccer_kick",
-           "three_ball_juggling", "three_paddles"]
+           "three_ball_juggling", "three_paddles", "make_them_pass", "two_jugglers"]
