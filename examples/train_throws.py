@@ -12,7 +12,6 @@ steps of torchhoi.sim, into every scene's release time and spline control points
 from __future__ import annotations
 
 import argparse
-import math
 
 import torch
 

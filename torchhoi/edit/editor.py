@@ -138,14 +138,10 @@ class Editor:
         traj, values = call_with(self.scene, params, run)
         key = (u.detach().clone(), self._context())
         self._recent = ([(key, traj.detected)] + getattr(self, "_recent", []))[:4]
+        flat = torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
         if split:
-            out = {}
-            for c, v in zip(constraints, values):
-                v = v.detach()
-                worst = v.clamp(min=0) if c.inequality else v.abs()
-                out[c.name] = float(worst.max()) if v.numel() else 0.0
-            return traj, out
-        return traj, torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
+            return traj, self._split(flat, constraints, [v.numel() for v in values])
+        return traj, flat
 
     def _rows(self, u: Tensor, constraints: list[Constraint]):
         """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the trajectory."""

@@ -18,7 +18,8 @@ from torch import Tensor, nn
 
 from ..motion import BodyPart
 
-__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "plane_gap", "sphere_gap", "capsule_closest"]
+__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "plane_gap", "sphere_gap", "capsule_closest",
+           "collider_contact"]
 
 D = torch.float64
 
@@ -138,6 +139,23 @@ def capsule_closest(x: Tensor, a: Tensor, b: Tensor) -> Tensor:
     """Parameter ``s`` in [0, 1] of the point ``a + s (b - a)`` closest to ``x`` (all ``(..., 3)``)."""
     ab = b - a
     return (((x - a) * ab).sum(-1) / (ab * ab).sum(-1)).clamp(0.0, 1.0)
+
+
+def collider_contact(radius: float, x: Tensor, positions: Sequence[Tensor], velocities: Sequence[Tensor]):
+    """Contact with a sphere (one point) or capsule (two points) collider of ``radius``: the gap
+    ``|x - q| - radius`` from ball centres ``x`` ``(..., 3)`` (the ball's radius not subtracted),
+    the unit normal from the closest core point ``q`` to ``x``, and the velocity of that material
+    point (for a rigid segment, the linear interpolation of its end velocities)."""
+    if len(positions) == 1:
+        q, vq = positions[0], velocities[0]
+    else:
+        a, b = positions
+        s = capsule_closest(x, a, b)[..., None]
+        q = a + s * (b - a)
+        vq = velocities[0] + s * (velocities[1] - velocities[0])
+    d = x - q
+    dist = torch.linalg.vector_norm(d, dim=-1)
+    return dist - radius, d / dist[..., None], vq
 
 
 def collider_points(colliders: Sequence[nn.Module]) -> list[BodyPart]:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .bodies import capsule_closest, collider_points
+from .bodies import collider_contact, collider_points
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
 from .paths import PartPaths, hermite_np
@@ -227,16 +227,9 @@ class _Detector:
     def _collider_gap(self, name: str, x: Tensor, pos: Tensor, vel: Tensor):
         """Gap, contact normal and contact-point velocity for ball centres ``x`` ``(N, 3)`` and the
         collider's points ``pos``, ``vel`` ``(N, k, 3)``."""
-        c = self.colliders[name]
-        if len(c.points) == 1:
-            q, vq = pos[:, 0], vel[:, 0]
-        else:
-            s = capsule_closest(x, pos[:, 0], pos[:, 1])[:, None]
-            q = pos[:, 0] + s * (pos[:, 1] - pos[:, 0])
-            vq = vel[:, 0] + s * (vel[:, 1] - vel[:, 0])
-        d = x - q
-        dist = torch.linalg.vector_norm(d, dim=-1)
-        return dist - c.radius, d / dist[:, None], vq
+        k = pos.shape[1]
+        return collider_contact(self.colliders[name].radius, x, [pos[:, i] for i in range(k)],
+                                [vel[:, i] for i in range(k)])
 
     def _scan(self, gap_and_speed, gap_scalar, t0: float, t1: float, arm_gap: float = 0.0,
               armed_at_start: bool = False, depth: int = 0) -> tuple[float | None, bool]:

@@ -29,7 +29,7 @@ from torch import Tensor
 from .._functional import call_with, current_tensors
 from ..motion import BodyPart, body_part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
-from .bodies import capsule_closest, collider_points
+from .bodies import collider_contact, collider_points
 from .detect import DetectedEvent, detect_events
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
@@ -204,11 +204,12 @@ class Trajectory:
 
 def _part_states(scene, detected: Sequence[DetectedEvent]):
     """Differentiable states of every collider point at the detected times of part events, plus
-    detached linear and angular accelerations (central differences)."""
+    detached linear and angular accelerations (central differences); and each part event's slot."""
     points = collider_points(list(scene.colliders.values()))
-    times = [e.time for e in detected if e.kind in ("collider", "catch", "release")]
+    part_events = [e for e in detected if e.kind in ("collider", "catch", "release")]
+    times = [e.time for e in part_events]
     if not points or not times:
-        return points, {}
+        return {}, {}
     T = torch.tensor(times, dtype=torch.float64)
     h = _ACCEL_STEP
     states = body_part_states(points, torch.cat([T, T - h, T + h]))
@@ -218,7 +219,8 @@ def _part_states(scene, detected: Sequence[DetectedEvent]):
         acc = ((s.linear_velocity[2 * n:] - s.linear_velocity[n:2 * n]) / (2 * h)).detach()
         ang_acc = ((s.angular_velocity[2 * n:] - s.angular_velocity[n:2 * n]) / (2 * h)).detach()
         out[id(p)] = (s.position[:n], s.rotation[:n], s.linear_velocity[:n], s.angular_velocity[:n], acc, ang_acc)
-    return points, {"times": times, "states": out}
+    # slot of each part event (by identity) in the batched evaluation
+    return {id(e): k for k, e in enumerate(part_events)}, {"times": times, "states": out}
 
 
 class _PointAt(NamedTuple):
@@ -240,11 +242,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
     were detected with; at other parameters it is one Newton step (first order) from them."""
     g = scene.gravity
     t_end = scene.end_time if t_end is None else t_end
-    _points, parts = _part_states(scene, detected)
-    slot_of = {}
-    if parts:
-        for k, e in enumerate([e for e in detected if e.kind in ("collider", "catch", "release")]):
-            slot_of[id(e)] = k
+    slot_of, parts = _part_states(scene, detected)
     start = torch.tensor(scene.start_time, dtype=torch.float64)
     current: dict[str, _Segment] = {}
     segments: dict[str, list[_Segment]] = {}
@@ -332,15 +330,8 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             pts = [_point_at(parts, p, slot, torch.zeros((), dtype=torch.float64)) for p in collider.points]
 
             def contact(x: Tensor, pts: list[_PointAt]):
-                if len(pts) == 1:
-                    q, vq = pts[0].position, pts[0].velocity
-                else:
-                    s = capsule_closest(x, pts[0].position, pts[1].position)
-                    q = pts[0].position + s * (pts[1].position - pts[0].position)
-                    vq = pts[0].velocity + s * (pts[1].velocity - pts[0].velocity)
-                d = x - q
-                dist = torch.linalg.vector_norm(d)
-                return dist - collider.radius - ball.radius, d / dist, vq
+                gap, n, vq = collider_contact(collider.radius, x, [p.position for p in pts], [p.velocity for p in pts])
+                return gap - ball.radius, n, vq
 
             gap, n, vq = contact(x_s, pts)
             gap_dot = (n * (v_s - vq)).sum()

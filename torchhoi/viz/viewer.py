@@ -21,6 +21,7 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 
 from ..edit import BallState, Collision, EditError, Editor, PartState  # noqa: E402
+from ..motion import body_part_states  # noqa: E402
 from ..sim import CapsuleCollider  # noqa: E402
 
 __all__ = ["Viewer"]
@@ -178,8 +179,10 @@ class Viewer:
         with torch.no_grad():
             for name, actor in self.ball_actors.items():
                 actor.user_matrix = _translation(self.trajectory.state(name, tt).position.numpy())
+            points = [pt for c in self.scene.colliders.values() for pt in c.points]
+            states = iter(body_part_states(points, tt))  # one forward-kinematics pass per motion
             for name, collider in self.scene.colliders.items():
-                centres = [pt.state(tt).position.numpy() for pt in collider.points]
+                centres = [next(states).position.numpy() for _ in collider.points]
                 for actor, c in zip(self.collider_actors[name], centres):
                     actor.user_matrix = _translation(c)
                 if f"shaft:{name}" in self.bone_meshes:
