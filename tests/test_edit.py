@@ -319,3 +319,12 @@ def test_reusing_the_detected_events_gives_the_same_rows():
     with torch.no_grad():
         ed.scene.planes["wall"].offset.fill_(-1.4)
     assert ed._cached_events(u) is None
+    # nor after a change of which pairs collide, or of the horizon
+    ed._evaluate(u, constraints)
+    assert ed._cached_events(u) is not None
+    ed.scene.exclude_pair("b", "ground")
+    assert ed._cached_events(u) is None
+    ed.scene.allow_pair("b", "ground")
+    assert ed._cached_events(u) is not None
+    ed.t_end = 1.2
+    assert ed._cached_events(u) is None

@@ -136,7 +136,7 @@ class Editor:
             return traj, [value(c, traj) for c in constraints]
 
         traj, values = call_with(self.scene, params, run)
-        key = (u.detach().clone(), self._context())
+        key = (u.detach().clone(), self._context(), (self.scene.structure(), self.t_end))
         self._recent = ([(key, traj.detected)] + getattr(self, "_recent", []))[:4]
         flat = torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
         if split:
@@ -163,13 +163,14 @@ class Editor:
 
     def _cached_events(self, u: Tensor):
         """The event sequence detected at ``u`` in the same context, if one of the last few is."""
-        context = self._context()
-        return next((d for (v, c), d in getattr(self, "_recent", [])
-                     if torch.equal(v, u) and torch.equal(c, context)), None)
+        context, structure = self._context(), (self.scene.structure(), self.t_end)
+        return next((d for (v, c, s), d in getattr(self, "_recent", [])
+                     if s == structure and torch.equal(v, u) and torch.equal(c, context)), None)
 
     def _context(self) -> Tensor:
-        """Everything besides u that detection depends on: frozen parameters and float buffers
-        (a cached event sequence is reused only if these are unchanged too)."""
+        """The values besides u that detection depends on: frozen parameters and float buffers
+        (a cached event sequence is reused only if these, the scene's structure and the horizon
+        are unchanged too)."""
         controls = set(self.scene.control_names())
         parts = [p.detach().reshape(-1) for n, p in self.scene.named_parameters() if n not in controls]
         parts += [b.detach().reshape(-1).to(torch.float64) for _, b in self.scene.named_buffers()

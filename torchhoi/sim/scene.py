@@ -122,6 +122,12 @@ class Scene(nn.Module):
     def collides(self, a: str, b: str) -> bool:
         return frozenset((a, b)) not in self._excluded
 
+    def structure(self) -> tuple:
+        """What detection depends on besides parameter values: the names of balls, planes,
+        colliders and grasps, the excluded pairs and the frozen groups (hashable, for caches)."""
+        return (tuple(self.balls), tuple(self.planes), tuple(self.colliders), tuple(self.grasps),
+                frozenset(self._excluded), frozenset(self._frozen))
+
     @property
     def end_time(self) -> float:
         """The earliest end of the characters' motions (the scene's natural horizon)."""
