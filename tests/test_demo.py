@@ -21,7 +21,7 @@ def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
 
 def test_every_scripted_session_ends_with_its_constraints_satisfied(tmp_path):
     report = run_demo(None, tmp_path, video=False, progress=False)
-    assert set(report["scenes"]) == {"baseball", "kick", "juggling", "paddles", "passing"}
+    assert set(report["scenes"]) == {"baseball", "kick", "juggling", "paddles", "passing", "soccer"}
     for name, r in report["scenes"].items():
         assert r["max_residual"] <= 1e-6, name
         assert r["accepted_steps"] == r["edit_steps"], name

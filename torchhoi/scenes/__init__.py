@@ -6,6 +6,7 @@ from .juggling import make_it_juggle, three_ball_juggling
 from .kick import kick_higher, soccer_kick
 from .paddles import keep_juggling, three_paddles
 from .passing import make_them_pass, two_jugglers
+from .soccer import keep_it_up, soccer_juggling
 
 
 class BuiltinScene(NamedTuple):
@@ -21,6 +22,8 @@ class BuiltinScene(NamedTuple):
 SCENES = {
     "baseball": BuiltinScene(baseball, 4.6, "a CMU pitcher (124_01) and batter (124_07): the pitch is edited to meet "
                              "the bat", pitch_to_the_bat),
+    "soccer": BuiltinScene(soccer_juggling, 2.8, "soccer-ball juggling with foot, knee and head, authored from a "
+                           "crude key-posed keepie-uppie (real CMU skeleton)", keep_it_up),
     "kick": BuiltinScene(soccer_kick, 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher),
     "juggling": BuiltinScene(three_ball_juggling, 1.8, "three-ball juggling authored from a crude pretend-juggling "
                              "motion (real CMU skeleton)", make_it_juggle),
@@ -30,4 +33,4 @@ SCENES = {
 }
 
 __all__ = ["SCENES", "BuiltinScene", "baseball", "keep_juggling", "pitch_to_the_bat", "kick_higher", "make_it_juggle", "soccer_kick",
-           "three_ball_juggling", "three_paddles", "make_them_pass", "two_jugglers"]
+           "three_ball_juggling", "three_paddles", "keep_it_up", "soccer_juggling", "make_them_pass", "two_jugglers"]
