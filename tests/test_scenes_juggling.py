@@ -1,7 +1,11 @@
-"""The three-ball juggling scene: crude input, then the scripted session makes it juggle."""
-from torchhoi.edit import Editor
+"""The three-ball juggling scene: crude input, then the scripted session makes it a cascade."""
+import itertools
+
+import torch
+
+from torchhoi.edit import Clearance, Editor
 from torchhoi.scenes import SCENES
-from torchhoi.scenes.juggling import FLIGHT, PLAN
+from torchhoi.scenes.juggling import cascade_plan, flight_windows
 
 
 def per_ball(signature):
@@ -11,21 +15,45 @@ def per_ball(signature):
     return story
 
 
-def test_crude_input_throws_nowhere_and_the_session_makes_every_throw_a_catch():
+def test_cascade_plan_alternates_hands_and_rethrows_each_ball_three_beats_later():
+    plan = cascade_plan(6)
+    assert [p[1] for p in plan] == ["rhand", "lhand"] * 3 and [p[0] for p in plan] == ["b0", "b1", "b2"] * 2
+    for (ball, _, release, catcher, catch), again in zip(plan, plan[3:]):
+        assert again[0] == ball and again[1] == catcher and abs(again[2] - release - 1.2) < 1e-12
+        assert abs(catch - release - 0.6) < 1e-12
+
+
+def test_crude_input_throws_nowhere_and_the_session_makes_a_cascade_with_a_saved_miss():
     entry = SCENES["juggling"]
     editor = Editor(entry.build(), entry.horizon)
+    scene = editor.scene
     before = editor.trajectory()
-    for ball, story in per_ball(before.signature).items():  # thrown weakly, they bounce on the floor
-        assert story[0] == "release" and "catch" not in story and "plane" in story, (ball, story)
+    assert not any(kind == "catch" for kind, _, _ in before.signature)  # thrown weakly, nothing is caught
     reports = entry.script(editor)
-    assert all(r.accepted for r in reports) and len(reports) <= 15
+    assert all(r.accepted for r in reports)
     assert max(editor.residuals().values()) <= 1e-6
     after = editor.trajectory()
-    assert per_ball(after.signature) == {"b0": ["release", "catch"], "b1": ["release", "catch"],
-                                         "b2": ["release", "catch"]}
-    catches = {e.ball: e.time.item() for e in after.events if e.kind == "catch"}
-    for ball, _, release, _ in PLAN:
-        assert abs(catches[ball] - (release + FLIGHT)) < 0.05  # caught where the session asked
-    throws = {e.ball: e.after[1] for e in after.events if e.kind == "release"}
-    assert all(v[1] > 1.5 for v in throws.values())  # real upward throws (the crude ones were weak)
-    assert editor.scene.flatten().numel() > 200
+    assert per_ball(after.signature) == {b: ["release", "catch", "release", "catch"] for b in ("b0", "b1", "b2")}
+    catches = sorted((e.time.item(), e.ball) for e in after.events if e.kind == "catch")
+    for (t, ball), (b, _, _, _, planned) in zip(catches, scene.cascade):
+        late = 0.05 if b == scene.cascade[-1][0] and planned == scene.cascade[-1][4] else 0.0  # the saved miss
+        assert ball == b and abs(t - planned - late) < 0.01, (ball, t, planned)
+    throws = [e.after[1] for e in after.events if e.kind == "release"]
+    assert len(throws) == 6 and all(v[1] > 1.5 for v in throws)  # real upward throws
+    # the miss was saved by the blend toward the forward-leaning catch, not by the arms alone
+    assert 0.1 < scene.characters["juggler"].alpha.item() < 1.0
+    # flying balls keep their distance (at the clearance samples) and never hit each other
+    assert not any(kind == "ball" for kind, _, _ in after.signature)
+    assert [c for c in editor.constraints.values() if isinstance(c, Clearance)]
+    t = torch.linspace(0.0, entry.horizon, 3301, dtype=torch.float64)
+    with torch.no_grad():
+        x = {b: after.state(b, t).position for b in scene.balls}
+    for a, b in itertools.combinations(scene.balls, 2):
+        both = torch.ones_like(t, dtype=torch.bool)
+        for ball, mask in ((a, torch.zeros_like(both)), (b, torch.zeros_like(both))):
+            for s, e in flight_windows(after, ball, 0.0):
+                mask |= (t > s + 0.02) & (t < e - 0.02)
+            both &= mask
+        gap = (x[a] - x[b]).norm(dim=-1)[both]
+        assert gap.numel() == 0 or gap.min() > 0.18, (a, b)
+    assert scene.flatten().numel() > 200

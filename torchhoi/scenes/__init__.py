@@ -25,8 +25,9 @@ SCENES = {
     "soccer": BuiltinScene(soccer_juggling, 2.8, "soccer-ball juggling with foot, knee and head, authored from a "
                            "crude key-posed keepie-uppie (real CMU skeleton)", keep_it_up),
     "kick": BuiltinScene(soccer_kick, 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher),
-    "juggling": BuiltinScene(three_ball_juggling, 1.8, "three-ball juggling authored from a crude pretend-juggling "
-                             "motion (real CMU skeleton)", make_it_juggle),
+    "juggling": BuiltinScene(three_ball_juggling, 3.3, "a three-ball cascade (6 throws and catches) authored from a "
+                             "crude pretend-juggling motion (real CMU skeleton), a missed throw saved by blending "
+                             "toward a forward-leaning catch, flying balls kept 0.2 m apart", make_it_juggle),
     "passing": BuiltinScene(two_jugglers, 2.4, "two crude jugglers passing six balls", make_them_pass),
     "paddles": BuiltinScene(lambda: three_paddles(2.0), 2.0, "three moving paddles keeping three balls in the air",
                             keep_juggling),

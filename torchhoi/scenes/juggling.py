@@ -1,28 +1,40 @@
 """Three-ball juggling authored from a crude "pretend juggling" motion (Jain & Liu, section 7).
 
 Input: a real skeleton (CMU 02_02) standing, arms moving in small key-posed circles
-(:func:`~torchhoi.motion.key_pose_motion`), three balls held in the hands and released on a
-cascade beat (right 0.3 s, left 0.7 s, right 1.1 s). Thrown by that crude motion they fly
-nowhere near the other hand (they bounce away on the floor). The scripted session
-(:func:`make_it_juggle`) uses the editor as the paper does: only the arm DOFs are editable (the body is locked), each ball is asked to sit on
-the other palm 0.6 s after its release (:class:`~torchhoi.edit.BallOnPart`), and the step
-changes the arm motion until every throw lands there; then hands and balls may touch again and
-each landing contact becomes a catch (a grasp). Ball-ball collisions stay off in this short
-cycle (the session does not yet add the paper's clearance edits).
+(:func:`juggler_motion`; only the arm DOFs are editable), blended with weight 0 toward a
+forward-leaning catch (:func:`lean_motion`, eq. 10); two balls in the right hand, one in the left,
+released on a cascade beat (:func:`cascade_plan`: a throw every 0.4 s, alternating hands, each
+ball caught 0.6 s after its throw and thrown again by the catching hand 0.6 s later). Thrown by
+that crude motion the balls fly nowhere near the other hand.
+
+The scripted session (:func:`make_it_juggle`) does what the paper's animator does:
+
+1. :func:`author_cascade`: throw by throw, the ball is pinned just above the catching palm at its
+   catch time (the horizon grows with the story), the arms change until it lands there, and the
+   landing becomes a catch (a grasp held until the next throw from that hand), kept from then on
+   (:func:`keep_catch`);
+2. the last throw is aimed ``bad_throw`` m in front of the hand: a miss, which
+   :func:`save_with_a_lean` saves by raising the blend weight toward the forward-leaning catch
+   (cheap in the edit's metric) until the palm meets the ball;
+3. :func:`keep_apart`: flying balls that come closer than 0.2 m get a
+   :class:`~torchhoi.edit.Clearance` inequality (the paper fixed ball-ball hits by dragging the
+   hands); then the balls collide with each other and the floor again.
 """
 from __future__ import annotations
 
+import copy
 import math
 
 import torch
 
 from .. import data
-from ..bvh import CMU_UNIT, read_bvh
-from ..motion import BodyPart, key_pose_motion
+from ..bvh import CMU_UNIT, Clip, read_bvh
+from ..motion import BlendMotion, BodyPart, SplineMotion, TimeWarp, key_pose_motion
 from ..rotations import euler_to_matrix, matrix_to_euler
 from ..sim import Ball, Grasp, Plane, Scene, SphereCollider
 
-__all__ = ["three_ball_juggling", "make_it_juggle", "juggler_motion", "author_catches", "PLAN", "FLIGHT"]
+__all__ = ["three_ball_juggling", "make_it_juggle", "juggler_motion", "author_catches", "author_cascade", "cascade_plan",
+           "lean_motion", "save_with_a_lean", "FLIGHT", "LEAN"]
 
 #: (ball, throwing hand, release time, catching hand)
 PLAN = (("b0", "rhand", 0.3, "lhand"), ("b1", "lhand", 0.7, "rhand"), ("b2", "rhand", 1.1, "lhand"))
@@ -31,6 +43,7 @@ FLIGHT = 0.6
 _ARMS = ["RightArm", "RightForeArm", "RightHand", "LeftArm", "LeftForeArm", "LeftHand"]
 _HANDS = {"rhand": "RightHand", "lhand": "LeftHand"}
 BALL_RADIUS, HAND_RADIUS = 0.035, 0.04
+_HOLD_TO_THE_END = 10.0  # s: a last catch is held past any horizon
 
 
 def juggler_motion(*, facing_back_at: float | None = None, knot_spacing: int = 12, cycles: int = 5):
@@ -89,24 +102,210 @@ def author_catches(editor, plan, flight: float, *, max_steps: int = 30) -> list:
     return reports
 
 
-def three_ball_juggling(*, knot_spacing: int = 12) -> Scene:
-    """The crude input scene (see the module docstring)."""
-    motion = juggler_motion(knot_spacing=knot_spacing)
+def cascade_plan(throws: int = 6, *, first: float = 0.3, beat: float = 0.4, flight: float = FLIGHT) -> list:
+    """A three-ball cascade: throw ``j`` at ``first + j * beat`` by the right hand for even ``j``,
+    ball ``b{j % 3}``, caught by the other hand ``flight`` s later and thrown again from there
+    three beats after its previous throw. Returns ``[(ball, thrower, release, catcher, catch)]``."""
+    if flight >= 2 * beat:
+        raise ValueError("each hand must throw before it catches: need flight < 2 * beat")
+    plan = []
+    for j in range(throws):
+        thrower, catcher = ("rhand", "lhand") if j % 2 == 0 else ("lhand", "rhand")
+        release = first + j * beat
+        plan.append((f"b{j % 3}", thrower, release, catcher, release + flight))
+    return plan
+
+
+#: degrees of forward bend of the leaning catch
+LEAN = {"LowerBack.Xrotation": 25.0, "Spine.Xrotation": 20.0, "Spine1.Xrotation": 10.0,
+        "RightArm.Yrotation": 40.0, "RightArm.Zrotation": -40.0}  # the right hand reaches ~0.3 m forward
+
+
+def lean_motion(motion, *, knot_spacing: int = 12) -> SplineMotion:
+    """``motion`` bent forward at the waist, the right arm reaching forward (:data:`LEAN`), throughout, on a locked copy of its
+    skeleton: blended in (eq. 10), the weight, not this clip's control points, is what an edit
+    changes, and the difference it blends toward is the bend alone (the arms keep juggling)."""
+    skeleton = copy.deepcopy(motion.skeleton)
+    skeleton.lock()
+    t = motion.times(120.0)
+    dofs = motion(t).detach().clone()
+    for name, degrees in LEAN.items():
+        dofs[:, skeleton.dof_names.index(name)] += math.radians(degrees)
+    lean = SplineMotion.fit(skeleton, Clip(dofs, 1.0 / 120.0), knot_spacing, unwrap=False)
+    lean.start_time = motion.time_range[0]
+    return lean
+
+
+def three_ball_juggling(*, throws: int = 6, knot_spacing: int = 12) -> Scene:
+    """The crude input scene: :func:`juggler_motion` blended (weight 0 for now) toward a
+    forward-leaning catch around the last catch, two balls in the right hand and one in the left,
+    released on the cascade beat of :func:`cascade_plan`; hands, balls and the floor collide."""
+    plan = cascade_plan(throws)
+    juggle = juggler_motion(knot_spacing=knot_spacing, cycles=math.ceil((plan[-1][4] + 0.5) / 0.4))
+    t_last = plan[-1][4]
+    motion = BlendMotion([juggle, lean_motion(juggle)], [TimeWarp.identity(*juggle.time_range)],
+                         window=(t_last - 0.05, t_last + 0.15), transition=0.25, alpha=0.0, alpha_scale=10.0)
     scene = Scene()
     scene.add_character("juggler", motion)
     for hand, joint in _HANDS.items():
         scene.add_collider(hand, SphereCollider(BodyPart.on(motion, joint), HAND_RADIUS))
-    for k, (ball, hand, release, _) in enumerate(PLAN):
+    for k, (ball, hand, release, _, _) in enumerate(plan[:3]):
         scene.add_ball(ball, Ball([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], radius=BALL_RADIUS, restitution=0.5))
-        scene.add_grasp(f"throw_{ball}", Grasp(ball, hand, release_time=release, offset=[0.0, 0.0, 0.03 * (k - 1)]))
+        scene.add_grasp(f"throw_{ball}", Grasp(ball, hand, release_time=release, offset=[0.0, 0.0, 0.045 * (k - 1)]))
     scene.add_plane("ground", Plane())
     for group in list(scene.groups()):
-        if not group.startswith("characters."):
-            scene.freeze(group)  # the balls ride in the hands; the release beat is the juggler's
+        if group != "characters.juggler.motion":
+            scene.freeze(group)  # the balls ride in the hands; the beat is the juggler's
+    scene.cascade = plan
     return scene
 
 
-def make_it_juggle(editor, *, max_steps: int = 15) -> list:
-    """The scripted session (see the module docstring); returns the step reports."""
-    plan = [(ball, thrower, release, ("juggler", _HANDS[catcher], catcher)) for ball, thrower, release, catcher in PLAN]
-    return author_catches(editor, plan, FLIGHT, max_steps=max_steps)
+def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15) -> list:
+    """Author every throw of ``plan`` (:func:`cascade_plan`) in order, as the paper's animator
+    does: grow the horizon to the throw's catch, pin the ball just above the catching palm
+    (:func:`~torchhoi.scenes.authoring.reach`) while only the arms move, then turn the landing into
+    a catch held until that hand throws the ball again (:meth:`Editor.add_grasp_at`) and keep it
+    with a timed :class:`~torchhoi.edit.Collision`. Ball-ball and ball-floor contacts are off while
+    authoring. With ``bad_throw = d`` the last throw is aimed ``d`` m in front of the catching
+    hand (a miss, for :func:`save_with_a_lean`)."""
+    from ..edit import BallOnPart, EditError
+    from .authoring import GAP, reach
+
+    scene = editor.scene
+    editor.max_drag = max(editor.max_drag, 0.15)  # authoring asks for moves of metres, not millimetres
+    balls = list(scene.balls)
+    for i, a in enumerate(balls):
+        scene.exclude_pair(a, "ground")
+        for b in balls[i + 1:]:
+            scene.exclude_pair(a, b)
+    forward = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    reports = []
+    for j, (ball, _, release, catcher, catch) in enumerate(plan):
+        offset = torch.tensor([0.0, BALL_RADIUS + HAND_RADIUS + GAP, 0.0], dtype=torch.float64)
+        last = j == len(plan) - 1
+        if last:
+            offset = offset + bad_throw * forward
+        pin = BallOnPart(f"throw_{j}", ball=ball, character="juggler", joint=_HANDS[catcher], time=catch,
+                         offset=offset.tolist())
+        reports += reach(editor, pin, label=f"throw {j}: {ball} to the {catcher}", max_steps=max_steps)
+        if last and bad_throw:
+            break  # it misses: nothing to catch
+        contacts = [e for e in editor.trajectory().events if (e.kind, e.ball, e.other) == ("collider", ball, catcher)]
+        if not contacts:
+            raise EditError(f"throw {j}: {ball} did not reach the {catcher} at {catch} s")
+        again = next((r for b, _, r, _, _ in plan[j + 1:] if b == ball), None)
+        hold = (again - catch) if again is not None else _HOLD_TO_THE_END
+        name = f"catch_{j}_{ball}"
+        editor.add_grasp_at(name, ball, catcher, hold=catch + hold - contacts[0].time.item())
+        scene.freeze(f"grasps.{name}.timing")  # thrown again on the beat
+        keep_catch(editor, name, ball, catcher, contacts[0].time.item())
+    return reports
+
+
+def keep_catch(editor, name: str, ball: str, catcher: str, t_catch: float, *, before: float = 0.01) -> None:
+    """Keep the catch ``name`` of ``ball`` by ``catcher`` (at ``t_catch``) through later edits:
+    the catch keeps its time (a timed :class:`~torchhoi.edit.Collision`) and the ball arrives over
+    the palm as it does now (a :class:`~torchhoi.edit.BallOnPart` ``before`` s earlier, at its
+    current offset). Either alone is not enough: a hand that slides sideways keeps the time to
+    first order and then misses the ball; one that drops away after the arrival is never reached."""
+    from ..edit import BallOnPart, Collision
+
+    scene = editor.scene
+    t = torch.tensor(t_catch - before, dtype=torch.float64)
+    with torch.no_grad():
+        x = editor.trajectory().state(ball, t).position
+        hand = BodyPart.on(scene.characters["juggler"], _HANDS[catcher]).state(t).position
+    editor.add(Collision(f"keep_{name}", ball=ball, other=name, event_kind="catch", time=t_catch))
+    editor.add(BallOnPart(f"arrive_{name}", ball=ball, character="juggler", joint=_HANDS[catcher],
+                          time=t_catch - before, offset=(x - hand).tolist()))
+
+
+def save_with_a_lean(editor, plan, *, max_steps: int = 15) -> list:
+    """Save the missed last throw of ``plan`` the paper's way: the blend weight toward the
+    forward-leaning catch (:func:`lean_motion`, cheap in the edit's metric) and the arms change
+    until the catching palm meets the ball 0.05 s after its planned catch; then it is caught."""
+    from ..edit import BallOnPart, EditError
+    from .authoring import GAP, reach
+
+    ball, _, _, catcher, catch = plan[-1]
+    scene = editor.scene
+    scene.unfreeze("characters.juggler.blend")
+    pin = BallOnPart("save", ball=ball, character="juggler", joint=_HANDS[catcher], time=catch + 0.05,
+                     offset=[0.0, BALL_RADIUS + HAND_RADIUS + GAP, 0.0])
+    reports = reach(editor, pin, label=f"lean to catch {ball}", max_steps=max_steps)
+    scene.freeze("characters.juggler.blend")
+    contacts = [e for e in editor.trajectory().events if (e.kind, e.ball, e.other) == ("collider", ball, catcher)]
+    if not contacts:
+        raise EditError(f"the lean did not bring the {catcher} to {ball}")
+    name = f"catch_{len(plan) - 1}_{ball}"
+    editor.add_grasp_at(name, ball, catcher, hold=_HOLD_TO_THE_END)
+    scene.freeze(f"grasps.{name}.timing")
+    keep_catch(editor, name, ball, catcher, contacts[0].time.item())
+    return reports
+
+
+def flight_windows(traj, ball: str, start: float) -> list[tuple[float, float]]:
+    """``[(start, end)]`` of the intervals after ``start`` in which ``ball`` flies (not held);
+    a ball whose story begins with a release starts held."""
+    story = traj.timed_story().get(ball, [])
+    windows = []
+    held = bool(story) and story[0][0] == "release"
+    for kind, _, t in story:
+        if kind == "release":
+            held, start = False, t
+        elif kind == "catch" and not held:
+            windows.append((start, t))
+            held = True
+    if not held:
+        windows.append((start, traj.t_end))
+    return windows
+
+
+def keep_apart(editor, *, distance: float = 0.2, window: float = 0.15, samples: int = 16,
+               max_steps: int = 10) -> list:
+    """The paper's fix for balls that fly too close: wherever two flying balls come within
+    ``distance`` (m), a :class:`~torchhoi.edit.Clearance` inequality over ``window`` s either side of
+    the closest approach, solved by the arms; then the balls collide with each other again."""
+    import itertools
+
+    from ..edit import Clearance
+    from .authoring import solve
+
+    scene = editor.scene
+    traj = editor.trajectory()
+    t = torch.linspace(scene.start_time, editor.t_end, int((editor.t_end - scene.start_time) * 500) + 1,
+                       dtype=torch.float64)
+    flying = {b: torch.zeros_like(t, dtype=torch.bool) for b in scene.balls}
+    for b in scene.balls:
+        for start, end in flight_windows(traj, b, scene.start_time):
+            flying[b] |= (t > start + 0.02) & (t < end - 0.02)  # not the instants of release and catch
+    reports = []
+    with torch.no_grad():
+        x = {b: traj.state(b, t).position for b in scene.balls}
+    for a, b in itertools.combinations(scene.balls, 2):
+        d = torch.where(flying[a] & flying[b], (x[a] - x[b]).norm(dim=-1), torch.full_like(t, math.inf))
+        if float(d.min()) < distance:
+            t0 = float(t[d.argmin()])
+            editor.add(Clearance(f"apart_{a}_{b}", ball=a, other=b, start=t0 - window, end=t0 + window,
+                                 distance=distance, samples=samples))
+    if any(c.startswith("apart_") for c in editor.constraints):
+        reports = solve(editor, "keep the balls apart", max_steps=max_steps)
+    for a, b in itertools.combinations(scene.balls, 2):
+        scene.allow_pair(a, b)
+    return reports
+
+
+def make_it_juggle(editor, *, bad_throw: float = 0.3, clearance: float = 0.2, max_steps: int = 15) -> list:
+    """The scripted session: author the cascade (the last throw a miss ``bad_throw`` m in front
+    of the hand), save the miss with a lean, keep flying balls ``clearance`` m apart, then let the
+    balls and the floor collide again (the horizon is restored)."""
+    scene = editor.scene
+    horizon = editor.t_end
+    reports = author_cascade(editor, scene.cascade, bad_throw=bad_throw, max_steps=max_steps)
+    if bad_throw:
+        reports += save_with_a_lean(editor, scene.cascade, max_steps=max_steps)
+    editor.t_end = horizon
+    reports += keep_apart(editor, distance=clearance)
+    for ball in scene.balls:
+        scene.allow_pair(ball, "ground")
+    return reports

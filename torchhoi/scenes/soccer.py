@@ -23,6 +23,7 @@ from .. import data
 from ..bvh import CMU_UNIT, read_bvh
 from ..motion import BodyPart, key_pose_motion
 from ..sim import Ball, Plane, Scene, SphereCollider
+from .authoring import GAP, reach
 
 __all__ = ["soccer_juggling", "keep_it_up", "keepie_uppie_motion", "TOUCHES", "BALL_RADIUS"]
 
@@ -36,7 +37,6 @@ _PARTS = {"right_foot": ("RightFoot", "RightToeBase", 0.6, 0.05), "left_knee": (
 _EDITABLE = ["LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot", "Neck", "Neck1", "Head"]
 _KEYED = ("RightUpLeg.Xrotation", "RightLeg.Xrotation", "LeftUpLeg.Xrotation", "LeftLeg.Xrotation",
           "Neck.Xrotation")
-_GAP = 0.002  # m short of contact where a touch is pinned
 
 
 def _standing(skeleton, pose: torch.Tensor) -> torch.Tensor:
@@ -129,18 +129,13 @@ def keep_it_up(editor, *, touches=TOUCHES, max_steps: int = 12) -> list:
     up = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
     for k, (collider, t_k, tilt) in enumerate(touches):
         joint, offset, radius = _part(scene.characters["player"], collider)
-        editor.t_end = t_k + 0.05
-        pin = f"reach_{k}_{collider}"
         normal = (up + tilt * forward) / (up + tilt * forward).norm()
-        editor.add(BallOnPart(pin, ball="ball", character="player", joint=joint, part_offset=offset, time=t_k,
-                              offset=((BALL_RADIUS + radius + _GAP) * normal).tolist()))
-        for _ in range(max_steps):
-            reports.append(editor.step(label=f"touch {k}: the ball reaches the {collider.replace('_', ' ')}"))
-            if not reports[-1].accepted or max(reports[-1].residuals.values()) < 1e-10:
-                break
+        pin = BallOnPart(f"reach_{k}_{collider}", ball="ball", character="player", joint=joint, part_offset=offset,
+                         time=t_k, offset=((BALL_RADIUS + radius + GAP) * normal).tolist())
+        reports += reach(editor, pin, label=f"touch {k}: the ball reaches the {collider.replace('_', ' ')}",
+                         max_steps=max_steps)
         if k == 0:
             scene.freeze("balls.ball.state")  # the drop is placed; from here on the player moves it
-        editor.remove(pin)
         occurrence = seen.get(collider, 0)
         touch = [e for e in editor.trajectory().events if (e.kind, e.other) == ("collider", collider)]
         if len(touch) <= occurrence:
