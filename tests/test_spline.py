@@ -185,3 +185,21 @@ def test_bad_arguments_are_refused():
         SplineMotion(skel, torch.zeros(5, 1, dtype=D), 0.1, extrapolation="cubic")
     with pytest.raises(ValueError, match="knot_spacing"):
         SplineMotion.fit(skel, torchhoi.Clip(torch.zeros(10, 1, dtype=D), 0.1), knot_spacing=0)
+
+
+@pytest.mark.parametrize("lock_root", [True, False])
+def test_translate_moves_every_joint_rigidly(lock_root):
+    skel, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
+                                   drop_first_frame=True)
+    if lock_root:
+        skel.lock(["Hips"])
+    m = SplineMotion.fit(skel, clip)
+    t = torch.linspace(0.1, 2.0, 17, dtype=D)
+    with torch.no_grad():
+        before = m.kinematics(t)
+        m.translate([0.5, -0.1, 2.0])
+        after = m.kinematics(t)
+    assert torch.allclose(after.positions - before.positions, torch.tensor([0.5, -0.1, 2.0], dtype=D), atol=1e-12)
+    assert torch.allclose(after.rotations, before.rotations, atol=1e-14)
+    with pytest.raises(ValueError, match="3 finite"):
+        m.translate([0.0, float("nan"), 0.0])

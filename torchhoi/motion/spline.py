@@ -119,6 +119,28 @@ class SplineMotion(MotionModel):
         a = bspline.evaluate(c, u_in, derivative=2) / self.knot_interval ** 2
         return a * (u == u_in)[..., None].to(a.dtype)
 
+    def translate(self, offset) -> None:
+        """Move the whole motion by ``offset`` ``(3,)`` (skeleton units) in the world: the root's
+        X/Y/Z position channels of every control point, editable or locked, shift by it (the
+        B-spline basis sums to one, so the root path moves rigidly). Not an edit: no gradient."""
+        offset = torch.as_tensor(offset, dtype=torch.float64).reshape(-1)
+        if offset.shape != (3,) or not torch.isfinite(offset).all():
+            raise ValueError(f"offset must be 3 finite numbers, got {offset.tolist()}")
+        root = self.skeleton.joint_names[0]
+        base = self.skeleton.dof_slices[root].start
+        channels = {c[0]: base + k for k, c in enumerate(self.skeleton.channels[0]) if c.endswith("position")}
+        if sorted(channels) != ["X", "Y", "Z"]:
+            raise ValueError(f"translating needs X/Y/Z position channels on the root {root!r}")
+        editable = self.editable_dofs.tolist()
+        locked = [i for i in range(self.n_dofs) if i not in editable]
+        with torch.no_grad():
+            for axis, i in zip("XYZ", (channels[a] for a in "XYZ")):
+                delta = offset["XYZ".index(axis)]
+                if i in editable:
+                    self.control[:, editable.index(i)] += delta.to(self.control.dtype)
+                else:
+                    self.locked_control[:, locked.index(i)] += delta.to(self.locked_control.dtype)
+
     def extra_repr(self) -> str:
         start, end = self.time_range
         return (f"control={tuple(self.control.shape)} (editable DOFs of {self.n_dofs}), "

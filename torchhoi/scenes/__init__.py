@@ -20,8 +20,9 @@ class BuiltinScene(NamedTuple):
 
 #: Built-in scenes by name.
 SCENES = {
-    "baseball": BuiltinScene(baseball, 4.6, "a CMU pitcher (124_01) and batter (124_07): the pitch is edited to meet "
-                             "the bat", pitch_to_the_bat),
+    "baseball": BuiltinScene(baseball, 4.6, "a CMU pitcher (124_01) and batter (124_07): the pitch blend "
+                             "weight, release and arm are edited to meet the bat, again after the batter moves",
+                             pitch_to_the_bat),
     "soccer": BuiltinScene(soccer_juggling, 2.8, "soccer-ball juggling with foot, knee and head, authored from a "
                            "crude key-posed keepie-uppie (real CMU skeleton)", keep_it_up),
     "kick": BuiltinScene(soccer_kick, 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher),
