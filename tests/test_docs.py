@@ -52,3 +52,43 @@ def test_readme_viewer_example_builds_the_viewer(monkeypatch):
     exec(compile(blocks[0], "README.md", "exec"), {})
     assert len(shown) == 1 and shown[0].scene.balls
     shown[0].close()
+
+
+DOCS = ROOT / "docs"
+
+
+def test_tutorial_runs():
+    """Every block of the tutorial, top to bottom, in one namespace (its asserts are the checks)."""
+    blocks = python_blocks(DOCS / "tutorial.md")
+    assert len(blocks) >= 4
+    namespace: dict = {}
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"docs/tutorial.md block {i}", "exec"), namespace)
+    assert [e.kind for e in namespace["editor"].trajectory().events] == ["release", "catch", "release"]
+
+
+def test_every_docs_snippet_compiles_and_its_imports_resolve():
+    """Reference pages show API overviews with placeholders (``motion``, ``t_end``); each block
+    must still be valid Python whose import lines run."""
+    pages = sorted(DOCS.glob("*.md"))
+    assert len(pages) >= 8
+    checked = 0
+    for page in pages:
+        for i, block in enumerate(python_blocks(page)):
+            compile(block, f"{page.name} block {i}", "exec")
+            imports = "\n".join(line for line in block.splitlines() if line.startswith(("import ", "from ")))
+            exec(compile(imports, f"{page.name} block {i} imports", "exec"), {})
+            checked += 1
+    assert checked >= 8
+
+
+def test_sphinx_builds_without_warnings(tmp_path):
+    import subprocess
+    import sys
+
+    result = subprocess.run([sys.executable, "-m", "sphinx", "-E", "-W", "--keep-going", "-q", "-b", "html",
+                             str(DOCS), str(tmp_path / "html")], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stdout + result.stderr
+    page = (tmp_path / "html" / "scenes.html").read_text()
+    assert "_images/juggling.png" in page or "juggling.png" in page
+    assert (tmp_path / "html" / "api.html").read_text().count("class=\"sig") > 20  # the reference has entries

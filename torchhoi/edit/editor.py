@@ -40,7 +40,7 @@ class EditError(ValueError):
 @dataclass(frozen=True)
 class StepReport:
     """What one step did: ``accepted``; the step length ``eps``; the signature ``changed`` on some
-    try (and was then avoided or refused); ``residuals`` (max |C| per constraint after the step);
+    try (and was then avoided or refused); ``residuals`` (max ``|C|`` per constraint after the step);
     ``milliseconds`` the whole step took; ``reason`` when refused."""
 
     accepted: bool
@@ -110,7 +110,7 @@ class Editor:
         return list(self.constraints)
 
     def residuals(self) -> dict[str, float]:
-        """Max |C| of every constraint now (for inequalities, the worst violation, 0 if satisfied)."""
+        """Max ``|C|`` of every constraint now (for inequalities, the worst violation, 0 if satisfied)."""
         _, values = self._evaluate(self.scene.flatten(), list(self.constraints.values()), split=True)
         return values
 
@@ -341,7 +341,7 @@ class Editor:
 
     def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
-        (max |C| within ``tol``) or ``max_steps`` pass; stops at the first refused step."""
+        (max ``|C|`` within ``tol``) or ``max_steps`` pass; stops at the first refused step."""
         reports = [self.step({name: target}, label=f"drag {name}")]
         while reports[-1].accepted and max(reports[-1].residuals.values()) > tol and len(reports) < max_steps:
             reports.append(self.step(label=f"drag {name}"))
