@@ -9,7 +9,7 @@ session added for them.
 """
 from __future__ import annotations
 
-__all__ = ["solve", "reach", "GAP"]
+__all__ = ["solve", "reach", "contacts", "GAP"]
 
 #: m short of contact where :func:`reach` pins a ball
 GAP = 0.002
@@ -34,3 +34,9 @@ def reach(editor, pin, *, label: str, after: float = 0.05, max_steps: int = 15) 
         return solve(editor, label, max_steps=max_steps)
     finally:
         editor.remove(pin.name)
+
+
+def contacts(editor, ball: str, collider: str) -> list:
+    """The impacts (``collider`` events, not catches) of ``ball`` with ``collider`` in the
+    editor's current trajectory, in time order."""
+    return [e for e in editor.trajectory().events if (e.kind, e.ball, e.other) == ("collider", ball, collider)]

@@ -105,7 +105,7 @@ def meet_the_bat(editor, *, label: str = "pitch to the bat", max_steps: int = 15
     (bat and ground are off meanwhile), then let the bat hit it and keep the hit
     (a floating :class:`~torchhoi.edit.Collision` named ``keep_hit``)."""
     from ..edit import BallOnPart, Collision, EditError
-    from .authoring import solve
+    from .authoring import contacts, solve
 
     scene = editor.scene
     editor.max_drag = max(editor.max_drag, 0.5)  # the pitch must move metres
@@ -122,7 +122,7 @@ def meet_the_bat(editor, *, label: str = "pitch to the bat", max_steps: int = 15
         editor.remove("meet_bat")  # met; from here on the bat's impulse decides where the ball goes
         scene.allow_pair("ball", "bat")
         scene.allow_pair("ball", "ground")
-    if not any((e.kind, e.other) == ("collider", "bat") for e in editor.trajectory().events):
+    if not contacts(editor, "ball", "bat"):
         raise EditError("the pitch did not reach the bat")
     editor.add(Collision("keep_hit", ball="ball", other="bat", occurrence=0))  # later edits keep the hit
     return reports

@@ -34,7 +34,7 @@ from ..rotations import euler_to_matrix, matrix_to_euler
 from ..sim import Ball, Grasp, Plane, Scene, SphereCollider
 
 __all__ = ["three_ball_juggling", "make_it_juggle", "juggler_motion", "author_catches", "author_cascade", "cascade_plan",
-           "lean_motion", "save_with_a_lean", "FLIGHT", "LEAN"]
+           "keep_catch", "keep_apart", "flight_windows", "lean_motion", "save_with_a_lean", "FLIGHT", "LEAN"]
 
 #: (ball, throwing hand, release time, catching hand)
 PLAN = (("b0", "rhand", 0.3, "lhand"), ("b1", "lhand", 0.7, "rhand"), ("b2", "rhand", 1.1, "lhand"))
@@ -124,7 +124,8 @@ LEAN = {"LowerBack.Xrotation": 25.0, "Spine.Xrotation": 20.0, "Spine1.Xrotation"
 def lean_motion(motion, *, knot_spacing: int = 12) -> SplineMotion:
     """``motion`` bent forward at the waist, the right arm reaching forward (:data:`LEAN`), throughout, on a locked copy of its
     skeleton: blended in (eq. 10), the weight, not this clip's control points, is what an edit
-    changes, and the difference it blends toward is the bend alone (the arms keep juggling)."""
+    changes, and the difference it blends toward is the bend and the reach alone (the left arm
+    keeps juggling)."""
     skeleton = copy.deepcopy(motion.skeleton)
     skeleton.lock()
     t = motion.times(120.0)
@@ -165,10 +166,10 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
     does: grow the horizon to the throw's catch, pin the ball just above the catching palm
     (:func:`~torchhoi.scenes.authoring.reach`) while only the arms move, then turn the landing into
     a catch held until that hand throws the ball again (:meth:`Editor.add_grasp_at`) and keep it
-    with a timed :class:`~torchhoi.edit.Collision`. Ball-ball and ball-floor contacts are off while
+    (:func:`keep_catch`). Ball-ball and ball-floor contacts are off while
     authoring. With ``bad_throw = d`` the last throw is aimed ``d`` m in front of the catching
     hand (a miss, for :func:`save_with_a_lean`)."""
-    from ..edit import BallOnPart, EditError
+    from ..edit import BallOnPart
     from .authoring import GAP, reach
 
     scene = editor.scene
@@ -180,7 +181,7 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
             scene.exclude_pair(a, b)
     forward = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
     reports = []
-    for j, (ball, _, release, catcher, catch) in enumerate(plan):
+    for j, (ball, _, _, catcher, catch) in enumerate(plan):
         offset = torch.tensor([0.0, BALL_RADIUS + HAND_RADIUS + GAP, 0.0], dtype=torch.float64)
         last = j == len(plan) - 1
         if last:
@@ -190,16 +191,26 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
         reports += reach(editor, pin, label=f"throw {j}: {ball} to the {catcher}", max_steps=max_steps)
         if last and bad_throw:
             break  # it misses: nothing to catch
-        contacts = [e for e in editor.trajectory().events if (e.kind, e.ball, e.other) == ("collider", ball, catcher)]
-        if not contacts:
-            raise EditError(f"throw {j}: {ball} did not reach the {catcher} at {catch} s")
         again = next((r for b, _, r, _, _ in plan[j + 1:] if b == ball), None)
-        hold = (again - catch) if again is not None else _HOLD_TO_THE_END
-        name = f"catch_{j}_{ball}"
-        editor.add_grasp_at(name, ball, catcher, hold=catch + hold - contacts[0].time.item())
-        scene.freeze(f"grasps.{name}.timing")  # thrown again on the beat
-        keep_catch(editor, name, ball, catcher, contacts[0].time.item())
+        _make_catch(editor, f"catch_{j}_{ball}", ball, catcher, until=again,
+                    failure=f"throw {j}: {ball} did not reach the {catcher} at {catch} s")
     return reports
+
+
+def _make_catch(editor, name: str, ball: str, catcher: str, *, until: float | None, failure: str) -> None:
+    """Turn the first landing of ``ball`` on ``catcher`` into the catch ``name``, held until the
+    time ``until`` (the next throw; ``None``: to the end) with its timing frozen, and keep it
+    (:func:`keep_catch`); ``failure`` is the error message when there is no landing."""
+    from ..edit import EditError
+    from .authoring import contacts
+
+    landings = contacts(editor, ball, catcher)
+    if not landings:
+        raise EditError(failure)
+    t_catch = landings[0].time.item()
+    editor.add_grasp_at(name, ball, catcher, hold=(until - t_catch) if until is not None else _HOLD_TO_THE_END)
+    editor.scene.freeze(f"grasps.{name}.timing")  # thrown again on the beat
+    keep_catch(editor, name, ball, catcher, t_catch)
 
 
 def keep_catch(editor, name: str, ball: str, catcher: str, t_catch: float, *, before: float = 0.01) -> None:
@@ -224,7 +235,7 @@ def save_with_a_lean(editor, plan, *, max_steps: int = 15) -> list:
     """Save the missed last throw of ``plan`` the paper's way: the blend weight toward the
     forward-leaning catch (:func:`lean_motion`, cheap in the edit's metric) and the arms change
     until the catching palm meets the ball 0.05 s after its planned catch; then it is caught."""
-    from ..edit import BallOnPart, EditError
+    from ..edit import BallOnPart
     from .authoring import GAP, reach
 
     ball, _, _, catcher, catch = plan[-1]
@@ -234,13 +245,8 @@ def save_with_a_lean(editor, plan, *, max_steps: int = 15) -> list:
                      offset=[0.0, BALL_RADIUS + HAND_RADIUS + GAP, 0.0])
     reports = reach(editor, pin, label=f"lean to catch {ball}", max_steps=max_steps)
     scene.freeze("characters.juggler.blend")
-    contacts = [e for e in editor.trajectory().events if (e.kind, e.ball, e.other) == ("collider", ball, catcher)]
-    if not contacts:
-        raise EditError(f"the lean did not bring the {catcher} to {ball}")
-    name = f"catch_{len(plan) - 1}_{ball}"
-    editor.add_grasp_at(name, ball, catcher, hold=_HOLD_TO_THE_END)
-    scene.freeze(f"grasps.{name}.timing")
-    keep_catch(editor, name, ball, catcher, contacts[0].time.item())
+    _make_catch(editor, f"catch_{len(plan) - 1}_{ball}", ball, catcher, until=None,
+                failure=f"the lean did not bring the {catcher} to {ball}")
     return reports
 
 

@@ -23,7 +23,7 @@ from .. import data
 from ..bvh import CMU_UNIT, read_bvh
 from ..motion import BodyPart, key_pose_motion
 from ..sim import Ball, Plane, Scene, SphereCollider
-from .authoring import GAP, reach
+from .authoring import GAP, contacts, reach
 
 __all__ = ["soccer_juggling", "keep_it_up", "keepie_uppie_motion", "TOUCHES", "BALL_RADIUS"]
 
@@ -137,7 +137,7 @@ def keep_it_up(editor, *, touches=TOUCHES, max_steps: int = 12) -> list:
         if k == 0:
             scene.freeze("balls.ball.state")  # the drop is placed; from here on the player moves it
         occurrence = seen.get(collider, 0)
-        touch = [e for e in editor.trajectory().events if (e.kind, e.other) == ("collider", collider)]
+        touch = contacts(editor, "ball", collider)
         if len(touch) <= occurrence:
             raise EditError(f"touch {k}: the ball did not reach the {collider} at {t_k} s")
         editor.add(Collision(f"touch_{k}_{collider}", ball="ball", other=collider, occurrence=occurrence,
