@@ -301,7 +301,7 @@ def test_dragging_a_body_part_keeps_a_planted_foot():
 
 
 def test_reusing_the_detected_events_gives_the_same_rows():
-    ed = Editor(bouncing(), 1.5)
+    ed = Editor(bouncing(), 1.5, fast=False)  # the jacrev path's cache of detected events
     x = state_at(ed, "b", 1.0)
     ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
     ed.step({"grab": (x + 0.01).tolist()})  # leaves the events at the new u cached
@@ -328,3 +328,29 @@ def test_reusing_the_detected_events_gives_the_same_rows():
     assert ed._cached_events(u) is not None
     ed.t_end = 1.2
     assert ed._cached_events(u) is None
+
+
+def test_the_fast_path_cache_follows_parameters_structure_horizon_and_targets():
+    ed = Editor(bouncing(), 1.5, fast=True)
+    x = state_at(ed, "b", 1.0)
+    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    constraints = list(ed.constraints.values())
+    u = ed.scene.flatten()
+    first = ed._fast_rows(u, constraints)
+    assert ed._fast_rows(u, constraints) is first  # served from the cache
+    ed.scene.freeze("planes.wall.geometry")
+    u = ed.scene.flatten()
+    cached = ed._fast_rows(u, constraints)
+    with torch.no_grad():
+        ed.scene.planes["wall"].offset.fill_(-1.4)  # a frozen value changed behind the editor's back
+    assert ed._fast_rows(u, constraints) is not cached
+    cached = ed._fast_rows(u, constraints)
+    ed.scene.exclude_pair("b", "ground")
+    assert ed._fast_rows(u, constraints) is not cached
+    ed.scene.allow_pair("b", "ground")
+    ed.t_end = 1.2
+    assert ed._fast_rows(u, constraints) is not cached
+    cached = ed._fast_rows(u, constraints)
+    ed.constraints["grab"].target = (x + 0.1).tolist()
+    moved = ed._fast_rows(u, constraints)
+    assert moved is not cached and torch.allclose(moved[1] - cached[1], torch.full((3,), -0.1, dtype=D))

@@ -93,6 +93,16 @@ class BallState(Constraint):
     def residual(self, traj, scene) -> Tensor:
         return self.current(traj, scene) - torch.tensor(self.target, dtype=D)
 
+    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+        """``(C, dC/du)`` on a :class:`~torchhoi.sim.linear.LinearTrajectory` (the fast path)."""
+        return _pick(lin.ball_state(self.ball, [self.time]), self.quantity, self.axes, self.target)
+
+
+def _pick(state, quantity: str, axes: str, target) -> tuple[Tensor, Tensor]:
+    value, d = (state.position, state.d_position) if quantity == "position" else (state.velocity, state.d_velocity)
+    idx = _axes(axes)
+    return value[0, idx] - torch.tensor(target, dtype=D), d[0, idx]
+
 
 @dataclass
 class PartState(Constraint):
@@ -122,6 +132,10 @@ class PartState(Constraint):
 
     def residual(self, traj, scene) -> Tensor:
         return self.current(traj, scene) - torch.tensor(self.target, dtype=D)
+
+    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+        return _pick(lin.part_state(self.character, self.joint, self.offset, [self.time]), self.quantity, self.axes,
+                     self.target)
 
 
 def _event(traj, kind: str, ball: str, other: str, occurrence: int):
@@ -157,6 +171,11 @@ class BallOnPart(Constraint):
         part = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
         return traj.state(self.ball, t).position - part.state(t).position - torch.tensor(self.offset, dtype=D)
 
+    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+        b = lin.ball_state(self.ball, [self.time])
+        p = lin.part_state(self.character, self.joint, self.part_offset, [self.time])
+        return b.position[0] - p.position[0] - torch.tensor(self.offset, dtype=D), b.d_position[0] - p.d_position[0]
+
 
 @dataclass
 class Collision(Constraint):
@@ -176,6 +195,12 @@ class Collision(Constraint):
         if self.time is None:
             return torch.zeros(0, dtype=D)  # floating: no rows; the event itself must persist
         return (e.time - self.time).reshape(1)
+
+    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+        t, dt = lin.event_time(self.event_kind, self.ball, self.other, self.occurrence)
+        if self.time is None:
+            return torch.zeros(0, dtype=D), dt.new_zeros(0, dt.shape[-1])
+        return (t - self.time).reshape(1), dt[None]
 
 
 @dataclass
@@ -205,6 +230,19 @@ class Clearance(Constraint):
             y = traj.state(self.other, t).position
         return self.distance - torch.linalg.vector_norm(x - y, dim=-1)
 
+    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+        t = torch.linspace(self.start, self.end, self.samples, dtype=D).tolist()
+        a = lin.ball_state(self.ball, t)
+        if ":" in self.other:
+            character, joint = self.other.split(":", 1)
+            b = lin.part_state(character, joint, [0.0, 0.0, 0.0], t)
+        else:
+            b = lin.ball_state(self.other, t)
+        y = a.position - b.position
+        dist = torch.linalg.vector_norm(y, dim=-1)
+        n = y / dist[:, None]
+        return self.distance - dist, -torch.einsum("tc,tcu->tu", n, a.d_position - b.d_position)
+
 
 @dataclass
 class FootPlant(Constraint):
@@ -226,6 +264,11 @@ class FootPlant(Constraint):
         part = BodyPart.on(scene.characters[self.character], self.joint, self.offset)
         p = part.state(torch.tensor(self.times, dtype=D)).position[:, [0, 2]]
         return (p - torch.tensor(self.target, dtype=D)).reshape(-1)
+
+    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+        s = lin.part_state(self.character, self.joint, self.offset, self.times)
+        return ((s.position[:, [0, 2]] - torch.tensor(self.target, dtype=D)).reshape(-1),
+                s.d_position[:, [0, 2]].reshape(-1, s.d_position.shape[-1]))
 
 
 _TYPES = {c.__name__: c for c in (BallState, PartState, BallOnPart, Collision, Clearance, FootPlant)}

@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from .._functional import call_with
-from ..sim import replay, simulate
+from ..sim import detect_events, replay, simulate
 from .constraints import Constraint
 from .kkt import solve_kkt
 
@@ -71,11 +71,20 @@ class Editor:
             (an edit pushes them across it) without counting as a change of story.
         drift_free: ``False`` gives the paper's plain linearised update (preserved rows ask for
             ``J du = 0``), which drifts; for comparison only.
+        fast: take rows in closed form (:mod:`torchhoi.sim.linear`: analytic kinematics, explicit
+            event algebra, detection on sampled paths refined by Newton steps) instead of
+            ``torch.func.jacrev`` through the replay. ``None`` (default): whenever the scene and
+            every constraint are supported, else the jacrev path. Both give the same rows (to
+            ~1e-12) and the same story.
+        corrections: chord corrections after each step (each costs one simulation); 0 leaves
+            preserved constraints at the ``O(|du|^2)`` a Gauss-Newton step leaves (re-satisfied by
+            the next step).
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
     """
 
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
-                 max_halvings: int = 6, story_guard: float = 0.1, **simulate_options) -> None:
+                 max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
+                 fast_grid_dt: float = 1 / 120, **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
@@ -83,6 +92,10 @@ class Editor:
         self.max_halvings = int(max_halvings)
         self.story_guard = float(story_guard)
         self.simulate_options = simulate_options
+        self.fast = fast
+        self.corrections = int(corrections)
+        self.fast_grid_dt = float(fast_grid_dt)
+        self._fast_cache: list = []
         self.constraints: dict[str, Constraint] = {}
         self._history = _History([self._snapshot()], ["start"], 0)
         self.signature_changes_rejected = 0
@@ -121,6 +134,10 @@ class Editor:
     def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False, missing_ok: bool = False):
         """Simulate at ``u`` and evaluate ``constraints`` (with ``missing_ok``, a constraint whose
         event is gone from the story evaluates to NaN instead of raising: that trial is refused)."""
+        fast = self._fast_rows(u, constraints, missing_ok)
+        if fast is not None:
+            J, flat, sizes, story = fast
+            return story, (self._split(flat, constraints, sizes) if split else flat)
         params = self.scene.unflatten(u)
 
         def value(c: Constraint, traj) -> Tensor:
@@ -145,6 +162,9 @@ class Editor:
 
     def _rows(self, u: Tensor, constraints: list[Constraint]):
         """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the trajectory."""
+        fast = self._fast_rows(u, constraints)
+        if fast is not None:
+            return fast
         box = {}
 
         # The events at u were usually just detected (the previous step's trial ends where this
@@ -160,6 +180,45 @@ class Editor:
 
         J, C = torch.func.jacrev(f, has_aux=True)(u)
         return J, C, box["sizes"], box["signature"]
+
+    def _fast_rows(self, u: Tensor, constraints: list[Constraint], missing_ok: bool = False):
+        """``(J, C, sizes, story)`` by the closed-form path, or None where it does not apply
+        (``fast=False``, or an unsupported scene or constraint with ``fast=None``). Results are
+        kept for the last few ``u`` (a step's trial point is the next step's start)."""
+        if self.fast is False or self.simulate_options.get("flight", "auto") != "auto":
+            return None
+        from ..sim.linear import Unsupported, linearize
+        from ..sim.simulate import Story
+        key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints),
+               tuple(tuple(getattr(c, "target", ())) for c in constraints))
+        for v, k, result in self._fast_cache:
+            if torch.equal(v, u) and k[1:] == key[1:] and torch.equal(k[0], key[0]):
+                return result
+        options = {k: v for k, v in self.simulate_options.items() if k in ("rest_speed", "max_events")}
+
+        def run():
+            detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False, **options)
+            lin, rows = linearize(self.scene, detected, self.t_end, constraints, missing_ok=missing_ok)
+            return Story(self.scene.balls, lin.refined(), self.t_end), rows
+
+        # The closed-form path reads the scene's parameters themselves (it takes no autograd
+        # transform): put u in place for the evaluation and always restore what was there.
+        saved = self.scene.flatten()
+        try:
+            self._apply(u)
+            story, rows = run()
+        except Unsupported:
+            if self.fast:
+                raise
+            return None
+        finally:
+            self._apply(saved)
+        n = u.numel()
+        C = torch.cat([r[0] for r in rows]) if rows else torch.zeros(0, dtype=torch.float64)
+        J = torch.cat([r[1].reshape(-1, n) for r in rows]) if rows else torch.zeros(0, n, dtype=torch.float64)
+        result = (J, C, [r[0].numel() for r in rows], story)
+        self._fast_cache = ([(u.detach().clone(), key, result)] + self._fast_cache)[:4]
+        return result
 
     def _cached_events(self, u: Tensor):
         """The event sequence detected at ``u`` in the same context, if one of the last few is."""
@@ -300,7 +359,7 @@ class Editor:
             return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                               int(keep.sum()), "every step length changes the contact sequence: the edit needs a "
                               "different story", True)
-        if self.drift_free:
+        if self.drift_free and self.corrections:
             u1, residuals = self._correct(u1, values, residuals, J, keep, owners, sizes, constraints, dragged,
                                           signature, D)
         self._push(u1, label)
@@ -308,7 +367,7 @@ class Editor:
                           signature_changed=changed)
 
     def _correct(self, u1, values, residuals, J, keep, owners, sizes, constraints, dragged, signature, D, *,
-                 iterations: int = 2, tol: float = 1e-11):
+                 tol: float = 1e-11):
         """Chord corrections after a step: the step's rows ``J`` with the preserved constraints'
         new residuals as targets (dragged rows asked to stay), so that each accepted step leaves
         the preserved constraints at ~1e-11 instead of the O(|du|^2) a single Gauss-Newton step
@@ -316,7 +375,7 @@ class Editor:
         preserved = [c for c in constraints if c.name not in dragged]
         idx = torch.nonzero(keep).flatten()
         hold = torch.tensor([o in dragged for o in owners], dtype=torch.bool)
-        for _ in range(iterations):
+        for _ in range(self.corrections):
             if not preserved or max(residuals[c.name] for c in preserved) <= tol or not torch.isfinite(values).all():
                 break
             sol = solve_kkt(J[idx], torch.where(hold, torch.zeros_like(values), -values)[idx], D)

@@ -47,6 +47,19 @@ class MotionModel(nn.Module):
         """``dh/dt`` ``(*t.shape, n_dofs)``; by default ``torch.func.jvp`` of :meth:`forward` in ``t``."""
         return torch.func.jvp(self.forward, (t,), (torch.ones_like(t),))[1]
 
+    def dofs_and_rates(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """``(h(t), dh/dt)`` together (subclasses may share work between them)."""
+        return self(t), self.velocity(t)
+
+    def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
+        """Separable DOF Jacobians for the analytic fast path (:mod:`torchhoi.motion.jets`): a list
+        of ``(parameter name, dofs (E,), rows (N, R), W_h (N, R), W_hd (N, R))`` meaning that the
+        parameter is a ``(K, E)`` matrix ``c`` with ``dh[n, dofs[e]] / dc[rows[n, r], e] =
+        W_h[n, r]`` and ``dhd[n, dofs[e]] / dc[rows[n, r], e] = W_hd[n, r]`` at times ``t`` ``(N,)``
+        (no other row or DOF depends on it: a B-spline has ``R = 4``). Parameters not listed get
+        their Jacobians by forward mode. Default: none."""
+        return []
+
     def kinematics(self, t: Tensor, with_velocity: bool = True) -> JointFrames:
         """Forward kinematics of the model's pose at times ``t`` (``(*t.shape, J, ...)``), with joint
         velocities from :meth:`velocity` unless ``with_velocity`` is false."""

@@ -147,6 +147,57 @@ class BlendMotion(MotionModel):
             out = out + self.alpha[k] * (a_dot[..., None] * (motion(tk) - h0) + a[..., None] * (hk_dot - v0))
         return out
 
+    def _active(self) -> list[int]:
+        """Warped clips whose weight is not exactly zero, on detached values (the fast path's
+        evaluations; a zero weight contributes exactly nothing)."""
+        return [k for k, a in enumerate(self.alpha.detach().tolist()) if a != 0.0]
+
+    def dofs_and_rates(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """``(h, dh/dt)`` in one pass; clips with weight exactly 0 are skipped (values only: use
+        :meth:`forward` / :meth:`velocity` for gradients in the weights)."""
+        h0, v0 = self.motions[0].dofs_and_rates(t)
+        active = self._active()
+        if not active:
+            return h0, v0
+        a, a_dot = self.window_weight(t)
+        h, v = h0, v0
+        for k in active:
+            motion, warp = self.motions[k + 1], self.warps[k]
+            tk = warp(t)
+            hk, vk = motion.dofs_and_rates(tk)
+            alpha = self.alpha[k]
+            h = h + (a * alpha)[..., None] * (hk - h0)
+            v = v + alpha * (a_dot[..., None] * (hk - h0) + a[..., None] * (vk * warp.derivative(t)[..., None] - v0))
+        return h, v
+
+    def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
+        """Eq. 10 is linear in each clip's separable parameters: with ``S = sum_k alpha_k``,
+        ``h = (1 - a S) h_0(t) + a sum_k alpha_k h_k(w_k(t))``, so clip 0's blocks are scaled by
+        ``1 - a S`` (rate: ``(1 - a S) W_hd - a_dot S W_h``) and clip k's, evaluated at the warped
+        time, by ``a alpha_k`` (rate: ``alpha_k (a_dot W_h + a w_k' W_hd)``). The weights and
+        warps themselves are left to forward mode."""
+        t = t.reshape(-1)
+        active = self._active()
+        if not active:
+            return [(f"motions.0.{name}", *rest) for name, *rest in self.motions[0].dof_blocks(t)]
+        a, a_dot = self.window_weight(t)
+        alpha = self.alpha.detach()
+        S = alpha.sum()
+        out = []
+        for name, dofs, rows, W_h, W_hd in self.motions[0].dof_blocks(t):
+            keep = (1 - a * S)[:, None]
+            out.append((f"motions.0.{name}", dofs, rows, keep * W_h, keep * W_hd - (a_dot * S)[:, None] * W_h))
+        for k in active:
+            motion, warp = self.motions[k + 1], self.warps[k]
+            if not any(p.numel() for p in motion.parameters()):
+                continue  # a locked clip: nothing of it is a control
+            tk = warp(t).detach()
+            rate = warp.derivative(t).detach()
+            for name, dofs, rows, W_h, W_hd in motion.dof_blocks(tk):
+                out.append((f"motions.{k + 1}.{name}", dofs, rows, (a * alpha[k])[:, None] * W_h,
+                            alpha[k] * (a_dot[:, None] * W_h + (a * rate)[:, None] * W_hd)))
+        return out
+
     @classmethod
     def fit(cls, skeleton: Skeleton, clips: Sequence[Clip], keyframes: Sequence[Sequence[float]], *,
             window: tuple[float, float], transition: float = 0.25, alpha: float | Sequence[float] = 1.0,

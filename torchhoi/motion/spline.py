@@ -119,6 +119,32 @@ class SplineMotion(MotionModel):
         a = bspline.evaluate(c, u_in, derivative=2) / self.knot_interval ** 2
         return a * (u == u_in)[..., None].to(a.dtype)
 
+    def _weights(self, t: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Rows ``(N, 4)`` of the control points at times ``t`` ``(N,)`` and the weights ``(N, 4)``
+        of ``h`` and ``dh/dt`` on them (extrapolation included)."""
+        u, u_in = self._parameter(t)
+        n_segments = self.n_control - 3
+        i, s = bspline.segment(u_in, n_segments)
+        rows = i[:, None] + torch.arange(4)
+        w_d = bspline.basis_derivative(s)
+        w_h = bspline.basis(s)
+        if self.extrapolation == "linear":
+            return rows, w_h + (u - u_in)[:, None] * w_d, w_d / self.knot_interval
+        return rows, w_h, w_d * ((u == u_in)[:, None].to(w_d.dtype) / self.knot_interval)
+
+    def dofs_and_rates(self, t: Tensor) -> tuple[Tensor, Tensor]:
+        """``(h(t), dh/dt)`` ``(N, n_dofs)`` for times ``t`` ``(N,)`` in one pass (fewer ops than
+        :meth:`forward` and :meth:`velocity` separately; the fast path's kinematics)."""
+        rows, w_h, w_hd = self._weights(t)
+        c = self.control_points()[rows]  # (N, 4, n_dofs)
+        return (w_h[..., None] * c).sum(-2), (w_hd[..., None] * c).sum(-2)
+
+    def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
+        """``h = B(t) c`` is linear in the control points: the basis is the Jacobian (see
+        :meth:`MotionModel.dof_blocks`)."""
+        rows, w_h, w_hd = self._weights(t.reshape(-1))
+        return [("control", self.editable_dofs, rows, w_h, w_hd)]
+
     def translate(self, offset) -> None:
         """Move the whole motion by ``offset`` ``(3,)`` (skeleton units) in the world: the root's
         X/Y/Z position channels of every control point, editable or locked, shift by it (the

@@ -3,7 +3,7 @@ from .bodies import Ball, CapsuleCollider, Plane, SphereCollider
 from .detect import DetectedEvent, detect_events
 from .fit import FlightFit, fit_flights, flight_windows
 from .scene import Grasp, Scene
-from .simulate import BallState, Event, Trajectory, replay, simulate
+from .simulate import BallState, Event, Story, Trajectory, replay, simulate
 
 __all__ = [
     "Ball",
@@ -16,6 +16,7 @@ __all__ = [
     "Plane",
     "Scene",
     "SphereCollider",
+    "Story",
     "Trajectory",
     "detect_events",
     "fit_flights",

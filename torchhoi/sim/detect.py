@@ -165,7 +165,8 @@ def _illinois(f, a: float, b: float, fa: float, fb: float, tol: float = 1e-13, i
 
 
 class _Detector:
-    def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto") -> None:
+    def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto",
+                 exact: bool = True) -> None:
         if flight not in ("auto", "ode"):
             raise ValueError(f"flight must be 'auto' or 'ode', got {flight!r}")
         self.scene = scene
@@ -184,7 +185,9 @@ class _Detector:
         for name, c in self.colliders.items():
             self.point_index[name] = list(range(k, k + len(c.points)))
             k += len(c.points)
-        self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt)
+        self.exact = exact
+        self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt,
+                               frames=not exact)
         self._points_at: dict[tuple[str, float], tuple[Tensor, Tensor]] = {}  # polished contacts
         self.release_separation = 1e-3  # m a released ball must move off its hand before they can touch
         # Catching grasps per (ball, collider), in order of their catch_after (a ball may be caught
@@ -325,6 +328,8 @@ class _Detector:
         """One exact Newton step on the gap (forward kinematics at the root of the interpolated
         paths, whose error is O(dt^4): one step leaves ~1e-15). The collider's points at the
         polished time (first order from the evaluation) are kept for the impulse."""
+        if not self.exact:
+            return t  # the differentiable pass takes the exact Newton step
         idx = self.point_index[name]
         pos, vel = self.paths.exact(t, idx)
         x, v = seg.state(torch.tensor([t], dtype=torch.float64))
@@ -465,7 +470,7 @@ class _Detector:
             for cname in self.colliders:
                 if not self.scene.collides(name, cname):
                     continue
-                pos, vel = self.paths.exact(t0, self.point_index[cname])
+                pos, vel = self._part_positions(t0, self.point_index[cname])
                 g, _, _ = self._collider_gap(cname, seg.x0[None], pos[None], vel[None])
                 if float(g[0]) - seg.radius < -1e-9:
                     raise ValueError(f"ball {name!r} starts {seg.radius - float(g[0]):.4g} m inside collider "
@@ -513,7 +518,7 @@ class _Detector:
         if kind in ("collider", "catch"):
             cname = other if kind == "collider" else self.scene.grasps[other].collider
             idx = self.point_index[cname]
-            pos, vel = self._points_at.pop((cname, t), None) or self.paths.exact(t, idx)
+            pos, vel = self._points_at.pop((cname, t), None) or self._part_positions(t, idx)
             _, n, vq = self._collider_gap(cname, x[None], pos[None], vel[None])
             n, vq = n[0], vq[0]
             if kind == "catch":
@@ -541,12 +546,24 @@ class _Detector:
             return False
         raise AssertionError(kind)
 
+    def _part_positions(self, t: float, indices: list[int]) -> tuple[Tensor, Tensor]:
+        if self.exact:
+            return self.paths.exact(t, indices)
+        pos, vel = self.paths.at_scalar(t, indices)
+        return torch.tensor(pos, dtype=torch.float64), torch.tensor(vel, dtype=torch.float64)
+
     def _point_state(self, index: int, t: float):
-        from ..motion import body_part_states
+        from ..motion import BodyPartState, body_part_states
+        if not self.exact:
+            return BodyPartState(*(torch.from_numpy(np.asarray(f, dtype=np.float64))
+                                   for f in self.paths.frame_np(t, index)))
         s = body_part_states([self.paths.points[index]], torch.tensor(t, dtype=torch.float64))[0]
         return type(s)(*(f.detach() for f in s))
 
     def _held_state(self, index: int, offset: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
+        if not self.exact:
+            x, v, w = self.paths.held_np(t, index, np.array(offset.tolist()))
+            return (torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(w))
         s = self._point_state(index, t)
         arm = s.rotation @ offset
         return (s.position + arm, s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
@@ -554,7 +571,13 @@ class _Detector:
 
 
 def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
-                  max_events: int = 10_000, flight: str = "auto") -> list[DetectedEvent]:
+                  max_events: int = 10_000, flight: str = "auto", exact: bool = True) -> list[DetectedEvent]:
     """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only).
-    ``flight="ode"`` flies every ball by the ODE (else only balls with air forces)."""
-    return _Detector(scene, t_end, grid_dt, rest_speed, flight).run(max_events)
+    ``flight="ode"`` flies every ball by the ODE (else only balls with air forces).
+
+    ``exact=False`` never evaluates forward kinematics outside the one sampling of the part
+    paths: contact times are roots of the interpolated paths (error O(grid_dt^4)) and held balls
+    ride on interpolated frames. The differentiable pass (``replay`` or the fast path's
+    :class:`~torchhoi.sim.linear.LinearTrajectory`) then takes the Newton step on exact values,
+    so trajectory values stay exact while the rows are evaluated that far from the root."""
+    return _Detector(scene, t_end, grid_dt, rest_speed, flight, exact).run(max_events)

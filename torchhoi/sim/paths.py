@@ -31,21 +31,55 @@ def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tu
     return pos, vel
 
 
-class PartPaths:
-    """Positions and velocities of ``points`` on a grid of spacing ``dt`` over ``[start, end]``."""
+def _skew_np(w: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
-    def __init__(self, points: Sequence[BodyPart], start: float, end: float, dt: float) -> None:
+
+class PartPaths:
+    """Positions and velocities of ``points`` on a grid of spacing ``dt`` over ``[start, end]``.
+
+    With ``frames=True`` the points' rotations and angular velocities are sampled too (chain-only
+    kinematics, :func:`~torchhoi.motion.jets.point_values`), so that held balls and catch offsets
+    can be interpolated (:meth:`frame_np`, :meth:`held_np`) instead of evaluated exactly: the
+    fast path's detection, whose event times the differentiable pass then refines by its Newton
+    step on exact values.
+    """
+
+    def __init__(self, points: Sequence[BodyPart], start: float, end: float, dt: float, *,
+                 frames: bool = False) -> None:
         self.points = list(points)
         n = max(2, int(round((end - start) / dt)) + 1)
         self.times = torch.linspace(start, end, n, dtype=torch.float64)
         self.dt = float(self.times[1] - self.times[0])
         self.start, self.end = float(start), float(end)
-        if self.points:
+        self.np_rotations = self.np_angular = None
+        if self.points and frames:
+            from ..motion.jets import point_values
+            fields = [[] for _ in range(4)]
+            order = []
+            by_motion: dict[int, list[int]] = {}
+            for i, p in enumerate(self.points):
+                by_motion.setdefault(id(p.motion), []).append(i)
+            for indices in by_motion.values():
+                for f, value in zip(fields, point_values([self.points[i] for i in indices], self.times)):
+                    f.append(value)
+                order += indices
+            rank = torch.argsort(torch.tensor(order))
+            pos, rot, vel, ang = (torch.cat(f, 1)[:, rank] for f in fields)
+            self.positions, self.velocities = pos, vel
+            self.np_rotations, self.np_angular = rot.numpy(), ang.numpy()
+        elif self.points:
             states = body_part_states(self.points, self.times)
             self.positions = torch.stack([s.position for s in states], 1).detach()  # (G, P, 3)
             self.velocities = torch.stack([s.linear_velocity for s in states], 1).detach()
         else:
             self.positions = self.velocities = torch.zeros(n, 0, 3, dtype=torch.float64)
+        if frames:  # outside torch.func transforms (the fast path): NumPy views, no copies to lists
+            self.np_times = self.times.numpy()
+            self.np_positions = self.positions.numpy().reshape(n, -1, 3)
+            self.np_velocities = self.velocities.numpy().reshape(n, -1, 3)
+            self._p, self._v = self.np_positions.tolist(), self.np_velocities.tolist()
+            return
         # NumPy and plain-float copies for the scans and the scalar root refinement (a tensor op
         # costs microseconds, several times a NumPy op on these small arrays). tolist() works on
         # tensors inside torch.func transforms, .numpy() does not.
@@ -100,6 +134,39 @@ class PartPaths:
             pos.append([h00 * p0[c] + h10 * dt * v0[c] + h01 * p1[c] + h11 * dt * v1[c] for c in range(3)])
             vel.append([(d00 * p0[c] + d01 * p1[c]) / dt + d10 * v0[c] + d11 * v1[c] for c in range(3)])
         return pos, vel
+
+    def _bracket(self, t: float) -> tuple[int, float]:
+        u = min(max((t - self.start) / self.dt, 0.0), self.np_times.shape[0] - 1)
+        i = min(int(u), self.np_times.shape[0] - 2)
+        return i, u - i
+
+    def frame_np(self, t: float, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Interpolated position, rotation, velocity and angular velocity of point ``index`` at
+        ``t`` (needs ``frames=True``): cubic Hermite for position and rotation (``dR/dt = [w]_x R``),
+        linear for the angular velocity."""
+        i, s = self._bracket(t)
+        dt = self.dt
+        R0, R1 = self.np_rotations[i, index], self.np_rotations[i + 1, index]
+        w0, w1 = self.np_angular[i, index], self.np_angular[i + 1, index]
+        s2, s3 = s * s, s * s * s
+        h = (2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2)
+        R = h[0] * R0 + h[1] * dt * (_skew_np(w0) @ R0) + h[2] * R1 + h[3] * dt * (_skew_np(w1) @ R1)
+        p, v = self.at_scalar(t, [index])
+        return np.array(p[0]), R, np.array(v[0]), (1 - s) * w0 + s * w1
+
+    def held_np(self, t: float, index: int, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Position, velocity and angular velocity at ``t`` of the material point at ``offset``
+        (in the part's frame) of point ``index``: exact at the two neighbouring samples, cubic
+        Hermite between them (needs ``frames=True``)."""
+        i, s = self._bracket(t)
+        xs, vs = [], []
+        for k in (i, i + 1):
+            arm = self.np_rotations[k, index] @ offset
+            w = self.np_angular[k, index]
+            xs.append(self.np_positions[k, index] + arm)
+            vs.append(self.np_velocities[k, index] + np.cross(w, arm))
+        x, v = hermite_np(self.np_times[i:i + 2], np.stack(xs), np.stack(vs), np.array([t]))
+        return x[0], v[0], (1 - s) * self.np_angular[i, index] + s * self.np_angular[i + 1, index]
 
     def exact(self, t: float, indices: Sequence[int]) -> tuple[Tensor, Tensor]:
         """Exact positions and velocities ``(len(indices), 3)`` at one time (forward kinematics)."""

@@ -70,7 +70,12 @@ class Scene(nn.Module):
         self._excluded: set[frozenset[str]] = set()
 
     # ------------------------------------------------------------------ building
+    def _changed(self) -> None:
+        """Forget the cached layout of u (a part, a grasp or a frozen group was added or removed)."""
+        self.__dict__["_layout"] = None
+
     def _check_name(self, name: str) -> None:
+        self._changed()
         if not name or "." in name:
             raise ValueError(f"names must be non-empty and contain no '.', got {name!r}")
         for table in (self.characters, self.balls, self.planes, self.colliders, self.grasps):
@@ -169,6 +174,7 @@ class Scene(nn.Module):
         if not weight > 0:
             raise ValueError(f"weights must be positive, got {weight!r}")
         self._weights[group] = float(weight)
+        self._changed()
 
     def freeze(self, *groups: str) -> None:
         known = self.groups()
@@ -176,33 +182,39 @@ class Scene(nn.Module):
             if g not in known:
                 raise KeyError(f"no group {g!r}; groups: {', '.join(known)}")
             self._frozen.add(g)
+        self._changed()
 
     def unfreeze(self, *groups: str) -> None:
         self._frozen.difference_update(groups)
+        self._changed()
 
     def control_names(self) -> list[str]:
-        """Unfrozen parameter names, in the order of the flat control vector."""
-        return [n for g, names in self.groups().items() if g not in self._frozen for n in names]
+        """Unfrozen parameter names, in the order of the flat control vector (cached until a part
+        is added or a group is frozen or unfrozen)."""
+        layout = self.__dict__.get("_layout")
+        if layout is None:
+            names = [n for g, names in self.groups().items() if g not in self._frozen for n in names]
+            params = dict(self.named_parameters())
+            layout = (names, [params[n].numel() for n in names], [tuple(params[n].shape) for n in names])
+            self.__dict__["_layout"] = layout
+        return list(layout[0])
 
     def flatten(self) -> Tensor:
         """The flat control vector ``u`` (detached) of the unfrozen parameters."""
-        params = dict(self.named_parameters())
         names = self.control_names()
         if not names:
             return torch.zeros(0, dtype=torch.float64)
-        return torch.cat([params[n].detach().reshape(-1).to(torch.float64) for n in names])
+        return torch.cat([self.get_parameter(n).detach().reshape(-1).to(torch.float64) for n in names])
 
     def unflatten(self, u: Tensor) -> dict[str, Tensor]:
         """``{name: tensor}`` for :func:`torch.func.functional_call` from a flat ``u``."""
-        params = dict(self.named_parameters())
         names = self.control_names()
-        needed = sum(params[n].numel() for n in names)
-        if u.shape[-1] != needed:
-            raise ValueError(f"u has {u.shape[-1]} entries, the unfrozen parameters need {needed}")
+        _, sizes, shapes = self.__dict__["_layout"]
+        if u.shape[-1] != sum(sizes):
+            raise ValueError(f"u has {u.shape[-1]} entries, the unfrozen parameters need {sum(sizes)}")
         out, offset = {}, 0
-        for n in names:
-            size = params[n].numel()
-            out[n] = u[offset: offset + size].reshape(params[n].shape)
+        for n, size, shape in zip(names, sizes, shapes):
+            out[n] = u[offset: offset + size].reshape(shape)
             offset += size
         return out
 

@@ -34,7 +34,7 @@ from .detect import DetectedEvent, detect_events
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
 
-__all__ = ["simulate", "replay", "Trajectory", "Event", "BallState"]
+__all__ = ["simulate", "replay", "Story", "Trajectory", "Event", "BallState"]
 
 _ACCEL_STEP = 1e-5  # central-difference step (s) for the detached part accelerations
 
@@ -79,17 +79,12 @@ class Event:
     other_after: tuple[Tensor, Tensor] | None = None
 
 
-class Trajectory:
-    """The simulated scene: events in time order and the state of every ball at any time."""
+class Story:
+    """An event sequence up to a horizon, per ball: what edits compare before and after a step
+    (:class:`Trajectory` is one; the fast edit path builds these from detection alone)."""
 
-    def __init__(self, scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
-                 t_end: float) -> None:
-        self.scene = scene
-        # The parameters the trajectory was computed with (inside torch.func.functional_call: the
-        # swapped ones), for what is evaluated lazily: held balls ride on the motion at query time.
-        self._tensors = current_tensors(scene)
-        self.events = events
-        self.segments = segments
+    def __init__(self, balls, detected: list[DetectedEvent], t_end: float) -> None:
+        self.balls = list(balls)
         self.detected = detected
         self.t_end = t_end
 
@@ -111,14 +106,14 @@ class Trajectory:
 
     def timed_story(self, t: float = float("inf")) -> dict[str, list[tuple[str, str, float]]]:
         """Per ball, its events ``(kind, other, time)`` before ``t``."""
-        per_ball: dict[str, list[tuple[str, str, float]]] = {b: [] for b in self.segments}
+        per_ball: dict[str, list[tuple[str, str, float]]] = {b: [] for b in self.balls}
         for e in (e for e in self.detected if e.time < t):
             per_ball[e.ball].append((e.kind, e.other, e.time))
             if e.kind == "ball":
                 per_ball[e.other].append(("ball", e.ball, e.time))
         return per_ball
 
-    def same_story(self, other: "Trajectory", *, tail: float = 0.0) -> bool:
+    def same_story(self, other: "Story", *, tail: float = 0.0) -> bool:
         """Whether ``other`` tells the same story: per ball the same events in the same order,
         except events within ``tail`` seconds of the horizon, which may come and go."""
         cut = self.t_end - tail
@@ -131,6 +126,20 @@ class Trajectory:
             if any(x[2] < cut for x in a[n:] + b[n:]):
                 return False
         return set(mine) == set(theirs)
+
+
+class Trajectory(Story):
+    """The simulated scene: events in time order and the state of every ball at any time."""
+
+    def __init__(self, scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
+                 t_end: float) -> None:
+        super().__init__(segments, detected, t_end)
+        self.scene = scene
+        # The parameters the trajectory was computed with (inside torch.func.functional_call: the
+        # swapped ones), for what is evaluated lazily: held balls ride on the motion at query time.
+        self._tensors = current_tensors(scene)
+        self.events = events
+        self.segments = segments
 
     def contact_times(self) -> Tensor:
         """``(E,)`` differentiable event times."""

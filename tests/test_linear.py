@@ -1,0 +1,159 @@
+"""The closed-form edit path against the autograd oracle: jets, detection on sampled paths, rows.
+
+``torch.func.jacrev`` through ``replay`` (exact detection) is the independent implementation the
+analytic kinematics (:mod:`torchhoi.motion.jets`) and the explicit event algebra
+(:mod:`torchhoi.sim.linear`) must reproduce.
+"""
+import pytest
+import torch
+from torch.func import jacrev
+
+from torchhoi._functional import call_with
+from torchhoi.edit import BallOnPart, BallState, Clearance, Collision, Editor, PartState
+from torchhoi.motion import BodyPart, body_part_states
+from torchhoi.motion.jets import point_jets, point_values
+from torchhoi.rotations import skew
+from torchhoi.scenes import three_ball_juggling, three_paddles
+from torchhoi.scenes.authoring import reach
+from torchhoi.scenes.juggling import BALL_RADIUS, HAND_RADIUS
+from torchhoi.sim import detect_events, replay
+from torchhoi.sim.linear import Unsupported, control_columns, linearize
+
+D = torch.float64
+
+
+def _jacrev_rows(scene, detected, t_end, constraints):
+    def f(x):
+        def run():
+            traj = replay(scene, detected, t_end)
+            return torch.cat([c.residual(traj, scene).reshape(-1) for c in constraints])
+        return call_with(scene, scene.unflatten(x), run)
+
+    u = scene.flatten()
+    return f(u).detach(), jacrev(f)(u)
+
+
+def _fast_rows(scene, detected, t_end, constraints, **options):
+    _, rows = linearize(scene, detected, t_end, constraints, **options)
+    return torch.cat([r[0] for r in rows]), torch.cat([r[1].reshape(-1, scene.flatten().numel()) for r in rows])
+
+
+@pytest.mark.parametrize("blend_is_control", [False, True])
+def test_point_jets_match_autograd_through_forward_kinematics(blend_is_control):
+    scene = three_ball_juggling()
+    if blend_is_control:  # the blend weight has no separable block: forward mode
+        scene.unfreeze("characters.juggler.blend")
+        with torch.no_grad():
+            scene.characters["juggler"].alpha_param.fill_(0.05)
+    motion = scene.characters["juggler"]
+    points = [BodyPart.on(motion, "RightHand", [0.01, 0.02, -0.03]), BodyPart.on(motion, "LeftHand"),
+              BodyPart.on(motion, "Head", [0.0, 0.1, 0.0], rotation=[0.9238795, 0.3826834, 0.0, 0.0])]
+    times = torch.tensor([0.5, 1.0, 3.1, 3.25, 0.9, 0.0], dtype=D)
+    which = torch.tensor([0, 1, 0, 1, 2, 2])
+    columns, n_u = control_columns(scene)
+    jets = point_jets(points, which, times, columns, n_u, prefix="characters.juggler.")
+
+    def states(x):
+        def run():
+            out = []
+            for k in range(times.numel()):
+                s = body_part_states([points[int(which[k])]], times[k])[0]
+                out.append(torch.cat([s.position, s.linear_velocity, s.angular_velocity, s.rotation.reshape(-1)]))
+            return torch.stack(out)
+        return call_with(scene, scene.unflatten(x), run)
+
+    u = scene.flatten()
+    value, J = states(u), jacrev(states)(u)
+    for got, want in [(jets.position, value[:, :3]), (jets.velocity, value[:, 3:6]),
+                      (jets.angular_velocity, value[:, 6:9]), (jets.rotation, value[:, 9:].reshape(-1, 3, 3)),
+                      (jets.d_position, J[:, :3]), (jets.d_velocity, J[:, 3:6]),
+                      (jets.d_angular_velocity, J[:, 6:9])]:
+        assert torch.allclose(got, want, atol=1e-12, rtol=0)
+    # dR = [dtheta]_x R for every control
+    R, dR = value[:, 9:].reshape(-1, 3, 3), J[:, 9:].reshape(-1, 3, 3, u.numel())
+    predicted = torch.einsum("nijp,njk->nikp", skew(jets.d_rotation.permute(0, 2, 1)).permute(0, 2, 3, 1), R)
+    assert torch.allclose(predicted, dR, atol=1e-12, rtol=0)
+    # the detection's grid sampling gives the same values
+    p, Rv, v, w = point_values(points, times)
+    assert torch.allclose(p[torch.arange(6), which], jets.position, atol=1e-13)
+    assert torch.allclose(w[torch.arange(6), which], jets.angular_velocity, atol=1e-13)
+
+
+def test_rows_match_jacrev_on_the_paddles():
+    """Collider impacts on moving parts, a floor, ball states and a body-part state."""
+    scene = three_paddles(1.6)
+    detected = detect_events(scene, 1.6)
+    assert sum(e.kind == "collider" for e in detected) >= 10
+    character = next(iter(scene.characters))
+    constraints = [BallState(f"at_{b}", ball=b, time=1.5, target=[0.0, 0.0, 0.0]) for b in scene.balls]
+    constraints.append(BallState("speed", ball="ball0", time=0.9, quantity="velocity", axes="xy", target=[0.0, 0.0]))
+    joint = scene.characters[character].skeleton.joint_names[-1]
+    constraints.append(PartState("part", character=character, joint=joint, time=0.7, target=[0.0, 0.0, 0.0]))
+    C0, J0 = _jacrev_rows(scene, detected, 1.6, constraints)
+    C1, J1 = _fast_rows(scene, detected, 1.6, constraints)
+    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
+    assert (J1 - J0).abs().max() <= 1e-10 * J0.abs().max()
+
+
+def test_rows_match_jacrev_through_a_catch_and_a_release():
+    """The juggling story: releases from held-from-start grasps, a catch (offset in the hand),
+    the release of the caught ball, timed and floating collisions and a clearance."""
+    scene = three_ball_juggling()
+    editor = Editor(scene, t_end=1.0)
+    plan = scene.cascade[0]  # b0 from the right hand at 0.3 s to the left at 0.9 s
+    pin = BallOnPart("pin", ball="b0", character="juggler", joint="LeftHand", time=plan[4],
+                     offset=[0.0, BALL_RADIUS + HAND_RADIUS + 0.002, 0.0])
+    for b in scene.balls:
+        scene.exclude_pair(b, "ground")
+    reach(editor, pin, label="throw")
+    editor.add_grasp_at("catch", "b0", "lhand", hold=0.3)
+    editor.t_end = 1.35
+    detected = detect_events(scene, 1.35)
+    kinds = [(e.kind, e.ball) for e in detected]
+    assert ("catch", "b0") in kinds and kinds.count(("release", "b0")) == 2
+    constraints = [Collision("keep", ball="b0", other="catch", event_kind="catch", time=0.9),
+                   Collision("float", ball="b0", other="catch", event_kind="catch"),
+                   BallState("held", ball="b0", time=1.0, target=[0.0, 1.0, 0.0]),
+                   BallState("thrown", ball="b0", time=1.3, target=[0.0, 1.0, 0.0], quantity="velocity"),
+                   BallOnPart("arrive", ball="b1", character="juggler", joint="RightHand", time=1.2),
+                   Clearance("apart", ball="b1", other="b2", start=1.15, end=1.3, distance=0.2, samples=5)]
+    C0, J0 = _jacrev_rows(scene, detected, 1.35, constraints)
+    C1, J1 = _fast_rows(scene, detected, 1.35, constraints)
+    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
+    assert (J1 - J0).abs().max() <= 1e-10 * J0.abs().max()
+    # detection on sampled paths (no exact kinematics) finds the same story; the refinement
+    # passes bring the rows back to those at the exact roots
+    rough = detect_events(scene, 1.35, exact=False, grid_dt=1 / 60)
+    assert [(e.kind, e.ball, e.other) for e in rough] == [(e.kind, e.ball, e.other) for e in detected]
+    C2, J2 = _fast_rows(scene, rough, 1.35, constraints)
+    assert torch.allclose(C2, C0, atol=1e-11, rtol=0)
+    assert (J2 - J0).abs().max() <= 1e-8 * J0.abs().max()
+
+
+def test_unsupported_scenes_fall_back_to_jacrev():
+    scene = three_paddles(1.0)
+    next(iter(scene.balls.values())).friction = 0.3  # spin-coupled impulses are not closed form here
+    detected = detect_events(scene, 1.0)
+    with pytest.raises(Unsupported, match="friction"):
+        linearize(scene, detected, 1.0, [])
+    editor = Editor(scene, t_end=1.0)
+    editor.add(BallState("pin", ball="ball0", time=0.8, target=[0.0, 1.0, 0.0]))
+    assert editor._fast_rows(scene.flatten(), list(editor.constraints.values())) is None
+    assert editor.step().accepted  # by jacrev
+    with pytest.raises(Unsupported):
+        Editor(scene, t_end=1.0, fast=True)._fast_rows(scene.flatten(), list(editor.constraints.values()))
+
+
+def test_fast_and_jacrev_editors_take_the_same_step():
+    results = []
+    for fast in (False, True):
+        scene = three_paddles(1.2)
+        editor = Editor(scene, t_end=1.2, fast=fast)
+        editor.add(BallState("pin", ball="ball0", time=1.1, target=[0.0, 0.0, 0.0]))
+        x = editor.trajectory().state("ball0", torch.tensor(1.1, dtype=D)).position.detach()
+        editor.constraints["pin"].target = (x + torch.tensor([0.02, 0.0, 0.0], dtype=D)).tolist()
+        report = editor.step()
+        assert report.accepted
+        results.append((scene.flatten(), report.residuals["pin"]))
+    assert torch.allclose(results[0][0], results[1][0], atol=1e-9, rtol=0)
+    assert results[1][1] < 1e-9

@@ -1,0 +1,304 @@
+"""Kinematic jets: body-part states at given times with their analytic Jacobians (no autograd).
+
+The fast edit path (:mod:`torchhoi.sim.linear`) needs, at a few dozen (time, part) pairs, the
+part's world state *and* its derivatives with respect to the flat control vector ``u``. Autograd
+through forward kinematics costs 5-9 ms (DESIGN.md section 2 item 4); this module computes them
+in closed form with a few dozen batched tensor ops.
+
+Forward kinematics runs only over the joints on the requested parts' chains. For a point ``x``
+on joint ``k`` and the chain entries ``l = 1..L`` from the root to ``k`` (each joint's channels in
+channel order), entry ``l`` has a rotation axis ``omega_l`` (world frame; zero for a translation
+channel), the column ``J_l = omega_l x (x - p_l)`` (``p_l`` the joint's origin) or the
+translation direction, and the DOF rate ``hd_l``. With
+
+    V_l = sum_{m >= l} J_m hd_m,     W_<l = sum_{m < l} omega_m hd_m,     W_>l = sum_{m > l} omega_m hd_m
+
+the derivatives with respect to the DOFs ``h`` and their rates ``hd`` are exactly
+
+    dx/dh_l = J_l,                   dv/dh_l = omega_l x V_l + W_<l x J_l,     dv/dhd_l = J_l
+    dw/dh_l = omega_l x W_>l,        dw/dhd_l = omega_l,                        dtheta/dh_l = omega_l
+
+(``theta``: the world-frame rotation vector of a perturbation, ``dR = [dtheta]_x R``). They follow
+from ``dJ_m/dh_l = omega_l x J_m`` for ``l <= m`` and ``omega_m x J_l`` for ``m < l`` (a rigid
+rotation of the sub-chain, and the Jacobi identity). The DOFs depend on ``u`` through the
+motion: :meth:`SplineMotion.dof_blocks` gives ``dh/dc = B(t)`` (the B-spline basis, separable
+per DOF); parameters without such blocks (blend weights, time warps) get theirs by
+``torch.func.jacfwd``. Accelerations (values only, for first-order extension in time) come from
+central differences of the velocities, as in :func:`torchhoi.sim.simulate.replay`.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+from .._functional import call_with
+from .body_part import BodyPart
+
+__all__ = ["PointJets", "point_jets", "point_values"]
+
+_ACCEL_STEP = 1e-5
+
+
+class PointJets(NamedTuple):
+    """States at ``N`` requests and their Jacobians ``(N, 3, n_u)`` with respect to ``u``."""
+
+    position: Tensor
+    rotation: Tensor
+    velocity: Tensor
+    angular_velocity: Tensor
+    acceleration: Tensor
+    angular_acceleration: Tensor
+    d_position: Tensor
+    d_rotation: Tensor
+    d_velocity: Tensor
+    d_angular_velocity: Tensor
+
+
+class _Chains(NamedTuple):
+    levels: list  # per depth: (joint ids (M,), parent slots in the previous level (M,))
+    slot_of: dict  # joint id -> (level, slot)
+    entry_joint: Tensor  # (P, L) index into the flattened subset (level-major)
+    entry_kind: Tensor  # (P, L) 0 pad, 1 rotation slot s, 2 translation axis
+    entry_slot: Tensor  # (P, L) rotation slot or translation axis
+    entry_dof: Tensor  # (P, L) DOF index (n_dofs for padding)
+    point_joint: Tensor  # (P,) flattened subset index of each point's joint
+
+
+_CACHE: dict = {}
+
+
+def _chains(skeleton, joints: tuple[int, ...]) -> _Chains:
+    key = (id(skeleton), joints)
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is skeleton:
+        return hit[1]
+    parents = skeleton.parents.tolist()
+    needed: set[int] = set()
+    for j in joints:
+        while j >= 0 and j not in needed:
+            needed.add(j)
+            j = parents[j]
+    depth = {}
+    for j in sorted(needed):
+        depth[j] = 0 if parents[j] < 0 else depth[parents[j]] + 1
+    levels, slot_of, flat = [], {}, {}
+    for d in range(max(depth.values()) + 1):
+        members = [j for j in sorted(needed) if depth[j] == d]
+        for s, j in enumerate(members):
+            slot_of[j] = (d, s)
+            flat[j] = len(flat)
+        parent_slots = [slot_of[parents[j]][1] if parents[j] >= 0 else 0 for j in members]
+        levels.append((torch.tensor(members, dtype=torch.long), torch.tensor(parent_slots, dtype=torch.long)))
+    n = skeleton.n_dofs
+    rows = []
+    for j in joints:
+        chain = []
+        k = j
+        while k >= 0:
+            chain.append(k)
+            k = parents[k]
+        entries = []
+        for k in reversed(chain):
+            base = skeleton.dof_slices[skeleton.joint_names[k]].start
+            slot = 0
+            for c, name in enumerate(skeleton.channels[k]):
+                if name.endswith("position"):
+                    entries.append((flat[k], 2, "XYZ".index(name[0]), base + c))
+                else:
+                    entries.append((flat[k], 1, slot, base + c))
+                    slot += 1
+        rows.append(entries)
+    L = max(len(r) for r in rows)
+    pad = [(0, 0, 0, n)]
+    table = torch.tensor([r + pad * (L - len(r)) for r in rows], dtype=torch.long)  # (P, L, 4)
+    chains = _Chains(levels, slot_of, table[..., 0], table[..., 1], table[..., 2], table[..., 3],
+                     torch.tensor([flat[j] for j in joints], dtype=torch.long))
+    _CACHE[key] = (skeleton, chains)
+    return chains
+
+
+def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None):
+    """World frames of the chains' joints at poses ``h`` ``(N, n_dofs)``: positions, rotations,
+    angular and linear velocities, parent rotations and local slot axes, each ``(N, S, ...)``
+    over the subset joints in level-major order."""
+    pad = torch.zeros(h.shape[0], 1, dtype=h.dtype)
+    hp = torch.cat([h, pad], dim=-1)
+    inv = skeleton._level_inverse
+    subset = torch.cat([m for m, _ in chains.levels])
+    lv = inv[subset]  # level-order positions of the subset joints
+    angles = hp[:, skeleton._rot_index[lv]]  # (N, S, slots)
+    sin = torch.sin(angles)
+    bank = torch.stack([torch.zeros_like(angles), torch.ones_like(angles), torch.cos(angles), sin, -sin], -1)
+    E = torch.gather(bank, -1, skeleton._rot_entries[lv].expand(*angles.shape, 9)).unflatten(-1, (3, 3))
+    unit = skeleton._rot_unit_axis[lv].to(h.dtype)  # (S, slots, 3)
+    prefix = torch.eye(3, dtype=h.dtype).expand(*E.shape[:2], 3, 3)
+    axes_local = []
+    for s in range(E.shape[2]):
+        axes_local.append((prefix @ unit[:, s, :, None]).squeeze(-1))
+        prefix = prefix @ E[:, :, s]
+    axes_local = torch.stack(axes_local, 2)  # (N, S, slots, 3)
+    R_local = prefix
+    t_local = skeleton.offsets[subset].to(h.dtype) + hp[:, skeleton._trans_index[lv]]
+    if hd is not None:
+        rp = torch.cat([hd, pad], dim=-1)
+        w_local = (rp[:, skeleton._rot_index[lv], None] * axes_local).sum(2)
+        t_dot = rp[:, skeleton._trans_index[lv]]
+    Rs, ps, ws, vs, Rp = [], [], [], [], []
+    start = 0
+    for d, (members, parent_slots) in enumerate(chains.levels):
+        sl = slice(start, start + members.shape[0])
+        start += members.shape[0]
+        if d == 0:
+            R_par = torch.eye(3, dtype=h.dtype).expand(h.shape[0], members.shape[0], 3, 3)
+            R, p = R_local[:, sl], t_local[:, sl]
+            if hd is not None:
+                w, v = w_local[:, sl], t_dot[:, sl]
+        else:
+            R_par = Rs[-1][:, parent_slots]
+            R = R_par @ R_local[:, sl]
+            arm = (R_par @ t_local[:, sl, :, None]).squeeze(-1)
+            p = ps[-1][:, parent_slots] + arm
+            if hd is not None:
+                w_par = ws[-1][:, parent_slots]
+                w = w_par + (R_par @ w_local[:, sl, :, None]).squeeze(-1)
+                v = vs[-1][:, parent_slots] + torch.linalg.cross(w_par, arm, dim=-1) + \
+                    (R_par @ t_dot[:, sl, :, None]).squeeze(-1)
+        Rs.append(R)
+        ps.append(p)
+        Rp.append(R_par)
+        if hd is not None:
+            ws.append(w)
+            vs.append(v)
+    out = [torch.cat(ps, 1), torch.cat(Rs, 1), torch.cat(Rp, 1), axes_local]
+    if hd is not None:
+        out += [torch.cat(ws, 1), torch.cat(vs, 1)]
+    return out
+
+
+def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Detached positions ``(T, P, 3)``, rotations ``(T, P, 3, 3)``, velocities and angular
+    velocities of every point (all on one motion) at every time ``(T,)``: one chain-only
+    kinematics pass (the sampled paths of event detection)."""
+    motion = points[0].motion
+    chains = _chains(motion.skeleton, tuple(p.joint for p in points))
+    with torch.no_grad():
+        h, hd = motion.dofs_and_rates(times)
+        p, R, _, _, w, v = _kinematics(motion.skeleton, chains, h, hd)
+        k = chains.point_joint
+        offsets = torch.stack([q.offset for q in points]).to(p.dtype)
+        local = torch.stack([q.rotation for q in points]).to(p.dtype)
+        Rj = R[:, k]
+        arm = (Rj @ offsets[:, :, None]).squeeze(-1)
+        wj = w[:, k]
+        return p[:, k] + arm, Rj @ local, v[:, k] + torch.linalg.cross(wj, arm, dim=-1), wj
+
+
+def _points(points, chains, which, p, R, w, v):
+    n = torch.arange(which.shape[0])
+    k = chains.point_joint[which]
+    offsets = torch.stack([q.offset for q in points]).to(p.dtype)[which]
+    local = torch.stack([q.rotation for q in points]).to(p.dtype)[which]
+    Rj = R[n, k]
+    arm = (Rj @ offsets[:, :, None]).squeeze(-1)
+    wj = w[n, k]
+    return p[n, k] + arm, Rj @ local, v[n, k] + torch.linalg.cross(wj, arm, dim=-1), wj
+
+
+def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns: dict[str, slice], n_u: int,
+               *, prefix: str) -> PointJets:
+    """States of ``points[which[n]]`` at ``times[n]`` ``(N,)`` and their Jacobians with respect
+    to the flat control vector (``n_u`` entries; ``columns`` maps the scene's control parameter
+    names to their slices, ``prefix`` is the motion's name in the scene, e.g.
+    ``"characters.juggler."``). All points ride on the same motion."""
+    motion = points[0].motion
+    skeleton = motion.skeleton
+    chains = _chains(skeleton, tuple(p.joint for p in points))
+    N = times.shape[0]
+    h_step = _ACCEL_STEP
+    with torch.no_grad():
+        T3 = torch.cat([times, times - h_step, times + h_step])
+        h3, hd3 = motion.dofs_and_rates(T3)
+        p, R, R_par, axes_local, w, v = _kinematics(skeleton, chains, h3, hd3)
+        x, Rx, vx, wx = _points(points, chains, which.repeat(3), p, R, w, v)
+        acc = (vx[2 * N:] - vx[N:2 * N]) / (2 * h_step)
+        ang_acc = (wx[2 * N:] - wx[N:2 * N]) / (2 * h_step)
+        x, Rx, vx, wx = x[:N], Rx[:N], vx[:N], wx[:N]
+        p, R, R_par, axes_local, w, hd = p[:N], R[:N], R_par[:N], axes_local[:N], w[:N], hd3[:N]
+
+        # chain entries of each request
+        n = torch.arange(N)[:, None]
+        ej, kind, slot, dof = (t[which] for t in (chains.entry_joint, chains.entry_kind, chains.entry_slot,
+                                                  chains.entry_dof))
+        R_par_e = R_par[n, ej]  # (N, L, 3, 3); a translation channel moves along its parent's axis
+        rot_axis = (R_par_e @ axes_local[n, ej, slot.clamp(max=axes_local.shape[2] - 1), :, None]).squeeze(-1)
+        trans_axis = R_par_e.gather(-1, slot.clamp(max=2)[..., None, None].expand(*slot.shape, 3, 1)).squeeze(-1)
+        is_rot = (kind == 1)[..., None].to(x.dtype)
+        is_trans = (kind == 2)[..., None].to(x.dtype)
+        omega = rot_axis * is_rot  # (N, L, 3)
+        pivot = p[n, ej]
+        J = torch.linalg.cross(omega, x[:, None, :] - pivot, dim=-1) + trans_axis * is_trans
+        rate = torch.cat([hd, torch.zeros(N, 1, dtype=x.dtype)], -1)[n, dof][..., None]
+        Jr, Wr = J * rate, omega * rate
+        V_from = Jr.flip(1).cumsum(1).flip(1)
+        W_upto = Wr.cumsum(1)
+        W_before, W_after = W_upto - Wr, W_upto[:, -1:] - W_upto
+        dv_dh = torch.linalg.cross(omega, V_from, dim=-1) + torch.linalg.cross(W_before, J, dim=-1)
+        dw_dh = torch.linalg.cross(omega, W_after, dim=-1)
+
+        D = torch.zeros(N, 4, 3, n_u, dtype=x.dtype)  # position, rotation, velocity, angular velocity
+        by_h = torch.stack([J, omega, dv_dh, dw_dh], 1)  # (N, 4, L, 3)
+        by_hd = torch.stack([torch.zeros_like(J), torch.zeros_like(J), J, omega], 1)
+        covered = set()
+        flat = D.view(N, 12, n_u)
+        for name, dofs, rows, W_h, W_hd in motion.dof_blocks(times):
+            full = prefix + name
+            covered.add(full)
+            if full not in columns or dofs.numel() == 0:
+                continue
+            # e -> chain entry holding DOF dofs[e] (or L: a zero column)
+            L, E = dof.shape[1], dofs.shape[0]
+            match = dof[:, :, None] == dofs[None, None, :]  # (N, L, E)
+            lmap = torch.where(match.any(1), match.to(torch.long).argmax(1), torch.full_like(dofs, L)[None].expand(N, -1))
+            zero = torch.zeros(N, 4, 1, 3, dtype=x.dtype)
+            gh = torch.cat([by_h, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, -1, 3))  # (N, 4, E, 3)
+            ghd = torch.cat([by_hd, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, -1, 3))
+            # (N, 12, R, E): only the R rows of the local support carry weight
+            block = gh.permute(0, 1, 3, 2).reshape(N, 12, 1, E) * W_h[:, None, :, None] + \
+                ghd.permute(0, 1, 3, 2).reshape(N, 12, 1, E) * W_hd[:, None, :, None]
+            index = columns[full].start + rows[:, :, None] * E + torch.arange(E)  # (N, R, E)
+            flat.scatter_add_(2, index.reshape(N, 1, -1).expand(N, 12, -1), block.reshape(N, 12, -1))
+        dense = [name for name, sl in columns.items()
+                 if name.startswith(prefix) and name not in covered and sl.stop > sl.start]
+        if dense:
+            d_h, d_hd = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)
+            zero = torch.zeros(N, 1, d_h.shape[-1], dtype=x.dtype)
+            gh = torch.cat([d_h, zero], 1)[n, dof]  # (N, L, Pd)
+            ghd = torch.cat([d_hd, zero], 1)[n, dof]
+            cols = torch.einsum("nqlc,nlp->nqcp", by_h, gh) + torch.einsum("nqlc,nlp->nqcp", by_hd, ghd)
+            offset = 0
+            for name in dense:
+                size = columns[name].stop - columns[name].start
+                D[..., columns[name]] = cols[..., offset: offset + size]
+                offset += size
+        # the offset arm of the point: x = p_j + R_j o moves with the joint's rotation (already in
+        # J through x), and the point's rotation perturbation is the joint's.
+        return PointJets(x, Rx, vx, wx, acc, ang_acc, D[:, 0], D[:, 1], D[:, 2], D[:, 3])
+
+
+def _dense_dof_jacobians(motion, names: list[str], times: Tensor) -> tuple[Tensor, Tensor]:
+    """``dh/dp`` and ``dhd/dp`` ``(N, n_dofs, P)`` for the motion's parameters ``names`` (by forward mode)."""
+    params = dict(motion.named_parameters())
+    shapes = [params[n].shape for n in names]
+    flat = torch.cat([params[n].detach().reshape(-1) for n in names])
+
+    def dofs(z: Tensor):
+        values, offset = {}, 0
+        for name, shape in zip(names, shapes):
+            size = int(torch.Size(shape).numel())
+            values[name] = z[offset: offset + size].reshape(shape)
+            offset += size
+        return torch.func.functional_call(motion, values, (times,)), call_with(motion, values, motion.velocity, times)
+
+    return torch.func.jacfwd(dofs)(flat)

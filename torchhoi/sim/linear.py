@@ -1,0 +1,502 @@
+"""The fast edit path: a detected story's trajectory with its Jacobian ``dS/du`` in closed form.
+
+:func:`~torchhoi.sim.simulate.replay` builds the differentiable trajectory as a tensor program
+and the editor takes its rows with ``torch.func.jacrev``; every op then runs again, vmapped, in
+the backward pass (6-13 us each, DESIGN.md section 2 item 4), and forward kinematics goes through
+autograd. :class:`LinearTrajectory` follows the same story and computes every quantity as a pair
+``(value, d/du)`` with explicit first-order algebra: the same equations as ``replay`` (the
+implicit-function event time, impulses, grasps), differentiated by hand::
+
+    flight:   x(t) = x0 + v0 tau + a tau^2 / 2,   dx = dx0 + tau dv0 + v(t) (dt - dt0)
+    event:    t_c = t* - g / g_dot,               dt_c = -(dg/du) / g_dot            (g_dot detached)
+    impact:   v+ = v - (1 + e) ((v - v_q) . n) n  (and its product rule in v, v_q, n, e)
+    catch:    o = R_c^T (x - p_c),                do = R_c^T (dy + y x dtheta),  y = x - p_c
+    held:     x = p + R o,                        dx = dp + dtheta x (R o) + R do
+
+Body-part states and their Jacobians at every event and query time come from one call of
+:func:`~torchhoi.motion.jets.point_jets` per motion (analytic forward kinematics). Constraints
+ask for ball states, part states and event times (:meth:`ball_state`, :meth:`part_state`,
+:meth:`event_time`); they are first run in a recording pass that only collects the times, so that
+all kinematics is evaluated in one batch.
+
+Supported: closed-form flights (no drag, lift or ODE), frictionless impacts, sphere colliders,
+planes (editable normals and offsets; rests only on fixed ones), grasps, ball-ball impacts,
+characters whose motions
+provide :meth:`~torchhoi.motion.MotionModel.dof_blocks` or forward-mode Jacobians.
+:class:`Unsupported` says what is not, and the editor then takes the ``jacrev`` path. The two
+paths agree to ~1e-12 (tests/test_linear.py).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+from ..motion import BodyPart
+from ..motion.jets import PointJets, point_jets
+from ..rotations import skew
+from .detect import DetectedEvent
+
+__all__ = ["LinearTrajectory", "Unsupported", "StateJet", "control_columns"]
+
+D = torch.float64
+
+
+class Unsupported(Exception):
+    """The scene needs something the closed-form path does not model (the reason is the message)."""
+
+
+class StateJet(NamedTuple):
+    """Positions and velocities ``(T, 3)`` and their Jacobians ``(T, 3, n_u)``."""
+
+    position: Tensor
+    d_position: Tensor
+    velocity: Tensor
+    d_velocity: Tensor
+
+
+def control_columns(scene) -> tuple[dict[str, slice], int]:
+    """``{parameter name: slice of u}`` for the scene's control parameters, and ``len(u)``."""
+    params = dict(scene.named_parameters())
+    columns, offset = {}, 0
+    for name in scene.control_names():
+        size = params[name].numel()
+        columns[name] = slice(offset, offset + size)
+        offset += size
+    return columns, offset
+
+
+class _Seg(NamedTuple):
+    kind: str  # free | rest | held
+    t0: Tensor
+    dt0: Tensor
+    x0: Tensor
+    dx0: Tensor
+    v0: Tensor
+    dv0: Tensor
+    a: Tensor
+    point: BodyPart | None = None
+    offset: Tensor | None = None
+    d_offset: Tensor | None = None
+
+
+def _cross_cols(a: Tensor, b: Tensor) -> Tensor:
+    """``a x b`` for ``a`` ``(..., 3, n)`` (columns) and ``b`` ``(..., 3)``."""
+    return -skew(b) @ a
+
+
+class LinearTrajectory:
+    """The trajectory of ``scene`` along the ``detected`` story with explicit Jacobians.
+
+    Build it, run each constraint's ``linearize(self)`` once with :attr:`recording` on (it only
+    collects what to evaluate), call :meth:`evaluate`, and run them again for values and rows.
+    """
+
+    def __init__(self, scene, detected: Sequence[DetectedEvent], t_end: float) -> None:
+        self.scene = scene
+        self.detected = list(detected)
+        self.t_end = t_end
+        self.columns, self.n_u = control_columns(scene)
+        for name, ball in scene.balls.items():
+            if ball.has_air_forces:
+                raise Unsupported(f"ball {name!r} has air forces (ODE flight)")
+            if ball.friction != 0.0:
+                raise Unsupported(f"ball {name!r} has friction (spin-coupled impulses)")
+        moving = {name for name in scene.planes
+                  if any(c.startswith(f"planes.{name}.") and not c.endswith("restitution") for c in self.columns)}
+        for e in detected:
+            if (e.kind == "rest" or e.rests) and e.other in moving:
+                raise Unsupported(f"a ball rests on plane {e.other!r}, whose geometry is a control")
+        for name, c in scene.colliders.items():
+            if len(c.points) != 1:
+                raise Unsupported(f"collider {name!r} is a capsule")
+        self._params = dict(scene.named_parameters())
+        self._param_cache: dict[str, tuple[Tensor, Tensor]] = {}
+        self._zero_u = torch.zeros(self.n_u, dtype=D)
+        self._prefix = {id(m): f"characters.{n}." for n, m in scene.characters.items()}
+        self.recording = True
+        self._requests: list[tuple[BodyPart, float]] = []
+        self._jets: dict[int, tuple] = {}
+        # per ball: the segments' detected start times, kinds and holding points (for lookups)
+        self._plan = self._segment_plan()
+        for e in self.detected:
+            if e.kind in ("collider", "catch", "release"):
+                self._request(self._event_point(e), e.time)
+        for grasp in scene.grasps.values():
+            if grasp.held_from_start:
+                self._request(scene.colliders[grasp.collider].points[0], scene.start_time)
+
+    # ------------------------------------------------------------------ parameters
+    def param(self, name: str) -> tuple[Tensor, Tensor]:
+        """A scene parameter's value and its Jacobian ``(*shape, n_u)`` (identity if it is a control)."""
+        hit = self._param_cache.get(name)
+        if hit is not None:
+            return hit
+        value = self._params[name].detach().to(D)
+        sl = self.columns.get(name)
+        if sl is None:
+            d = self._zero_u if value.dim() == 0 else self._zero_u.expand(*value.shape, self.n_u)
+        else:
+            d = torch.zeros(*value.shape, self.n_u, dtype=D)
+            d.reshape(-1, self.n_u)[:, sl] = torch.eye(value.numel(), dtype=D)
+        self._param_cache[name] = value, d
+        return value, d
+
+    # ------------------------------------------------------------------ kinematics requests
+    def _event_point(self, e: DetectedEvent) -> BodyPart:
+        if e.kind == "collider":
+            return self.scene.colliders[e.other].points[0]
+        return self.scene.colliders[self.scene.grasps[e.other].collider].points[0]
+
+    def _request(self, point: BodyPart, t: float) -> int:
+        self._requests.append((point, float(t)))
+        return len(self._requests) - 1
+
+    def _segment_plan(self) -> dict[str, list[tuple[float, str, BodyPart | None]]]:
+        scene = self.scene
+        plan = {b: [(scene.start_time, "free", None)] for b in scene.balls}
+        for g in scene.grasps.values():
+            if g.held_from_start:
+                plan[g.ball] = [(scene.start_time, "held", scene.colliders[g.collider].points[0])]
+        for e in self.detected:
+            if e.kind == "release":
+                plan[e.ball].append((e.time, "free", None))
+            elif e.kind == "catch":
+                plan[e.ball].append((e.time, "held", self._event_point(e)))
+            elif e.kind == "ball":
+                plan[e.ball].append((e.time, "free", None))
+                plan[e.other].append((e.time, "free", None))
+            elif e.kind == "rest":
+                plan[e.ball][-1] = (plan[e.ball][-1][0], "rest", None)
+            else:
+                plan[e.ball].append((e.time, "rest" if e.rests else "free", None))
+        return plan
+
+    def evaluate(self) -> None:
+        """Evaluate all requested kinematics (one analytic jets call per motion), then the story."""
+        groups: dict[int, list[int]] = {}
+        for k, (point, _) in enumerate(self._requests):
+            groups.setdefault(id(point.motion), []).append(k)
+        self._where: list[tuple[int, int]] = [(0, 0)] * len(self._requests)
+        for key, indices in groups.items():
+            motion = self._requests[indices[0]][0].motion
+            if id(motion) not in self._prefix:
+                raise Unsupported("a body part rides on a motion that is not a character of the scene")
+            points, slot, which = [], {}, []
+            for i, k in enumerate(indices):
+                p = self._requests[k][0]
+                pkey = (p.joint, tuple(p.offset.tolist()), tuple(p.rotation.reshape(-1).tolist()))
+                if pkey not in slot:
+                    slot[pkey] = len(points)
+                    points.append(p)
+                which.append(slot[pkey])
+                self._where[k] = (key, i)
+            times = torch.tensor([self._requests[k][1] for k in indices], dtype=D)
+            self._jets[key] = point_jets(points, torch.tensor(which, dtype=torch.long), times, self.columns, self.n_u,
+                                         prefix=self._prefix[id(motion)])
+        self.recording = False
+        self._cursor = 0
+        self._run()
+
+    def _take(self, n: int) -> tuple:
+        """The next ``n`` requested jets, batched (fields ``(n, ...)``), in request order."""
+        ids = self._where[self._cursor: self._cursor + n]
+        self._cursor += n
+        keys = {key for key, _ in ids}
+        if len(keys) == 1:
+            key = ids[0][0]
+            index = torch.tensor([i for _, i in ids], dtype=torch.long)
+            return tuple(f[index] for f in self._jets[key])
+        return tuple(torch.stack([self._jets[key][f][i] for key, i in ids]) for f in range(len(PointJets._fields)))
+
+    # ------------------------------------------------------------------ the story
+    def _flight(self, s: _Seg, t: Tensor, dt: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Closed-form state at times ``t`` (``()`` or ``(T,)``) whose Jacobian is ``dt`` (None: fixed)."""
+        tau = (t - s.t0)[..., None]
+        v = s.v0 + s.a * tau
+        x = s.x0 + s.v0 * tau + 0.5 * s.a * tau * tau
+        shift = (-s.dt0 if dt is None else dt - s.dt0)[..., None, :]
+        return x, s.dx0 + tau[..., None] * s.dv0 + v[..., :, None] * shift, v, s.dv0 + s.a[:, None] * shift
+
+    def _part_at(self, jet: tuple, delta: Tensor, d_time: Tensor):
+        """A point's state at ``t* + delta`` (first order; ``d_time`` the time's Jacobian)."""
+        p, R, v, w, acc, ang, dp, dth, dv, dw = jet
+        dt = d_time[None, :]
+        return (p + v * delta, R + skew(w) @ R * delta, v + acc * delta, w + ang * delta,
+                dp + v[:, None] * dt, dth + w[:, None] * dt, dv + acc[:, None] * dt, dw + ang[:, None] * dt)
+
+    @staticmethod
+    def _at_request(jet: tuple) -> tuple:
+        """A point's state exactly at its requested time(s) (no extension)."""
+        p, R, v, w, _, _, dp, dth, dv, dw = jet
+        return p, R, v, w, dp, dth, dv, dw
+
+    def _held(self, s: _Seg, part) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        p, R, v, w, dp, dth, dv, dw = part
+        arm = R @ s.offset
+        d_arm = _cross_cols(dth, arm) + R @ s.d_offset
+        x, dx = p + arm, dp + d_arm
+        vel = v + torch.linalg.cross(w, arm, dim=-1)
+        dvel = dv + _cross_cols(dw, arm) + skew(w) @ d_arm
+        return x, dx, vel, dvel
+
+    def _run(self) -> None:
+        scene = self.scene
+        g = scene.gravity.detach().to(D)
+        zero_u = torch.zeros(self.n_u, dtype=D)
+        start = torch.tensor(scene.start_time, dtype=D)
+        segs: dict[str, list[_Seg]] = {}
+        for name in scene.balls:
+            x0, dx0 = self.param(f"balls.{name}.position")
+            v0, dv0 = self.param(f"balls.{name}.velocity")
+            segs[name] = [_Seg("free", start, zero_u, x0, dx0, v0, dv0, g)]
+        catch_time: dict[str, tuple[Tensor, Tensor]] = {}
+        event_jets = {}
+        part_events = [e for e in self.detected if e.kind in ("collider", "catch", "release")]
+        if part_events:  # the same request order as __init__
+            batch = self._take(len(part_events))
+            for k, e in enumerate(part_events):
+                event_jets[id(e)] = tuple(f[k] for f in batch)
+        for gname, grasp in scene.grasps.items():
+            if grasp.held_from_start:
+                jet = tuple(f[0] for f in self._take(1))
+                o, do = self.param(f"grasps.{gname}.offset")
+                part = self._at_request(jet)
+                s = _Seg("held", start, zero_u, jet[0], jet[6], jet[2], jet[8], g,
+                         scene.colliders[grasp.collider].points[0], o, do)
+                x, dx, v, dv = self._held(s, part)
+                segs[grasp.ball] = [s._replace(x0=x, dx0=dx, v0=v, dv0=dv)]
+                catch_time[gname] = (start, zero_u)
+        self.events: list[tuple[DetectedEvent, Tensor, Tensor]] = []
+
+        def restitution(name: str, table: str) -> tuple[Tensor, Tensor]:
+            return self.param(f"{table}.{name}.restitution")
+
+        for e in self.detected:
+            s = segs[e.ball][-1]
+            ball = scene.balls[e.ball]
+            t_star = torch.tensor(e.time, dtype=D)
+            if e.kind == "release":
+                grasp = scene.grasps[e.other]
+                if grasp.held_from_start:
+                    t_r, dt_r = self.param(f"grasps.{e.other}.release_time")
+                else:
+                    t_c, dt_c = catch_time[e.other]
+                    hold, d_hold = self.param(f"grasps.{e.other}.hold")
+                    t_r, dt_r = t_c + hold, dt_c + d_hold
+                part = self._part_at(event_jets[id(e)], t_r - t_star, dt_r)
+                x, dx, v, dv = self._held(s, part)
+                segs[e.ball].append(_Seg("free", t_r, dt_r, x, dx, v, dv, g))
+                self.events.append((e, t_r, dt_r))
+                continue
+            if e.kind == "rest":
+                n = scene.planes[e.other].unit_normal().detach()
+                P = torch.eye(3, dtype=D) - torch.outer(n, n)
+                segs[e.ball][-1] = s._replace(kind="rest", v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
+                self.events.append((e, s.t0, s.dt0))
+                continue
+            xs, dxs, vs, dvs = self._flight(s, t_star, None)
+            e_b, de_b = restitution(e.ball, "balls")
+            if e.kind == "plane":
+                normal, d_normal = self.param(f"planes.{e.other}.normal")
+                offset, d_offset = self.param(f"planes.{e.other}.offset")
+                norm = torch.linalg.vector_norm(normal)
+                n = normal / norm
+                dn = (torch.eye(3, dtype=D) - torch.outer(n, n)) @ d_normal / norm
+                gap = n @ xs - offset - ball.radius
+                g_dot = n @ vs
+                dt_c = -(n @ dxs + xs @ dn - d_offset) / g_dot
+                t_c = t_star - gap / g_dot
+                x, dx, v, dv = self._flight(s, t_c, dt_c)
+                e_p, de_p = restitution(e.other, "planes")
+                eps, d_eps = e_b * e_p, e_p * de_b + e_b * de_p
+                vn = n @ v
+                v_new = v - (1 + eps) * vn * n
+                dv_new = dv - (1 + eps) * (torch.outer(n, n @ dv + v @ dn) + vn * dn) - vn * torch.outer(n, d_eps)
+                if e.rests:
+                    P = torch.eye(3, dtype=D) - torch.outer(n, n)
+                    segs[e.ball].append(_Seg("rest", t_c, dt_c, x, dx, P @ v_new, P @ dv_new, P @ g))
+                else:
+                    segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+            elif e.kind in ("collider", "catch"):
+                jet = event_jets[id(e)]
+                cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
+                collider = scene.colliders[cname]
+                p, dp, vp = jet[0], jet[6], jet[2]
+                y = xs - p
+                dist = torch.linalg.vector_norm(y)
+                n = y / dist
+                gap = dist - collider.radius - ball.radius
+                g_dot = n @ (vs - vp)
+                dt_c = -(n @ (dxs - dp)) / g_dot
+                t_c = t_star - gap / g_dot
+                x, dx, v, dv = self._flight(s, t_c, dt_c)
+                pc, Rc, vq, wq, dpc, dthc, dvq, dwq = self._part_at(jet, t_c - t_star, dt_c)
+                y = x - pc
+                dy = dx - dpc
+                if e.kind == "catch":
+                    o = Rc.T @ y
+                    do = Rc.T @ (dy + skew(y) @ dthc)
+                    catch_time[e.other] = (t_c, dt_c)
+                    segs[e.ball].append(_Seg("held", t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
+                else:
+                    dist = torch.linalg.vector_norm(y)
+                    n = y / dist
+                    dn = (torch.eye(3, dtype=D) - torch.outer(n, n)) @ dy / dist
+                    e_c, de_c = restitution(cname, "colliders")
+                    eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
+                    rel, d_rel = v - vq, dv - dvq
+                    sn = rel @ n
+                    d_sn = n @ d_rel + rel @ dn
+                    v_new = v - (1 + eps) * sn * n
+                    dv_new = dv - (1 + eps) * (torch.outer(n, d_sn) + sn * dn) - sn * torch.outer(n, d_eps)
+                    segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+            elif e.kind == "ball":
+                so = segs[e.other][-1]
+                other = scene.balls[e.other]
+                xo, dxo, vo, dvo = self._flight(so, t_star, None)
+                y = xs - xo
+                dist = torch.linalg.vector_norm(y)
+                n = y / dist
+                gap = dist - ball.radius - other.radius
+                g_dot = n @ (vs - vo)
+                dt_c = -(n @ (dxs - dxo)) / g_dot
+                t_c = t_star - gap / g_dot
+                x, dx, v, dv = self._flight(s, t_c, dt_c)
+                xo, dxo, vo, dvo = self._flight(so, t_c, dt_c)
+                y, dy = x - xo, dx - dxo
+                dist = torch.linalg.vector_norm(y)
+                n = y / dist
+                dn = (torch.eye(3, dtype=D) - torch.outer(n, n)) @ dy / dist
+                e_o, de_o = restitution(e.other, "balls")
+                eps, d_eps = e_b * e_o, e_o * de_b + e_b * de_o
+                rel, d_rel = v - vo, dv - dvo
+                vn = n @ rel
+                d_vn = n @ d_rel + rel @ dn
+                k = 1.0 / (1.0 / ball.mass + 1.0 / other.mass)
+                j = -(1 + eps) * vn * k
+                dj = -(d_eps * vn + (1 + eps) * d_vn) * k
+                segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v + j / ball.mass * n,
+                                         dv + (torch.outer(n, dj) + j * dn) / ball.mass, g))
+                segs[e.other].append(_Seg("free", t_c, dt_c, xo, dxo, vo - j / other.mass * n,
+                                          dvo - (torch.outer(n, dj) + j * dn) / other.mass, g))
+            else:
+                raise AssertionError(e.kind)
+            self.events.append((e, t_c, dt_c))
+        self.segments = segs
+
+    # ------------------------------------------------------------------ queries
+    def _segment_index(self, ball: str, t: float) -> int:
+        plan = self._plan[ball]
+        k = 0
+        for i, (t0, _, _) in enumerate(plan):
+            if t >= t0:
+                k = i
+        return k
+
+    def ball_state(self, ball: str, times: Sequence[float]) -> StateJet:
+        """The ball's position and velocity at ``times`` (fixed floats) with their Jacobians."""
+        if ball not in self._plan:
+            raise KeyError(f"no ball {ball!r}; balls: {', '.join(self._plan)}")
+        times = [float(t) for t in times]
+        if self.recording:
+            for t in times:
+                k = self._segment_index(ball, t)
+                if self._plan[ball][k][1] == "held":
+                    self._request(self._plan[ball][k][2], t)
+            return self._placeholder(len(times))
+        segs = self.segments[ball]
+        index = [self._segment_index(ball, t) for t in times]
+        held = [i for i, k in enumerate(index) if segs[k].kind == "held"]
+        jets = self._take(len(held)) if held else None
+        T = len(times)
+        x = torch.zeros(T, 3, dtype=D)
+        v = torch.zeros(T, 3, dtype=D)
+        dx = torch.zeros(T, 3, self.n_u, dtype=D)
+        dv = torch.zeros(T, 3, self.n_u, dtype=D)
+        for k in sorted(set(index)):
+            rows = [i for i in range(T) if index[i] == k]
+            s = segs[k]
+            if s.kind == "held":
+                pick = torch.tensor([held.index(i) for i in rows], dtype=torch.long)
+                values = self._held(s, self._at_request(tuple(f[pick] for f in jets)))
+            else:
+                values = self._flight(s, torch.tensor([times[i] for i in rows], dtype=D), None)
+            r = torch.tensor(rows, dtype=torch.long)
+            x[r], dx[r], v[r], dv[r] = values
+        return StateJet(x, dx, v, dv)
+
+    def part_state(self, character: str, joint: str, offset, times: Sequence[float]) -> StateJet:
+        """A body-part point's position and velocity at ``times`` with their Jacobians."""
+        if character not in self.scene.characters:
+            raise KeyError(f"no character {character!r}; characters: {', '.join(self.scene.characters)}")
+        point = BodyPart.on(self.scene.characters[character], joint, offset)
+        times = [float(t) for t in times]
+        if self.recording:
+            for t in times:
+                self._request(point, t)
+            return self._placeholder(len(times))
+        jet = self._take(len(times))
+        return StateJet(jet[0], jet[6], jet[2], jet[8])
+
+    def event_time(self, kind: str, ball: str, other: str, occurrence: int) -> tuple[Tensor, Tensor]:
+        """The ``occurrence``-th ``kind`` event of ``ball`` with ``other``: its time and Jacobian ``(n_u,)``."""
+        seen = 0
+        for e in self.detected:
+            if (e.kind, e.ball, e.other) == (kind, ball, other):
+                if seen == occurrence:
+                    if self.recording:
+                        return torch.tensor(e.time, dtype=D), torch.zeros(self.n_u, dtype=D)
+                    _, t, dt = next(item for item in self.events if item[0] is e)
+                    return t, dt
+                seen += 1
+        raise LookupError(f"the story has no {kind} event #{occurrence} of {ball!r} with {other!r}")
+
+    def _placeholder(self, n: int) -> StateJet:
+        z = torch.zeros(n, 3, dtype=D)
+        dz = torch.zeros(n, 3, self.n_u, dtype=D)
+        return StateJet(z + 1.0, dz, z, dz)
+
+
+    def refined(self) -> list[DetectedEvent]:
+        """The story with each event at its Newton-corrected time (what :meth:`evaluate` found)."""
+        times = {id(e): float(t) for e, t, _ in self.events}
+        return [replace(e, time=times[id(e)]) for e in self.detected]
+
+    def time_error(self) -> float:
+        """Largest ``|t_c - t*|`` of the story's events (s): how far from its roots it was evaluated."""
+        return max((abs(float(t) - e.time) for e, t, _ in self.events), default=0.0)
+
+
+def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 1e-11, max_passes: int = 3,
+              missing_ok: bool = False) -> tuple[LinearTrajectory, list[tuple[Tensor, Tensor]]]:
+    """Values and rows ``(C_i, J_i)`` of every constraint along ``detected`` (raises
+    :class:`Unsupported` if the scene or a constraint is outside the closed-form path).
+
+    The rows are exact derivatives at the detected event times; when the detection was
+    approximate (``detect_events(..., exact=False)``) and a Newton step moved an event by more
+    than ``tolerance`` seconds, the story is evaluated again at the corrected times (each pass
+    squares the error), so the rows are those at the roots. With ``missing_ok``, a constraint
+    whose event is not in the story gets a NaN value (and zero rows) instead of raising."""
+    for c in constraints:
+        if not hasattr(c, "linearize"):
+            raise Unsupported(f"constraint {c.name!r} ({type(c).__name__}) has no closed-form rows")
+    for _ in range(max_passes):
+        lin = LinearTrajectory(scene, detected, t_end)
+        missing = set()
+        for c in constraints:
+            try:
+                c.linearize(lin)
+            except LookupError:
+                if not missing_ok:
+                    raise
+                missing.add(c.name)
+        lin.evaluate()
+        if lin.time_error() <= tolerance:
+            break
+        detected = lin.refined()
+    nan = (torch.full((1,), math.nan, dtype=D), torch.zeros(1, lin.n_u, dtype=D))
+    return lin, [nan if c.name in missing else c.linearize(lin) for c in constraints]
