@@ -84,7 +84,7 @@ class Editor:
 
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
-                 fast_grid_dt: float = 1 / 120, **simulate_options) -> None:
+                 fast_grid_dt: float = 1 / 60, **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)

@@ -25,10 +25,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ..rotations import skew
 from .bodies import collider_contact, collider_points
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
-from .paths import PartPaths, hermite_np
+from .paths import PartPaths, _skew_np, hermite_np
 
 __all__ = ["DetectedEvent", "detect_events"]
 
@@ -186,6 +187,7 @@ class _Detector:
             self.point_index[name] = list(range(k, k + len(c.points)))
             k += len(c.points)
         self.exact = exact
+        self._refine_frames: dict | None = None  # point index -> exact frame, while refining
         self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt,
                                frames=not exact)
         self._points_at: dict[tuple[str, float], tuple[Tensor, Tensor]] = {}  # polished contacts
@@ -364,7 +366,7 @@ class _Detector:
         return self._scan_chunked(gap_and_speed, gap_scalar, t_now, limit)
 
     # ---------------------------------------------------------------- the event loop
-    def run(self, max_events: int) -> list[DetectedEvent]:
+    def _start(self) -> dict[str, _Segment]:
         scene = self.scene
         segs: dict[str, _Segment] = {}
         for name in self.ball_names:
@@ -376,7 +378,11 @@ class _Detector:
                 seg = segs[grasp.ball]
                 segs[grasp.ball] = replace(seg, kind="held", grasp=gname, release=float(grasp.release_time.detach()),
                                            offset=grasp.offset.detach())
+        return segs
 
+    def run(self, max_events: int) -> list[DetectedEvent]:
+        scene = self.scene
+        segs = self._start()
         events: list[DetectedEvent] = self._initial_contacts(segs)
         t_now = scene.start_time
         # First roots per pair over the whole remaining horizon, kept while neither ball's segment
@@ -445,6 +451,85 @@ class _Detector:
             events.append(DetectedEvent(t, kind, ball, other, rests, simultaneous))
             t_now = t
             changed = {ball, other} if kind == "ball" else {ball}
+
+    def refine(self, events: list[DetectedEvent], newton_steps: int = 3) -> list[DetectedEvent] | None:
+        """Exact times for a story found on sampled paths (``exact=False``): the parts' exact
+        frames at all detected part-event times come from one batched kinematics call (and
+        their accelerations from central differences); the story is then replayed on plain
+        values with every event moved by Newton steps on its exact gap, the parts extended to
+        the new times by Taylor expansion (their times moved by ~1e-7 s). Returns None if an
+        event does not converge (the caller keeps the sampled times)."""
+        from ..motion.jets import point_values
+        # Differences on a small step: releases sit on spline knots, where the jerk jumps; a
+        # 1e-5 s central difference there is 1e-2 m/s^2 off, a 1e-7 s one 1e-4 (roundoff ~1e-8).
+        h = 1e-7
+        part = [(k, e) for k, e in enumerate(events) if e.kind in ("collider", "catch", "release")]
+        index_of = {}
+        for k, e in part:
+            cname = e.other if e.kind == "collider" else self.scene.grasps[e.other].collider
+            index_of[k] = self.point_index[cname][0]
+        frames: dict[int, tuple] = {}
+        by_motion: dict[int, list[int]] = {}
+        for k, _ in part:
+            by_motion.setdefault(id(self.paths.points[index_of[k]].motion), []).append(k)
+        for ks in by_motion.values():
+            indices = sorted({index_of[k] for k in ks})
+            points = [self.paths.points[i] for i in indices]
+            T = torch.tensor([events[k].time for k in ks], dtype=torch.float64)
+            pos, rot, vel, ang = (f.numpy() for f in point_values(points, torch.cat([T, T - h, T + h])))
+            n = len(ks)
+            for j, k in enumerate(ks):
+                c = indices.index(index_of[k])
+                v0, vm, vp = vel[j, c], vel[n + j, c], vel[2 * n + j, c]
+                w0, wm, wp = ang[j, c], ang[n + j, c], ang[2 * n + j, c]
+                alpha = (wp - wm) / (2 * h)
+                W, Al = _skew_np(w0), _skew_np(alpha)
+                frames[k] = (events[k].time, pos[j, c], rot[j, c], v0, w0, (vp - vm) / (2 * h), alpha,
+                             (vp - 2 * v0 + vm) / (h * h), (wp - 2 * w0 + wm) / (h * h), W, Al + W @ W)
+        segs = self._start()
+        out = []
+        try:
+            for k, e in enumerate(events):
+                if e.kind == "rest":
+                    self._initial_contacts(segs)
+                    out.append(e)
+                    continue
+                if k in frames:
+                    self._refine_frames = {index_of[k]: frames[k]}
+                seg = segs[e.ball]
+                t = e.time
+                if e.kind == "release":
+                    t = seg.release
+                elif e.kind == "plane":
+                    n, d, _ = self.planes[e.other]
+                    t = _plane_root(seg, n, d, seg.radius, e.time - 1e-6)
+                    if t is None:
+                        return None
+                else:
+                    if e.kind == "ball":
+                        reach = seg.radius + segs[e.other].radius
+                    else:
+                        cname = e.other if e.kind == "collider" else self.scene.grasps[e.other].collider
+                        reach = seg.radius + self.colliders[cname].radius
+                    for _ in range(newton_steps):
+                        x, v = (np.array(f) for f in seg.scalar_state(t))
+                        if e.kind == "ball":
+                            xo, vo = (np.array(f) for f in segs[e.other].scalar_state(t))
+                        else:
+                            xo, _, vo, _ = self._taylor(index_of[k], t)
+                        y = x - xo
+                        dist = math.sqrt(float(y @ y))
+                        g_dot = float(y @ (v - vo)) / dist
+                        if not g_dot < 0:
+                            return None
+                        t = t - (dist - reach) / g_dot
+                if not abs(t - e.time) < 1e-4:
+                    return None
+                self._apply(segs, e.kind, e.ball, e.other, t)
+                out.append(replace(e, time=t))
+        finally:
+            self._refine_frames = None
+        return out
 
     def _initial_contacts(self, segs: dict[str, _Segment]) -> list[DetectedEvent]:
         """Balls that start touching a floor-like plane and not leaving it start at rest on it
@@ -546,7 +631,19 @@ class _Detector:
             return False
         raise AssertionError(kind)
 
+    def _taylor(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The exact frame of point ``index`` at the event being refined, extended to ``t`` by
+        Taylor expansion (third order in position, second in rotation and rates: a throwing hand's
+        jerk is ~1e4 m/s^3 and ``t`` may be ~1e-7 s away)."""
+        t0, p, R, v, w, a, alpha, jerk, alpha_dot, W, A = self._refine_frames[index]
+        d = t - t0
+        return (p + v * d + 0.5 * a * d * d + jerk * (d * d * d / 6), R + (W * d + 0.5 * A * d * d) @ R,
+                v + a * d + 0.5 * jerk * d * d, w + alpha * d + 0.5 * alpha_dot * d * d)
+
     def _part_positions(self, t: float, indices: list[int]) -> tuple[Tensor, Tensor]:
+        if self._refine_frames is not None:
+            frames = [self._taylor(i, t) for i in indices]
+            return (torch.from_numpy(np.stack([f[0] for f in frames])), torch.from_numpy(np.stack([f[2] for f in frames])))
         if self.exact:
             return self.paths.exact(t, indices)
         pos, vel = self.paths.at_scalar(t, indices)
@@ -554,6 +651,8 @@ class _Detector:
 
     def _point_state(self, index: int, t: float):
         from ..motion import BodyPartState, body_part_states
+        if self._refine_frames is not None:
+            return BodyPartState(*(torch.from_numpy(f) for f in self._taylor(index, t)))
         if not self.exact:
             return BodyPartState(*(torch.from_numpy(np.asarray(f, dtype=np.float64))
                                    for f in self.paths.frame_np(t, index)))
@@ -561,7 +660,7 @@ class _Detector:
         return type(s)(*(f.detach() for f in s))
 
     def _held_state(self, index: int, offset: Tensor, t: float) -> tuple[Tensor, Tensor, Tensor]:
-        if not self.exact:
+        if not self.exact and self._refine_frames is None:
             x, v, w = self.paths.held_np(t, index, np.array(offset.tolist()))
             return (torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(w))
         s = self._point_state(index, t)
@@ -575,9 +674,13 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only).
     ``flight="ode"`` flies every ball by the ODE (else only balls with air forces).
 
-    ``exact=False`` never evaluates forward kinematics outside the one sampling of the part
-    paths: contact times are roots of the interpolated paths (error O(grid_dt^4)) and held balls
-    ride on interpolated frames. The differentiable pass (``replay`` or the fast path's
-    :class:`~torchhoi.sim.linear.LinearTrajectory`) then takes the Newton step on exact values,
-    so trajectory values stay exact while the rows are evaluated that far from the root."""
-    return _Detector(scene, t_end, grid_dt, rest_speed, flight, exact).run(max_events)
+    ``exact=False`` finds the story on sampled frames (one kinematics pass over the grid; held
+    balls ride on interpolated frames, no exact kinematics per event), then refines all event
+    times at once (:meth:`_Detector.refine`: one batched exact kinematics call at the detected
+    times and Newton steps along the story), to ~1e-14 s where the sampled times were ~1e-7 s
+    off. The fast edit path uses it."""
+    detector = _Detector(scene, t_end, grid_dt, rest_speed, flight, exact)
+    events = detector.run(max_events)
+    if not exact:
+        events = detector.refine(events) or events
+    return events

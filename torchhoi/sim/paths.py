@@ -78,7 +78,7 @@ class PartPaths:
             self.np_times = self.times.numpy()
             self.np_positions = self.positions.numpy().reshape(n, -1, 3)
             self.np_velocities = self.velocities.numpy().reshape(n, -1, 3)
-            self._p, self._v = self.np_positions.tolist(), self.np_velocities.tolist()
+            self._p = self._v = None  # at_scalar reads the arrays
             return
         # NumPy and plain-float copies for the scans and the scalar root refinement (a tensor op
         # costs microseconds, several times a NumPy op on these small arrays). tolist() works on
@@ -102,9 +102,19 @@ class PartPaths:
         return pos, vel
 
     def at_np(self, t: np.ndarray, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`at` in NumPy for some points: ``(N, len(indices), 3)``."""
-        return hermite_np(self.np_times, self.np_positions[:, indices], self.np_velocities[:, indices],
-                          np.clip(t, self.start, self.end))
+        """:meth:`at` in NumPy for some points: ``(N, len(indices), 3)`` (the grid is uniform, so
+        the interval is a floor, not a search)."""
+        n = self.np_times.shape[0]
+        u = np.clip((t - self.start) / self.dt, 0.0, n - 1)
+        i = np.minimum(u.astype(np.int64), n - 2)
+        s = (u - i)[:, None, None]
+        P, V = self.np_positions[:, indices], self.np_velocities[:, indices]
+        p0, p1, m0, m1 = P[i], P[i + 1], V[i] * self.dt, V[i + 1] * self.dt
+        s2 = s * s
+        s3 = s2 * s
+        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * m1
+        vel = ((6 * s2 - 6 * s) * (p0 - p1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / self.dt
+        return pos, vel
 
     def box(self, t0: float, t1: float, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the points' paths over ``[t0, t1]``: the samples inside and around it, padded
@@ -121,6 +131,15 @@ class PartPaths:
 
     def at_scalar(self, t: float, indices: Sequence[int]) -> tuple[list[list[float]], list[list[float]]]:
         """:meth:`at` for one time and some points, in plain floats."""
+        if self._p is None:
+            i, s = self._bracket(t)
+            s2, s3 = s * s, s * s * s
+            dt = self.dt
+            P, V = self.np_positions, self.np_velocities
+            p0, p1, v0, v1 = P[i, indices], P[i + 1, indices], V[i, indices], V[i + 1, indices]
+            pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * dt * v0 + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * dt * v1
+            vel = (6 * s2 - 6 * s) / dt * (p0 - p1) + (3 * s2 - 4 * s + 1) * v0 + (3 * s2 - 2 * s) * v1
+            return pos.tolist(), vel.tolist()
         u = min(max((t - self.start) / self.dt, 0.0), len(self._p) - 1)
         i = min(int(u), len(self._p) - 2)
         s = u - i
