@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 from torch import Tensor
 
 from .._functional import call_with
 from ..sim import detect_events, replay, simulate
+from ..sim.detect import track_events
 from .constraints import Constraint
 from .kkt import solve_kkt
 
@@ -84,7 +85,7 @@ class Editor:
 
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
-                 fast_grid_dt: float = 1 / 60, **simulate_options) -> None:
+                 fast_grid_dt: float = 1 / 120, **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
@@ -191,22 +192,37 @@ class Editor:
         from ..sim.simulate import Story
         key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints),
                tuple(tuple(getattr(c, "target", ())) for c in constraints))
-        for v, k, result in self._fast_cache:
+        for v, k, result, _ in self._fast_cache:
             if torch.equal(v, u) and k[1:] == key[1:] and torch.equal(k[0], key[0]):
                 return result
-        options = {k: v for k, v in self.simulate_options.items() if k in ("rest_speed", "max_events")}
+        options = {k: v for k, v in self.simulate_options.items() if k in ("rest_speed",)}
+        # The story at u is usually the one at the last point evaluated (the step's start):
+        # predicted by that point's event-time Jacobian, refined and verified (track_events);
+        # detected afresh when it may have changed.
+        previous = next(((v, story, dT) for v, k, _, (story, dT) in self._fast_cache
+                         if k[1] == key[1] and torch.equal(k[0], key[0])), None)
 
         def run():
-            detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False, **options)
+            detected = None
+            if previous is not None and previous[1].detected:
+                v, story, dT = previous
+                shift = (dT @ (u - v)).tolist()
+                predicted = [replace(e, time=e.time + d) for e, d in zip(story.detected, shift)]
+                detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.fast_grid_dt, **options)
+            if detected is None:
+                detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False,
+                                         max_events=self.simulate_options.get("max_events", 10_000), **options)
             lin, rows = linearize(self.scene, detected, self.t_end, constraints, missing_ok=missing_ok)
-            return Story(self.scene.balls, lin.refined(), self.t_end), rows
+            dT = torch.stack([dt for _, _, dt in lin.events]) if lin.events else torch.zeros(0, u.numel(),
+                                                                                           dtype=torch.float64)
+            return Story(self.scene.balls, lin.refined(), self.t_end), rows, dT
 
         # The closed-form path reads the scene's parameters themselves (it takes no autograd
         # transform): put u in place for the evaluation and always restore what was there.
         saved = self.scene.flatten()
         try:
             self._apply(u)
-            story, rows = run()
+            story, rows, dT = run()
         except Unsupported:
             if self.fast:
                 raise
@@ -217,7 +233,7 @@ class Editor:
         C = torch.cat([r[0] for r in rows]) if rows else torch.zeros(0, dtype=torch.float64)
         J = torch.cat([r[1].reshape(-1, n) for r in rows]) if rows else torch.zeros(0, n, dtype=torch.float64)
         result = (J, C, [r[0].numel() for r in rows], story)
-        self._fast_cache = ([(u.detach().clone(), key, result)] + self._fast_cache)[:4]
+        self._fast_cache = ([(u.detach().clone(), key, result, (story, dT))] + self._fast_cache)[:4]
         return result
 
     def _cached_events(self, u: Tensor):
@@ -230,10 +246,15 @@ class Editor:
         """The values besides u that detection depends on: frozen parameters and float buffers
         (a cached event sequence is reused only if these, the scene's structure and the horizon
         are unchanged too)."""
-        controls = set(self.scene.control_names())
-        parts = [p.detach().reshape(-1) for n, p in self.scene.named_parameters() if n not in controls]
-        parts += [b.detach().reshape(-1).to(torch.float64) for _, b in self.scene.named_buffers()
-                  if b.is_floating_point()]
+        names = self.scene.control_names()  # also refreshes the scene's layout cache
+        cached = getattr(self, "_context_tensors", None)
+        if cached is None or cached[0] is not self.scene.__dict__.get("_layout"):
+            controls = set(names)
+            tensors = [p for n, p in self.scene.named_parameters() if n not in controls]
+            tensors += [b for _, b in self.scene.named_buffers() if b.is_floating_point()]
+            cached = (self.scene.__dict__.get("_layout"), tensors)
+            self._context_tensors = cached
+        parts = [t.detach().reshape(-1).to(torch.float64) for t in cached[1]]
         return torch.cat(parts) if parts else torch.zeros(0, dtype=torch.float64)
 
     def _run(self, constraints, detected=None):

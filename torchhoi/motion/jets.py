@@ -57,6 +57,9 @@ class PointJets(NamedTuple):
 
 
 class _Chains(NamedTuple):
+    subset: Tensor  # (S,) the chains' joints, level-major
+    offsets: Tensor  # (P, 3) each point's offset in its joint's frame
+    rotations: Tensor  # (P, 3, 3) each point's rotation in its joint's frame
     levels: list  # per depth: (joint ids (M,), parent slots in the previous level (M,))
     slot_of: dict  # joint id -> (level, slot)
     entry_joint: Tensor  # (P, L) index into the flattened subset (level-major)
@@ -69,11 +72,13 @@ class _Chains(NamedTuple):
 _CACHE: dict = {}
 
 
-def _chains(skeleton, joints: tuple[int, ...]) -> _Chains:
+def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _Chains:
+    offsets = torch.stack([q.offset for q in points]).to(torch.float64)
+    rotations = torch.stack([q.rotation for q in points]).to(torch.float64)
     key = (id(skeleton), joints)
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is skeleton:
-        return hit[1]
+        return hit[1]._replace(offsets=offsets, rotations=rotations)
     parents = skeleton.parents.tolist()
     needed: set[int] = set()
     for j in joints:
@@ -113,51 +118,50 @@ def _chains(skeleton, joints: tuple[int, ...]) -> _Chains:
     L = max(len(r) for r in rows)
     pad = [(0, 0, 0, n)]
     table = torch.tensor([r + pad * (L - len(r)) for r in rows], dtype=torch.long)  # (P, L, 4)
-    chains = _Chains(levels, slot_of, table[..., 0], table[..., 1], table[..., 2], table[..., 3],
+    chains = _Chains(torch.cat([m for m, _ in levels]), offsets, rotations, levels, slot_of, table[..., 0], table[..., 1], table[..., 2], table[..., 3],
                      torch.tensor([flat[j] for j in joints], dtype=torch.long))
     _CACHE[key] = (skeleton, chains)
     return chains
 
 
-def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None):
-    """World frames of the chains' joints at poses ``h`` ``(N, n_dofs)``: positions, rotations,
-    angular and linear velocities, parent rotations and local slot axes, each ``(N, S, ...)``
-    over the subset joints in level-major order."""
+def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
+    """World positions ``(N, S, 3)`` and rotations ``(N, S, 3, 3)`` of the chains' joints (level-
+    major subset order) at poses ``h`` ``(N, n_dofs)``, with each joint's parent rotation and
+    its channels' local axes ``(N, S, slots, 3)``; with DOF rates ``hd``, also the joints'
+    angular and linear velocities (cheaper than chain columns for many times and few points)."""
     pad = torch.zeros(h.shape[0], 1, dtype=h.dtype)
     hp = torch.cat([h, pad], dim=-1)
-    inv = skeleton._level_inverse
-    subset = torch.cat([m for m, _ in chains.levels])
-    lv = inv[subset]  # level-order positions of the subset joints
+    subset = chains.subset
+    lv = skeleton._level_inverse[subset]  # level-order positions of the subset joints
     angles = hp[:, skeleton._rot_index[lv]]  # (N, S, slots)
     sin = torch.sin(angles)
     bank = torch.stack([torch.zeros_like(angles), torch.ones_like(angles), torch.cos(angles), sin, -sin], -1)
     E = torch.gather(bank, -1, skeleton._rot_entries[lv].expand(*angles.shape, 9)).unflatten(-1, (3, 3))
     unit = skeleton._rot_unit_axis[lv].to(h.dtype)  # (S, slots, 3)
-    prefix = torch.eye(3, dtype=h.dtype).expand(*E.shape[:2], 3, 3)
-    axes_local = []
-    for s in range(E.shape[2]):
+    axes_local = [unit[:, 0].expand(h.shape[0], -1, -1)]
+    prefix = E[:, :, 0]
+    for s in range(1, E.shape[2]):
         axes_local.append((prefix @ unit[:, s, :, None]).squeeze(-1))
         prefix = prefix @ E[:, :, s]
     axes_local = torch.stack(axes_local, 2)  # (N, S, slots, 3)
-    R_local = prefix
     t_local = skeleton.offsets[subset].to(h.dtype) + hp[:, skeleton._trans_index[lv]]
     if hd is not None:
         rp = torch.cat([hd, pad], dim=-1)
         w_local = (rp[:, skeleton._rot_index[lv], None] * axes_local).sum(2)
         t_dot = rp[:, skeleton._trans_index[lv]]
-    Rs, ps, ws, vs, Rp = [], [], [], [], []
+    Rs, ps, Rp, ws, vs = [], [], [], [], []
     start = 0
     for d, (members, parent_slots) in enumerate(chains.levels):
         sl = slice(start, start + members.shape[0])
         start += members.shape[0]
         if d == 0:
             R_par = torch.eye(3, dtype=h.dtype).expand(h.shape[0], members.shape[0], 3, 3)
-            R, p = R_local[:, sl], t_local[:, sl]
+            R, p = prefix[:, sl], t_local[:, sl]
             if hd is not None:
                 w, v = w_local[:, sl], t_dot[:, sl]
         else:
             R_par = Rs[-1][:, parent_slots]
-            R = R_par @ R_local[:, sl]
+            R = R_par @ prefix[:, sl]
             arm = (R_par @ t_local[:, sl, :, None]).squeeze(-1)
             p = ps[-1][:, parent_slots] + arm
             if hd is not None:
@@ -171,10 +175,28 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None):
         if hd is not None:
             ws.append(w)
             vs.append(v)
-    out = [torch.cat(ps, 1), torch.cat(Rs, 1), torch.cat(Rp, 1), axes_local]
-    if hd is not None:
-        out += [torch.cat(ws, 1), torch.cat(vs, 1)]
-    return out
+    out = (torch.cat(ps, 1), torch.cat(Rs, 1), torch.cat(Rp, 1), axes_local)
+    return out + (torch.cat(ws, 1), torch.cat(vs, 1)) if hd is not None else out
+
+
+def _chain_columns(chains: _Chains, which: Tensor, p, R, R_par, axes_local, hd: Tensor):
+    """Each request's point ``x`` and rotation, its chain entries' world axes ``omega``
+    (zero for translations), columns ``J = dx/dh`` and DOF rates ``(N, L, ...)``, and the entries'
+    DOF indices."""
+    N = which.shape[0]
+    n = torch.arange(N)[:, None]
+    k = chains.point_joint[which]
+    Rj = R[torch.arange(N), k]
+    x = p[torch.arange(N), k] + (Rj @ chains.offsets[which][:, :, None]).squeeze(-1)
+    ej, kind, slot, dof = (t[which] for t in (chains.entry_joint, chains.entry_kind, chains.entry_slot,
+                                              chains.entry_dof))
+    R_par_e = R_par[n, ej]  # (N, L, 3, 3); a translation channel moves along its parent's axis
+    rot_axis = (R_par_e @ axes_local[n, ej, slot.clamp(max=axes_local.shape[2] - 1), :, None]).squeeze(-1)
+    trans_axis = R_par_e.gather(-1, slot.clamp(max=2)[..., None, None].expand(*slot.shape, 3, 1)).squeeze(-1)
+    omega = rot_axis * (kind == 1)[..., None].to(x.dtype)
+    J = torch.linalg.cross(omega, x[:, None, :] - p[n, ej], dim=-1) + trans_axis * (kind == 2)[..., None].to(x.dtype)
+    rate = torch.cat([hd, torch.zeros(N, 1, dtype=x.dtype)], -1)[n, dof][..., None]
+    return x, Rj @ chains.rotations[which], omega, J, rate, dof
 
 
 def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
@@ -182,28 +204,16 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
     velocities of every point (all on one motion) at every time ``(T,)``: one chain-only
     kinematics pass (the sampled paths of event detection)."""
     motion = points[0].motion
-    chains = _chains(motion.skeleton, tuple(p.joint for p in points))
+    chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
+    T, P = times.shape[0], len(points)
     with torch.no_grad():
         h, hd = motion.dofs_and_rates(times)
         p, R, _, _, w, v = _kinematics(motion.skeleton, chains, h, hd)
         k = chains.point_joint
-        offsets = torch.stack([q.offset for q in points]).to(p.dtype)
-        local = torch.stack([q.rotation for q in points]).to(p.dtype)
         Rj = R[:, k]
-        arm = (Rj @ offsets[:, :, None]).squeeze(-1)
+        arm = (Rj @ chains.offsets[:, :, None]).squeeze(-1)
         wj = w[:, k]
-        return p[:, k] + arm, Rj @ local, v[:, k] + torch.linalg.cross(wj, arm, dim=-1), wj
-
-
-def _points(points, chains, which, p, R, w, v):
-    n = torch.arange(which.shape[0])
-    k = chains.point_joint[which]
-    offsets = torch.stack([q.offset for q in points]).to(p.dtype)[which]
-    local = torch.stack([q.rotation for q in points]).to(p.dtype)[which]
-    Rj = R[n, k]
-    arm = (Rj @ offsets[:, :, None]).squeeze(-1)
-    wj = w[n, k]
-    return p[n, k] + arm, Rj @ local, v[n, k] + torch.linalg.cross(wj, arm, dim=-1), wj
+        return p[:, k] + arm, Rj @ chains.rotations, v[:, k] + torch.linalg.cross(wj, arm, dim=-1), wj
 
 
 def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns: dict[str, slice], n_u: int,
@@ -214,32 +224,19 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
     ``"characters.juggler."``). All points ride on the same motion."""
     motion = points[0].motion
     skeleton = motion.skeleton
-    chains = _chains(skeleton, tuple(p.joint for p in points))
+    chains = _chains(skeleton, tuple(p.joint for p in points), points)
     N = times.shape[0]
     h_step = _ACCEL_STEP
     with torch.no_grad():
         T3 = torch.cat([times, times - h_step, times + h_step])
         h3, hd3 = motion.dofs_and_rates(T3)
-        p, R, R_par, axes_local, w, v = _kinematics(skeleton, chains, h3, hd3)
-        x, Rx, vx, wx = _points(points, chains, which.repeat(3), p, R, w, v)
-        acc = (vx[2 * N:] - vx[N:2 * N]) / (2 * h_step)
-        ang_acc = (wx[2 * N:] - wx[N:2 * N]) / (2 * h_step)
-        x, Rx, vx, wx = x[:N], Rx[:N], vx[:N], wx[:N]
-        p, R, R_par, axes_local, w, hd = p[:N], R[:N], R_par[:N], axes_local[:N], w[:N], hd3[:N]
-
-        # chain entries of each request
-        n = torch.arange(N)[:, None]
-        ej, kind, slot, dof = (t[which] for t in (chains.entry_joint, chains.entry_kind, chains.entry_slot,
-                                                  chains.entry_dof))
-        R_par_e = R_par[n, ej]  # (N, L, 3, 3); a translation channel moves along its parent's axis
-        rot_axis = (R_par_e @ axes_local[n, ej, slot.clamp(max=axes_local.shape[2] - 1), :, None]).squeeze(-1)
-        trans_axis = R_par_e.gather(-1, slot.clamp(max=2)[..., None, None].expand(*slot.shape, 3, 1)).squeeze(-1)
-        is_rot = (kind == 1)[..., None].to(x.dtype)
-        is_trans = (kind == 2)[..., None].to(x.dtype)
-        omega = rot_axis * is_rot  # (N, L, 3)
-        pivot = p[n, ej]
-        J = torch.linalg.cross(omega, x[:, None, :] - pivot, dim=-1) + trans_axis * is_trans
-        rate = torch.cat([hd, torch.zeros(N, 1, dtype=x.dtype)], -1)[n, dof][..., None]
+        p, R, R_par, axes_local = _kinematics(skeleton, chains, h3)
+        x3, Rx3, omega3, J3, rate3, dof = _chain_columns(chains, which.repeat(3), p, R, R_par, axes_local, hd3)
+        v3, w3 = (J3 * rate3).sum(1), (omega3 * rate3).sum(1)
+        acc = (v3[2 * N:] - v3[N:2 * N]) / (2 * h_step)
+        ang_acc = (w3[2 * N:] - w3[N:2 * N]) / (2 * h_step)
+        x, Rx, vx, wx = x3[:N], Rx3[:N], v3[:N], w3[:N]
+        omega, J, rate, dof = omega3[:N], J3[:N], rate3[:N], dof[:N]
         Jr, Wr = J * rate, omega * rate
         V_from = Jr.flip(1).cumsum(1).flip(1)
         W_upto = Wr.cumsum(1)
@@ -274,8 +271,8 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
         if dense:
             d_h, d_hd = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)
             zero = torch.zeros(N, 1, d_h.shape[-1], dtype=x.dtype)
-            gh = torch.cat([d_h, zero], 1)[n, dof]  # (N, L, Pd)
-            ghd = torch.cat([d_hd, zero], 1)[n, dof]
+            gh = torch.cat([d_h, zero], 1)[torch.arange(N)[:, None], dof]  # (N, L, Pd)
+            ghd = torch.cat([d_hd, zero], 1)[torch.arange(N)[:, None], dof]
             cols = torch.einsum("nqlc,nlp->nqcp", by_h, gh) + torch.einsum("nqlc,nlp->nqcp", by_hd, ghd)
             offset = 0
             for name in dense:

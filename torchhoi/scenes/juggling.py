@@ -137,10 +137,13 @@ def lean_motion(motion, *, knot_spacing: int = 12) -> SplineMotion:
     return lean
 
 
-def three_ball_juggling(*, throws: int = 6, knot_spacing: int = 12) -> Scene:
+def three_ball_juggling(*, throws: int = 6, knot_spacing: int = 12, release_separation: float = 1e-3) -> Scene:
     """The crude input scene: :func:`juggler_motion` blended (weight 0 for now) toward a
     forward-leaning catch around the last catch, two balls in the right hand and one in the left,
-    released on the cascade beat of :func:`cascade_plan`; hands, balls and the floor collide."""
+    released on the cascade beat of :func:`cascade_plan`; hands, balls and the floor collide.
+    ``release_separation`` (m, :attr:`Scene.release_separation`): the crude hand keeps rising
+    after a throw; long cascades (10 or more throws) need 0.01 to keep its follow-through from
+    hitting the ball it let go."""
     plan = cascade_plan(throws)
     juggle = juggler_motion(knot_spacing=knot_spacing, cycles=math.ceil((plan[-1][4] + 0.5) / 0.4))
     t_last = plan[-1][4]
@@ -154,6 +157,7 @@ def three_ball_juggling(*, throws: int = 6, knot_spacing: int = 12) -> Scene:
         scene.add_ball(ball, Ball([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], radius=BALL_RADIUS, restitution=0.5))
         scene.add_grasp(f"throw_{ball}", Grasp(ball, hand, release_time=release, offset=[0.0, 0.0, 0.045 * (k - 1)]))
     scene.add_plane("ground", Plane())
+    scene.release_separation = release_separation
     for group in list(scene.groups()):
         if group != "characters.juggler.motion":
             scene.freeze(group)  # the balls ride in the hands; the beat is the juggler's

@@ -31,8 +31,11 @@ from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
 from .paths import PartPaths, _skew_np, hermite_np
 
-__all__ = ["DetectedEvent", "detect_events"]
+__all__ = ["DetectedEvent", "detect_events", "track_events"]
 
+# Differences for refine()'s Taylor expansions on a small step: releases sit on spline knots, where
+# the jerk jumps; a 1e-5 s central difference there is 1e-2 m/s^2 off, a 1e-7 s one 1e-4 (roundoff 1e-8).
+_REFINE_STEP = 1e-7
 _KIND_RANK = {"release": 0, "plane": 1, "collider": 2, "catch": 2, "ball": 3}
 _TIME_TIE = 1e-12
 
@@ -167,7 +170,7 @@ def _illinois(f, a: float, b: float, fa: float, fb: float, tol: float = 1e-13, i
 
 class _Detector:
     def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto",
-                 exact: bool = True) -> None:
+                 exact: bool = True, frame_times: list[float] | None = None) -> None:
         if flight not in ("auto", "ode"):
             raise ValueError(f"flight must be 'auto' or 'ode', got {flight!r}")
         self.scene = scene
@@ -188,10 +191,15 @@ class _Detector:
             k += len(c.points)
         self.exact = exact
         self._refine_frames: dict | None = None  # point index -> exact frame, while refining
+        extra = None
+        if frame_times:  # exact frames for refine() at these times, in the paths' kinematics pass
+            T = torch.tensor(frame_times, dtype=torch.float64)
+            extra = torch.cat([T, T - _REFINE_STEP, T + _REFINE_STEP])
         self.paths = PartPaths(points, scene.start_time, max(t_end, scene.start_time + grid_dt), grid_dt,
-                               frames=not exact)
+                               frames=not exact, extra_times=extra)
         self._points_at: dict[tuple[str, float], tuple[Tensor, Tensor]] = {}  # polished contacts
-        self.release_separation = 1e-3  # m a released ball must move off its hand before they can touch
+        # m a released ball must move off its hand before they can touch (Scene.release_separation)
+        self.release_separation = float(getattr(scene, "release_separation", 1e-3))
         # Catching grasps per (ball, collider), in order of their catch_after (a ball may be caught
         # by the same hand several times: one Grasp per catch).
         self.catches: dict[tuple[str, str], list[str]] = {}
@@ -452,7 +460,8 @@ class _Detector:
             t_now = t
             changed = {ball, other} if kind == "ball" else {ball}
 
-    def refine(self, events: list[DetectedEvent], newton_steps: int = 3) -> list[DetectedEvent] | None:
+    def refine(self, events: list[DetectedEvent], newton_steps: int = 3, max_shift: float = 1e-4
+               ) -> list[DetectedEvent] | None:
         """Exact times for a story found on sampled paths (``exact=False``): the parts' exact
         frames at all detected part-event times come from one batched kinematics call (and
         their accelerations from central differences); the story is then replayed on plain
@@ -460,9 +469,7 @@ class _Detector:
         the new times by Taylor expansion (their times moved by ~1e-7 s). Returns None if an
         event does not converge (the caller keeps the sampled times)."""
         from ..motion.jets import point_values
-        # Differences on a small step: releases sit on spline knots, where the jerk jumps; a
-        # 1e-5 s central difference there is 1e-2 m/s^2 off, a 1e-7 s one 1e-4 (roundoff ~1e-8).
-        h = 1e-7
+        h = _REFINE_STEP
         part = [(k, e) for k, e in enumerate(events) if e.kind in ("collider", "catch", "release")]
         index_of = {}
         for k, e in part:
@@ -476,7 +483,11 @@ class _Detector:
             indices = sorted({index_of[k] for k in ks})
             points = [self.paths.points[i] for i in indices]
             T = torch.tensor([events[k].time for k in ks], dtype=torch.float64)
-            pos, rot, vel, ang = (f.numpy() for f in point_values(points, torch.cat([T, T - h, T + h])))
+            extra = self.paths.extra
+            if extra is not None and extra[0].shape[0] == 3 * T.shape[0] and torch.equal(extra[0][:T.shape[0]], T):
+                pos, rot, vel, ang = (f[:, indices] for f in extra[1:])
+            else:
+                pos, rot, vel, ang = (f.numpy() for f in point_values(points, torch.cat([T, T - h, T + h])))
             n = len(ks)
             for j, k in enumerate(ks):
                 c = indices.index(index_of[k])
@@ -487,6 +498,8 @@ class _Detector:
                 frames[k] = (events[k].time, pos[j, c], rot[j, c], v0, w0, (vp - vm) / (2 * h), alpha,
                              (vp - 2 * v0 + vm) / (h * h), (wp - 2 * w0 + wm) / (h * h), W, Al + W @ W)
         segs = self._start()
+        # per ball: (start time, segment, the event that began it) for verify()
+        self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
         out = []
         try:
             for k, e in enumerate(events):
@@ -523,13 +536,127 @@ class _Detector:
                         if not g_dot < 0:
                             return None
                         t = t - (dist - reach) / g_dot
-                if not abs(t - e.time) < 1e-4:
+                if not abs(t - e.time) < max_shift:
                     return None
                 self._apply(segs, e.kind, e.ball, e.other, t)
                 out.append(replace(e, time=t))
+                for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
+                    self.timeline[b].append((t, segs[b], out[-1]))
         finally:
             self._refine_frames = None
         return out
+
+    def verify(self, events: list[DetectedEvent]) -> bool:
+        """Whether ``events`` (as :meth:`refine` just replayed them) is the whole story: no free
+        ball meets a plane, a collider or another free ball anywhere but at the events that end
+        its flights, and every contact has the kind (catch or impact) the grasps give it.
+        Vectorised gap checks on the sampled paths with :meth:`_scan`'s rules (approaching
+        crossings only, pairs that just touched must separate, intervals where the gap could dip
+        between samples count as suspect); False on anything suspect, so the caller detects
+        afresh. Rests are not tracked."""
+        if any(e.kind == "rest" or e.rests for e in events):
+            return False
+        pending = {key: list(names) for key, names in self.catches.items()}
+        for e in events:  # catches in grasp order, impacts only where no catch was pending
+            if e.kind in ("catch", "collider"):
+                cname = e.other if e.kind == "collider" else self.scene.grasps[e.other].collider
+                queue = pending.get((e.ball, cname), [])
+                due = next((g for g in queue if e.time >= self.scene.grasps[g].catch_after), None)
+                if e.kind == "catch":
+                    if due != e.other:
+                        return False
+                    queue.remove(due)
+                elif due is not None:
+                    return False
+        grid = self.paths.np_times
+        pieces = []  # (ball, t0, t1, segment, ending event, released from)
+        for ball, line in self.timeline.items():
+            for k, (t0, seg, _) in enumerate(line):
+                t1, end = (line[k + 1][0], line[k + 1][2]) if k + 1 < len(line) else (self.t_end, None)
+                if seg.kind == "free" and t1 > t0:
+                    pieces.append((ball, t0, t1, seg, end, seg.released_from))
+        for ball, t0, t1, seg, end, released in pieces:
+            for pname, (n, d, _e) in self.planes.items():
+                if not self.scene.collides(ball, pname):
+                    continue
+                root = _plane_root(seg, n, d, seg.radius, t0 + 1e-9)
+                ends_here = end is not None and end.kind == "plane" and end.other == pname
+                if root is not None and root < t1 - 1e-9 and not (ends_here and abs(root - t1) < 1e-9):
+                    return False
+        # colliders: every piece's samples against each collider in one interpolation
+        for cname, collider in self.colliders.items():
+            idx = self.point_index[cname]
+            if len(idx) != 1:
+                return False
+            mine = [q for q in pieces if self.scene.collides(q[0], cname)]
+            if not mine:
+                continue
+            Ts = [np.concatenate([[t0], grid[(grid > t0) & (grid < t1)], [t1]]) for _, t0, t1, *_ in mine]
+            T_all = np.concatenate(Ts)
+            pos, vel = self.paths.at_np(T_all, idx)
+            piece = np.repeat(np.arange(len(mine)), [T.shape[0] for T in Ts])
+            x0 = np.array([q[3]._plain()[3] for q in mine])[piece]
+            v0 = np.array([q[3]._plain()[4] for q in mine])[piece]
+            a = np.array([q[3]._plain()[5] for q in mine])[piece]
+            tau = (T_all - np.array([q[3].t0 for q in mine])[piece])[:, None]
+            reach = np.array([collider.radius + q[3].radius for q in mine])[piece]
+            g_all = np.linalg.norm(x0 + (v0 + 0.5 * a * tau) * tau - pos[:, 0], axis=-1) - reach
+            s_all = np.linalg.norm(v0 + a * tau - vel[:, 0], axis=-1)
+            bounds = np.cumsum([0] + [T.shape[0] for T in Ts])
+            for k, (ball, t0, t1, seg, end, released) in enumerate(mine):
+                if seg.ode is not None:
+                    return False
+                ends_here = end is not None and end.kind in ("collider", "catch") and \
+                    (end.other if end.kind == "collider" else self.scene.grasps[end.other].collider) == cname
+
+                def gap_and_speed(T, seg=seg, r=collider.radius + seg.radius):
+                    p_, v_ = self.paths.at_np(T, idx)
+                    x, v = seg.state_np(T)
+                    return np.linalg.norm(x - p_[:, 0], axis=-1) - r, np.linalg.norm(v - v_[:, 0], axis=-1)
+
+                sl = slice(bounds[k], bounds[k + 1])
+                if not self._clear(gap_and_speed, Ts[k], self.release_separation if released == cname else 0.0,
+                                   ends_here, samples=(g_all[sl], s_all[sl])):
+                    return False
+        for i, (a, s0, s1, sa, ea, _) in enumerate(pieces):
+            for b, r0, r1, sb, eb, _ in pieces[i + 1:]:
+                lo, hi = max(s0, r0), min(s1, r1)
+                if b == a or hi <= lo or not self.scene.collides(a, b):
+                    continue
+                ends_here = ea is not None and ea is eb and ea.kind == "ball" and hi in (s1, r1)
+                def ball_gap(T, sa=sa, sb=sb):
+                    xa, va = sa.state_np(T)
+                    xb, vb = sb.state_np(T)
+                    return np.linalg.norm(xa - xb, axis=-1) - sa.radius - sb.radius, np.linalg.norm(va - vb, axis=-1)
+
+                T = np.concatenate([[lo], grid[(grid > lo) & (grid < hi)], [hi]])
+                if not self._clear(ball_gap, T, 0.0, ends_here):
+                    return False
+        return True
+
+    @classmethod
+    def _clear(cls, gap_and_speed, T: np.ndarray, arm_gap: float, ends_here: bool, depth: int = 0,
+               samples: tuple | None = None) -> bool:
+        """No approaching crossing on ``[T[0], T[-1]]`` except (when ``ends_here``) the final
+        contact in the last interval; intervals where the gap could dip between samples are
+        sampled again at 9 points (as :meth:`_scan` does), up to 4 levels. ``samples``: the gap
+        and speed at ``T`` when already computed."""
+        g, speed = gap_and_speed(T) if samples is None else samples
+        bound = 1.5 * np.maximum(speed[1:], speed[:-1]) * np.diff(T)
+        armed = (np.maximum.accumulate(g > max(arm_gap, 1e-12)))[:-1]
+        positive = armed & (g[:-1] > 0)
+        hit = positive & (g[1:] <= 0)
+        suspect = positive & ~hit & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
+        if ends_here:
+            hit[-1] = suspect[-1] = False
+        if hit.any():
+            return False
+        for k in np.flatnonzero(suspect):
+            if depth >= 4:
+                return False
+            if not cls._clear(gap_and_speed, np.linspace(T[k], T[k + 1], 9), 0.0, False, depth + 1):
+                return False
+        return True
 
     def _initial_contacts(self, segs: dict[str, _Segment]) -> list[DetectedEvent]:
         """Balls that start touching a floor-like plane and not leaving it start at rest on it
@@ -669,6 +796,33 @@ class _Detector:
                 s.angular_velocity)
 
 
+def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt: float = 1 / 60,
+                 rest_speed: float = 0.02) -> list[DetectedEvent] | None:
+    """The story ``predicted`` (an earlier story with its times moved to first order, e.g. by
+    an edit step's time Jacobian) at the scene's current parameters, if it still is the story:
+    its times refined to the exact roots (:meth:`_Detector.refine`) and no other event found by
+    vectorised gap checks (:meth:`_Detector.verify`). None when the story may have changed:
+    detect afresh. Much cheaper than :func:`detect_events` (no sequential search)."""
+    if any(e.time > t_end for e in predicted):
+        return None
+    part_times = [e.time for e in predicted if e.kind in ("collider", "catch", "release")]
+    detector = _Detector(scene, t_end, grid_dt, rest_speed, "auto", exact=False, frame_times=part_times)
+    if detector.ode_balls:
+        return None
+    events = list(predicted)
+    for _ in range(4):  # each pass evaluates the parts where the previous one ended
+        refined = detector.refine(events, max_shift=5e-3)
+        if refined is None:
+            return None
+        shift = max((abs(a.time - b.time) for a, b in zip(refined, events)), default=0.0)
+        events = refined
+        if shift < 1e-9:
+            break
+    else:
+        return None
+    return events if detector.verify(events) else None
+
+
 def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
                   max_events: int = 10_000, flight: str = "auto", exact: bool = True) -> list[DetectedEvent]:
     """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only).
@@ -678,9 +832,14 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     balls ride on interpolated frames, no exact kinematics per event), then refines all event
     times at once (:meth:`_Detector.refine`: one batched exact kinematics call at the detected
     times and Newton steps along the story), to ~1e-14 s where the sampled times were ~1e-7 s
-    off. The fast edit path uses it."""
+    off; if an event does not converge (a near miss the interpolated paths turned into a
+    contact), the story is detected again exactly. The fast edit path uses it."""
     detector = _Detector(scene, t_end, grid_dt, rest_speed, flight, exact)
     events = detector.run(max_events)
     if not exact:
-        events = detector.refine(events) or events
+        refined = detector.refine(events)
+        if refined is None:  # a contact of the sampled paths that the exact ones do not make (a
+            # near miss within the interpolation error): the sampled story cannot be trusted
+            return _Detector(scene, t_end, grid_dt, rest_speed, flight, True).run(max_events)
+        events = refined
     return events

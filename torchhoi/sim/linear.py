@@ -37,7 +37,6 @@ from torch import Tensor
 
 from ..motion import BodyPart
 from ..motion.jets import PointJets, point_jets
-from ..rotations import skew
 from .detect import DetectedEvent
 
 __all__ = ["LinearTrajectory", "Unsupported", "StateJet", "control_columns"]
@@ -83,9 +82,14 @@ class _Seg(NamedTuple):
     d_offset: Tensor | None = None
 
 
-def _cross_cols(a: Tensor, b: Tensor) -> Tensor:
-    """``a x b`` for ``a`` ``(..., 3, n)`` (columns) and ``b`` ``(..., 3)``."""
-    return -skew(b) @ a
+_LEVI = torch.zeros(3, 3, 3, dtype=D)
+for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+    _LEVI[_i, _j, _k], _LEVI[_i, _k, _j] = -1.0, 1.0  # _skew(b)[i, j] = -eps_ijk b_k
+
+
+def _skew(b: Tensor) -> Tensor:
+    """``[b]_x`` ``(..., 3, 3)`` in one op (``_skew(b) @ c == b x c``)."""
+    return (_LEVI @ b[..., None, :, None]).squeeze(-1)
 
 
 class LinearTrajectory:
@@ -217,15 +221,24 @@ class LinearTrajectory:
         """Closed-form state at times ``t`` (``()`` or ``(T,)``) whose Jacobian is ``dt`` (None: fixed)."""
         tau = (t - s.t0)[..., None]
         v = s.v0 + s.a * tau
-        x = s.x0 + s.v0 * tau + 0.5 * s.a * tau * tau
+        x = s.x0 + (s.v0 + 0.5 * s.a * tau) * tau
         shift = (-s.dt0 if dt is None else dt - s.dt0)[..., None, :]
         return x, s.dx0 + tau[..., None] * s.dv0 + v[..., :, None] * shift, v, s.dv0 + s.a[:, None] * shift
 
-    def _part_at(self, jet: tuple, delta: Tensor, d_time: Tensor):
+    @staticmethod
+    def _later(s: _Seg, x, dx, v, dv, delta: Tensor, d_time: Tensor):
+        """A flight state moved from ``t*`` (Jacobians at fixed time) to ``t* + delta`` whose
+        Jacobian is ``d_time`` (exact: the flight is quadratic)."""
+        v_new = v + s.a * delta
+        return x + (v + 0.5 * s.a * delta) * delta, dx + delta * dv + v_new[:, None] * d_time, v_new, \
+            dv + s.a[:, None] * d_time
+
+    @staticmethod
+    def _part_at(jet: tuple, delta: Tensor, d_time: Tensor):
         """A point's state at ``t* + delta`` (first order; ``d_time`` the time's Jacobian)."""
         p, R, v, w, acc, ang, dp, dth, dv, dw = jet
         dt = d_time[None, :]
-        return (p + v * delta, R + skew(w) @ R * delta, v + acc * delta, w + ang * delta,
+        return (p + v * delta, R + (_skew(w) @ R) * delta, v + acc * delta, w + ang * delta,
                 dp + v[:, None] * dt, dth + w[:, None] * dt, dv + acc[:, None] * dt, dw + ang[:, None] * dt)
 
     @staticmethod
@@ -234,19 +247,21 @@ class LinearTrajectory:
         p, R, v, w, _, _, dp, dth, dv, dw = jet
         return p, R, v, w, dp, dth, dv, dw
 
-    def _held(self, s: _Seg, part) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    @staticmethod
+    def _held(s: _Seg, part) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The held ball's state: the material point ``o`` of the part (``x = p + R o``)."""
         p, R, v, w, dp, dth, dv, dw = part
         arm = R @ s.offset
-        d_arm = _cross_cols(dth, arm) + R @ s.d_offset
-        x, dx = p + arm, dp + d_arm
-        vel = v + torch.linalg.cross(w, arm, dim=-1)
-        dvel = dv + _cross_cols(dw, arm) + skew(w) @ d_arm
-        return x, dx, vel, dvel
+        K = _skew(arm)
+        d_arm = R @ s.d_offset - K @ dth
+        W = _skew(w)
+        return p + arm, dp + d_arm, v + (W @ arm[..., None]).squeeze(-1), dv - K @ dw + W @ d_arm
 
     def _run(self) -> None:
         scene = self.scene
         g = scene.gravity.detach().to(D)
-        zero_u = torch.zeros(self.n_u, dtype=D)
+        zero_u = self._zero_u
+        eye = torch.eye(3, dtype=D)
         start = torch.tensor(scene.start_time, dtype=D)
         segs: dict[str, list[_Seg]] = {}
         for name in scene.balls:
@@ -257,28 +272,24 @@ class LinearTrajectory:
         event_jets = {}
         part_events = [e for e in self.detected if e.kind in ("collider", "catch", "release")]
         if part_events:  # the same request order as __init__
-            batch = self._take(len(part_events))
-            for k, e in enumerate(part_events):
-                event_jets[id(e)] = tuple(f[k] for f in batch)
+            batch = [f.unbind(0) for f in self._take(len(part_events))]
+            for e, jet in zip(part_events, zip(*batch)):
+                event_jets[id(e)] = jet
         for gname, grasp in scene.grasps.items():
             if grasp.held_from_start:
                 jet = tuple(f[0] for f in self._take(1))
                 o, do = self.param(f"grasps.{gname}.offset")
-                part = self._at_request(jet)
                 s = _Seg("held", start, zero_u, jet[0], jet[6], jet[2], jet[8], g,
                          scene.colliders[grasp.collider].points[0], o, do)
-                x, dx, v, dv = self._held(s, part)
+                x, dx, v, dv = self._held(s, self._at_request(jet))
                 segs[grasp.ball] = [s._replace(x0=x, dx0=dx, v0=v, dv0=dv)]
                 catch_time[gname] = (start, zero_u)
         self.events: list[tuple[DetectedEvent, Tensor, Tensor]] = []
+        times = torch.tensor([e.time for e in self.detected], dtype=D).unbind(0) if self.detected else ()
 
-        def restitution(name: str, table: str) -> tuple[Tensor, Tensor]:
-            return self.param(f"{table}.{name}.restitution")
-
-        for e in self.detected:
+        for e, t_star in zip(self.detected, times):
             s = segs[e.ball][-1]
             ball = scene.balls[e.ball]
-            t_star = torch.tensor(e.time, dtype=D)
             if e.kind == "release":
                 grasp = scene.grasps[e.other]
                 if grasp.held_from_start:
@@ -287,70 +298,70 @@ class LinearTrajectory:
                     t_c, dt_c = catch_time[e.other]
                     hold, d_hold = self.param(f"grasps.{e.other}.hold")
                     t_r, dt_r = t_c + hold, dt_c + d_hold
-                part = self._part_at(event_jets[id(e)], t_r - t_star, dt_r)
-                x, dx, v, dv = self._held(s, part)
+                x, dx, v, dv = self._held(s, self._part_at(event_jets[id(e)], t_r - t_star, dt_r))
                 segs[e.ball].append(_Seg("free", t_r, dt_r, x, dx, v, dv, g))
                 self.events.append((e, t_r, dt_r))
                 continue
             if e.kind == "rest":
                 n = scene.planes[e.other].unit_normal().detach()
-                P = torch.eye(3, dtype=D) - torch.outer(n, n)
+                P = eye - torch.outer(n, n)
                 segs[e.ball][-1] = s._replace(kind="rest", v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
                 self.events.append((e, s.t0, s.dt0))
                 continue
             xs, dxs, vs, dvs = self._flight(s, t_star, None)
-            e_b, de_b = restitution(e.ball, "balls")
+            e_b, de_b = self.param(f"balls.{e.ball}.restitution")
             if e.kind == "plane":
                 normal, d_normal = self.param(f"planes.{e.other}.normal")
                 offset, d_offset = self.param(f"planes.{e.other}.offset")
                 norm = torch.linalg.vector_norm(normal)
                 n = normal / norm
-                dn = (torch.eye(3, dtype=D) - torch.outer(n, n)) @ d_normal / norm
-                gap = n @ xs - offset - ball.radius
+                dn = (eye - torch.outer(n, n)) @ d_normal / norm
                 g_dot = n @ vs
-                dt_c = -(n @ dxs + xs @ dn - d_offset) / g_dot
-                t_c = t_star - gap / g_dot
-                x, dx, v, dv = self._flight(s, t_c, dt_c)
-                e_p, de_p = restitution(e.other, "planes")
+                dt_c = (d_offset - n @ dxs - xs @ dn) / g_dot
+                delta = (offset + ball.radius - n @ xs) / g_dot
+                t_c = t_star + delta
+                x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+                e_p, de_p = self.param(f"planes.{e.other}.restitution")
                 eps, d_eps = e_b * e_p, e_p * de_b + e_b * de_p
                 vn = n @ v
                 v_new = v - (1 + eps) * vn * n
                 dv_new = dv - (1 + eps) * (torch.outer(n, n @ dv + v @ dn) + vn * dn) - vn * torch.outer(n, d_eps)
                 if e.rests:
-                    P = torch.eye(3, dtype=D) - torch.outer(n, n)
+                    P = eye - torch.outer(n, n)
                     segs[e.ball].append(_Seg("rest", t_c, dt_c, x, dx, P @ v_new, P @ dv_new, P @ g))
                 else:
                     segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
             elif e.kind in ("collider", "catch"):
-                jet = event_jets[id(e)]
+                p, R, vp, wp, acc, ang, dp, dth, dvp, dwp = event_jets[id(e)]
                 cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
                 collider = scene.colliders[cname]
-                p, dp, vp = jet[0], jet[6], jet[2]
                 y = xs - p
                 dist = torch.linalg.vector_norm(y)
                 n = y / dist
-                gap = dist - collider.radius - ball.radius
                 g_dot = n @ (vs - vp)
-                dt_c = -(n @ (dxs - dp)) / g_dot
-                t_c = t_star - gap / g_dot
-                x, dx, v, dv = self._flight(s, t_c, dt_c)
-                pc, Rc, vq, wq, dpc, dthc, dvq, dwq = self._part_at(jet, t_c - t_star, dt_c)
-                y = x - pc
-                dy = dx - dpc
+                dt_c = (n @ (dp - dxs)) / g_dot
+                delta = (collider.radius + ball.radius - dist) / g_dot
+                t_c = t_star + delta
+                x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+                dt = dt_c[None, :]
+                pc, dpc = p + vp * delta, dp + vp[:, None] * dt
+                y, dy = x - pc, dx - dpc
                 if e.kind == "catch":
+                    Rc = R + (_skew(wp) @ R) * delta
                     o = Rc.T @ y
-                    do = Rc.T @ (dy + skew(y) @ dthc)
+                    do = Rc.T @ (dy + _skew(y) @ (dth + wp[:, None] * dt))
                     catch_time[e.other] = (t_c, dt_c)
                     segs[e.ball].append(_Seg("held", t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
                 else:
+                    vq, dvq = vp + acc * delta, dvp + acc[:, None] * dt
                     dist = torch.linalg.vector_norm(y)
                     n = y / dist
-                    dn = (torch.eye(3, dtype=D) - torch.outer(n, n)) @ dy / dist
-                    e_c, de_c = restitution(cname, "colliders")
+                    dn = (eye - torch.outer(n, n)) @ dy / dist
+                    e_c, de_c = self.param(f"colliders.{cname}.restitution")
                     eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
-                    rel, d_rel = v - vq, dv - dvq
+                    rel = v - vq
                     sn = rel @ n
-                    d_sn = n @ d_rel + rel @ dn
+                    d_sn = n @ (dv - dvq) + rel @ dn
                     v_new = v - (1 + eps) * sn * n
                     dv_new = dv - (1 + eps) * (torch.outer(n, d_sn) + sn * dn) - sn * torch.outer(n, d_eps)
                     segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
@@ -361,17 +372,17 @@ class LinearTrajectory:
                 y = xs - xo
                 dist = torch.linalg.vector_norm(y)
                 n = y / dist
-                gap = dist - ball.radius - other.radius
                 g_dot = n @ (vs - vo)
-                dt_c = -(n @ (dxs - dxo)) / g_dot
-                t_c = t_star - gap / g_dot
-                x, dx, v, dv = self._flight(s, t_c, dt_c)
-                xo, dxo, vo, dvo = self._flight(so, t_c, dt_c)
+                dt_c = (n @ (dxo - dxs)) / g_dot
+                delta = (ball.radius + other.radius - dist) / g_dot
+                t_c = t_star + delta
+                x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+                xo, dxo, vo, dvo = self._later(so, xo, dxo, vo, dvo, delta, dt_c)
                 y, dy = x - xo, dx - dxo
                 dist = torch.linalg.vector_norm(y)
                 n = y / dist
-                dn = (torch.eye(3, dtype=D) - torch.outer(n, n)) @ dy / dist
-                e_o, de_o = restitution(e.other, "balls")
+                dn = (eye - torch.outer(n, n)) @ dy / dist
+                e_o, de_o = self.param(f"balls.{e.other}.restitution")
                 eps, d_eps = e_b * e_o, e_o * de_b + e_b * de_o
                 rel, d_rel = v - vo, dv - dvo
                 vn = n @ rel
@@ -471,7 +482,7 @@ class LinearTrajectory:
         return max((abs(float(t) - e.time) for e, t, _ in self.events), default=0.0)
 
 
-def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 1e-11, max_passes: int = 3,
+def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 1e-9, max_passes: int = 3,
               missing_ok: bool = False) -> tuple[LinearTrajectory, list[tuple[Tensor, Tensor]]]:
     """Values and rows ``(C_i, J_i)`` of every constraint along ``detected`` (raises
     :class:`Unsupported` if the scene or a constraint is outside the closed-form path).

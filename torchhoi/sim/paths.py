@@ -46,13 +46,14 @@ class PartPaths:
     """
 
     def __init__(self, points: Sequence[BodyPart], start: float, end: float, dt: float, *,
-                 frames: bool = False) -> None:
+                 frames: bool = False, extra_times: Tensor | None = None) -> None:
         self.points = list(points)
         n = max(2, int(round((end - start) / dt)) + 1)
         self.times = torch.linspace(start, end, n, dtype=torch.float64)
         self.dt = float(self.times[1] - self.times[0])
         self.start, self.end = float(start), float(end)
         self.np_rotations = self.np_angular = None
+        self.extra = None  # (times, positions, rotations, velocities, angular velocities) at extra_times
         if self.points and frames:
             from ..motion.jets import point_values
             fields = [[] for _ in range(4)]
@@ -60,12 +61,16 @@ class PartPaths:
             by_motion: dict[int, list[int]] = {}
             for i, p in enumerate(self.points):
                 by_motion.setdefault(id(p.motion), []).append(i)
+            times = self.times if extra_times is None else torch.cat([self.times, extra_times])
             for indices in by_motion.values():
-                for f, value in zip(fields, point_values([self.points[i] for i in indices], self.times)):
+                for f, value in zip(fields, point_values([self.points[i] for i in indices], times)):
                     f.append(value)
                 order += indices
             rank = torch.argsort(torch.tensor(order))
             pos, rot, vel, ang = (torch.cat(f, 1)[:, rank] for f in fields)
+            if extra_times is not None:  # frames at other times, from the same kinematics pass
+                self.extra = (extra_times, pos[n:].numpy(), rot[n:].numpy(), vel[n:].numpy(), ang[n:].numpy())
+                pos, rot, vel, ang = pos[:n], rot[:n], vel[:n], ang[:n]
             self.positions, self.velocities = pos, vel
             self.np_rotations, self.np_angular = rot.numpy(), ang.numpy()
         elif self.points:

@@ -68,6 +68,9 @@ class Scene(nn.Module):
         self._weights: dict[str, float] = {}
         self._frozen: set[str] = set()
         self._excluded: set[frozenset[str]] = set()
+        #: m a released ball must move away from the hand that let it go before they can collide
+        #: again (a crude throwing motion's hand follows through after the release).
+        self.release_separation = 1e-3
 
     # ------------------------------------------------------------------ building
     def _changed(self) -> None:
@@ -131,7 +134,7 @@ class Scene(nn.Module):
         """What detection depends on besides parameter values: the names of balls, planes,
         colliders and grasps, the excluded pairs and the frozen groups (hashable, for caches)."""
         return (tuple(self.balls), tuple(self.planes), tuple(self.colliders), tuple(self.grasps),
-                frozenset(self._excluded), frozenset(self._frozen))
+                frozenset(self._excluded), frozenset(self._frozen), getattr(self, "release_separation", 1e-3))
 
     @property
     def end_time(self) -> float:
