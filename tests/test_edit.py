@@ -354,3 +354,20 @@ def test_the_fast_path_cache_follows_parameters_structure_horizon_and_targets():
     ed.constraints["grab"].target = (x + 0.1).tolist()
     moved = ed._fast_rows(u, constraints)
     assert moved is not cached and torch.allclose(moved[1] - cached[1], torch.full((3,), -0.1, dtype=D))
+
+
+def test_kkt_cholesky_and_svd_paths_agree_with_the_pseudo_inverse():
+    from torchhoi.edit.kkt import solve_kkt
+    g = torch.Generator().manual_seed(0)
+    J = torch.randn(7, 40, dtype=D, generator=g)
+    b = torch.randn(7, dtype=D, generator=g)
+    w = torch.rand(40, dtype=D, generator=g) + 0.5
+    sol = solve_kkt(J, b, w)  # well conditioned: the Cholesky path
+    scale = w.rsqrt()
+    expected = scale * (torch.linalg.pinv(J * scale) @ b)
+    assert sol.rank == 7 and torch.allclose(sol.du, expected, atol=1e-12) and not sol.conflicting
+    redundant = torch.cat([J, J[:1]])  # a repeated row: rank 7 of 8, consistent target
+    sol = solve_kkt(redundant, torch.cat([b, b[:1]]), w)
+    assert sol.rank == 7 and torch.allclose(sol.du, expected, atol=1e-9) and not sol.conflicting
+    sol = solve_kkt(redundant, torch.cat([b, b[:1] + 1.0]), w)  # the copy asks for something else
+    assert sol.conflicting

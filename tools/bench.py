@@ -2,6 +2,10 @@
 
     .venv/bin/python tools/bench.py sim [--json] [--repeats 5] [--duration 3.0]
     .venv/bin/python tools/bench.py edit [--json] [--steps 30]
+    .venv/bin/python tools/bench.py perf [--json] [--plot DIR] [--quick] [--no-compile]
+
+``perf``: the edit step on every paper scene, scaling laws and batched throughput
+(:mod:`perf_bench`, whose docstring says what each number is).
 
 ``sim``: the three-paddle scene (3 balls, moving spherical paddles, >= 20 ball-part contacts,
 >= 200 controls). Rows are the 3 balls' positions at 4 times. It reports the forward simulation,
@@ -137,14 +141,23 @@ def bench_edit(steps: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["sim", "edit"])
+    parser.add_argument("what", choices=["sim", "edit", "perf"])
     parser.add_argument("--steps", type=int, default=30, help="edit: number of drag steps")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output too)")
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--duration", type=float, default=3.0)
+    parser.add_argument("--plot", metavar="DIR", help="perf: write PNG plots (matplotlib) into DIR")
+    parser.add_argument("--quick", action="store_true", help="perf: the juggling scenes and smaller sweeps only")
+    parser.add_argument("--no-compile", action="store_true", help="perf: skip the torch.compile figure")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    result = bench_sim(args.repeats, args.duration) if args.what == "sim" else bench_edit(args.steps)
+    if args.what == "perf":
+        from perf_bench import bench_perf, plot
+        result = bench_perf(repeats=args.repeats, quick=args.quick, compiled=not args.no_compile)
+        if args.plot:
+            result["plots"] = [str(p) for p in plot(result, args.plot)]
+    else:
+        result = bench_sim(args.repeats, args.duration) if args.what == "sim" else bench_edit(args.steps)
     print(json.dumps(result, indent=None if args.json else 2))
     return result
 

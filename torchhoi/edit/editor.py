@@ -188,18 +188,25 @@ class Editor:
         kept for the last few ``u`` (a step's trial point is the next step's start)."""
         if self.fast is False or self.simulate_options.get("flight", "auto") != "auto":
             return None
-        from ..sim.linear import Unsupported, linearize
+        from ..sim.linear import Unsupported, linearize, rows_on
         from ..sim.simulate import Story
-        key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints),
-               tuple(tuple(getattr(c, "target", ())) for c in constraints))
-        for v, k, result, _ in self._fast_cache:
+        targets = tuple(tuple(getattr(c, "target", ())) for c in constraints)
+        key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints))
+        for v, k, result, extra in self._fast_cache:
             if torch.equal(v, u) and k[1:] == key[1:] and torch.equal(k[0], key[0]):
-                return result
+                if extra[2] == targets:
+                    return result
+                if not torch.isnan(result[1]).any():  # a drag moved targets: same trajectory, new C
+                    rows = rows_on(extra[3], constraints)
+                    result = (result[0], torch.cat([r[0] for r in rows]), result[2], result[3])
+                    self._fast_cache = [(v, k, result, extra[:2] + (targets, extra[3]))] + \
+                        [c for c in self._fast_cache if c[0] is not v]
+                    return result
         options = {k: v for k, v in self.simulate_options.items() if k in ("rest_speed",)}
         # The story at u is usually the one at the last point evaluated (the step's start):
         # predicted by that point's event-time Jacobian, refined and verified (track_events);
         # detected afresh when it may have changed.
-        previous = next(((v, story, dT) for v, k, _, (story, dT) in self._fast_cache
+        previous = next(((v, extra[0], extra[1]) for v, k, _, extra in self._fast_cache
                          if k[1] == key[1] and torch.equal(k[0], key[0])), None)
 
         def run():
@@ -215,14 +222,14 @@ class Editor:
             lin, rows = linearize(self.scene, detected, self.t_end, constraints, missing_ok=missing_ok)
             dT = torch.stack([dt for _, _, dt in lin.events]) if lin.events else torch.zeros(0, u.numel(),
                                                                                            dtype=torch.float64)
-            return Story(self.scene.balls, lin.refined(), self.t_end), rows, dT
+            return Story(self.scene.balls, lin.refined(), self.t_end), rows, dT, lin
 
         # The closed-form path reads the scene's parameters themselves (it takes no autograd
         # transform): put u in place for the evaluation and always restore what was there.
         saved = self.scene.flatten()
         try:
             self._apply(u)
-            story, rows, dT = run()
+            story, rows, dT, lin = run()
         except Unsupported:
             if self.fast:
                 raise
@@ -233,7 +240,7 @@ class Editor:
         C = torch.cat([r[0] for r in rows]) if rows else torch.zeros(0, dtype=torch.float64)
         J = torch.cat([r[1].reshape(-1, n) for r in rows]) if rows else torch.zeros(0, n, dtype=torch.float64)
         result = (J, C, [r[0].numel() for r in rows], story)
-        self._fast_cache = ([(u.detach().clone(), key, result, (story, dT))] + self._fast_cache)[:4]
+        self._fast_cache = ([(u.detach().clone(), key, result, (story, dT, targets, lin))] + self._fast_cache)[:4]
         return result
 
     def _cached_events(self, u: Tensor):

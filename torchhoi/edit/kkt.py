@@ -5,9 +5,10 @@ metric ``D`` ``(n,)`` (positive weights). Jain & Liu eq. 7::
 
     min du^T D du   s.t.  J du = b     =>   du = D^-1 J^T (J D^-1 J^T)^-1 b     (Schur complement)
 
-``J D^-1 J^T`` is only ``m x m``. Redundant rows (rank-deficient ``J``) are handled by a
-Levenberg-damped, SVD-based solve; rows that cannot all hold (``b`` outside the range of ``J``)
-are reported by name instead of being silently least-squared.
+``J D^-1 J^T`` is only ``m x m``: when it is well conditioned, a Cholesky factorisation of it
+solves the step (~20x cheaper than an SVD of the ``m x n`` rows). Redundant rows
+(rank-deficient ``J``) are handled by the SVD-based solve; rows that cannot all hold (``b``
+outside the range of ``J``) are reported by name instead of being silently least-squared.
 """
 from __future__ import annotations
 
@@ -41,6 +42,13 @@ def solve_kkt(J: Tensor, b: Tensor, D: Tensor, *, rtol: float = 1e-10, conflict_
         return KKTSolution(torch.zeros(J.shape[1], dtype=J.dtype), 0, b, [])
     scale = D.rsqrt()
     A = J * scale  # J D^-1/2: then du = D^-1/2 pinv(A) b
+    gram = A @ A.T
+    L, info = torch.linalg.cholesky_ex(gram)
+    if int(info) == 0 and float(torch.diagonal(L).min()) ** 2 > 1e-12 * float(torch.diagonal(gram).max()):
+        du = scale * (A.T @ torch.cholesky_solve(b[:, None], L)[:, 0])  # full row rank, cond(A) < 1e6
+        residual = J @ du - b
+        if not bool((residual.abs() > conflict_tol * (1.0 + b.abs().max())).any()):
+            return KKTSolution(du, J.shape[0], residual, [])
     U, S, Vh = torch.linalg.svd(A, full_matrices=False)
     keep = S > rtol * S.max() if S.numel() else S.bool()
     rank = int(keep.sum())

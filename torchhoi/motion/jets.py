@@ -36,7 +36,7 @@ from torch import Tensor
 from .._functional import call_with
 from .body_part import BodyPart
 
-__all__ = ["PointJets", "point_jets", "point_values"]
+__all__ = ["PointJets", "point_jets", "point_values", "set_compiled", "compiled_sizes"]
 
 _ACCEL_STEP = 1e-5
 
@@ -179,6 +179,36 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
     return out + (torch.cat(ws, 1), torch.cat(vs, 1)) if hd is not None else out
 
 
+_COMPILED: dict = {"on": False, "functions": {}}
+
+
+def set_compiled(enabled: bool) -> None:
+    """Run the kinematics kernel under ``torch.compile`` (optional; eager is the default).
+    Batch sizes are padded to powers of two (at least 64), so each size compiles once and an
+    editing session does not recompile; the first use of a size costs ~10-20 s."""
+    _COMPILED["on"] = bool(enabled)
+
+
+def compiled_sizes() -> list[int]:
+    """The padded batch sizes compiled so far (each compiled once)."""
+    return sorted({key[-1] for key in _COMPILED["functions"]})
+
+
+def _kinematics_any(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
+    """:func:`_kinematics`, compiled on padded sizes when :func:`set_compiled` is on."""
+    if not _COMPILED["on"]:
+        return _kinematics(skeleton, chains, h, hd)
+    N = h.shape[0]
+    size = max(64, 1 << (N - 1).bit_length())
+    pad = lambda x: torch.cat([x, x[-1:].expand(size - N, -1)]) if x is not None else None  # noqa: E731
+    key = (id(skeleton), tuple(chains.subset.tolist()), hd is None, size)
+    fn = _COMPILED["functions"].get(key)
+    if fn is None:
+        fn = torch.compile(lambda h, hd: _kinematics(skeleton, chains, h, hd), dynamic=False)
+        _COMPILED["functions"][key] = fn
+    return tuple(out[:N] for out in fn(pad(h), pad(hd)))
+
+
 def _chain_columns(chains: _Chains, which: Tensor, p, R, R_par, axes_local, hd: Tensor):
     """Each request's point ``x`` and rotation, its chain entries' world axes ``omega``
     (zero for translations), columns ``J = dx/dh`` and DOF rates ``(N, L, ...)``, and the entries'
@@ -208,7 +238,7 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
     T, P = times.shape[0], len(points)
     with torch.no_grad():
         h, hd = motion.dofs_and_rates(times)
-        p, R, _, _, w, v = _kinematics(motion.skeleton, chains, h, hd)
+        p, R, _, _, w, v = _kinematics_any(motion.skeleton, chains, h, hd)
         k = chains.point_joint
         Rj = R[:, k]
         arm = (Rj @ chains.offsets[:, :, None]).squeeze(-1)
@@ -230,7 +260,7 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
     with torch.no_grad():
         T3 = torch.cat([times, times - h_step, times + h_step])
         h3, hd3 = motion.dofs_and_rates(T3)
-        p, R, R_par, axes_local = _kinematics(skeleton, chains, h3)
+        p, R, R_par, axes_local = _kinematics_any(skeleton, chains, h3)
         x3, Rx3, omega3, J3, rate3, dof = _chain_columns(chains, which.repeat(3), p, R, R_par, axes_local, hd3)
         v3, w3 = (J3 * rate3).sum(1), (omega3 * rate3).sum(1)
         acc = (v3[2 * N:] - v3[N:2 * N]) / (2 * h_step)

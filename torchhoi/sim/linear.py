@@ -204,6 +204,7 @@ class LinearTrajectory:
         self.recording = False
         self._cursor = 0
         self._run()
+        self.constraints_start = self._cursor  # where the constraints' requests begin
 
     def _take(self, n: int) -> tuple:
         """The next ``n`` requested jets, batched (fields ``(n, ...)``), in request order."""
@@ -509,5 +510,13 @@ def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 
         if lin.time_error() <= tolerance:
             break
         detected = lin.refined()
+    return lin, rows_on(lin, constraints, missing)
+
+
+def rows_on(lin: LinearTrajectory, constraints, missing=()) -> list[tuple[Tensor, Tensor]]:
+    """The constraints' values and rows on an evaluated :class:`LinearTrajectory` (again: e.g.
+    after a drag changed their targets, the trajectory being the same); ``missing`` names get a
+    NaN value and zero rows."""
+    lin._cursor = lin.constraints_start
     nan = (torch.full((1,), math.nan, dtype=D), torch.zeros(1, lin.n_u, dtype=D))
-    return lin, [nan if c.name in missing else c.linearize(lin) for c in constraints]
+    return [nan if c.name in missing else c.linearize(lin) for c in constraints]

@@ -1,0 +1,353 @@
+"""``python tools/bench.py perf``: edit-step cost on the paper's scenes, scaling laws, batched throughput.
+
+Everything is measured in one run, one thread, medians over repeats:
+
+* ``scenes``: each built-in scene after its scripted session (plus ``juggling_cascade``, a ten-throw
+  cascade: 10 catches and 10 releases), with a drag of one ball added to the session's
+  constraints. ``step_ms_median`` is the full edit step (story at the new point, rows, KKT,
+  update; ``Editor(fast=True, corrections=0)``); its parts are timed on their own at the same u
+  (``detect_ms``: fresh sampled detection; ``track_ms``: the story followed from the last point;
+  ``rows_ms``: the closed-form linear pass; ``kkt_ms``). ``fd_step_ms_median`` is the same
+  step with central-difference rows (2 n_u evaluations of the constraints through the same fast
+  simulation; for scenes with ``fd_columns < n_controls`` the columns were sampled and the time
+  scaled to all of them), ``speedup_vs_fd`` their ratio, ``fd_max_rel_diff`` how far the rows are
+  from the differences. ``jacrev_step_ms`` is the step the editor took before (rows by
+  ``torch.func.jacrev`` through the replay).
+* ``scaling``: the step on :func:`~torchhoi.scenes.worlds.paddle_world` against balls, contacts
+  (duration), controls (knot density), clip length and characters, and ``growth`` the fitted
+  log-log slopes next to the expected ones.
+* ``batched``: ``torch.func.vmap`` of the differentiable replay over perturbed copies of a scene
+  (a training script's batch), scenes per second for batch 1 to 4096, and the peak resident
+  memory; on CUDA too when a GPU is there.
+* ``compiled``: the juggling step with the kinematics kernel under ``torch.compile`` (padded
+  batch sizes, compiled once; optional, eager is the default).
+"""
+from __future__ import annotations
+
+import math
+import platform
+import random
+import resource
+import statistics
+import time
+
+import torch
+
+from torchhoi.edit import BallState, EditError, Editor
+from torchhoi.edit.kkt import solve_kkt
+from torchhoi.scenes import SCENES
+from torchhoi.scenes.worlds import paddle_world
+from torchhoi.sim import detect_events, replay
+from torchhoi.sim.detect import track_events
+from torchhoi.sim.linear import linearize
+
+D = torch.float64
+
+
+def _median_ms(fn, repeats: int) -> float:
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
+def _contacts(detected) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for e in detected:
+        if e.kind != "rest":
+            out[e.kind] = out.get(e.kind, 0) + 1
+    return out
+
+
+def _add_drag(editor: Editor) -> str | None:
+    """A drag of the first ball that flies at mid-horizon (its position then), or None."""
+    traj = editor.trajectory()
+    t = 0.5 * (editor.scene.start_time + editor.t_end)
+    for ball, seq in traj.timed_story().items():
+        times = [x[2] for x in seq]
+        later = [x for x in seq if x[2] > t]
+        earlier = [x for x in seq if x[2] <= t]
+        if later and earlier and earlier[-1][0] == "catch":
+            continue  # held then
+        x = traj.state(ball, torch.tensor(t, dtype=D)).position.detach()
+        try:
+            editor.add(BallState("bench_drag", ball=ball, time=t, target=x.tolist()))
+        except EditError:
+            return None
+        return "bench_drag"
+    return None
+
+
+def _drag_steps(editor: Editor, name: str | None, steps: int, delta: float = 1e-3) -> list:
+    reports = []
+    for k in range(steps):
+        if name is None:
+            reports.append(editor.step(label="bench"))
+            continue
+        target = [v + (delta if i == 0 else 0.0) for i, v in enumerate(editor.constraints[name].target)]
+        reports.append(editor.step({name: target}, label="bench"))
+    return reports
+
+
+def _fast_parts(editor: Editor, repeats: int) -> dict:
+    """The step's parts at the editor's current u, each timed on its own."""
+    scene, t_end = editor.scene, editor.t_end
+    constraints = list(editor.constraints.values())
+    grid = editor.fast_grid_dt
+    detected = detect_events(scene, t_end, grid_dt=grid, exact=False)
+    out = {"detect_ms": _median_ms(lambda: detect_events(scene, t_end, grid_dt=grid, exact=False), repeats),
+           "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=grid), repeats),
+           "rows_ms": _median_ms(lambda: linearize(scene, detected, t_end, constraints), repeats)}
+    J, C, _, _ = editor._rows(scene.flatten(), constraints)
+    Dm = scene.metric()
+    out["kkt_ms"] = _median_ms(lambda: solve_kkt(J, -C, Dm), repeats)
+    return out
+
+
+def _fd_rows(editor: Editor, columns: list[int], eps: float) -> tuple[torch.Tensor, float]:
+    """Central-difference columns of the constraints (values by the same fast simulation) and the
+    seconds it took."""
+    constraints = list(editor.constraints.values())
+    u = editor.scene.flatten()
+    cols = []
+    t0 = time.perf_counter()
+    for j in columns:
+        e = torch.zeros_like(u)
+        e[j] = eps
+        plus = editor._fast_rows(u + e, constraints, missing_ok=True)[1]
+        minus = editor._fast_rows(u - e, constraints, missing_ok=True)[1]
+        cols.append((plus - minus) / (2 * eps))
+    return torch.stack(cols, -1), time.perf_counter() - t0
+
+
+def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_columns: int | None,
+                fd_eps: float = 1e-6, jacrev: bool = True) -> dict:
+    scene = build()
+    editor = Editor(scene, horizon, fast=True)
+    t0 = time.perf_counter()
+    script(editor)
+    session_s = time.perf_counter() - t0
+    editor.corrections = 0
+    drag = _add_drag(editor)
+    reports = _drag_steps(editor, drag, repeats + 2)
+    steps = [r.milliseconds for r in reports[2:]]
+    u = scene.flatten()
+    n_u = u.numel()
+    constraints = list(editor.constraints.values())
+    J, C, _, story = editor._rows(u, constraints)
+    row = {"n_controls": n_u, "n_contacts": sum(_contacts(story.detected).values()),
+           "contacts": _contacts(story.detected), "n_constraints": len(constraints), "n_rows": int(J.shape[0]),
+           "session_s": round(session_s, 2), "step_ms_median": round(statistics.median(steps), 2),
+           "steps_accepted": sum(r.accepted for r in reports), "steps": len(reports)}
+    row.update({k: round(v, 3) for k, v in _fast_parts(editor, repeats).items()})
+    # the same step with central-difference rows
+    rng = random.Random(0)
+    cols = list(range(n_u)) if fd_columns is None or fd_columns >= n_u else sorted(rng.sample(range(n_u), fd_columns))
+    J_fd, seconds = _fd_rows(editor, cols, fd_eps)
+    scale = n_u / len(cols)
+    fd_ms = seconds * 1e3 * scale + row["kkt_ms"]
+    ref = J[:, cols]
+    row.update({"fd_step_ms_median": round(fd_ms, 1), "fd_columns": len(cols), "fd_eps": fd_eps,
+                "speedup_vs_fd": round(fd_ms / row["step_ms_median"], 1),
+                "fd_max_rel_diff": float((J_fd - ref).abs().max() / ref.abs().max().clamp(min=1e-300))})
+    if jacrev:
+        editor.fast = False
+        row["jacrev_step_ms"] = round(statistics.median(r.milliseconds for r in _drag_steps(editor, drag, 2)), 1)
+        editor.fast = True
+    return row
+
+
+def _cascade(throws: int = 10):
+    from torchhoi.scenes.juggling import author_cascade, three_ball_juggling
+
+    def build():
+        return three_ball_juggling(throws=throws, release_separation=0.01)
+
+    def script(editor):
+        editor.t_end = editor.scene.cascade[-1][4] + 0.3
+        return author_cascade(editor, editor.scene.cascade)
+
+    return build, 1.0 + 0.4 * throws, script
+
+
+def bench_scenes(repeats: int, quick: bool) -> dict:
+    out = {}
+    build, horizon, script = _cascade()
+    entries = [("juggling", SCENES["juggling"].build, SCENES["juggling"].horizon, SCENES["juggling"].script),
+               ("juggling_cascade", build, horizon, script)]
+    entries += [(n, e.build, e.horizon, e.script) for n, e in SCENES.items() if n != "juggling"]
+    for name, build, horizon, script in entries:
+        if quick and name not in ("juggling", "juggling_cascade"):
+            continue
+        fd = None if name.startswith("juggling") else 48
+        out[name] = bench_scene(name, build, horizon, script, repeats=repeats, fd_columns=fd)
+    return out
+
+
+def _world_step(repeats: int, **size) -> dict:
+    duration = size.get("duration", 2.0)
+    scene = paddle_world(**size)
+    editor = Editor(scene, duration, fast=True, corrections=0)
+    drag = _add_drag(editor)
+    reports = _drag_steps(editor, drag, repeats + 1, delta=1e-4)
+    story = editor._rows(scene.flatten(), list(editor.constraints.values()))[3]
+    return {**size, "n_controls": scene.flatten().numel(), "n_contacts": sum(_contacts(story.detected).values()),
+            "step_ms": round(statistics.median(r.milliseconds for r in reports[1:]), 2)}
+
+
+def _slope(rows: list[dict], x: str, y: str = "step_ms") -> float:
+    xs = [math.log(r[x]) for r in rows]
+    ys = [math.log(r[y]) for r in rows]
+    mx, my = statistics.fmean(xs), statistics.fmean(ys)
+    return sum((a - mx) * (b - my) for a, b in zip(xs, ys)) / sum((a - mx) ** 2 for a in xs)
+
+
+def bench_scaling(repeats: int, quick: bool) -> tuple[list[dict], dict]:
+    rows = []
+    sweeps = {
+        "balls": [dict(balls=b) for b in ((1, 4, 16) if quick else (1, 4, 16, 64))],
+        "duration": [dict(balls=8, duration=d) for d in ((1.0, 2.0, 4.0) if quick else (1.0, 2.0, 4.0, 8.0))],
+        "knot_spacing": [dict(balls=8, knot_spacing=k) for k in ((24, 12, 6) if quick else (24, 12, 6, 3))],
+        "characters": [dict(balls=8, characters=c) for c in ((1, 2, 4) if quick else (1, 2, 4, 8))],
+    }
+    for sweep, sizes in sweeps.items():
+        for size in sizes:
+            rows.append({"sweep": sweep, **_world_step(repeats, **size)})
+    by = lambda s: [r for r in rows if r["sweep"] == s]  # noqa: E731
+    growth = {
+        "step_vs_contacts (balls sweep)": {"observed": round(_slope(by("balls"), "n_contacts"), 2),
+                                           "expected": "1 (event algebra and kinematics per contact; detection "
+                                                       "adds ball pairs: up to 2 in balls)"},
+        "step_vs_contacts (duration sweep)": {"observed": round(_slope(by("duration"), "n_contacts"), 2),
+                                              "expected": "1"},
+        "step_vs_controls (knot sweep)": {"observed": round(_slope(by("knot_spacing"), "n_controls"), 2),
+                                          "expected": "0 to 1 (rows are dense in u: each op is O(n_u) but costs "
+                                                      "its dispatch first)"},
+        "step_vs_characters": {"observed": round(_slope(by("characters"), "characters"), 2),
+                               "expected": "~1 (one kinematics pass per character)"},
+    }
+    return rows, growth
+
+
+def bench_batched(sizes: list[int], device: str) -> list[dict]:
+    """Perturbed copies of the three-paddle scene (their ball drop heights) through one vmapped
+    differentiable replay of the nominal story; positions of every ball at 8 times."""
+    from torchhoi._functional import call_with
+    from torchhoi.scenes import three_paddles
+
+    scene = three_paddles(1.5)
+    detected = detect_events(scene, 1.5)
+    names = [f"balls.{b}.position" for b in scene.balls]
+    params = dict(scene.named_parameters())
+    base = torch.stack([params[n].detach() for n in names])
+    times = torch.linspace(0.2, 1.4, 8, dtype=D)
+
+    def positions(x0: torch.Tensor) -> torch.Tensor:
+        def run():
+            traj = replay(scene, detected, 1.5)
+            return torch.stack([traj.state(b, times).position for b in scene.balls])
+        return call_with(scene, dict(zip(names, x0.unbind(0))), run)
+
+    batched = torch.func.vmap(positions)
+    rows = []
+    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for B in sizes:
+        x0 = base + 1e-4 * torch.randn(B, *base.shape, dtype=D, generator=torch.Generator().manual_seed(B))
+        if device == "cuda":
+            torch.cuda.reset_peak_memory_stats()
+        ms = _median_ms(lambda: batched(x0), 2 if B >= 1024 else 3)
+        peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if device == "cuda" else
+                (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - baseline) / 1024)
+        rows.append({"device": device, "batch": B, "ms": round(ms, 2), "scenes_per_s": round(B / ms * 1e3, 1),
+                     "peak_mib": round(peak, 1)})
+    return rows
+
+
+def bench_compiled(repeats: int) -> dict:
+    """The juggling step with the kinematics under torch.compile (padded sizes, compiled once)."""
+    from torchhoi.motion import jets
+
+    try:
+        scene = SCENES["juggling"].build()
+        editor = Editor(scene, SCENES["juggling"].horizon, fast=True)
+        SCENES["juggling"].script(editor)
+        editor.corrections = 0
+        drag = _add_drag(editor)
+        eager = statistics.median(r.milliseconds for r in _drag_steps(editor, drag, repeats + 2)[2:])
+        t0 = time.perf_counter()
+        jets.set_compiled(True)
+        _drag_steps(editor, drag, 3)  # compiles the padded sizes it meets
+        compile_s = time.perf_counter() - t0
+        compiled = statistics.median(r.milliseconds for r in _drag_steps(editor, drag, repeats + 2)[2:])
+        return {"scene": "juggling", "eager_step_ms": round(eager, 2), "compiled_step_ms": round(compiled, 2),
+                "compile_s": round(compile_s, 1), "recompiles_while_editing": jets.compiled_sizes()}
+    except Exception as exc:  # an optional path: report why it is unavailable
+        return {"available": False, "reason": f"{type(exc).__name__}: {exc}"[:300]}
+    finally:
+        jets.set_compiled(False)
+
+
+def bench_perf(*, repeats: int = 5, quick: bool = False, compiled: bool = True) -> dict:
+    torch.set_num_threads(1)
+    result = {"machine": {"python": platform.python_version(), "torch": torch.__version__,
+                          "processor": platform.processor() or platform.machine(), "threads": 1}}
+    result["scenes"] = bench_scenes(repeats, quick)
+    result["scaling"], result["growth"] = bench_scaling(max(2, repeats // 2), quick)
+    sizes = [1, 4, 16, 64, 256] if quick else [1, 4, 16, 64, 256, 1024, 4096]
+    result["batched"] = bench_batched(sizes, "cpu")
+    if torch.cuda.is_available():
+        result["batched"] += bench_batched(sizes, "cuda")
+    result["compiled"] = bench_compiled(repeats) if compiled else {"available": False, "reason": "skipped"}
+    return result
+
+
+def plot(result: dict, folder) -> list:
+    """PNG plots of the scaling rows and the batched throughput into ``folder``."""
+    from pathlib import Path
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    for ax, (sweep, x) in zip(axes, [("balls", "n_contacts"), ("duration", "n_contacts"),
+                                      ("knot_spacing", "n_controls"), ("characters", "characters")]):
+        rows = [r for r in result["scaling"] if r["sweep"] == sweep]
+        ax.loglog([r[x] for r in rows], [r["step_ms"] for r in rows], "o-")
+        ax.set_xlabel(x)
+        ax.set_ylabel("edit step (ms)")
+        ax.set_title(f"{sweep} sweep")
+        ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(folder / "scaling.png", dpi=90)
+    written.append(folder / "scaling.png")
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for device in sorted({r["device"] for r in result["batched"]}):
+        rows = [r for r in result["batched"] if r["device"] == device]
+        ax.loglog([r["batch"] for r in rows], [r["scenes_per_s"] for r in rows], "o-", label=device)
+    ax.set_xlabel("batch (perturbed scenes)")
+    ax.set_ylabel("scenes / s")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(folder / "batched.png", dpi=90)
+    written.append(folder / "batched.png")
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    names = list(result["scenes"])
+    ax.bar(names, [result["scenes"][n]["step_ms_median"] for n in names])
+    ax.set_yscale("log")
+    ax.set_ylabel("edit step (ms)")
+    ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    fig.savefig(folder / "scenes.png", dpi=90)
+    written.append(folder / "scenes.png")
+    plt.close(fig)
+    return written
