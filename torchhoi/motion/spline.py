@@ -135,9 +135,11 @@ class SplineMotion(MotionModel):
     def dofs_and_rates(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """``(h(t), dh/dt)`` ``(N, n_dofs)`` for times ``t`` ``(N,)`` in one pass (fewer ops than
         :meth:`forward` and :meth:`velocity` separately; the fast path's kinematics)."""
-        rows, w_h, w_hd = self._weights(t)
-        c = self.control_points()[rows]  # (N, 4, n_dofs)
-        return (w_h[..., None] * c).sum(-2), (w_hd[..., None] * c).sum(-2)
+        rows, w_h, w_hd = self._weights(t.reshape(-1))
+        zero = torch.zeros(rows.shape[0], self.n_control, dtype=w_h.dtype)
+        W = torch.cat([zero.scatter_add(1, rows, w_h), zero.scatter_add(1, rows, w_hd)])  # (2N, K)
+        h = (W @ self.control_points().to(W.dtype)).reshape(2, *t.shape, self.n_dofs)
+        return h[0], h[1]
 
     def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
         """``h = B(t) c`` is linear in the control points: the basis is the Jacobian (see

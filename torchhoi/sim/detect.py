@@ -816,7 +816,8 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
             return None
         shift = max((abs(a.time - b.time) for a, b in zip(refined, events)), default=0.0)
         events = refined
-        if shift < 1e-9:
+        # Taylor moves of up to 2e-7 s leave ~1e-10 m/s (a release on a knot, where the jerk jumps)
+        if shift < 2e-7:
             break
     else:
         return None

@@ -399,6 +399,7 @@ class LinearTrajectory:
                 raise AssertionError(e.kind)
             self.events.append((e, t_c, dt_c))
         self.segments = segs
+        self._stacked: dict[str, tuple] = {}
 
     # ------------------------------------------------------------------ queries
     def _segment_index(self, ball: str, t: float) -> int:
@@ -423,8 +424,10 @@ class LinearTrajectory:
         segs = self.segments[ball]
         index = [self._segment_index(ball, t) for t in times]
         held = [i for i, k in enumerate(index) if segs[k].kind == "held"]
-        jets = self._take(len(held)) if held else None
         T = len(times)
+        if not held:  # every sample in flight: one gather of the segments' starts, one evaluation
+            return self._flights(ball, index, times)
+        jets = self._take(len(held))
         x = torch.zeros(T, 3, dtype=D)
         v = torch.zeros(T, 3, dtype=D)
         dx = torch.zeros(T, 3, self.n_u, dtype=D)
@@ -440,6 +443,20 @@ class LinearTrajectory:
             r = torch.tensor(rows, dtype=torch.long)
             x[r], dx[r], v[r], dv[r] = values
         return StateJet(x, dx, v, dv)
+
+    def _flights(self, ball: str, index: list[int], times: list[float]) -> StateJet:
+        """Closed-form states at ``times`` in the free or resting segments ``index``, vectorised."""
+        stacked = self._stacked.get(ball)
+        if stacked is None:
+            segs = self.segments[ball]
+            stacked = tuple(torch.stack([getattr(s, f) for s in segs]) for f in ("t0", "dt0", "x0", "dx0", "v0", "dv0", "a"))
+            self._stacked[ball] = stacked
+        k = torch.tensor(index, dtype=torch.long)
+        t0, dt0, x0, dx0, v0, dv0, a = (f[k] for f in stacked)
+        tau = (torch.tensor(times, dtype=D) - t0)[:, None]
+        v = v0 + a * tau
+        x = x0 + (v0 + 0.5 * a * tau) * tau
+        return StateJet(x, dx0 + tau[..., None] * dv0 - v[:, :, None] * dt0[:, None, :], v, dv0 - a[:, :, None] * dt0[:, None, :])
 
     def part_state(self, character: str, joint: str, offset, times: Sequence[float]) -> StateJet:
         """A body-part point's position and velocity at ``times`` with their Jacobians."""
