@@ -126,21 +126,30 @@ def _fd_rows(editor: Editor, columns: list[int], eps: float) -> tuple[torch.Tens
 def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_columns: int | None,
                 fd_eps: float = 1e-6, jacrev: bool = True) -> dict:
     scene = build()
-    editor = Editor(scene, horizon, fast=True)
+    editor = Editor(scene, horizon)
     t0 = time.perf_counter()
     script(editor)
     session_s = time.perf_counter() - t0
     editor.corrections = 0
     drag = _add_drag(editor)
+    u = scene.flatten()
+    constraints = list(editor.constraints.values())
+    from torchhoi.sim.linear import Unsupported
+    try:
+        fast = editor._fast_rows(u, constraints) is not None
+        reason = ""
+    except Unsupported as exc:
+        fast, reason = False, str(exc)
+    if not fast:
+        return _bench_jacrev_only(editor, drag, session_s, repeats, fd_columns or 48, fd_eps, reason)
     reports = _drag_steps(editor, drag, repeats + 2)
     steps = [r.milliseconds for r in reports[2:]]
     u = scene.flatten()
     n_u = u.numel()
-    constraints = list(editor.constraints.values())
     J, C, _, story = editor._rows(u, constraints)
     row = {"n_controls": n_u, "n_contacts": sum(_contacts(story.detected).values()),
            "contacts": _contacts(story.detected), "n_constraints": len(constraints), "n_rows": int(J.shape[0]),
-           "session_s": round(session_s, 2), "step_ms_median": round(statistics.median(steps), 2),
+           "session_s": round(session_s, 2), "fast_path": True, "step_ms_median": round(statistics.median(steps), 2),
            "steps_accepted": sum(r.accepted for r in reports), "steps": len(reports)}
     row.update({k: round(v, 3) for k, v in _fast_parts(editor, repeats).items()})
     # the same step with central-difference rows
@@ -158,6 +167,41 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
         row["jacrev_step_ms"] = round(statistics.median(r.milliseconds for r in _drag_steps(editor, drag, 2)), 1)
         editor.fast = True
     return row
+
+
+def _bench_jacrev_only(editor: Editor, drag, session_s: float, repeats: int, fd_columns: int, fd_eps: float,
+                       reason: str) -> dict:
+    """A scene outside the closed-form path: the jacrev step, and central differences of the
+    constraints through the exact simulation on sampled columns."""
+    editor.fast = False
+    reports = _drag_steps(editor, drag, max(3, repeats // 2))
+    u = editor.scene.flatten()
+    n_u = u.numel()
+    constraints = list(editor.constraints.values())
+    J, C, _, story = editor._rows(u, constraints)
+    rng = random.Random(0)
+    cols = sorted(rng.sample(range(n_u), min(fd_columns, n_u)))
+    t0 = time.perf_counter()
+    fd = []
+    with torch.no_grad():
+        for j in cols:
+            e = torch.zeros_like(u)
+            e[j] = fd_eps
+            fd.append((editor._evaluate(u + e, constraints, missing_ok=True)[1]
+                       - editor._evaluate(u - e, constraints, missing_ok=True)[1]) / (2 * fd_eps))
+    seconds = time.perf_counter() - t0
+    step = statistics.median(r.milliseconds for r in reports[1:])
+    fd_ms = seconds * 1e3 * n_u / len(cols)
+    ref = J[:, cols]
+    J_fd = torch.stack(fd, -1)
+    return {"n_controls": n_u, "n_contacts": sum(_contacts(story.detected).values()),
+            "contacts": _contacts(story.detected), "n_constraints": len(constraints), "n_rows": int(J.shape[0]),
+            "session_s": round(session_s, 2), "fast_path": False, "why_not_fast": reason,
+            "step_ms_median": round(step, 2), "jacrev_step_ms": round(step, 2),
+            "steps_accepted": sum(r.accepted for r in reports), "steps": len(reports),
+            "fd_step_ms_median": round(fd_ms, 1), "fd_columns": len(cols), "fd_eps": fd_eps,
+            "speedup_vs_fd": round(fd_ms / step, 1),
+            "fd_max_rel_diff": float((J_fd - ref).abs().max() / ref.abs().max().clamp(min=1e-300))}
 
 
 def _cascade(throws: int = 10):

@@ -803,7 +803,7 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
     its times refined to the exact roots (:meth:`_Detector.refine`) and no other event found by
     vectorised gap checks (:meth:`_Detector.verify`). None when the story may have changed:
     detect afresh. Much cheaper than :func:`detect_events` (no sequential search)."""
-    if any(e.time > t_end for e in predicted):
+    if any(e.time > t_end for e in predicted) or any(len(c.points) != 1 for c in scene.colliders.values()):
         return None
     part_times = [e.time for e in predicted if e.kind in ("collider", "catch", "release")]
     detector = _Detector(scene, t_end, grid_dt, rest_speed, "auto", exact=False, frame_times=part_times)
@@ -835,6 +835,8 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     times and Newton steps along the story), to ~1e-14 s where the sampled times were ~1e-7 s
     off; if an event does not converge (a near miss the interpolated paths turned into a
     contact), the story is detected again exactly. The fast edit path uses it."""
+    if not exact and any(len(c.points) != 1 for c in scene.colliders.values()):
+        exact = True  # refine() and verify() follow sphere colliders only: capsules take the exact search
     detector = _Detector(scene, t_end, grid_dt, rest_speed, flight, exact)
     events = detector.run(max_events)
     if not exact:

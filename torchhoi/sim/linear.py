@@ -19,7 +19,8 @@ ask for ball states, part states and event times (:meth:`ball_state`, :meth:`par
 :meth:`event_time`); they are first run in a recording pass that only collects the times, so that
 all kinematics is evaluated in one batch.
 
-Supported: closed-form flights (no drag, lift or ODE), frictionless impacts, sphere colliders,
+Supported: closed-form flights (no drag, lift or ODE), frictionless impacts, sphere and capsule
+colliders,
 planes (editable normals and offsets; rests only on fixed ones), grasps, ball-ball impacts,
 characters whose motions
 provide :meth:`~torchhoi.motion.MotionModel.dof_blocks` or forward-mode Jacobians.
@@ -114,9 +115,6 @@ class LinearTrajectory:
         for e in detected:
             if (e.kind == "rest" or e.rests) and e.other in moving:
                 raise Unsupported(f"a ball rests on plane {e.other!r}, whose geometry is a control")
-        for name, c in scene.colliders.items():
-            if len(c.points) != 1:
-                raise Unsupported(f"collider {name!r} is a capsule")
         self._params = dict(scene.named_parameters())
         self._param_cache: dict[str, tuple[Tensor, Tensor]] = {}
         self._zero_u = torch.zeros(self.n_u, dtype=D)
@@ -127,7 +125,10 @@ class LinearTrajectory:
         # per ball: the segments' detected start times, kinds and holding points (for lookups)
         self._plan = self._segment_plan()
         for e in self.detected:
-            if e.kind in ("collider", "catch", "release"):
+            if e.kind == "collider":  # a sphere's centre or a capsule's two ends
+                for point in scene.colliders[e.other].points:
+                    self._request(point, e.time)
+            elif e.kind in ("catch", "release"):
                 self._request(self._event_point(e), e.time)
         for grasp in scene.grasps.values():
             if grasp.held_from_start:
@@ -272,10 +273,13 @@ class LinearTrajectory:
         catch_time: dict[str, tuple[Tensor, Tensor]] = {}
         event_jets = {}
         part_events = [e for e in self.detected if e.kind in ("collider", "catch", "release")]
+        counts = [len(scene.colliders[e.other].points) if e.kind == "collider" else 1 for e in part_events]
         if part_events:  # the same request order as __init__
-            batch = [f.unbind(0) for f in self._take(len(part_events))]
-            for e, jet in zip(part_events, zip(*batch)):
-                event_jets[id(e)] = jet
+            jets = list(zip(*[f.unbind(0) for f in self._take(sum(counts))]))
+            k = 0
+            for e, c in zip(part_events, counts):
+                event_jets[id(e)] = jets[k] if c == 1 else jets[k: k + c]
+                k += c
         for gname, grasp in scene.grasps.items():
             if grasp.held_from_start:
                 jet = tuple(f[0] for f in self._take(1))
@@ -332,6 +336,9 @@ class LinearTrajectory:
                     segs[e.ball].append(_Seg("rest", t_c, dt_c, x, dx, P @ v_new, P @ dv_new, P @ g))
                 else:
                     segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+            elif e.kind == "collider" and len(scene.colliders[e.other].points) == 2:
+                t_c, dt_c = self._capsule_impact(e, s, ball, t_star, xs, dxs, vs, dvs, event_jets[id(e)], e_b, de_b,
+                                                 segs, g, eye)
             elif e.kind in ("collider", "catch"):
                 p, R, vp, wp, acc, ang, dp, dth, dvp, dwp = event_jets[id(e)]
                 cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
@@ -400,6 +407,55 @@ class LinearTrajectory:
             self.events.append((e, t_c, dt_c))
         self.segments = segs
         self._stacked: dict[str, tuple] = {}
+
+    def _capsule_impact(self, e, s, ball, t_star, xs, dxs, vs, dvs, jets, e_b, de_b, segs, g, eye):
+        """An impact on a capsule (segment ``a b`` of two part points, radius ``r_c``): the
+        closest core point ``q = a + s_q (b - a)``, ``s_q`` clamped to [0, 1]; the gap's
+        derivative needs no ``ds_q`` (``n`` is normal to the segment where ``s_q`` is free), the
+        normal and contact-point velocity after the impact do."""
+        (pa, _, va, _, acc_a, _, dpa, _, dva, _), (pb, _, vb, _, acc_b, _, dpb, _, dvb, _) = jets
+        collider = self.scene.colliders[e.other]
+        ab = pb - pa
+        L2 = ab @ ab
+        sq = ((xs - pa) @ ab / L2).clamp(0.0, 1.0)
+        y = xs - (pa + sq * ab)
+        dist = torch.linalg.vector_norm(y)
+        n = y / dist
+        g_dot = n @ (vs - (va + sq * (vb - va)))
+        dt_c = (n @ (dpa + sq * (dpb - dpa) - dxs)) / g_dot
+        delta = (collider.radius + ball.radius - dist) / g_dot
+        t_c = t_star + delta
+        x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+        dt = dt_c[None, :]
+        a, b = pa + va * delta, pb + vb * delta
+        da, db = dpa + va[:, None] * dt, dpb + vb[:, None] * dt
+        va_c, vb_c = va + acc_a * delta, vb + acc_b * delta
+        dva_c, dvb_c = dva + acc_a[:, None] * dt, dvb + acc_b[:, None] * dt
+        ab, dab = b - a, db - da
+        L2 = ab @ ab
+        raw = (x - a) @ ab / L2
+        if 0.0 < float(raw) < 1.0:
+            sq = raw
+            dsq = ((dx - da).T @ ab + dab.T @ (x - a)) / L2 - raw * (2.0 * (dab.T @ ab)) / L2
+        else:
+            sq = raw.clamp(0.0, 1.0)
+            dsq = torch.zeros_like(dt_c)
+        y = x - (a + sq * ab)
+        dy = dx - (da + sq * dab + torch.outer(ab, dsq))
+        dist = torch.linalg.vector_norm(y)
+        n = y / dist
+        dn = (eye - torch.outer(n, n)) @ dy / dist
+        vq = va_c + sq * (vb_c - va_c)
+        dvq = dva_c + sq * (dvb_c - dva_c) + torch.outer(vb_c - va_c, dsq)
+        e_c, de_c = self.param(f"colliders.{e.other}.restitution")
+        eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
+        rel = v - vq
+        sn = rel @ n
+        d_sn = n @ (dv - dvq) + rel @ dn
+        v_new = v - (1 + eps) * sn * n
+        dv_new = dv - (1 + eps) * (torch.outer(n, d_sn) + sn * dn) - sn * torch.outer(n, d_eps)
+        segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+        return t_c, dt_c
 
     # ------------------------------------------------------------------ queries
     def _segment_index(self, ball: str, t: float) -> int:
