@@ -82,13 +82,18 @@ def _add_drag(editor: Editor) -> str | None:
 
 
 def _drag_steps(editor: Editor, name: str | None, steps: int, delta: float = 1e-3) -> list:
+    """``steps`` edit steps, each dragging ``name`` by ``delta`` in x (or, without a drag or when
+    the drag conflicts with the session's constraints, re-satisfying them)."""
     reports = []
     for k in range(steps):
-        if name is None:
-            reports.append(editor.step(label="bench"))
-            continue
-        target = [v + (delta if i == 0 else 0.0) for i, v in enumerate(editor.constraints[name].target)]
-        reports.append(editor.step({name: target}, label="bench"))
+        if name is not None and name in editor.constraints:
+            target = [v + (delta if i == 0 else 0.0) for i, v in enumerate(editor.constraints[name].target)]
+            try:
+                reports.append(editor.step({name: target}, label="bench"))
+                continue
+            except EditError:  # e.g. the session pins that ball's flight: drag nothing
+                editor.remove(name)
+        reports.append(editor.step(label="bench"))
     return reports
 
 
@@ -146,6 +151,7 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
     steps = [r.milliseconds for r in reports[2:]]
     u = scene.flatten()
     n_u = u.numel()
+    constraints = list(editor.constraints.values())  # the drag may have been dropped
     J, C, _, story = editor._rows(u, constraints)
     row = {"n_controls": n_u, "n_contacts": sum(_contacts(story.detected).values()),
            "contacts": _contacts(story.detected), "n_constraints": len(constraints), "n_rows": int(J.shape[0]),
@@ -217,17 +223,20 @@ def _cascade(throws: int = 10):
     return build, 1.0 + 0.4 * throws, script
 
 
-def bench_scenes(repeats: int, quick: bool) -> dict:
+def bench_scenes(repeats: int, quick: bool, only: list[str] | None = None) -> dict:
     out = {}
     build, horizon, script = _cascade()
     entries = [("juggling", SCENES["juggling"].build, SCENES["juggling"].horizon, SCENES["juggling"].script),
                ("juggling_cascade", build, horizon, script)]
     entries += [(n, e.build, e.horizon, e.script) for n, e in SCENES.items() if n != "juggling"]
     for name, build, horizon, script in entries:
-        if quick and name not in ("juggling", "juggling_cascade"):
+        if (quick and name not in ("juggling", "juggling_cascade")) or (only and name not in only):
             continue
         fd = None if name.startswith("juggling") else 48
-        out[name] = bench_scene(name, build, horizon, script, repeats=repeats, fd_columns=fd)
+        try:
+            out[name] = bench_scene(name, build, horizon, script, repeats=repeats, fd_columns=fd)
+        except Exception as exc:  # report the scene's failure, measure the others
+            out[name] = {"error": f"{type(exc).__name__}: {exc}"[:400]}
     return out
 
 
@@ -235,8 +244,8 @@ def _world_step(repeats: int, **size) -> dict:
     duration = size.get("duration", 2.0)
     scene = paddle_world(**size)
     editor = Editor(scene, duration, fast=True, corrections=0)
-    drag = _add_drag(editor)
-    reports = _drag_steps(editor, drag, repeats + 1, delta=1e-4)
+    _add_drag(editor)  # held at its current place: over seconds of bouncing any drag changes the story
+    reports = [editor.step(label="bench") for _ in range(repeats + 1)]
     story = editor._rows(scene.flatten(), list(editor.constraints.values()))[3]
     return {**size, "n_controls": scene.flatten().numel(), "n_contacts": sum(_contacts(story.detected).values()),
             "step_ms": round(statistics.median(r.milliseconds for r in reports[1:]), 2)}
@@ -334,11 +343,15 @@ def bench_compiled(repeats: int) -> dict:
         jets.set_compiled(False)
 
 
-def bench_perf(*, repeats: int = 5, quick: bool = False, compiled: bool = True) -> dict:
+def bench_perf(*, repeats: int = 5, quick: bool = False, compiled: bool = True, scenes: list[str] | None = None,
+               sections: tuple[str, ...] = ("scenes", "scaling", "batched", "compiled")) -> dict:
     torch.set_num_threads(1)
     result = {"machine": {"python": platform.python_version(), "torch": torch.__version__,
                           "processor": platform.processor() or platform.machine(), "threads": 1}}
-    result["scenes"] = bench_scenes(repeats, quick)
+    if "scenes" in sections:
+        result["scenes"] = bench_scenes(repeats, quick, scenes)
+    if sections == ("scenes",):
+        return result
     result["scaling"], result["growth"] = bench_scaling(max(2, repeats // 2), quick)
     sizes = [1, 4, 16, 64, 256] if quick else [1, 4, 16, 64, 256, 1024, 4096]
     result["batched"] = bench_batched(sizes, "cpu")

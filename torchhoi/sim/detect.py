@@ -588,7 +588,16 @@ class _Detector:
             idx = self.point_index[cname]
             if len(idx) != 1:
                 return False
-            mine = [q for q in pieces if self.scene.collides(q[0], cname)]
+            mine = []
+            for q in pieces:
+                if not self.scene.collides(q[0], cname):
+                    continue
+                lo_b, hi_b = q[3].box(q[1], q[2])  # broad phase, as in the search
+                lo_c, hi_c = self.paths.box(q[1], q[2], idx)
+                reach = collider.radius + q[3].radius
+                if np.any(lo_b - hi_c > reach) or np.any(lo_c - hi_b > reach):
+                    continue
+                mine.append(q)
             if not mine:
                 continue
             Ts = [np.concatenate([[t0], grid[(grid > t0) & (grid < t1)], [t1]]) for _, t0, t1, *_ in mine]
@@ -618,20 +627,31 @@ class _Detector:
                 if not self._clear(gap_and_speed, Ts[k], self.release_separation if released == cname else 0.0,
                                    ends_here, samples=(g_all[sl], s_all[sl])):
                     return False
-        for i, (a, s0, s1, sa, ea, _) in enumerate(pieces):
-            for b, r0, r1, sb, eb, _ in pieces[i + 1:]:
-                lo, hi = max(s0, r0), min(s1, r1)
-                if b == a or hi <= lo or not self.scene.collides(a, b):
-                    continue
-                ends_here = ea is not None and ea is eb and ea.kind == "ball" and hi in (s1, r1)
-                def ball_gap(T, sa=sa, sb=sb):
-                    xa, va = sa.state_np(T)
-                    xb, vb = sb.state_np(T)
-                    return np.linalg.norm(xa - xb, axis=-1) - sa.radius - sb.radius, np.linalg.norm(va - vb, axis=-1)
+        # ball pairs: each piece's bounds over its own window, all pairs compared at once
+        if len(pieces) > 1:
+            boxes = np.array([q[3].box(q[1], q[2]) for q in pieces])  # (P, 2, 3)
+            radii = np.array([q[3].radius for q in pieces])
+            t0s, t1s = np.array([q[1] for q in pieces]), np.array([q[2] for q in pieces])
+            apart = ((boxes[:, None, 0] - boxes[None, :, 1] > (radii[:, None] + radii[None, :])[..., None]).any(-1)
+                     | (boxes[None, :, 0] - boxes[:, None, 1] > (radii[:, None] + radii[None, :])[..., None]).any(-1))
+            near = ~apart & (np.maximum(t0s[:, None], t0s[None, :]) < np.minimum(t1s[:, None], t1s[None, :]))
+        else:
+            near = np.zeros((len(pieces), len(pieces)), dtype=bool)
+        for i, j in zip(*np.nonzero(np.triu(near, 1))):
+            (a, s0, s1, sa, ea, _), (b, r0, r1, sb, eb, _) = pieces[i], pieces[j]
+            if b == a or not self.scene.collides(a, b):
+                continue
+            lo, hi = max(s0, r0), min(s1, r1)
+            ends_here = ea is not None and ea is eb and ea.kind == "ball" and hi in (s1, r1)
 
-                T = np.concatenate([[lo], grid[(grid > lo) & (grid < hi)], [hi]])
-                if not self._clear(ball_gap, T, 0.0, ends_here):
-                    return False
+            def ball_gap(T, sa=sa, sb=sb):
+                xa, va = sa.state_np(T)
+                xb, vb = sb.state_np(T)
+                return np.linalg.norm(xa - xb, axis=-1) - sa.radius - sb.radius, np.linalg.norm(va - vb, axis=-1)
+
+            T = np.concatenate([[lo], grid[(grid > lo) & (grid < hi)], [hi]])
+            if not self._clear(ball_gap, T, 0.0, ends_here):
+                return False
         return True
 
     @classmethod
@@ -643,7 +663,8 @@ class _Detector:
         and speed at ``T`` when already computed."""
         g, speed = gap_and_speed(T) if samples is None else samples
         bound = 1.5 * np.maximum(speed[1:], speed[:-1]) * np.diff(T)
-        armed = (np.maximum.accumulate(g > max(arm_gap, 1e-12)))[:-1]
+        # a pair that just touched (gap ~1e-12 at the piece's start) must separate first
+        armed = (np.maximum.accumulate(g > max(arm_gap, 1e-9)))[:-1]
         positive = armed & (g[:-1] > 0)
         hit = positive & (g[1:] <= 0)
         suspect = positive & ~hit & (0.5 * (g[:-1] + g[1:] - bound) <= 0)

@@ -1,0 +1,70 @@
+"""The performance benchmark's pieces on small inputs: a scene row, a scaling row, batched
+throughput and the plots (the full run is `tools/bench.py perf`, minutes long)."""
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+import perf_bench  # noqa: E402
+
+from torchhoi.scenes import SCENES  # noqa: E402
+
+
+def test_a_scene_row_measures_the_step_its_parts_and_central_differences():
+    entry = SCENES["kick"]
+    row = perf_bench.bench_scene("kick", entry.build, entry.horizon, entry.script, repeats=2, fd_columns=6,
+                                 jacrev=False)
+    for key in ("n_controls", "n_contacts", "step_ms_median", "fd_step_ms_median", "speedup_vs_fd", "detect_ms",
+                "track_ms", "rows_ms", "kkt_ms"):
+        assert row[key] > 0, key
+    assert row["fast_path"] and row["steps_accepted"] == row["steps"]
+    assert row["fd_columns"] == 6 and row["fd_max_rel_diff"] < 1e-4  # the rows are the derivatives
+
+
+def test_scaling_rows_and_slopes():
+    row = perf_bench._world_step(2, balls=2, duration=1.0)
+    assert row["n_contacts"] > 0 and row["step_ms"] > 0 and row["n_controls"] > 0
+    rows = [{"x": x, "step_ms": 3.0 * x ** 1.5} for x in (1.0, 2.0, 4.0)]
+    assert perf_bench._slope(rows, "x") == pytest.approx(1.5)
+
+
+def test_batched_throughput_rows():
+    rows = perf_bench.bench_batched([1, 8], "cpu")
+    assert [r["batch"] for r in rows] == [1, 8] and all(r["scenes_per_s"] > 0 for r in rows)
+
+
+def test_plots_are_written(tmp_path):
+    pytest.importorskip("matplotlib")
+    result = {"scaling": [{"sweep": s, "n_contacts": c, "n_controls": 10 * c, "characters": c, "step_ms": c}
+                          for s in ("balls", "duration", "knot_spacing", "characters") for c in (1, 2)],
+              "batched": [{"device": "cpu", "batch": b, "scenes_per_s": 10.0 * b} for b in (1, 4)],
+              "scenes": {"a": {"step_ms_median": 3.0}, "b": {"step_ms_median": 30.0}}}
+    written = perf_bench.plot(result, tmp_path)
+    assert {p.name for p in written} == {"scaling.png", "batched.png", "scenes.png"}
+    assert all(p.stat().st_size > 1000 for p in written)
+
+
+@pytest.mark.filterwarnings("ignore:.*is deprecated:DeprecationWarning")  # torch.compile's own imports
+@pytest.mark.filterwarnings("ignore:.*is deprecated:FutureWarning")
+def test_compiled_kinematics_match_eager():
+    """The optional compiled kernel (padded sizes) gives the eager values."""
+    from torchhoi.motion import BodyPart
+    from torchhoi.motion import jets
+    from torchhoi.scenes import three_paddles
+    scene = three_paddles(1.0)
+    motion = scene.characters["paddler"]
+    points = [BodyPart.on(motion, "p0", [0.0, 0.3, 0.0]), BodyPart.on(motion, "p2")]
+    times = torch.linspace(0.1, 0.9, 5, dtype=torch.float64)
+    eager = jets.point_values(points, times)
+    jets.set_compiled(True)
+    try:
+        compiled = jets.point_values(points, times)
+    except Exception as exc:  # no working compiler toolchain: the option is unavailable, not broken
+        pytest.skip(f"torch.compile unavailable here: {exc}")
+    finally:
+        jets.set_compiled(False)
+    for a, b in zip(eager, compiled):
+        assert torch.allclose(a, b, atol=1e-12)
+    assert 64 in jets.compiled_sizes()
