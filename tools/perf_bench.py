@@ -285,18 +285,18 @@ def bench_scaling(repeats: int, quick: bool) -> tuple[list[dict], dict]:
     return rows, growth
 
 
-def bench_batched(sizes: list[int], device: str) -> list[dict]:
+def _batched_run(B: int, device: str) -> dict:
     """Perturbed copies of the three-paddle scene (their ball drop heights) through one vmapped
     differentiable replay of the nominal story; positions of every ball at 8 times."""
     from torchhoi._functional import call_with
     from torchhoi.scenes import three_paddles
 
-    scene = three_paddles(1.5)
+    scene = three_paddles(1.5).to(device)
     detected = detect_events(scene, 1.5)
     names = [f"balls.{b}.position" for b in scene.balls]
     params = dict(scene.named_parameters())
     base = torch.stack([params[n].detach() for n in names])
-    times = torch.linspace(0.2, 1.4, 8, dtype=D)
+    times = torch.linspace(0.2, 1.4, 8, dtype=D, device=device)
 
     def positions(x0: torch.Tensor) -> torch.Tensor:
         def run():
@@ -305,17 +305,33 @@ def bench_batched(sizes: list[int], device: str) -> list[dict]:
         return call_with(scene, dict(zip(names, x0.unbind(0))), run)
 
     batched = torch.func.vmap(positions)
+    batched(base[None])  # warm up
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    x0 = base + 1e-4 * torch.randn(B, *base.shape, dtype=D, generator=torch.Generator().manual_seed(B)).to(device)
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    ms = _median_ms(lambda: batched(x0), 2 if B >= 1024 else 3)
+    peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if device == "cuda" else
+            (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024)
+    return {"device": device, "batch": B, "ms": round(ms, 2), "scenes_per_s": round(B / ms * 1e3, 1),
+            "peak_mib": round(peak, 1)}
+
+
+def bench_batched(sizes: list[int], device: str) -> list[dict]:
+    """:func:`_batched_run` for each batch size, each in a fresh process (so that ``peak_mib``,
+    the growth of the peak resident memory, or CUDA's peak allocation, is that batch's alone)."""
+    import json
+    import subprocess
+    import sys
+
     rows = []
-    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     for B in sizes:
-        x0 = base + 1e-4 * torch.randn(B, *base.shape, dtype=D, generator=torch.Generator().manual_seed(B))
-        if device == "cuda":
-            torch.cuda.reset_peak_memory_stats()
-        ms = _median_ms(lambda: batched(x0), 2 if B >= 1024 else 3)
-        peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if device == "cuda" else
-                (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - baseline) / 1024)
-        rows.append({"device": device, "batch": B, "ms": round(ms, 2), "scenes_per_s": round(B / ms * 1e3, 1),
-                     "peak_mib": round(peak, 1)})
+        out = subprocess.run([sys.executable, __file__, "--batched-child", str(B), device], capture_output=True,
+                             text=True, timeout=1200)
+        if out.returncode != 0:
+            rows.append({"device": device, "batch": B, "error": out.stderr[-300:]})
+            continue
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
     return rows
 
 
@@ -408,3 +424,12 @@ def plot(result: dict, folder) -> list:
     written.append(folder / "scenes.png")
     plt.close(fig)
     return written
+
+
+if __name__ == "__main__":  # the batched benchmark's child process
+    import json
+    import sys
+
+    if sys.argv[1:2] == ["--batched-child"]:
+        torch.set_num_threads(1)
+        print(json.dumps(_batched_run(int(sys.argv[2]), sys.argv[3])))

@@ -61,6 +61,8 @@ class Constraint:
     name: str
     kind: ClassVar[str] = "constraint"
     inequality: ClassVar[bool] = False
+    #: ``C = value - target`` row by row (a drag then shifts ``C`` and leaves the rows alone)
+    residual_is_value_minus_target: ClassVar[bool] = False
 
     def residual(self, traj, scene) -> Tensor:
         raise NotImplementedError
@@ -76,6 +78,8 @@ class Constraint:
 @dataclass
 class BallState(Constraint):
     """``state(ball, time).<quantity>[axes] = target``; ``quantity`` is position or velocity."""
+
+    residual_is_value_minus_target: ClassVar[bool] = True
 
     ball: str = ""
     time: float = 0.0
@@ -107,6 +111,8 @@ def _pick(state, quantity: str, axes: str, target) -> tuple[Tensor, Tensor]:
 @dataclass
 class PartState(Constraint):
     """A body-part point (``character``'s ``joint`` at local ``offset``) at ``time``."""
+
+    residual_is_value_minus_target: ClassVar[bool] = True
 
     character: str = ""
     joint: str = ""

@@ -197,8 +197,11 @@ class Editor:
                 if extra[2] == targets:
                     return result
                 if not torch.isnan(result[1]).any():  # a drag moved targets: same trajectory, new C
-                    rows = rows_on(extra[3], constraints)
-                    result = (result[0], torch.cat([r[0] for r in rows]), result[2], result[3])
+                    C = self._shifted(result[1], result[2], constraints, extra[2], targets)
+                    if C is None:
+                        rows = rows_on(extra[3], constraints)
+                        C = torch.cat([r[0] for r in rows])
+                    result = (result[0], C, result[2], result[3])
                     self._fast_cache = [(v, k, result, extra[:2] + (targets, extra[3]))] + \
                         [c for c in self._fast_cache if c[0] is not v]
                     return result
@@ -242,6 +245,21 @@ class Editor:
         result = (J, C, [r[0].numel() for r in rows], story)
         self._fast_cache = ([(u.detach().clone(), key, result, (story, dT, targets, lin))] + self._fast_cache)[:4]
         return result
+
+    @staticmethod
+    def _shifted(C: Tensor, sizes: list[int], constraints, old: tuple, new: tuple) -> Tensor | None:
+        """``C`` after the targets went from ``old`` to ``new``, where every changed constraint's
+        residual is its value minus its target (else None: evaluate them again)."""
+        parts, offset = [], 0
+        for c, k, a, b in zip(constraints, sizes, old, new):
+            value = C[offset: offset + k]
+            offset += k
+            if a != b:
+                if not c.residual_is_value_minus_target or len(a) != k or len(b) != k:
+                    return None
+                value = value + torch.tensor(a, dtype=C.dtype) - torch.tensor(b, dtype=C.dtype)
+            parts.append(value)
+        return torch.cat(parts) if parts else C
 
     def _cached_events(self, u: Tensor):
         """The event sequence detected at ``u`` in the same context, if one of the last few is."""

@@ -569,6 +569,7 @@ def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 
     for c in constraints:
         if not hasattr(c, "linearize"):
             raise Unsupported(f"constraint {c.name!r} ({type(c).__name__}) has no closed-form rows")
+    previous = math.inf
     for _ in range(max_passes):
         lin = LinearTrajectory(scene, detected, t_end)
         missing = set()
@@ -580,8 +581,12 @@ def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 
                     raise
                 missing.add(c.name)
         lin.evaluate()
-        if lin.time_error() <= tolerance:
+        error = lin.time_error()
+        # done at the tolerance, or when a pass no longer helps: over many chaotic bounces
+        # (x3 sensitivity per bounce) rounding alone leaves late events ~1e-8 s from their roots
+        if error <= tolerance or error > 0.1 * previous:
             break
+        previous = error
         detected = lin.refined()
     return lin, rows_on(lin, constraints, missing)
 
