@@ -44,14 +44,7 @@ from torchhoi.sim.linear import linearize
 D = torch.float64
 
 
-def _median_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+from bench_fk import median_ms as _median_ms  # noqa: E402  (tools/ is the script's folder)
 
 
 def _contacts(detected) -> dict[str, int]:

@@ -235,6 +235,29 @@ class LinearTrajectory:
         return x + (v + 0.5 * s.a * delta) * delta, dx + delta * dv + v_new[:, None] * d_time, v_new, \
             dv + s.a[:, None] * d_time
 
+    def _contact(self, s: _Seg, t_star, xs, dxs, vs, dvs, q, dq, vq, reach):
+        """The implicit-function event time on the gap ``|x - q| - reach`` (``q``'s velocity
+        ``vq``; ``g_dot`` detached): ``delta = t_c - t*``, ``t_c``, ``dt_c`` and the ball's state
+        at ``t_c``."""
+        y = xs - q
+        dist = torch.linalg.vector_norm(y)
+        n = y / dist
+        g_dot = n @ (vs - vq)
+        dt_c = (n @ (dq - dxs)) / g_dot
+        delta = (reach - dist) / g_dot
+        return delta, t_star + delta, dt_c, self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+
+    @staticmethod
+    def _bounce(v, dv, vq, dvq, y, dy, eps, d_eps, eye):
+        """``v+ = v - (1 + eps) ((v - vq) . n) n`` with ``n = y / |y|``, and its Jacobian."""
+        dist = torch.linalg.vector_norm(y)
+        n = y / dist
+        dn = (eye - torch.outer(n, n)) @ dy / dist
+        rel = v - vq
+        sn = rel @ n
+        d_sn = n @ (dv - dvq) + rel @ dn
+        return v - (1 + eps) * sn * n, dv - (1 + eps) * (torch.outer(n, d_sn) + sn * dn) - sn * torch.outer(n, d_eps)
+
     @staticmethod
     def _part_at(jet: tuple, delta: Tensor, d_time: Tensor):
         """A point's state at ``t* + delta`` (first order; ``d_time`` the time's Jacobian)."""
@@ -343,14 +366,8 @@ class LinearTrajectory:
                 p, R, vp, wp, acc, ang, dp, dth, dvp, dwp = event_jets[id(e)]
                 cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
                 collider = scene.colliders[cname]
-                y = xs - p
-                dist = torch.linalg.vector_norm(y)
-                n = y / dist
-                g_dot = n @ (vs - vp)
-                dt_c = (n @ (dp - dxs)) / g_dot
-                delta = (collider.radius + ball.radius - dist) / g_dot
-                t_c = t_star + delta
-                x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+                delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, p, dp, vp,
+                                                                 collider.radius + ball.radius)
                 dt = dt_c[None, :]
                 pc, dpc = p + vp * delta, dp + vp[:, None] * dt
                 y, dy = x - pc, dx - dpc
@@ -361,30 +378,16 @@ class LinearTrajectory:
                     catch_time[e.other] = (t_c, dt_c)
                     segs[e.ball].append(_Seg("held", t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
                 else:
-                    vq, dvq = vp + acc * delta, dvp + acc[:, None] * dt
-                    dist = torch.linalg.vector_norm(y)
-                    n = y / dist
-                    dn = (eye - torch.outer(n, n)) @ dy / dist
                     e_c, de_c = self.param(f"colliders.{cname}.restitution")
-                    eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
-                    rel = v - vq
-                    sn = rel @ n
-                    d_sn = n @ (dv - dvq) + rel @ dn
-                    v_new = v - (1 + eps) * sn * n
-                    dv_new = dv - (1 + eps) * (torch.outer(n, d_sn) + sn * dn) - sn * torch.outer(n, d_eps)
+                    v_new, dv_new = self._bounce(v, dv, vp + acc * delta, dvp + acc[:, None] * dt, y, dy, e_b * e_c,
+                                                 e_c * de_b + e_b * de_c, eye)
                     segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
             elif e.kind == "ball":
                 so = segs[e.other][-1]
                 other = scene.balls[e.other]
                 xo, dxo, vo, dvo = self._flight(so, t_star, None)
-                y = xs - xo
-                dist = torch.linalg.vector_norm(y)
-                n = y / dist
-                g_dot = n @ (vs - vo)
-                dt_c = (n @ (dxo - dxs)) / g_dot
-                delta = (ball.radius + other.radius - dist) / g_dot
-                t_c = t_star + delta
-                x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+                delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, xo, dxo, vo,
+                                                                 ball.radius + other.radius)
                 xo, dxo, vo, dvo = self._later(so, xo, dxo, vo, dvo, delta, dt_c)
                 y, dy = x - xo, dx - dxo
                 dist = torch.linalg.vector_norm(y)
@@ -442,18 +445,10 @@ class LinearTrajectory:
             dsq = torch.zeros_like(dt_c)
         y = x - (a + sq * ab)
         dy = dx - (da + sq * dab + torch.outer(ab, dsq))
-        dist = torch.linalg.vector_norm(y)
-        n = y / dist
-        dn = (eye - torch.outer(n, n)) @ dy / dist
         vq = va_c + sq * (vb_c - va_c)
         dvq = dva_c + sq * (dvb_c - dva_c) + torch.outer(vb_c - va_c, dsq)
         e_c, de_c = self.param(f"colliders.{e.other}.restitution")
-        eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
-        rel = v - vq
-        sn = rel @ n
-        d_sn = n @ (dv - dvq) + rel @ dn
-        v_new = v - (1 + eps) * sn * n
-        dv_new = dv - (1 + eps) * (torch.outer(n, d_sn) + sn * dn) - sn * torch.outer(n, d_eps)
+        v_new, dv_new = self._bounce(v, dv, vq, dvq, y, dy, e_b * e_c, e_c * de_b + e_b * de_c, eye)
         segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
         return t_c, dt_c
 
