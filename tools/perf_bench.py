@@ -278,6 +278,31 @@ def bench_scaling(repeats: int, quick: bool) -> tuple[list[dict], dict]:
     return rows, growth
 
 
+def _resident_mib() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2 ** 20
+
+
+class _PeakResident:
+    """The largest resident set (MiB) seen by a thread polling ``/proc/self/statm`` every 0.2 ms."""
+
+    def __enter__(self):
+        import threading
+        self.peak, self._stop = _resident_mib(), threading.Event()
+
+        def poll():
+            while not self._stop.wait(2e-4):
+                self.peak = max(self.peak, _resident_mib())
+        self._thread = threading.Thread(target=poll, daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, _resident_mib())
+
+
 def _batched_run(B: int, device: str) -> dict:
     """Perturbed copies of the three-paddle scene (their ball drop heights) through one vmapped
     differentiable replay of the nominal story; positions of every ball at 8 times."""
@@ -299,20 +324,21 @@ def _batched_run(B: int, device: str) -> dict:
 
     batched = torch.func.vmap(positions)
     batched(base[None])  # warm up
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     x0 = base + 1e-4 * torch.randn(B, *base.shape, dtype=D, generator=torch.Generator().manual_seed(B)).to(device)
     if device == "cuda":
         torch.cuda.reset_peak_memory_stats()
+    before = _resident_mib()
+    with _PeakResident() as sampler:  # the first batch-size call (later ones reuse freed memory),
+        batched(x0)                   # untimed: the polling thread would slow it
+    peak = torch.cuda.max_memory_allocated() / 2 ** 20 if device == "cuda" else sampler.peak - before
     ms = _median_ms(lambda: batched(x0), 2 if B >= 1024 else 3)
-    peak = (torch.cuda.max_memory_allocated() / 2 ** 20 if device == "cuda" else
-            (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024)
     return {"device": device, "batch": B, "ms": round(ms, 2), "scenes_per_s": round(B / ms * 1e3, 1),
             "peak_mib": round(peak, 1)}
 
 
 def bench_batched(sizes: list[int], device: str) -> list[dict]:
-    """:func:`_batched_run` for each batch size, each in a fresh process (so that ``peak_mib``,
-    the growth of the peak resident memory, or CUDA's peak allocation, is that batch's alone)."""
+    """:func:`_batched_run` for each batch size, each in a fresh process: ``peak_mib`` is the
+    largest growth of the resident set during the batched calls (CUDA: the peak allocation)."""
     import json
     import subprocess
     import sys
