@@ -407,41 +407,36 @@ def plot(result: dict, folder) -> list:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
+
+    def save(fig, name: str) -> None:
+        fig.tight_layout()
+        fig.savefig(folder / name, dpi=90)
+        written.append(folder / name)
+        plt.close(fig)
+
     fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
     for ax, (sweep, x) in zip(axes, [("balls", "n_contacts"), ("duration", "n_contacts"),
                                       ("knot_spacing", "n_controls"), ("characters", "characters")]):
         rows = [r for r in result["scaling"] if r["sweep"] == sweep]
         ax.loglog([r[x] for r in rows], [r["step_ms"] for r in rows], "o-")
-        ax.set_xlabel(x)
-        ax.set_ylabel("edit step (ms)")
-        ax.set_title(f"{sweep} sweep")
+        ax.set(xlabel=x, ylabel="edit step (ms)", title=f"{sweep} sweep")
         ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(folder / "scaling.png", dpi=90)
-    written.append(folder / "scaling.png")
-    plt.close(fig)
+    save(fig, "scaling.png")
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for device in sorted({r["device"] for r in result["batched"]}):
-        rows = [r for r in result["batched"] if r["device"] == device]
+        rows = [r for r in result["batched"] if r["device"] == device and "scenes_per_s" in r]
         ax.loglog([r["batch"] for r in rows], [r["scenes_per_s"] for r in rows], "o-", label=device)
-    ax.set_xlabel("batch (perturbed scenes)")
-    ax.set_ylabel("scenes / s")
+    ax.set(xlabel="batch (perturbed scenes)", ylabel="scenes / s")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(folder / "batched.png", dpi=90)
-    written.append(folder / "batched.png")
-    plt.close(fig)
+    save(fig, "batched.png")
     fig, ax = plt.subplots(figsize=(7, 3.6))
-    names = list(result["scenes"])
+    names = [n for n, row in result["scenes"].items() if "step_ms_median" in row]
     ax.bar(names, [result["scenes"][n]["step_ms_median"] for n in names])
     ax.set_yscale("log")
     ax.set_ylabel("edit step (ms)")
     ax.tick_params(axis="x", rotation=30)
-    fig.tight_layout()
-    fig.savefig(folder / "scenes.png", dpi=90)
-    written.append(folder / "scenes.png")
-    plt.close(fig)
+    save(fig, "scenes.png")
     return written
 
 
