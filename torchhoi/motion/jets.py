@@ -38,7 +38,7 @@ from .body_part import BodyPart
 
 __all__ = ["PointJets", "point_jets", "point_values", "set_compiled", "compiled_sizes"]
 
-_ACCEL_STEP = 1e-5
+_ACCEL_STEP = 1e-7  # as torchhoi.sim.simulate: events sit on spline knots, where the jerk jumps
 
 
 class PointJets(NamedTuple):

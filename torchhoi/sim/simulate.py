@@ -36,7 +36,8 @@ from .impulse import surface_impulse
 
 __all__ = ["simulate", "replay", "Story", "Trajectory", "Event", "BallState"]
 
-_ACCEL_STEP = 1e-5  # central-difference step (s) for the detached part accelerations
+_ACCEL_STEP = 1e-7  # central-difference step (s) for the detached part accelerations: small, because
+# events sit on spline knots where the jerk jumps (a 1e-5 s step is ~1e-3 off there, 1e-7 ~1e-5; roundoff ~1e-8)
 
 
 class BallState(NamedTuple):
