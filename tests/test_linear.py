@@ -20,6 +20,9 @@ from torchhoi.sim import detect_events, replay
 from torchhoi.sim.linear import Unsupported, control_columns, linearize
 
 D = torch.float64
+#: both paths difference the parts' velocities over 1e-7 s for accelerations (events sit on spline
+#: knots), each in its own kinematics code: the rows agree to the roundoff of those differences
+ROWS_RTOL = 1e-8
 
 
 def _jacrev_rows(scene, detected, t_end, constraints):
@@ -92,7 +95,7 @@ def test_rows_match_jacrev_on_the_paddles():
     C0, J0 = _jacrev_rows(scene, detected, 1.6, constraints)
     C1, J1 = _fast_rows(scene, detected, 1.6, constraints)
     assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= 1e-10 * J0.abs().max()
+    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
 
 
 def test_rows_match_jacrev_through_a_catch_and_a_release():
@@ -120,7 +123,7 @@ def test_rows_match_jacrev_through_a_catch_and_a_release():
     C0, J0 = _jacrev_rows(scene, detected, 1.35, constraints)
     C1, J1 = _fast_rows(scene, detected, 1.35, constraints)
     assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= 1e-10 * J0.abs().max()
+    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
     # detection on sampled paths (no exact kinematics) finds the same story; the refinement
     # passes bring the rows back to those at the exact roots
     rough = detect_events(scene, 1.35, exact=False, grid_dt=1 / 60)
@@ -175,4 +178,4 @@ def test_rows_match_jacrev_on_a_moving_capsule():
     C0, J0 = _jacrev_rows(scene, detected, 1.2, constraints)
     C1, J1 = _fast_rows(scene, detected, 1.2, constraints)
     assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= 1e-10 * J0.abs().max()
+    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
