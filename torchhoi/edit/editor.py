@@ -76,7 +76,7 @@ class Editor:
             event algebra, detection on sampled paths refined by Newton steps) instead of
             ``torch.func.jacrev`` through the replay. ``None`` (default): whenever the scene and
             every constraint are supported, else the jacrev path. Both give the same rows (to
-            ~1e-12) and the same story.
+            ~1e-9 relative) and the same story.
         corrections: chord corrections after each step (each costs one simulation); 0 leaves
             preserved constraints at the ``O(|du|^2)`` a Gauss-Newton step leaves (re-satisfied by
             the next step).

@@ -25,7 +25,8 @@ planes (editable normals and offsets; rests only on fixed ones), grasps, ball-ba
 characters whose motions
 provide :meth:`~torchhoi.motion.MotionModel.dof_blocks` or forward-mode Jacobians.
 :class:`Unsupported` says what is not, and the editor then takes the ``jacrev`` path. The two
-paths agree to ~1e-12 (tests/test_linear.py).
+paths agree to ~1e-9 relative, the roundoff of their independent differenced part accelerations
+(tests/test_linear.py).
 """
 from __future__ import annotations
 
