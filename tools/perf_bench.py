@@ -99,9 +99,12 @@ def _fast_parts(editor: Editor, repeats: int) -> dict:
     out = {"detect_ms": _median_ms(lambda: detect_events(scene, t_end, grid_dt=grid, exact=False), repeats),
            "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=grid), repeats),
            "rows_ms": _median_ms(lambda: linearize(scene, detected, t_end, constraints), repeats)}
-    J, C, _, _ = editor._rows(scene.flatten(), constraints)
+    J, C, sizes, _ = editor._rows(scene.flatten(), constraints)
+    # the rows a step solves: the equalities and the violated inequalities (the active set)
+    active = torch.cat([(C[o: o + k] > 0) if c.inequality else torch.ones(k, dtype=torch.bool)
+                        for c, k, o in zip(constraints, sizes, [sum(sizes[:i]) for i in range(len(sizes))])])
     Dm = scene.metric()
-    out["kkt_ms"] = _median_ms(lambda: solve_kkt(J, -C, Dm), repeats)
+    out["kkt_ms"] = _median_ms(lambda: solve_kkt(J[active], -C[active], Dm), repeats)
     return out
 
 
