@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -52,6 +53,20 @@ class StepReport:
     n_rows: int
     reason: str = ""
     signature_changed: bool = False
+
+
+class _FastEntry(NamedTuple):
+    """A closed-form evaluation kept for reuse: at ``u`` in ``key`` (context, structure and
+    horizon, constraint names) with ``targets``; ``result`` = ``(J, C, sizes, story)``; the
+    event-time Jacobian ``dT`` (to predict the story at a nearby point) and the evaluated
+    ``lin`` (to re-run the constraints on it)."""
+
+    u: Tensor
+    key: tuple
+    targets: tuple
+    result: tuple
+    dT: Tensor
+    lin: object
 
 
 @dataclass
@@ -192,32 +207,32 @@ class Editor:
         from ..sim.simulate import Story
         targets = tuple(tuple(getattr(c, "target", ())) for c in constraints)
         key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints))
-        for v, k, result, extra in self._fast_cache:
-            if torch.equal(v, u) and k[1:] == key[1:] and torch.equal(k[0], key[0]):
-                if extra[2] == targets:
-                    return result
-                if not torch.isnan(result[1]).any():  # a drag moved targets: same trajectory, new C
-                    C = self._shifted(result[1], result[2], constraints, extra[2], targets)
-                    if C is None:
-                        rows = rows_on(extra[3], constraints)
-                        C = torch.cat([r[0] for r in rows])
-                    result = (result[0], C, result[2], result[3])
-                    self._fast_cache = [(v, k, result, extra[:2] + (targets, extra[3]))] + \
-                        [c for c in self._fast_cache if c[0] is not v]
-                    return result
+        def same(k: tuple) -> bool:  # the same context and structure (values of u aside)
+            return k[1] == key[1] and torch.equal(k[0], key[0])
+
+        for entry in self._fast_cache:
+            if torch.equal(entry.u, u) and entry.key[2] == key[2] and same(entry.key):
+                if entry.targets == targets:
+                    return entry.result
+                if not torch.isnan(entry.result[1]).any():  # a drag moved targets: same trajectory, new C
+                    J, C, sizes, story = entry.result
+                    shifted = self._shifted(C, sizes, constraints, entry.targets, targets)
+                    if shifted is None:
+                        shifted = torch.cat([r[0] for r in rows_on(entry.lin, constraints)])
+                    moved = entry._replace(targets=targets, result=(J, shifted, sizes, story))
+                    self._fast_cache = [moved] + [e for e in self._fast_cache if e is not entry]
+                    return moved.result
         options = {k: v for k, v in self.simulate_options.items() if k in ("rest_speed",)}
         # The story at u is usually the one at the last point evaluated (the step's start):
         # predicted by that point's event-time Jacobian, refined and verified (track_events);
         # detected afresh when it may have changed.
-        previous = next(((v, extra[0], extra[1]) for v, k, _, extra in self._fast_cache
-                         if k[1] == key[1] and torch.equal(k[0], key[0])), None)
+        previous = next((e for e in self._fast_cache if same(e.key)), None)
 
         def run():
             detected = None
-            if previous is not None and previous[1].detected:
-                v, story, dT = previous
-                shift = (dT @ (u - v)).tolist()
-                predicted = [replace(e, time=e.time + d) for e, d in zip(story.detected, shift)]
+            if previous is not None and previous.result[3].detected:
+                shift = (previous.dT @ (u - previous.u)).tolist()
+                predicted = [replace(e, time=e.time + d) for e, d in zip(previous.result[3].detected, shift)]
                 detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.fast_grid_dt, **options)
             if detected is None:
                 detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False,
@@ -230,20 +245,23 @@ class Editor:
         # The closed-form path reads the scene's parameters themselves (it takes no autograd
         # transform): put u in place for the evaluation and always restore what was there.
         saved = self.scene.flatten()
+        swap = not torch.equal(saved, u)  # a step's start point is the scene itself
         try:
-            self._apply(u)
+            if swap:
+                self._apply(u)
             story, rows, dT, lin = run()
         except Unsupported:
             if self.fast:
                 raise
             return None
         finally:
-            self._apply(saved)
+            if swap:
+                self._apply(saved)
         n = u.numel()
         C = torch.cat([r[0] for r in rows]) if rows else torch.zeros(0, dtype=torch.float64)
         J = torch.cat([r[1].reshape(-1, n) for r in rows]) if rows else torch.zeros(0, n, dtype=torch.float64)
         result = (J, C, [r[0].numel() for r in rows], story)
-        self._fast_cache = ([(u.detach().clone(), key, result, (story, dT, targets, lin))] + self._fast_cache)[:4]
+        self._fast_cache = ([_FastEntry(u.detach().clone(), key, targets, result, dT, lin)] + self._fast_cache)[:4]
         return result
 
     @staticmethod

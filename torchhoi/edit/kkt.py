@@ -44,7 +44,8 @@ def solve_kkt(J: Tensor, b: Tensor, D: Tensor, *, rtol: float = 1e-10, conflict_
     A = J * scale  # J D^-1/2: then du = D^-1/2 pinv(A) b
     gram = A @ A.T
     L, info = torch.linalg.cholesky_ex(gram)
-    if int(info) == 0 and float(torch.diagonal(L).detach().min()) ** 2 > 1e-12 * float(torch.diagonal(gram).detach().max()):
+    diagonal = torch.diagonal(L).detach()
+    if int(info) == 0 and float(diagonal.min()) ** 2 > 1e-12 * float(torch.diagonal(gram).detach().max()):
         du = scale * (A.T @ torch.cholesky_solve(b[:, None], L)[:, 0])  # full row rank, cond(A) < 1e6
         residual = J @ du - b
         if not bool((residual.detach().abs() > conflict_tol * (1.0 + b.detach().abs().max())).any()):

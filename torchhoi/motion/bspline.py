@@ -64,11 +64,10 @@ def evaluate(control: Tensor, u: Tensor, derivative: int = 0) -> Tensor:
     return (weights[..., None] * control[rows]).sum(-2)
 
 
-def design_matrix(u: Tensor, n_control: int, derivative: int = 0) -> Tensor:
-    """The ``(N, K)`` matrix ``A`` with ``x(u_n) = (A @ c)_n`` (or its ``derivative``-th
-    derivative in ``u``) for parameters ``u`` ``(N,)``, clamped to the domain."""
+def design_matrix(u: Tensor, n_control: int) -> Tensor:
+    """The ``(N, K)`` matrix ``A`` with ``x(u_n) = (A @ c)_n`` for parameters ``u`` ``(N,)``."""
     n_segments = n_control - 3
     i, s = segment(u.clamp(0, n_segments), n_segments)
     A = torch.zeros(u.shape[0], n_control, dtype=u.dtype, device=u.device)
     rows = i[:, None] + torch.arange(4, device=u.device)
-    return A.scatter_add(1, rows, (basis, basis_derivative, basis_second_derivative)[derivative](s))
+    return A.scatter_add(1, rows, basis(s))

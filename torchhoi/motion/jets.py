@@ -61,7 +61,6 @@ class _Chains(NamedTuple):
     offsets: Tensor  # (P, 3) each point's offset in its joint's frame
     rotations: Tensor  # (P, 3, 3) each point's rotation in its joint's frame
     levels: list  # per depth: (joint ids (M,), parent slots in the previous level (M,))
-    slot_of: dict  # joint id -> (level, slot)
     entry_joint: Tensor  # (P, L) index into the flattened subset (level-major)
     entry_kind: Tensor  # (P, L) 0 pad, 1 rotation slot s, 2 translation axis
     entry_slot: Tensor  # (P, L) rotation slot or translation axis
@@ -118,8 +117,8 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
     L = max(len(r) for r in rows)
     pad = [(0, 0, 0, n)]
     table = torch.tensor([r + pad * (L - len(r)) for r in rows], dtype=torch.long)  # (P, L, 4)
-    chains = _Chains(torch.cat([m for m, _ in levels]), offsets, rotations, levels, slot_of, table[..., 0], table[..., 1], table[..., 2], table[..., 3],
-                     torch.tensor([flat[j] for j in joints], dtype=torch.long))
+    chains = _Chains(torch.cat([m for m, _ in levels]), offsets, rotations, levels, table[..., 0], table[..., 1],
+                     table[..., 2], table[..., 3], torch.tensor([flat[j] for j in joints], dtype=torch.long))
     _CACHE[key] = (skeleton, chains)
     return chains
 
@@ -235,7 +234,6 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
     kinematics pass (the sampled paths of event detection)."""
     motion = points[0].motion
     chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
-    T, P = times.shape[0], len(points)
     with torch.no_grad():
         h, hd = motion.dofs_and_rates(times)
         p, R, _, _, w, v = _kinematics_any(motion.skeleton, chains, h, hd)

@@ -25,11 +25,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..rotations import skew
 from .bodies import collider_contact, collider_points
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
-from .paths import PartPaths, _skew_np, hermite_np
+from .paths import PartPaths, hermite_np, skew_np
 
 __all__ = ["DetectedEvent", "detect_events", "track_events"]
 
@@ -473,8 +472,7 @@ class _Detector:
         part = [(k, e) for k, e in enumerate(events) if e.kind in ("collider", "catch", "release")]
         index_of = {}
         for k, e in part:
-            cname = e.other if e.kind == "collider" else self.scene.grasps[e.other].collider
-            index_of[k] = self.point_index[cname][0]
+            index_of[k] = self.point_index[self._collider_of(e.kind, e.other)][0]
         frames: dict[int, tuple] = {}
         by_motion: dict[int, list[int]] = {}
         for k, _ in part:
@@ -494,7 +492,7 @@ class _Detector:
                 v0, vm, vp = vel[j, c], vel[n + j, c], vel[2 * n + j, c]
                 w0, wm, wp = ang[j, c], ang[n + j, c], ang[2 * n + j, c]
                 alpha = (wp - wm) / (2 * h)
-                W, Al = _skew_np(w0), _skew_np(alpha)
+                W, Al = skew_np(w0), skew_np(alpha)
                 frames[k] = (events[k].time, pos[j, c], rot[j, c], v0, w0, (vp - vm) / (2 * h), alpha,
                              (vp - 2 * v0 + vm) / (h * h), (wp - 2 * w0 + wm) / (h * h), W, Al + W @ W)
         segs = self._start()
@@ -522,8 +520,7 @@ class _Detector:
                     if e.kind == "ball":
                         reach = seg.radius + segs[e.other].radius
                     else:
-                        cname = e.other if e.kind == "collider" else self.scene.grasps[e.other].collider
-                        reach = seg.radius + self.colliders[cname].radius
+                        reach = seg.radius + self.colliders[self._collider_of(e.kind, e.other)].radius
                     for _ in range(newton_steps):
                         x, v = (np.array(f) for f in seg.scalar_state(t))
                         if e.kind == "ball":
@@ -559,8 +556,7 @@ class _Detector:
         pending = {key: list(names) for key, names in self.catches.items()}
         for e in events:  # catches in grasp order, impacts only where no catch was pending
             if e.kind in ("catch", "collider"):
-                cname = e.other if e.kind == "collider" else self.scene.grasps[e.other].collider
-                queue = pending.get((e.ball, cname), [])
+                queue = pending.get((e.ball, self._collider_of(e.kind, e.other)), [])
                 due = next((g for g in queue if e.time >= self.scene.grasps[g].catch_after), None)
                 if e.kind == "catch":
                     if due != e.other:
@@ -616,7 +612,7 @@ class _Detector:
                 if seg.ode is not None:
                     return False
                 ends_here = end is not None and end.kind in ("collider", "catch") and \
-                    (end.other if end.kind == "collider" else self.scene.grasps[end.other].collider) == cname
+                    self._collider_of(end.kind, end.other) == cname
 
                 def gap_and_speed(T, seg=seg, r=collider.radius + seg.radius):
                     p_, v_ = self.paths.at_np(T, idx)
@@ -749,7 +745,7 @@ class _Detector:
                 segs[ball] = self._free(ball, t, x, v_new, w_new)
             return rests
         if kind in ("collider", "catch"):
-            cname = other if kind == "collider" else self.scene.grasps[other].collider
+            cname = self._collider_of(kind, other)
             idx = self.point_index[cname]
             pos, vel = self._points_at.pop((cname, t), None) or self._part_positions(t, idx)
             _, n, vq = self._collider_gap(cname, x[None], pos[None], vel[None])
@@ -779,6 +775,10 @@ class _Detector:
             return False
         raise AssertionError(kind)
 
+    def _collider_of(self, kind: str, other: str) -> str:
+        """The collider of a ``collider`` event (``other``) or a catch or release (its grasp's)."""
+        return other if kind == "collider" else self.scene.grasps[other].collider
+
     def _taylor(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The exact frame of point ``index`` at the event being refined, extended to ``t`` by
         Taylor expansion (third order in position, second in rotation and rates: a throwing hand's
@@ -791,7 +791,7 @@ class _Detector:
     def _part_positions(self, t: float, indices: list[int]) -> tuple[Tensor, Tensor]:
         if self._refine_frames is not None:
             frames = [self._taylor(i, t) for i in indices]
-            return (torch.from_numpy(np.stack([f[0] for f in frames])), torch.from_numpy(np.stack([f[2] for f in frames])))
+            return torch.from_numpy(np.stack([f[0] for f in frames])), torch.from_numpy(np.stack([f[2] for f in frames]))
         if self.exact:
             return self.paths.exact(t, indices)
         pos, vel = self.paths.at_scalar(t, indices)
@@ -824,12 +824,11 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
     its times refined to the exact roots (:meth:`_Detector.refine`) and no other event found by
     vectorised gap checks (:meth:`_Detector.verify`). None when the story may have changed:
     detect afresh. Much cheaper than :func:`detect_events` (no sequential search)."""
-    if any(e.time > t_end for e in predicted) or any(len(c.points) != 1 for c in scene.colliders.values()):
-        return None
+    if (any(e.time > t_end for e in predicted) or any(len(c.points) != 1 for c in scene.colliders.values())
+            or any(b.has_air_forces for b in scene.balls.values())):
+        return None  # capsules and ODE flights: not followed here (before any kinematics is sampled)
     part_times = [e.time for e in predicted if e.kind in ("collider", "catch", "release")]
     detector = _Detector(scene, t_end, grid_dt, rest_speed, "auto", exact=False, frame_times=part_times)
-    if detector.ode_balls:
-        return None
     events = list(predicted)
     for _ in range(4):  # each pass evaluates the parts where the previous one ended
         refined = detector.refine(events, max_shift=5e-3)

@@ -41,7 +41,7 @@ from ..motion import BodyPart
 from ..motion.jets import PointJets, point_jets
 from .detect import DetectedEvent
 
-__all__ = ["LinearTrajectory", "Unsupported", "StateJet", "control_columns"]
+__all__ = ["LinearTrajectory", "Unsupported", "StateJet", "control_columns", "linearize", "rows_on"]
 
 D = torch.float64
 
@@ -61,13 +61,8 @@ class StateJet(NamedTuple):
 
 def control_columns(scene) -> tuple[dict[str, slice], int]:
     """``{parameter name: slice of u}`` for the scene's control parameters, and ``len(u)``."""
-    params = dict(scene.named_parameters())
-    columns, offset = {}, 0
-    for name in scene.control_names():
-        size = params[name].numel()
-        columns[name] = slice(offset, offset + size)
-        offset += size
-    return columns, offset
+    columns = scene.control_slices()
+    return columns, max((sl.stop for sl in columns.values()), default=0)
 
 
 class _Seg(NamedTuple):
@@ -153,13 +148,11 @@ class LinearTrajectory:
 
     # ------------------------------------------------------------------ kinematics requests
     def _event_point(self, e: DetectedEvent) -> BodyPart:
-        if e.kind == "collider":
-            return self.scene.colliders[e.other].points[0]
+        """The holding point of a catch or release (its grasp's collider)."""
         return self.scene.colliders[self.scene.grasps[e.other].collider].points[0]
 
-    def _request(self, point: BodyPart, t: float) -> int:
+    def _request(self, point: BodyPart, t: float) -> None:
         self._requests.append((point, float(t)))
-        return len(self._requests) - 1
 
     def _segment_plan(self) -> dict[str, list[tuple[float, str, BodyPart | None]]]:
         scene = self.scene
@@ -420,16 +413,10 @@ class LinearTrajectory:
         (pa, _, va, _, acc_a, _, dpa, _, dva, _), (pb, _, vb, _, acc_b, _, dpb, _, dvb, _) = jets
         collider = self.scene.colliders[e.other]
         ab = pb - pa
-        L2 = ab @ ab
-        sq = ((xs - pa) @ ab / L2).clamp(0.0, 1.0)
-        y = xs - (pa + sq * ab)
-        dist = torch.linalg.vector_norm(y)
-        n = y / dist
-        g_dot = n @ (vs - (va + sq * (vb - va)))
-        dt_c = (n @ (dpa + sq * (dpb - dpa) - dxs)) / g_dot
-        delta = (collider.radius + ball.radius - dist) / g_dot
-        t_c = t_star + delta
-        x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+        sq = ((xs - pa) @ ab / (ab @ ab)).clamp(0.0, 1.0)
+        delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, pa + sq * ab,
+                                                         dpa + sq * (dpb - dpa), va + sq * (vb - va),
+                                                         collider.radius + ball.radius)
         dt = dt_c[None, :]
         a, b = pa + va * delta, pb + vb * delta
         da, db = dpa + va[:, None] * dt, dpb + vb[:, None] * dt
@@ -501,14 +488,16 @@ class LinearTrajectory:
         stacked = self._stacked.get(ball)
         if stacked is None:
             segs = self.segments[ball]
-            stacked = tuple(torch.stack([getattr(s, f) for s in segs]) for f in ("t0", "dt0", "x0", "dx0", "v0", "dv0", "a"))
+            stacked = tuple(torch.stack([getattr(s, f) for s in segs])
+                            for f in ("t0", "dt0", "x0", "dx0", "v0", "dv0", "a"))
             self._stacked[ball] = stacked
         k = torch.tensor(index, dtype=torch.long)
         t0, dt0, x0, dx0, v0, dv0, a = (f[k] for f in stacked)
         tau = (torch.tensor(times, dtype=D) - t0)[:, None]
         v = v0 + a * tau
         x = x0 + (v0 + 0.5 * a * tau) * tau
-        return StateJet(x, dx0 + tau[..., None] * dv0 - v[:, :, None] * dt0[:, None, :], v, dv0 - a[:, :, None] * dt0[:, None, :])
+        shift = dt0[:, None, :]
+        return StateJet(x, dx0 + tau[..., None] * dv0 - v[:, :, None] * shift, v, dv0 - a[:, :, None] * shift)
 
     def part_state(self, character: str, joint: str, offset, times: Sequence[float]) -> StateJet:
         """A body-part point's position and velocity at ``times`` with their Jacobians."""
@@ -540,7 +529,6 @@ class LinearTrajectory:
         z = torch.zeros(n, 3, dtype=D)
         dz = torch.zeros(n, 3, self.n_u, dtype=D)
         return StateJet(z + 1.0, dz, z, dz)
-
 
     def refined(self) -> list[DetectedEvent]:
         """The story with each event at its Newton-corrected time (what :meth:`evaluate` found)."""

@@ -15,7 +15,7 @@ from torch import Tensor
 
 from ..motion import BodyPart, body_part_states
 
-__all__ = ["PartPaths", "hermite_np"]
+__all__ = ["PartPaths", "hermite_np", "skew_np"]
 
 
 def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -31,7 +31,8 @@ def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tu
     return pos, vel
 
 
-def _skew_np(w: np.ndarray) -> np.ndarray:
+def skew_np(w: np.ndarray) -> np.ndarray:
+    """``[w]_x`` of a 3-vector in NumPy (``skew_np(w) @ c == cross(w, c)``)."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
@@ -136,15 +137,9 @@ class PartPaths:
 
     def at_scalar(self, t: float, indices: Sequence[int]) -> tuple[list[list[float]], list[list[float]]]:
         """:meth:`at` for one time and some points, in plain floats."""
-        if self._p is None:
-            i, s = self._bracket(t)
-            s2, s3 = s * s, s * s * s
-            dt = self.dt
-            P, V = self.np_positions, self.np_velocities
-            p0, p1, v0, v1 = P[i, indices], P[i + 1, indices], V[i, indices], V[i + 1, indices]
-            pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * dt * v0 + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * dt * v1
-            vel = (6 * s2 - 6 * s) / dt * (p0 - p1) + (3 * s2 - 4 * s + 1) * v0 + (3 * s2 - 2 * s) * v1
-            return pos.tolist(), vel.tolist()
+        if self._p is None:  # frames mode keeps arrays only
+            pos, vel = self.at_np(np.array([t]), indices)
+            return pos[0].tolist(), vel[0].tolist()
         u = min(max((t - self.start) / self.dt, 0.0), len(self._p) - 1)
         i = min(int(u), len(self._p) - 2)
         s = u - i
@@ -174,7 +169,7 @@ class PartPaths:
         w0, w1 = self.np_angular[i, index], self.np_angular[i + 1, index]
         s2, s3 = s * s, s * s * s
         h = (2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2)
-        R = h[0] * R0 + h[1] * dt * (_skew_np(w0) @ R0) + h[2] * R1 + h[3] * dt * (_skew_np(w1) @ R1)
+        R = h[0] * R0 + h[1] * dt * (skew_np(w0) @ R0) + h[2] * R1 + h[3] * dt * (skew_np(w1) @ R1)
         p, v = self.at_scalar(t, [index])
         return np.array(p[0]), R, np.array(v[0]), (1 - s) * w0 + s * w1
 

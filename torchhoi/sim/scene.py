@@ -202,6 +202,14 @@ class Scene(nn.Module):
             self.__dict__["_layout"] = layout
         return list(layout[0])
 
+    def control_slices(self) -> dict[str, slice]:
+        """``{name: slice of u}`` for the unfrozen parameters, in the layout of :meth:`flatten`."""
+        out, offset = {}, 0
+        for name, size in zip(self.control_names(), self.__dict__["_layout"][1]):
+            out[name] = slice(offset, offset + size)
+            offset += size
+        return out
+
     def flatten(self) -> Tensor:
         """The flat control vector ``u`` (detached) of the unfrozen parameters."""
         names = self.control_names()
