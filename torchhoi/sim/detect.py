@@ -571,6 +571,7 @@ class _Detector:
                 t1, end = (line[k + 1][0], line[k + 1][2]) if k + 1 < len(line) else (self.t_end, None)
                 if seg.kind == "free" and t1 > t0:
                     pieces.append((ball, t0, t1, seg, end, seg.released_from))
+        boxes = [q[3].box(q[1], q[2]) for q in pieces]  # each flight's bounds, for the broad phases
         for ball, t0, t1, seg, end, released in pieces:
             for pname, (n, d, _e) in self.planes.items():
                 if not self.scene.collides(ball, pname):
@@ -585,10 +586,9 @@ class _Detector:
             if len(idx) != 1:
                 return False
             mine = []
-            for q in pieces:
+            for q, (lo_b, hi_b) in zip(pieces, boxes):
                 if not self.scene.collides(q[0], cname):
                     continue
-                lo_b, hi_b = q[3].box(q[1], q[2])  # broad phase, as in the search
                 lo_c, hi_c = self.paths.box(q[1], q[2], idx)
                 reach = collider.radius + q[3].radius
                 if np.any(lo_b - hi_c > reach) or np.any(lo_c - hi_b > reach):
@@ -625,7 +625,7 @@ class _Detector:
                     return False
         # ball pairs: each piece's bounds over its own window, all pairs compared at once
         if len(pieces) > 1:
-            boxes = np.array([q[3].box(q[1], q[2]) for q in pieces])  # (P, 2, 3)
+            boxes = np.array(boxes)  # (P, 2, 3)
             radii = np.array([q[3].radius for q in pieces])
             t0s, t1s = np.array([q[1] for q in pieces]), np.array([q[2] for q in pieces])
             apart = ((boxes[:, None, 0] - boxes[None, :, 1] > (radii[:, None] + radii[None, :])[..., None]).any(-1)
