@@ -233,7 +233,10 @@ class Editor:
             if previous is not None and previous.result[3].detected:
                 shift = (previous.dT @ (u - previous.u)).tolist()
                 predicted = [replace(e, time=e.time + d) for e, d in zip(previous.result[3].detected, shift)]
-                detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.fast_grid_dt, **options)
+                # one refinement: linearize() below moves every event to its root by a Newton step
+                # on exact kinematics (and passes again if that step was not negligible)
+                detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.fast_grid_dt,
+                                        refinements=1, **options)
             if detected is None:
                 detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False,
                                          max_events=self.simulate_options.get("max_events", 10_000), **options)

@@ -818,26 +818,32 @@ class _Detector:
 
 
 def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt: float = 1 / 60,
-                 rest_speed: float = 0.02) -> list[DetectedEvent] | None:
+                 rest_speed: float = 0.02, refinements: int = 4) -> list[DetectedEvent] | None:
     """The story ``predicted`` (an earlier story with its times moved to first order, e.g. by
     an edit step's time Jacobian) at the scene's current parameters, if it still is the story:
     its times refined to the exact roots (:meth:`_Detector.refine`) and no other event found by
     vectorised gap checks (:meth:`_Detector.verify`). None when the story may have changed:
-    detect afresh. Much cheaper than :func:`detect_events` (no sequential search)."""
+    detect afresh. Much cheaper than :func:`detect_events` (no sequential search).
+
+    Each refinement replays the story on the parts' exact frames at the times the previous one
+    ended (Taylor-extended from there); up to ``refinements`` of them run until the times move
+    by less than 2e-7 s. ``refinements=1`` returns the first (its times ~1e-10 s from the roots
+    after a typical edit step, but not checked): for a caller that polishes the times itself,
+    as :func:`~torchhoi.sim.linear.linearize` does with exact kinematics, at no extra cost."""
     if (any(e.time > t_end for e in predicted) or any(len(c.points) != 1 for c in scene.colliders.values())
             or any(b.has_air_forces for b in scene.balls.values())):
         return None  # capsules and ODE flights: not followed here (before any kinematics is sampled)
     part_times = [e.time for e in predicted if e.kind in ("collider", "catch", "release")]
     detector = _Detector(scene, t_end, grid_dt, rest_speed, "auto", exact=False, frame_times=part_times)
     events = list(predicted)
-    for _ in range(4):  # each pass evaluates the parts where the previous one ended
+    for k in range(refinements):  # each pass evaluates the parts where the previous one ended
         refined = detector.refine(events, max_shift=5e-3)
         if refined is None:
             return None
         shift = max((abs(a.time - b.time) for a, b in zip(refined, events)), default=0.0)
         events = refined
         # Taylor moves of up to 2e-7 s leave ~1e-10 m/s (a release on a knot, where the jerk jumps)
-        if shift < 2e-7:
+        if shift < 2e-7 or k + 1 == refinements == 1:
             break
     else:
         return None
