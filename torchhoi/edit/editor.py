@@ -475,18 +475,19 @@ class Editor:
 
     # ------------------------------------------------------------------ history
     def _snapshot(self) -> dict[str, Tensor]:
-        params = dict(self.scene.named_parameters())
-        return {n: params[n].detach().clone() for n in self.scene.control_names()}
+        return {n: self.scene.get_parameter(n).detach().clone() for n in self.scene.control_names()}
 
     def _apply(self, u: Tensor) -> None:
         self._apply_values(self.scene.unflatten(u))
 
     def _apply_values(self, values: dict[str, Tensor]) -> None:
-        params = dict(self.scene.named_parameters())
         with torch.no_grad():
             for name, value in values.items():
-                if name in params:  # a parameter added later (a grasp's hold) keeps its value
-                    params[name].copy_(value)
+                try:
+                    param = self.scene.get_parameter(name)
+                except AttributeError:  # a parameter added later (a grasp's hold) keeps its value
+                    continue
+                param.copy_(value)
 
     def _push(self, u: Tensor | None, label: str) -> None:
         h = self._history

@@ -89,6 +89,24 @@ def _skew(b: Tensor) -> Tensor:
     return (_LEVI @ b[..., None, :, None]).squeeze(-1)
 
 
+class _ParameterLookup:
+    """``scene``'s parameters by name, looked up by path on first use (a walk over all modules,
+    ``named_parameters()``, costs more than the few look-ups a story makes)."""
+
+    def __init__(self, scene) -> None:
+        self.scene = scene
+        self.found: dict[str, Tensor] = {}
+
+    def __getitem__(self, name: str) -> Tensor:
+        hit = self.found.get(name)
+        if hit is None:
+            try:
+                hit = self.found[name] = self.scene.get_parameter(name)
+            except AttributeError:
+                raise KeyError(name) from None
+        return hit
+
+
 class LinearTrajectory:
     """The trajectory of ``scene`` along the ``detected`` story with explicit Jacobians.
 
@@ -111,7 +129,7 @@ class LinearTrajectory:
         for e in detected:
             if (e.kind == "rest" or e.rests) and e.other in moving:
                 raise Unsupported(f"a ball rests on plane {e.other!r}, whose geometry is a control")
-        self._params = dict(scene.named_parameters())
+        self._params = _ParameterLookup(scene)
         self._param_cache: dict[str, tuple[Tensor, Tensor]] = {}
         self._zero_u = torch.zeros(self.n_u, dtype=D)
         self._prefix = {id(m): f"characters.{n}." for n, m in scene.characters.items()}

@@ -195,10 +195,11 @@ class Scene(nn.Module):
         """Unfrozen parameter names, in the order of the flat control vector (cached until a part
         is added or a group is frozen or unfrozen)."""
         layout = self.__dict__.get("_layout")
-        if layout is None:
+        if layout is None or len(layout) != 4:  # (or a scene pickled by an older version)
             names = [n for g, names in self.groups().items() if g not in self._frozen for n in names]
             params = dict(self.named_parameters())
-            layout = (names, [params[n].numel() for n in names], [tuple(params[n].shape) for n in names])
+            # names, sizes, shapes, and a dict for what is derived from them (the metric)
+            layout = (names, [params[n].numel() for n in names], [tuple(params[n].shape) for n in names], {})
             self.__dict__["_layout"] = layout
         return list(layout[0])
 
@@ -220,7 +221,7 @@ class Scene(nn.Module):
     def unflatten(self, u: Tensor) -> dict[str, Tensor]:
         """``{name: tensor}`` for :func:`torch.func.functional_call` from a flat ``u``."""
         names = self.control_names()
-        _, sizes, shapes = self.__dict__["_layout"]
+        _, sizes, shapes, _ = self.__dict__["_layout"]
         if u.shape[-1] != sum(sizes):
             raise ValueError(f"u has {u.shape[-1]} entries, the unfrozen parameters need {sum(sizes)}")
         out, offset = {}, 0
@@ -230,11 +231,15 @@ class Scene(nn.Module):
         return out
 
     def metric(self) -> Tensor:
-        """Diagonal of ``D`` over the flat ``u``: each entry gets its group's weight (default 1)."""
-        params = dict(self.named_parameters())
-        weights = [torch.full((params[n].numel(),), self._weights.get(self.group_of(n), 1.0), dtype=torch.float64)
-                   for n in self.control_names()]
-        return torch.cat(weights) if weights else torch.zeros(0, dtype=torch.float64)
+        """Diagonal of ``D`` over the flat ``u``: each entry gets its group's weight (default 1;
+        cached with the layout, which :meth:`set_weight` forgets)."""
+        names = self.control_names()
+        derived = self.__dict__["_layout"][3]
+        if "metric" not in derived:
+            weights = [torch.full((size,), self._weights.get(self.group_of(n), 1.0), dtype=torch.float64)
+                       for n, size in zip(names, self.__dict__["_layout"][1])]
+            derived["metric"] = torch.cat(weights) if weights else torch.zeros(0, dtype=torch.float64)
+        return derived["metric"].clone()
 
     def forward(self, t_end: float | None = None, **options):
         """Simulate to ``t_end`` (default :attr:`end_time`); see :func:`torchhoi.sim.simulate`."""
