@@ -86,6 +86,8 @@ for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
 
 def _skew(b: Tensor) -> Tensor:
     """``[b]_x`` ``(..., 3, 3)`` in one op (``_skew(b) @ c == b x c``)."""
+    if b.dim() == 1:
+        return _LEVI @ b  # (3 us; the batched form below costs 9 on a single vector)
     return (_LEVI @ b[..., None, :, None]).squeeze(-1)
 
 
@@ -236,6 +238,10 @@ class LinearTrajectory:
         tau = (t - s.t0)[..., None]
         v = s.v0 + s.a * tau
         x = s.x0 + (s.v0 + 0.5 * s.a * tau) * tau
+        if t.dim() == 0:  # one time: fused updates (each a single op on the n_u-wide rows)
+            shift = -s.dt0 if dt is None else dt - s.dt0
+            return (x, torch.addr(torch.add(s.dx0, s.dv0, alpha=float(tau)), v, shift), v,
+                    torch.addr(s.dv0, s.a, shift))
         shift = (-s.dt0 if dt is None else dt - s.dt0)[..., None, :]
         return x, s.dx0 + tau[..., None] * s.dv0 + v[..., :, None] * shift, v, s.dv0 + s.a[:, None] * shift
 
@@ -244,8 +250,8 @@ class LinearTrajectory:
         """A flight state moved from ``t*`` (Jacobians at fixed time) to ``t* + delta`` whose
         Jacobian is ``d_time`` (exact: the flight is quadratic)."""
         v_new = v + s.a * delta
-        return x + (v + 0.5 * s.a * delta) * delta, dx + delta * dv + v_new[:, None] * d_time, v_new, \
-            dv + s.a[:, None] * d_time
+        return x + (v + 0.5 * s.a * delta) * delta, torch.addr(torch.add(dx, dv, alpha=float(delta)), v_new, d_time), \
+            v_new, torch.addr(dv, s.a, d_time)
 
     def _contact(self, s: _Seg, t_star, xs, dxs, vs, dvs, q, dq, vq, reach):
         """The implicit-function event time on the gap ``|x - q| - reach`` (``q``'s velocity
@@ -268,15 +274,16 @@ class LinearTrajectory:
         rel = v - vq
         sn = rel @ n
         d_sn = n @ (dv - dvq) + rel @ dn
-        return v - (1 + eps) * sn * n, dv - (1 + eps) * (torch.outer(n, d_sn) + sn * dn) - sn * torch.outer(n, d_eps)
+        k, f = float(1 + eps), float(sn)
+        return v - (1 + eps) * sn * n, torch.addr(torch.add(dv, dn, alpha=-k * f), n, k * d_sn + f * d_eps, alpha=-1.0)
 
     @staticmethod
     def _part_at(jet: tuple, delta: Tensor, d_time: Tensor):
         """A point's state at ``t* + delta`` (first order; ``d_time`` the time's Jacobian)."""
         p, R, v, w, acc, ang, dp, dth, dv, dw = jet
-        dt = d_time[None, :]
         return (p + v * delta, R + (_skew(w) @ R) * delta, v + acc * delta, w + ang * delta,
-                dp + v[:, None] * dt, dth + w[:, None] * dt, dv + acc[:, None] * dt, dw + ang[:, None] * dt)
+                torch.addr(dp, v, d_time), torch.addr(dth, w, d_time), torch.addr(dv, acc, d_time),
+                torch.addr(dw, ang, d_time))
 
     @staticmethod
     def _at_request(jet: tuple) -> tuple:
@@ -380,19 +387,18 @@ class LinearTrajectory:
                 collider = scene.colliders[cname]
                 delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, p, dp, vp,
                                                                  collider.radius + ball.radius)
-                dt = dt_c[None, :]
-                pc, dpc = p + vp * delta, dp + vp[:, None] * dt
-                y, dy = x - pc, dx - dpc
+                pc = p + vp * delta
+                y, dy = x - pc, torch.addr(dx - dp, vp, dt_c, alpha=-1.0)
                 if e.kind == "catch":
                     Rc = R + (_skew(wp) @ R) * delta
                     o = Rc.T @ y
-                    do = Rc.T @ (dy + _skew(y) @ (dth + wp[:, None] * dt))
+                    do = Rc.T @ (dy + _skew(y) @ torch.addr(dth, wp, dt_c))
                     catch_time[e.other] = (t_c, dt_c)
                     segs[e.ball].append(_Seg("held", t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
                 else:
                     e_c, de_c = self.param(f"colliders.{cname}.restitution")
-                    v_new, dv_new = self._bounce(v, dv, vp + acc * delta, dvp + acc[:, None] * dt, y, dy, e_b * e_c,
-                                                 e_c * de_b + e_b * de_c, eye)
+                    v_new, dv_new = self._bounce(v, dv, vp + acc * delta, torch.addr(dvp, acc, dt_c), y, dy,
+                                                 e_b * e_c, e_c * de_b + e_b * de_c, eye)
                     segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
             elif e.kind == "ball":
                 so = segs[e.other][-1]
