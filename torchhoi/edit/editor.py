@@ -300,8 +300,16 @@ class Editor:
             tensors += [b for _, b in self.scene.named_buffers() if b.is_floating_point()]
             cached = (self.scene.__dict__.get("_layout"), tensors)
             self._context_tensors = cached
+        # tensors change in place (a parameter's copy_, a buffer's fill): their version counters
+        # say whether the concatenation from last time still holds
+        versions = tuple(t._version for t in cached[1])
+        last = getattr(self, "_context_value", None)
+        if last is not None and last[0] is cached[1] and last[1] == versions:
+            return last[2]
         parts = [t.detach().reshape(-1).to(torch.float64) for t in cached[1]]
-        return torch.cat(parts) if parts else torch.zeros(0, dtype=torch.float64)
+        value = torch.cat(parts) if parts else torch.zeros(0, dtype=torch.float64)
+        self._context_value = (cached[1], versions, value)
+        return value
 
     def _run(self, constraints, detected=None):
         if detected is None:
