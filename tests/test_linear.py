@@ -82,6 +82,53 @@ def test_point_jets_match_autograd_through_forward_kinematics(blend_is_control):
     assert torch.allclose(w[torch.arange(6), which], jets.angular_velocity, atol=1e-13)
 
 
+def test_point_jets_with_mixed_rotation_orders_match_the_skeletons_kinematics():
+    """Joints with different axis sequences (three, two or one rotation channel, a translating
+    root): the grouped column-mixing rotations against Skeleton.forward_kinematics, values and
+    Jacobians (by jacrev through it)."""
+    import torchhoi
+    from torchhoi.motion import SplineMotion
+    channels = [("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),
+                ("Yrotation", "Xrotation", "Zrotation"), ("Xrotation", "Zrotation"), ("Yrotation",),
+                ("Zrotation", "Xrotation", "Yrotation"), ("Xrotation", "Yrotation", "Xrotation")]  # l_up as root
+    offsets = torch.tensor([[0.0, 0.9, 0.0], [0.0, 0.3, 0.05], [0.2, 0.1, 0.0], [0.25, 0.0, 0.02],
+                            [-0.2, 0.1, 0.0], [-0.25, 0.03, 0.0]], dtype=D)
+    skel = torchhoi.Skeleton(["root", "chest", "r_up", "r_low", "l_up", "l_low"], [-1, 0, 1, 2, 1, 4], offsets,
+                             channels)
+    t = torch.arange(0, 121, dtype=D) / 120
+    n = skel.n_dofs
+    phase = torch.arange(n, dtype=D)
+    frames = 0.4 * torch.sin(3.0 * t[:, None] + phase) + 0.1 * torch.cos(7.0 * t[:, None] * (1 + 0.1 * phase))
+    motion = SplineMotion.fit(skel, torchhoi.Clip(frames, 1 / 120))
+    points = [BodyPart.on(motion, "r_low", [0.1, 0.0, 0.02]), BodyPart.on(motion, "l_low", [0.0, -0.1, 0.0]),
+              BodyPart.on(motion, "chest")]
+    times = torch.tensor([0.11, 0.37, 0.52, 0.8, 0.93], dtype=D)
+    which = torch.tensor([0, 1, 2, 0, 1])
+    columns = {"control": slice(0, motion.control.numel())}
+    jets = point_jets(points, which, times, columns, motion.control.numel(), prefix="")
+
+    def states(c):
+        def run():
+            out = []
+            for k in range(times.numel()):
+                s = body_part_states([points[int(which[k])]], times[k])[0]
+                out.append(torch.cat([s.position, s.linear_velocity, s.angular_velocity]))
+            return torch.stack(out)
+        return call_with(motion, {"control": c.reshape(motion.control.shape)}, run)
+
+    c = motion.control.detach().reshape(-1)
+    value, J = states(c), jacrev(states)(c)
+    for got, want in [(jets.position, value[:, :3]), (jets.velocity, value[:, 3:6]),
+                      (jets.angular_velocity, value[:, 6:9]), (jets.d_position, J[:, :3]),
+                      (jets.d_velocity, J[:, 3:6]), (jets.d_angular_velocity, J[:, 6:9])]:
+        assert torch.allclose(got, want, atol=1e-12, rtol=0)
+    p, R, v, w = point_values(points, times)
+    frames = skel.forward_kinematics(motion(times).detach())
+    for k in range(times.numel()):
+        j = points[int(which[k])].joint
+        assert torch.allclose(R[k, int(which[k])], frames.rotations[k, j], atol=1e-14)
+
+
 def test_rows_match_jacrev_on_the_paddles():
     """Collider impacts on moving parts, a floor, ball states and a body-part state."""
     scene = three_paddles(1.6)

@@ -123,6 +123,54 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
     return chains
 
 
+_AXIS_GROUPS: dict = {}
+
+
+def _local_rotations(skeleton, lv: Tensor, angles: Tensor) -> tuple[Tensor, Tensor]:
+    """Each joint's local rotation ``R = R_a0(q0) R_a1(q1) ...`` ``(N, S, 3, 3)`` from its
+    channels' angles ``(N, S, slots)``, and each channel's axis in the joint's frame before its
+    own rotation ``(N, S, slots, 3)`` (``R_a0 ... R_a(s-1) e_as``).
+
+    Joints are grouped by their axis sequence; within a group, multiplying by an elementary
+    rotation about axis ``a`` only mixes two columns (``i, j = a+1, a+2`` mod 3)::
+
+        P R_a(q) = [..., P_a, ..., cos q P_i + sin q P_j, ..., cos q P_j - sin q P_i, ...]
+
+    a handful of elementwise ops per channel instead of a batched 3x3 product (which costs
+    ~100 ns a matrix: the most expensive part of forward kinematics on a sampling grid)."""
+    key = (id(skeleton), tuple(lv.tolist()))
+    groups = _AXIS_GROUPS.get(key)
+    if groups is None or groups[0] is not skeleton:
+        axes = skeleton._rot_unit_axis[lv].argmax(-1).tolist()  # (S, slots)
+        by_axes: dict[tuple, list[int]] = {}
+        for j, a in enumerate(axes):
+            by_axes.setdefault(tuple(a), []).append(j)
+        members = [(a, torch.tensor(js, dtype=torch.long)) for a, js in by_axes.items()]
+        order = torch.argsort(torch.cat([js for _, js in members]))
+        groups = (skeleton, members, order, len(members) == 1)
+        _AXIS_GROUPS[key] = groups
+    _, members, order, single = groups
+    cos, sin = torch.cos(angles), torch.sin(angles)
+    N, dtype = angles.shape[0], angles.dtype
+    eye = torch.eye(3, dtype=dtype)
+    rotations, axes_out = [], []
+    for sequence, js in members:
+        c, s_ = (cos, sin) if single else (cos[:, js], sin[:, js])
+        M = c.shape[1]
+        cols = [eye[k].expand(N, M, 3) for k in range(3)]  # the columns of P, from the identity
+        axes = []
+        for slot, a in enumerate(sequence):
+            axes.append(cols[a])
+            i, j = (a + 1) % 3, (a + 2) % 3
+            cq, sq = c[:, :, slot, None], s_[:, :, slot, None]
+            cols[i], cols[j] = cq * cols[i] + sq * cols[j], cq * cols[j] - sq * cols[i]
+        rotations.append(torch.stack(cols, -1))
+        axes_out.append(torch.stack(axes, 2))
+    if single:
+        return rotations[0], axes_out[0]
+    return torch.cat(rotations, 1)[:, order], torch.cat(axes_out, 1)[:, order]
+
+
 def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
     """World positions ``(N, S, 3)`` and rotations ``(N, S, 3, 3)`` of the chains' joints (level-
     major subset order) at poses ``h`` ``(N, n_dofs)``, with each joint's parent rotation and
@@ -133,16 +181,7 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
     subset = chains.subset
     lv = skeleton._level_inverse[subset]  # level-order positions of the subset joints
     angles = hp[:, skeleton._rot_index[lv]]  # (N, S, slots)
-    sin = torch.sin(angles)
-    bank = torch.stack([torch.zeros_like(angles), torch.ones_like(angles), torch.cos(angles), sin, -sin], -1)
-    E = torch.gather(bank, -1, skeleton._rot_entries[lv].expand(*angles.shape, 9)).unflatten(-1, (3, 3))
-    unit = skeleton._rot_unit_axis[lv].to(h.dtype)  # (S, slots, 3)
-    axes_local = [unit[:, 0].expand(h.shape[0], -1, -1)]
-    prefix = E[:, :, 0]
-    for s in range(1, E.shape[2]):
-        axes_local.append((prefix @ unit[:, s, :, None]).squeeze(-1))
-        prefix = prefix @ E[:, :, s]
-    axes_local = torch.stack(axes_local, 2)  # (N, S, slots, 3)
+    prefix, axes_local = _local_rotations(skeleton, lv, angles)
     t_local = skeleton.offsets[subset].to(h.dtype) + hp[:, skeleton._trans_index[lv]]
     if hd is not None:
         rp = torch.cat([hd, pad], dim=-1)
