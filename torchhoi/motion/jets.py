@@ -183,10 +183,17 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
     angles = hp[:, skeleton._rot_index[lv]]  # (N, S, slots)
     prefix, axes_local = _local_rotations(skeleton, lv, angles)
     t_local = skeleton.offsets[subset].to(h.dtype) + hp[:, skeleton._trans_index[lv]]
+    # each joint's local frame as columns: rotation | offset [| angular rate | translation rate],
+    # carried to the world by one batched product per level
+    columns = [prefix, t_local[..., None]]
     if hd is not None:
         rp = torch.cat([hd, pad], dim=-1)
-        w_local = (rp[:, skeleton._rot_index[lv], None] * axes_local).sum(2)
-        t_dot = rp[:, skeleton._trans_index[lv]]
+        rates = rp[:, skeleton._rot_index[lv]]  # (N, S, slots)
+        w_local = rates[:, :, 0, None] * axes_local[:, :, 0]
+        for slot in range(1, rates.shape[2]):
+            w_local = w_local + rates[:, :, slot, None] * axes_local[:, :, slot]
+        columns += [w_local[..., None], rp[:, skeleton._trans_index[lv]][..., None]]
+    local = torch.cat(columns, -1)  # (N, S, 3, 4 or 6)
     Rs, ps, Rp, ws, vs = [], [], [], [], []
     start = 0
     for d, (members, parent_slots) in enumerate(chains.levels):
@@ -196,17 +203,16 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
             R_par = torch.eye(3, dtype=h.dtype).expand(h.shape[0], members.shape[0], 3, 3)
             R, p = prefix[:, sl], t_local[:, sl]
             if hd is not None:
-                w, v = w_local[:, sl], t_dot[:, sl]
+                w, v = local[:, sl, :, 4], local[:, sl, :, 5]
         else:
             R_par = Rs[-1][:, parent_slots]
-            R = R_par @ prefix[:, sl]
-            arm = (R_par @ t_local[:, sl, :, None]).squeeze(-1)
+            world = R_par @ local[:, sl]
+            R, arm = world[..., :3], world[..., 3]
             p = ps[-1][:, parent_slots] + arm
             if hd is not None:
                 w_par = ws[-1][:, parent_slots]
-                w = w_par + (R_par @ w_local[:, sl, :, None]).squeeze(-1)
-                v = vs[-1][:, parent_slots] + torch.linalg.cross(w_par, arm, dim=-1) + \
-                    (R_par @ t_dot[:, sl, :, None]).squeeze(-1)
+                w = w_par + world[..., 4]
+                v = vs[-1][:, parent_slots] + torch.linalg.cross(w_par, arm, dim=-1) + world[..., 5]
         Rs.append(R)
         ps.append(p)
         Rp.append(R_par)
