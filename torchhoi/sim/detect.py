@@ -526,7 +526,7 @@ class _Detector:
                         if e.kind == "ball":
                             xo, vo = (np.array(f) for f in segs[e.other].scalar_state(t))
                         else:
-                            xo, _, vo, _ = self._taylor(index_of[k], t)
+                            xo, vo = self._taylor_point(index_of[k], t)
                         y = x - xo
                         dist = math.sqrt(float(y @ y))
                         g_dot = float(y @ (v - vo)) / dist
@@ -788,10 +788,16 @@ class _Detector:
         return (p + v * d + 0.5 * a * d * d + jerk * (d * d * d / 6), R + (W * d + 0.5 * A * d * d) @ R,
                 v + a * d + 0.5 * jerk * d * d, w + alpha * d + 0.5 * alpha_dot * d * d)
 
+    def _taylor_point(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_taylor`'s position and velocity only (the Newton steps need no rotation)."""
+        t0, p, _, v, _, a, _, jerk, _, _, _ = self._refine_frames[index]
+        d = t - t0
+        return p + d * (v + d * (0.5 * a + d * (jerk / 6))), v + d * (a + (0.5 * d) * jerk)
+
     def _part_positions(self, t: float, indices: list[int]) -> tuple[Tensor, Tensor]:
         if self._refine_frames is not None:
-            frames = [self._taylor(i, t) for i in indices]
-            return torch.from_numpy(np.stack([f[0] for f in frames])), torch.from_numpy(np.stack([f[2] for f in frames]))
+            frames = [self._taylor_point(i, t) for i in indices]
+            return torch.from_numpy(np.stack([f[0] for f in frames])), torch.from_numpy(np.stack([f[1] for f in frames]))
         if self.exact:
             return self.paths.exact(t, indices)
         pos, vel = self.paths.at_scalar(t, indices)

@@ -228,6 +228,9 @@ class LinearTrajectory:
         keys = {key for key, _ in ids}
         if len(keys) == 1:
             key = ids[0][0]
+            first = ids[0][1] if ids else 0
+            if all(i == first + k for k, (_, i) in enumerate(ids)):  # consecutive requests: views
+                return tuple(f[first: first + len(ids)] for f in self._jets[key])
             index = torch.tensor([i for _, i in ids], dtype=torch.long)
             return tuple(f[index] for f in self._jets[key])
         return tuple(torch.stack([self._jets[key][f][i] for key, i in ids]) for f in range(len(PointJets._fields)))
