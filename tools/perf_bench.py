@@ -6,7 +6,8 @@ Everything is measured in one run, one thread, medians over repeats:
   cascade: 10 catches and 10 releases), with a drag of one ball added to the session's
   constraints. ``step_ms_median`` is the full edit step (story at the new point, rows, KKT,
   update; ``Editor(fast=True, corrections=0)``); its parts are timed on their own at the same u
-  (``detect_ms``: fresh sampled detection; ``track_ms``: the story followed from the last point;
+  (``detect_ms``: fresh sampled detection; ``track_ms``: the story followed from the last point,
+  refined once as the editor does;
   ``rows_ms``: the closed-form linear pass; ``kkt_ms``). ``fd_step_ms_median`` is the same
   step with central-difference rows (2 n_u evaluations of the constraints through the same fast
   simulation; for scenes with ``fd_columns < n_controls`` the columns were sampled and the time
@@ -97,7 +98,7 @@ def _fast_parts(editor: Editor, repeats: int) -> dict:
     grid = editor.fast_grid_dt
     detected = detect_events(scene, t_end, grid_dt=grid, exact=False)
     out = {"detect_ms": _median_ms(lambda: detect_events(scene, t_end, grid_dt=grid, exact=False), repeats),
-           "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=grid), repeats),
+           "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=grid, refinements=1), repeats),
            "rows_ms": _median_ms(lambda: linearize(scene, detected, t_end, constraints), repeats)}
     J, C, sizes, _ = editor._rows(scene.flatten(), constraints)
     # the rows a step solves: the equalities and the violated inequalities (the active set)
@@ -372,9 +373,11 @@ def bench_compiled(repeats: int) -> dict:
         jets.set_compiled(True)
         _drag_steps(editor, drag, 3)  # compiles the padded sizes it meets
         compile_s = time.perf_counter() - t0
+        warmed = jets.compiled_sizes()
         compiled = statistics.median(r.milliseconds for r in _drag_steps(editor, drag, repeats + 2)[2:])
         return {"scene": "juggling", "eager_step_ms": round(eager, 2), "compiled_step_ms": round(compiled, 2),
-                "compile_s": round(compile_s, 1), "recompiles_while_editing": jets.compiled_sizes()}
+                "compile_s": round(compile_s, 1), "compiled_sizes": warmed,
+                "recompiles_while_editing": sorted(set(jets.compiled_sizes()) - set(warmed))}
     except Exception as exc:  # an optional path: report why it is unavailable
         return {"available": False, "reason": f"{type(exc).__name__}: {exc}"[:300]}
     finally:

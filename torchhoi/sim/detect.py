@@ -176,6 +176,7 @@ class _Detector:
         self.t_end = t_end
         self.rest_speed = rest_speed
         self.g = scene.gravity.detach()
+        self._g_plain = np.array(self.g.tolist())
         self.ball_names = list(scene.balls)
         self.balls = {n: scene.balls[n] for n in self.ball_names}
         self.ode_balls = {n for n, b in self.balls.items() if flight == "ode" or b.has_air_forces}
@@ -535,7 +536,8 @@ class _Detector:
                         t = t - (dist - reach) / g_dot
                 if not abs(t - e.time) < max_shift:
                     return None
-                self._apply(segs, e.kind, e.ball, e.other, t)
+                if not self._apply_plain(segs, e.kind, e.ball, e.other, t):
+                    self._apply(segs, e.kind, e.ball, e.other, t)
                 out.append(replace(e, time=t))
                 for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
                     self.timeline[b].append((t, segs[b], out[-1]))
@@ -774,6 +776,79 @@ class _Detector:
             segs[other] = self._free(other, t, xo, vo - impulse / bo.mass * n, so.w)
             return False
         raise AssertionError(kind)
+
+    def _apply_plain(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool:
+        """:meth:`_apply` in NumPy on the refinement's Taylor frames, for the events the fast path
+        follows (releases, catches and impacts on spheres, ball pairs; frictionless, no air
+        forces): the same equations without a tensor op per 3-vector. False (nothing done) for
+        anything else, which :meth:`_apply` then handles."""
+        b = self.balls[ball]
+        seg = segs[ball]
+        if b.friction != 0.0 or ball in self.ode_balls or self._refine_frames is None or kind == "plane":
+            return False
+        if kind == "release":
+            grasp = self.scene.grasps[other]
+            idx = self.point_index[grasp.collider][0]
+            if idx not in self._refine_frames:
+                return False
+            p, R, v, w = self._taylor(idx, t)
+            arm = R @ seg.offset.numpy()
+            segs[ball] = self._free_plain(ball, t, p + arm, v + np.cross(w, arm), w, grasp.collider)
+            return True
+        x0, v0, a = self._segment_plain(seg)
+        tau = t - seg.t0
+        x, v = x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau
+        if kind in ("collider", "catch"):
+            cname = self._collider_of(kind, other)
+            idx = self.point_index[cname]
+            if len(idx) != 1 or idx[0] not in self._refine_frames:
+                return False
+            self._points_at.pop((cname, t), None)
+            if kind == "catch":
+                self.used_catches.add(other)
+                p, R, _, _ = self._taylor(idx[0], t)
+                hold = float(self.scene.grasps[other].hold.detach())
+                held = _Segment("held", b.radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
+                                grasp=other, release=t + hold, offset=torch.from_numpy(R.T @ (x - p)), w=seg.w)
+                segs[ball] = held
+                return True
+            p, vq = self._taylor_point(idx[0], t)
+            d = x - p
+            n = d / math.sqrt(float(d @ d))
+            e = float(b.restitution.detach()) * float(self.colliders[cname].restitution.detach())
+            v_new = v - (1 + e) * float((v - vq) @ n) * n
+            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
+            return True
+        if kind == "ball":
+            so = segs[other]
+            bo = self.balls[other]
+            if bo.friction != 0.0 or other in self.ode_balls:
+                return False
+            xo0, vo0, ao = self._segment_plain(so)
+            tau_o = t - so.t0
+            xo, vo = xo0 + (vo0 + 0.5 * ao * tau_o) * tau_o, vo0 + ao * tau_o
+            d = x - xo
+            n = d / math.sqrt(float(d @ d))
+            e = float(b.restitution.detach()) * float(bo.restitution.detach())
+            impulse = -(1 + e) * float((v - vo) @ n) / (1 / b.mass + 1 / bo.mass)
+            segs[ball] = self._free_plain(ball, t, x, v + impulse / b.mass * n, seg.w, None)
+            segs[other] = self._free_plain(other, t, xo, vo - impulse / bo.mass * n, so.w, None)
+            return True
+        return False
+
+    @staticmethod
+    def _segment_plain(seg: _Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return seg._plain()[3:]
+
+    def _free_plain(self, ball: str, t: float, x: np.ndarray, v: np.ndarray, w, released_from: str | None
+                    ) -> _Segment:
+        """A ballistic flight from NumPy values (its plain copies filled in); spin ``w`` a tensor,
+        an array or None."""
+        a = self._g_plain
+        if isinstance(w, np.ndarray):
+            w = torch.from_numpy(w)
+        return _Segment("free", self.balls[ball].radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
+                        released_from=released_from, w=w, _floats=(x.tolist(), v.tolist(), a.tolist(), x, v, a))
 
     def _collider_of(self, kind: str, other: str) -> str:
         """The collider of a ``collider`` event (``other``) or a catch or release (its grasp's)."""
