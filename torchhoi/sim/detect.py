@@ -28,7 +28,7 @@ from torch import Tensor
 from .bodies import collider_contact, collider_points
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
-from .paths import PartPaths, hermite_np, skew_np
+from .paths import PartPaths, cross_np, hermite_np, skew_np
 
 __all__ = ["DetectedEvent", "detect_events", "track_events"]
 
@@ -609,21 +609,36 @@ class _Detector:
             reach = np.array([collider.radius + q[3].radius for q in mine])[piece]
             g_all = np.linalg.norm(x0 + (v0 + 0.5 * a * tau) * tau - pos[:, 0], axis=-1) - reach
             s_all = np.linalg.norm(v0 + a * tau - vel[:, 0], axis=-1)
-            bounds = np.cumsum([0] + [T.shape[0] for T in Ts])
-            for k, (ball, t0, t1, seg, end, released) in enumerate(mine):
-                if seg.ode is not None:
-                    return False
-                ends_here = end is not None and end.kind in ("collider", "catch") and \
-                    self._collider_of(end.kind, end.other) == cname
+            if any(q[3].ode is not None for q in mine):
+                return False
+            # _clear's rules on all pieces at once (per piece: arming, approaching crossings, dips),
+            # then the suspect intervals sampled again one by one
+            sizes = np.array([T.shape[0] for T in Ts])
+            starts = np.cumsum(sizes) - sizes
+            arm = np.array([max(self.release_separation if q[5] == cname else 0.0, 1e-9) for q in mine])[piece]
+            last_armed = np.maximum.accumulate(np.where(g_all > arm, np.arange(T_all.shape[0]), -1))
+            armed = last_armed >= starts[piece]
+            inside = piece[:-1] == piece[1:]  # intervals within one piece
+            bound = 1.5 * np.maximum(s_all[1:], s_all[:-1]) * np.diff(T_all)
+            positive = inside & armed[:-1] & (g_all[:-1] > 0)
+            hit = positive & (g_all[1:] <= 0)
+            suspect = positive & ~hit & (0.5 * (g_all[:-1] + g_all[1:] - bound) <= 0)
+            for k, (_, _, _, seg, end, _) in enumerate(mine):
+                if end is not None and end.kind in ("collider", "catch") and \
+                        self._collider_of(end.kind, end.other) == cname:
+                    last = starts[k] + sizes[k] - 2  # the final contact, in the piece's last interval
+                    hit[last] = suspect[last] = False
+            if hit.any():
+                return False
+            for i in np.flatnonzero(suspect):
+                seg, r = mine[piece[i]][3], collider.radius + mine[piece[i]][3].radius
 
-                def gap_and_speed(T, seg=seg, r=collider.radius + seg.radius):
+                def gap_and_speed(T, seg=seg, r=r):
                     p_, v_ = self.paths.at_np(T, idx)
                     x, v = seg.state_np(T)
                     return np.linalg.norm(x - p_[:, 0], axis=-1) - r, np.linalg.norm(v - v_[:, 0], axis=-1)
 
-                sl = slice(bounds[k], bounds[k + 1])
-                if not self._clear(gap_and_speed, Ts[k], self.release_separation if released == cname else 0.0,
-                                   ends_here, samples=(g_all[sl], s_all[sl])):
+                if not self._clear(gap_and_speed, np.linspace(T_all[i], T_all[i + 1], 9), 0.0, False, 1):
                     return False
         # ball pairs: each piece's bounds over its own window, all pairs compared at once
         if len(pieces) > 1:
@@ -793,7 +808,7 @@ class _Detector:
                 return False
             p, R, v, w = self._taylor(idx, t)
             arm = R @ seg.offset.numpy()
-            segs[ball] = self._free_plain(ball, t, p + arm, v + np.cross(w, arm), w, grasp.collider)
+            segs[ball] = self._free_plain(ball, t, p + arm, v + cross_np(w, arm), w, grasp.collider)
             return True
         x0, v0, a = self._segment_plain(seg)
         tau = t - seg.t0

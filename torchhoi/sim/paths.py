@@ -15,7 +15,7 @@ from torch import Tensor
 
 from ..motion import BodyPart, body_part_states
 
-__all__ = ["PartPaths", "hermite_np", "skew_np"]
+__all__ = ["PartPaths", "cross_np", "hermite_np", "skew_np"]
 
 
 def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -29,6 +29,11 @@ def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tu
     pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
     vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
     return pos, vel
+
+
+def cross_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` of two 3-vectors (``np.cross`` costs ~10x more on a single pair)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def skew_np(w: np.ndarray) -> np.ndarray:
@@ -114,8 +119,9 @@ class PartPaths:
         u = np.clip((t - self.start) / self.dt, 0.0, n - 1)
         i = np.minimum(u.astype(np.int64), n - 2)
         s = (u - i)[:, None, None]
-        P, V = self.np_positions[:, indices], self.np_velocities[:, indices]
-        p0, p1, m0, m1 = P[i], P[i + 1], V[i] * self.dt, V[i + 1] * self.dt
+        rows, cols = i[:, None], np.asarray(indices)[None, :]  # only the samples needed, not whole columns
+        P, V = self.np_positions, self.np_velocities
+        p0, p1, m0, m1 = P[rows, cols], P[rows + 1, cols], V[rows, cols] * self.dt, V[rows + 1, cols] * self.dt
         s2 = s * s
         s3 = s2 * s
         pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * m1
@@ -183,7 +189,7 @@ class PartPaths:
             arm = self.np_rotations[k, index] @ offset
             w = self.np_angular[k, index]
             xs.append(self.np_positions[k, index] + arm)
-            vs.append(self.np_velocities[k, index] + np.cross(w, arm))
+            vs.append(self.np_velocities[k, index] + cross_np(w, arm))
         x, v = hermite_np(self.np_times[i:i + 2], np.stack(xs), np.stack(vs), np.array([t]))
         return x[0], v[0], (1 - s) * self.np_angular[i, index] + s * self.np_angular[i + 1, index]
 
