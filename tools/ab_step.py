@@ -5,7 +5,7 @@ This machine's speed drifts by up to 2x over minutes, so two benchmark runs cann
 a ratio measured with both versions interleaved in one process can. The scene is built and
 scripted once with the working tree, pickled, and loaded into both versions (``REF``'s
 ``torchhoi`` is extracted with ``git archive`` and imported as ``torchhoi_ref``); each then
-drags the same ball by 1 mm a step (as ``perf_bench._drag_steps``), in alternating rounds. Prints
+drags the same ball by 1 mm a step (``perf_bench._drag_steps``), in alternating rounds. Prints
 one JSON object: each version's median and 10th-percentile step (ms) and their ratio.
 """
 from __future__ import annotations
@@ -55,22 +55,6 @@ def _scene_bytes(name: str) -> bytes:
     return pickle.dumps((scene, editor.t_end, list(editor.constraints.values()), drag))
 
 
-def _drag_steps(editor, name, steps: int, error, delta: float = 1e-3) -> list:
-    """``perf_bench._drag_steps`` with the version's own ``EditError`` (a drag that conflicts
-    with the session's constraints is dropped and the step re-satisfies them)."""
-    reports = []
-    for _ in range(steps):
-        if name is not None and name in editor.constraints:
-            target = [v + (delta if i == 0 else 0.0) for i, v in enumerate(editor.constraints[name].target)]
-            try:
-                reports.append(editor.step({name: target}, label="ab"))
-                continue
-            except error:
-                editor.remove(name)
-        reports.append(editor.step(label="ab"))
-    return reports
-
-
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("ref", help="a commit, branch or tag")
@@ -90,6 +74,7 @@ def main(argv=None) -> dict:
             del sys.modules[stale]  # an earlier call's extraction (gone with its folder)
         import torchhoi
         import torchhoi_ref
+        from perf_bench import _drag_steps
         data = _scene_bytes(args.scene)
         editors = {}
         for label, package, module in (("ref", "torchhoi_ref", torchhoi_ref), ("tree", "torchhoi", torchhoi)):
@@ -97,13 +82,13 @@ def main(argv=None) -> dict:
             editor = module.edit.Editor(scene, t_end, corrections=0)
             for c in constraints:
                 editor.constraints[c.name] = c
-            _drag_steps(editor, drag, 3, module.edit.EditError)  # warm: caches, the first tracking
+            _drag_steps(editor, drag, 3, error=module.edit.EditError)  # warm: caches, the first tracking
             editors[label] = (editor, drag, module.edit.EditError)
         steps: dict[str, list[float]] = {"ref": [], "tree": []}
         for k in range(args.rounds):
             for label in (("ref", "tree") if k % 2 else ("tree", "ref")):
                 editor, drag, error = editors[label]
-                reports = _drag_steps(editor, drag, args.steps, error)
+                reports = _drag_steps(editor, drag, args.steps, error=error)
                 if not all(r.accepted for r in reports):
                     raise RuntimeError(f"{label}: a step was refused")
                 steps[label] += [r.milliseconds for r in reports]

@@ -75,9 +75,10 @@ def _add_drag(editor: Editor) -> str | None:
     return None
 
 
-def _drag_steps(editor: Editor, name: str | None, steps: int, delta: float = 1e-3) -> list:
+def _drag_steps(editor: Editor, name: str | None, steps: int, delta: float = 1e-3, error=EditError) -> list:
     """``steps`` edit steps, each dragging ``name`` by ``delta`` in x (or, without a drag or when
-    the drag conflicts with the session's constraints, re-satisfying them)."""
+    the drag conflicts with the session's constraints, re-satisfying them; ``error``: the
+    editor's ``EditError``, for another version of torchhoi)."""
     reports = []
     for k in range(steps):
         if name is not None and name in editor.constraints:
@@ -85,7 +86,7 @@ def _drag_steps(editor: Editor, name: str | None, steps: int, delta: float = 1e-
             try:
                 reports.append(editor.step({name: target}, label="bench"))
                 continue
-            except EditError:  # e.g. the session pins that ball's flight: drag nothing
+            except error:  # e.g. the session pins that ball's flight: drag nothing
                 editor.remove(name)
         reports.append(editor.step(label="bench"))
     return reports
