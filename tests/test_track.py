@@ -76,3 +76,44 @@ def test_a_story_that_is_no_longer_the_story_is_not_tracked():
     # events past the horizon cannot be followed either
     late = predicted + [replace(predicted[-1], time=T_END + 0.1)]
     assert track_events(scene, T_END, late, grid_dt=1 / 120) is None
+
+
+def _refined_both_ways(scene, t_end, monkeypatch):
+    """The refinement of a sampled story with its NumPy replay and with the tensor one (the
+    NumPy path switched off), and the two timelines."""
+    from torchhoi.sim.detect import _Detector
+    events = detect_events(scene, t_end, grid_dt=1 / 120, exact=False)
+    part_times = [e.time for e in events if e.kind in ("collider", "catch", "release")]
+    out = []
+    for plain in (True, False):
+        if not plain:
+            monkeypatch.setattr(_Detector, "_apply_plain", lambda self, *a: False)
+        detector = _Detector(scene, t_end, 1 / 120, 0.02, exact=False, frame_times=part_times)
+        # the predicted story a step would bring: every time 2e-5 s off
+        refined = detector.refine([replace(e, time=e.time + 2e-5) for e in events], max_shift=5e-3)
+        assert refined is not None
+        out.append((refined, detector.timeline))
+    return events, out
+
+
+def _segment_values(timeline):
+    return torch.cat([torch.cat([seg.x0, seg.v0, torch.tensor([t])]) for line in timeline.values()
+                      for t, seg, _ in line])
+
+
+def test_the_refinements_numpy_replay_is_the_tensor_replay(monkeypatch):
+    """Catches and releases (juggling), impacts on moving spheres (paddles) and a ball pair."""
+    from torchhoi.scenes import three_paddles
+    from torchhoi.sim import Ball, Scene
+    pair = Scene(gravity=(0.0, 0.0, 0.0))
+    pair.add_ball("a", Ball([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], radius=0.1, mass=1.0, restitution=0.9))
+    pair.add_ball("b", Ball([1.0, 0.05, 0.0], [-0.5, 0.0, 0.0], radius=0.1, mass=2.0, restitution=0.8))
+    for scene, t_end, kinds in ((_caught_scene(), T_END, {"catch", "release"}), (three_paddles(1.6), 1.6, {"collider"}),
+                                (pair, 1.5, {"ball"})):
+        events, ((fast, fast_line), (slow, slow_line)) = _refined_both_ways(scene, t_end, monkeypatch)
+        monkeypatch.undo()
+        assert kinds <= {e.kind for e in events}
+        assert _signature(fast) == _signature(slow) == _signature(events)
+        assert max(abs(a.time - b.time) for a, b in zip(fast, slow)) < 1e-13
+        assert max(abs(a.time - b.time) for a, b in zip(fast, events)) < 1e-9  # refined back to the roots
+        assert torch.allclose(_segment_values(fast_line), _segment_values(slow_line), atol=1e-12, rtol=0)
