@@ -60,7 +60,7 @@ class _Chains(NamedTuple):
     subset: Tensor  # (S,) the chains' joints, level-major
     offsets: Tensor  # (P, 3) each point's offset in its joint's frame
     rotations: Tensor  # (P, 3, 3) each point's rotation in its joint's frame
-    levels: list  # per depth: (joint ids (M,), parent slots in the previous level (M,))
+    levels: list  # per depth: (joint ids (M,), parent slots in the previous level (M,), how to read them)
     entry_joint: Tensor  # (P, L) index into the flattened subset (level-major)
     entry_kind: Tensor  # (P, L) 0 pad, 1 rotation slot s, 2 translation axis
     entry_slot: Tensor  # (P, L) rotation slot or translation axis
@@ -94,7 +94,12 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
             slot_of[j] = (d, s)
             flat[j] = len(flat)
         parent_slots = [slot_of[parents[j]][1] if parents[j] >= 0 else 0 for j in members]
-        levels.append((torch.tensor(members, dtype=torch.long), torch.tensor(parent_slots, dtype=torch.long)))
+        previous = len(levels[-1][0]) if levels else 0
+        # how a level reads its parents: "same" slots (a view), one parent for all ("expand", a
+        # view) or a gather; chains are mostly single joints, and a gather copies
+        how = ("same" if parent_slots == list(range(previous)) else
+               "expand" if previous == 1 else "index")
+        levels.append((torch.tensor(members, dtype=torch.long), torch.tensor(parent_slots, dtype=torch.long), how))
     n = skeleton.n_dofs
     rows = []
     for j in joints:
@@ -117,7 +122,7 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
     L = max(len(r) for r in rows)
     pad = [(0, 0, 0, n)]
     table = torch.tensor([r + pad * (L - len(r)) for r in rows], dtype=torch.long)  # (P, L, 4)
-    chains = _Chains(torch.cat([m for m, _ in levels]), offsets, rotations, levels, table[..., 0], table[..., 1],
+    chains = _Chains(torch.cat([m for m, _, _ in levels]), offsets, rotations, levels, table[..., 0], table[..., 1],
                      table[..., 2], table[..., 3], torch.tensor([flat[j] for j in joints], dtype=torch.long))
     _CACHE[key] = (skeleton, chains)
     return chains
@@ -196,23 +201,32 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
     local = torch.cat(columns, -1)  # (N, S, 3, 4 or 6)
     Rs, ps, Rp, ws, vs = [], [], [], [], []
     start = 0
-    for d, (members, parent_slots) in enumerate(chains.levels):
-        sl = slice(start, start + members.shape[0])
-        start += members.shape[0]
+    for d, (members, parent_slots, how) in enumerate(chains.levels):
+        M = members.shape[0]
+        sl = slice(start, start + M)
+        start += M
+
+        def parent(x: Tensor) -> Tensor:
+            if how == "same":
+                return x
+            if how == "expand":
+                return x.expand(x.shape[0], M, *x.shape[2:])
+            return x[:, parent_slots]
+
         if d == 0:
-            R_par = torch.eye(3, dtype=h.dtype).expand(h.shape[0], members.shape[0], 3, 3)
+            R_par = torch.eye(3, dtype=h.dtype).expand(h.shape[0], M, 3, 3)
             R, p = prefix[:, sl], t_local[:, sl]
             if hd is not None:
                 w, v = local[:, sl, :, 4], local[:, sl, :, 5]
         else:
-            R_par = Rs[-1][:, parent_slots]
+            R_par = parent(Rs[-1])
             world = R_par @ local[:, sl]
             R, arm = world[..., :3], world[..., 3]
-            p = ps[-1][:, parent_slots] + arm
+            p = parent(ps[-1]) + arm
             if hd is not None:
-                w_par = ws[-1][:, parent_slots]
+                w_par = parent(ws[-1])
                 w = w_par + world[..., 4]
-                v = vs[-1][:, parent_slots] + torch.linalg.cross(w_par, arm, dim=-1) + world[..., 5]
+                v = parent(vs[-1]) + torch.linalg.cross(w_par, arm, dim=-1) + world[..., 5]
         Rs.append(R)
         ps.append(p)
         Rp.append(R_par)
