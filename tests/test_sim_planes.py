@@ -154,6 +154,9 @@ def test_scene_groups_weights_and_flattening():
     assert u.numel() == 3 + 3 + 3 + 1 + 3 + 1
     D_diag = s.metric()
     assert D_diag[:9].eq(4.0).all() and D_diag[9:].eq(1.0).all()
+    D_diag[:] = 0.0  # the caller's copy: the scene's (cached) metric is not touched
+    s.set_weight("planes.ground.geometry", 2.5)  # and a new weight is seen
+    assert s.metric()[:9].eq(4.0).all() and s.metric()[9] == 1.0 and s.metric()[10:14].eq(2.5).all()
     back = s.unflatten(u)
     torch.testing.assert_close(back["balls.b.velocity"], s.balls["b"].velocity.detach())
     with pytest.raises(ValueError, match="parameters need 14"):
