@@ -117,3 +117,61 @@ def test_the_refinements_numpy_replay_is_the_tensor_replay(monkeypatch):
         assert max(abs(a.time - b.time) for a, b in zip(fast, slow)) < 1e-13
         assert max(abs(a.time - b.time) for a, b in zip(fast, events)) < 1e-9  # refined back to the roots
         assert torch.allclose(_segment_values(fast_line), _segment_values(slow_line), atol=1e-12, rtol=0)
+
+
+def _moved_story(scene, t_end, moves):
+    """The story before and the first-order prediction after ``moves`` (parameter name -> change)."""
+    detected = detect_events(scene, t_end, grid_dt=1 / 120, exact=False)
+    lin, _ = linearize(scene, detected, t_end, [])
+    dT = torch.stack([dt for _, _, dt in lin.events])
+    du = torch.zeros_like(scene.flatten())
+    params = dict(scene.named_parameters())
+    for name, change in moves.items():
+        sl = scene.control_slices()[name]
+        du[sl] = torch.as_tensor(change, dtype=D).reshape(-1)
+        with torch.no_grad():
+            params[name].add_(du[sl].reshape(params[name].shape))
+    return detected, [replace(e, time=e.time + d) for e, d in zip(detected, (dT @ du).tolist())]
+
+
+def test_plane_contacts_predicted_late_are_tracked():
+    """A dropped ball's bounces after raising it 5 cm: first order predicts them ~1e-4 s late (the
+    fall time is concave in the height); the refinement finds the earlier roots."""
+    from torchhoi.sim import Ball, Plane, Scene
+    scene = Scene()
+    scene.add_plane("ground", Plane())
+    scene.add_ball("b", Ball([0.0, 0.8, 0.0], [0.3, 0.0, 0.0], radius=0.05, restitution=0.8))
+    t_end = 1.5
+    _, predicted = _moved_story(scene, t_end, {"balls.b.position": [0.0, 0.05, 0.0]})
+    exact = detect_events(scene, t_end)
+    assert _signature(predicted) == _signature(exact) and {e.kind for e in exact} == {"plane"}
+    assert max(a.time - b.time for a, b in zip(predicted, exact)) > 1e-5  # late
+    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 120, refinements=1)
+    assert tracked is not None
+    lin, _ = linearize(scene, tracked, t_end, [])
+    assert max(abs(a.time - b.time) for a, b in zip(lin.refined(), exact)) < 1e-12
+
+
+def test_a_flight_that_starts_at_an_impact_on_a_fast_part_is_tracked():
+    """The kick: after the toe's impact the gap on the sampled path is ~1e-7 m (the toe's jerk
+    and the interpolation), and the interval from the impact to the next sample looks like a
+    dip at every subdivision; verification takes the detection's rule (nothing found at the last
+    level is no crossing), so the story is followed."""
+    from torchhoi.scenes import SCENES
+    entry = SCENES["kick"]
+    scene = entry.build()
+    editor = Editor(scene, entry.horizon)
+    entry.script(editor)
+    t_end = editor.t_end
+    exact0 = detect_events(scene, t_end)
+    assert [e.kind for e in exact0] == ["collider"]
+    name = next(n for n in scene.control_slices() if n.startswith("characters."))
+    sl = scene.control_slices()[name]
+    change = torch.zeros(sl.stop - sl.start, dtype=D)
+    change[::7] = 1e-3
+    _, predicted = _moved_story(scene, t_end, {name: change})
+    exact = detect_events(scene, t_end)
+    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 120, refinements=1)
+    assert tracked is not None and _signature(tracked) == _signature(exact)
+    lin, _ = linearize(scene, tracked, t_end, [])
+    assert max(abs(a.time - b.time) for a, b in zip(lin.refined(), exact)) < 1e-12

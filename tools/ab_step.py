@@ -6,7 +6,8 @@ a ratio measured with both versions interleaved in one process can. The scene is
 scripted once with the working tree, pickled, and loaded into both versions (``REF``'s
 ``torchhoi`` is extracted with ``git archive`` and imported as ``torchhoi_ref``); each then
 drags the same ball by 1 mm a step (``perf_bench._drag_steps``), in alternating rounds. Prints
-one JSON object: each version's median and 10th-percentile step (ms) and their ratio.
+one JSON object: each version's median and 10th-percentile step (ms), how many steps it
+refused, and the ratio of the medians.
 """
 from __future__ import annotations
 
@@ -85,18 +86,18 @@ def main(argv=None) -> dict:
             _drag_steps(editor, drag, 3, error=module.edit.EditError)  # warm: caches, the first tracking
             editors[label] = (editor, drag, module.edit.EditError)
         steps: dict[str, list[float]] = {"ref": [], "tree": []}
+        refused = {"ref": 0, "tree": 0}
         for k in range(args.rounds):
             for label in (("ref", "tree") if k % 2 else ("tree", "ref")):
                 editor, drag, error = editors[label]
                 reports = _drag_steps(editor, drag, args.steps, error=error)
-                if not all(r.accepted for r in reports):
-                    raise RuntimeError(f"{label}: a step was refused")
+                refused[label] += sum(not r.accepted for r in reports)  # (a drag into a story change)
                 steps[label] += [r.milliseconds for r in reports]
     out = {"scene": args.scene, "ref": args.ref}
     for label, values in steps.items():
         values.sort()
         out[label] = {"median_ms": round(statistics.median(values), 2), "p10_ms": round(values[len(values) // 10], 2),
-                      "steps": len(values)}
+                      "steps": len(values), "refused": refused[label]}
     out["ratio_tree_over_ref"] = round(out["tree"]["median_ms"] / out["ref"]["median_ms"], 3)
     print(json.dumps(out, indent=1))
     return out

@@ -514,7 +514,8 @@ class _Detector:
                     t = seg.release
                 elif e.kind == "plane":
                     n, d, _ = self.planes[e.other]
-                    t = _plane_root(seg, n, d, seg.radius, e.time - 1e-6)
+                    # the first approaching root of the flight (the prediction may be past it)
+                    t = _plane_root(seg, n, d, seg.radius, max(seg.t0, e.time - max_shift))
                     if t is None:
                         return None
                 else:
@@ -568,11 +569,13 @@ class _Detector:
                     return False
         grid = self.paths.np_times
         pieces = []  # (ball, t0, t1, segment, ending event, released from)
+        begins = []  # the event that began each piece (None at the start)
         for ball, line in self.timeline.items():
-            for k, (t0, seg, _) in enumerate(line):
+            for k, (t0, seg, begin) in enumerate(line):
                 t1, end = (line[k + 1][0], line[k + 1][2]) if k + 1 < len(line) else (self.t_end, None)
                 if seg.kind == "free" and t1 > t0:
                     pieces.append((ball, t0, t1, seg, end, seg.released_from))
+                    begins.append(begin)
         boxes = [q[3].box(q[1], q[2]) for q in pieces]  # each flight's bounds, for the broad phases
         for ball, t0, t1, seg, end, released in pieces:
             for pname, (n, d, _e) in self.planes.items():
@@ -587,8 +590,8 @@ class _Detector:
             idx = self.point_index[cname]
             if len(idx) != 1:
                 return False
-            mine = []
-            for q, (lo_b, hi_b) in zip(pieces, boxes):
+            mine, mine_begins = [], []
+            for q, begin, (lo_b, hi_b) in zip(pieces, begins, boxes):
                 if not self.scene.collides(q[0], cname):
                     continue
                 lo_c, hi_c = self.paths.box(q[1], q[2], idx)
@@ -596,9 +599,24 @@ class _Detector:
                 if np.any(lo_b - hi_c > reach) or np.any(lo_c - hi_b > reach):
                     continue
                 mine.append(q)
+                mine_begins.append(begin)
             if not mine:
                 continue
-            Ts = [np.concatenate([[t0], grid[(grid > t0) & (grid < t1)], [t1]]) for _, t0, t1, *_ in mine]
+
+            def touches(e) -> bool:  # the event is a contact with this collider
+                return e is not None and e.kind in ("collider", "catch", "release") and \
+                    self._collider_of(e.kind, e.other) == cname
+
+            ends = [touches(end) and end.kind != "release" for _, _, _, _, end, _ in mine]
+            # no samples within a quarter interval of a contact with this collider at either end
+            # of a piece: the gap is ~0 there, and the interval next to such a sample looks like a
+            # dip to zero that no subdivision resolves (events sit on spline knots, often on grid
+            # times); the final interval, with the contact, is not checked for crossings, the
+            # first one not until the ball has moved off (arming)
+            dt = self.paths.dt
+            Ts = [np.concatenate([[t0], grid[(grid > (t0 + 0.25 * dt if touches(b) else t0))
+                                             & (grid < (t1 - 0.25 * dt if e else t1))], [t1]])
+                  for (_, t0, t1, *_), b, e in zip(mine, mine_begins, ends)]
             T_all = np.concatenate(Ts)
             pos, vel = self.paths.at_np(T_all, idx)
             piece = np.repeat(np.arange(len(mine)), [T.shape[0] for T in Ts])
@@ -623,9 +641,8 @@ class _Detector:
             positive = inside & armed[:-1] & (g_all[:-1] > 0)
             hit = positive & (g_all[1:] <= 0)
             suspect = positive & ~hit & (0.5 * (g_all[:-1] + g_all[1:] - bound) <= 0)
-            for k, (_, _, _, seg, end, _) in enumerate(mine):
-                if end is not None and end.kind in ("collider", "catch") and \
-                        self._collider_of(end.kind, end.other) == cname:
+            for k, ends_here in enumerate(ends):
+                if ends_here:
                     last = starts[k] + sizes[k] - 2  # the final contact, in the piece's last interval
                     hit[last] = suspect[last] = False
             if hit.any():
@@ -672,8 +689,10 @@ class _Detector:
                samples: tuple | None = None) -> bool:
         """No approaching crossing on ``[T[0], T[-1]]`` except (when ``ends_here``) the final
         contact in the last interval; intervals where the gap could dip between samples are
-        sampled again at 9 points (as :meth:`_scan` does), up to 4 levels. ``samples``: the gap
-        and speed at ``T`` when already computed."""
+        sampled again at 9 points, up to 8 levels, with :meth:`_scan`'s rules: an interval still
+        suspect at the last level (8^-8 of a grid step, typically next to a contact where the
+        gap is ~0) holds no crossing the detection would find either. ``samples``: the gap and
+        speed at ``T`` when already computed."""
         g, speed = gap_and_speed(T) if samples is None else samples
         bound = 1.5 * np.maximum(speed[1:], speed[:-1]) * np.diff(T)
         # a pair that just touched (gap ~1e-12 at the piece's start) must separate first
@@ -686,8 +705,8 @@ class _Detector:
         if hit.any():
             return False
         for k in np.flatnonzero(suspect):
-            if depth >= 4:
-                return False
+            if depth >= 8:
+                continue
             if not cls._clear(gap_and_speed, np.linspace(T[k], T[k + 1], 9), 0.0, False, depth + 1):
                 return False
         return True
