@@ -1,5 +1,6 @@
 """Story tracking (``track_events``): an edit step's predicted story, refined and verified,
 against fresh exact detection at the new parameters (the independent oracle)."""
+import math
 from dataclasses import replace
 
 import torch
@@ -175,3 +176,32 @@ def test_a_flight_that_starts_at_an_impact_on_a_fast_part_is_tracked():
     assert tracked is not None and _signature(tracked) == _signature(exact)
     lin, _ = linearize(scene, tracked, t_end, [])
     assert max(abs(a.time - b.time) for a, b in zip(lin.refined(), exact)) < 1e-12
+
+
+def test_impacts_on_a_moving_capsule_are_tracked():
+    """Balls hitting a capsule (two part points) in its interior and past one end, after an edit
+    of their drops: the refinement's Newton steps on the segment's closest point and the
+    capsule gap checks follow the story to the roots fresh exact detection finds."""
+    from torchhoi.motion import BodyPart
+    from torchhoi.scenes import three_paddles
+    from torchhoi.sim import Ball, CapsuleCollider
+    scene = three_paddles(1.2)
+    motion = scene.characters["paddler"]
+    scene.add_collider("bar", CapsuleCollider(BodyPart.on(motion, "p1", [-0.4, 0.45, 0.0]),
+                                              BodyPart.on(motion, "p1", [0.5, 0.6, 0.1]), 0.04, restitution=0.8))
+    scene.add_ball("high", Ball([0.1, 1.6, 0.02], [0.1, 0.0, 0.0], radius=0.05, restitution=0.9))
+    scene.add_ball("end", Ball([0.53, 1.8, 0.1], [0.0, 0.0, 0.0], radius=0.05, restitution=0.9))
+    t_end = 1.2
+    _, predicted = _moved_story(scene, t_end, {"balls.high.position": [0.01, 0.02, 0.0],
+                                               "balls.end.velocity": [0.0, 0.05, 0.0]})
+    exact = detect_events(scene, t_end)
+    assert {e.ball for e in exact if e.other == "bar"} == {"high", "end"}
+    assert sorted(_signature(predicted)) == sorted(_signature(exact))
+    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 120, refinements=1)
+    assert tracked is not None
+    lin, _ = linearize(scene, tracked, t_end, [])
+    refined = {(e.kind, e.ball, e.other, round(e.time, 6)): e.time for e in lin.refined()}
+    for e in exact:
+        match = min(refined.items(), key=lambda kv: abs(kv[1] - e.time) if kv[0][:3] == (e.kind, e.ball, e.other)
+                    else math.inf)
+        assert abs(match[1] - e.time) < 1e-10

@@ -167,6 +167,22 @@ def _illinois(f, a: float, b: float, fa: float, fb: float, tol: float = 1e-13, i
     return b  # the side with non-positive gap: the contact has been reached
 
 
+def _gap_and_speed_np(x: np.ndarray, v: np.ndarray, pos: np.ndarray, vel: np.ndarray, reach) -> tuple:
+    """Gaps ``|x - q| - reach`` of ball centres ``x`` ``(N, 3)`` to a collider's core (points
+    ``pos`` ``(N, 1 or 2, 3)``: a sphere's centre or a capsule's segment, ``q`` its point closest
+    to ``x``) and a bound on their rate: the relative speed at ``q``, plus, for a capsule, how
+    fast its ends move apart (the segment's far points can be faster than ``q``)."""
+    if pos.shape[1] == 1:
+        q, vq, spread = pos[:, 0], vel[:, 0], 0.0
+    else:
+        ab = pos[:, 1] - pos[:, 0]
+        s = np.clip(((x - pos[:, 0]) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)[:, None]
+        q = pos[:, 0] + s * ab
+        vq = vel[:, 0] + s * (vel[:, 1] - vel[:, 0])
+        spread = np.linalg.norm(vel[:, 1] - vel[:, 0], axis=-1)
+    return np.linalg.norm(x - q, axis=-1) - reach, np.linalg.norm(v - vq, axis=-1) + spread
+
+
 class _Detector:
     def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto",
                  exact: bool = True, frame_times: list[float] | None = None) -> None:
@@ -471,31 +487,32 @@ class _Detector:
         from ..motion.jets import point_values
         h = _REFINE_STEP
         part = [(k, e) for k, e in enumerate(events) if e.kind in ("collider", "catch", "release")]
-        index_of = {}
-        for k, e in part:
-            index_of[k] = self.point_index[self._collider_of(e.kind, e.other)][0]
-        frames: dict[int, tuple] = {}
-        by_motion: dict[int, list[int]] = {}
-        for k, _ in part:
-            by_motion.setdefault(id(self.paths.points[index_of[k]].motion), []).append(k)
-        for ks in by_motion.values():
-            indices = sorted({index_of[k] for k in ks})
-            points = [self.paths.points[i] for i in indices]
-            T = torch.tensor([events[k].time for k in ks], dtype=torch.float64)
-            extra = self.paths.extra
-            if extra is not None and extra[0].shape[0] == 3 * T.shape[0] and torch.equal(extra[0][:T.shape[0]], T):
-                pos, rot, vel, ang = (f[:, indices] for f in extra[1:])
-            else:
-                pos, rot, vel, ang = (f.numpy() for f in point_values(points, torch.cat([T, T - h, T + h])))
-            n = len(ks)
-            for j, k in enumerate(ks):
-                c = indices.index(index_of[k])
+        points_of = {k: self.point_index[self._collider_of(e.kind, e.other)] for k, e in part}  # 1 or 2
+        T = torch.tensor([e.time for _, e in part], dtype=torch.float64)
+        n = len(part)
+        extra = self.paths.extra
+        if extra is not None and extra[0].shape[0] == 3 * n and torch.equal(extra[0][:n], T):
+            fields = extra[1:]  # rows: the part events (then -h, +h), columns: every point
+        else:
+            fields = [np.zeros((3 * n, len(self.paths.points), *shape)) for shape in ((3,), (3, 3), (3,), (3,))]
+            by_motion: dict[int, list[int]] = {}
+            for i in sorted({i for ids in points_of.values() for i in ids}):
+                by_motion.setdefault(id(self.paths.points[i].motion), []).append(i)
+            for indices in by_motion.values():
+                values = point_values([self.paths.points[i] for i in indices], torch.cat([T, T - h, T + h]))
+                for f, value in zip(fields, values):
+                    f[:, indices] = value.numpy()
+        pos, rot, vel, ang = fields
+        frames: dict[int, dict[int, tuple]] = {}  # event -> {point index: exact frame and rates}
+        for j, (k, e) in enumerate(part):
+            frames[k] = {}
+            for c in points_of[k]:
                 v0, vm, vp = vel[j, c], vel[n + j, c], vel[2 * n + j, c]
                 w0, wm, wp = ang[j, c], ang[n + j, c], ang[2 * n + j, c]
                 alpha = (wp - wm) / (2 * h)
                 W, Al = skew_np(w0), skew_np(alpha)
-                frames[k] = (events[k].time, pos[j, c], rot[j, c], v0, w0, (vp - vm) / (2 * h), alpha,
-                             (vp - 2 * v0 + vm) / (h * h), (wp - 2 * w0 + wm) / (h * h), W, Al + W @ W)
+                frames[k][c] = (e.time, pos[j, c], rot[j, c], v0, w0, (vp - vm) / (2 * h), alpha,
+                                (vp - 2 * v0 + vm) / (h * h), (wp - 2 * w0 + wm) / (h * h), W, Al + W @ W)
         segs = self._start()
         # per ball: (start time, segment, the event that began it) for verify()
         self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
@@ -507,7 +524,7 @@ class _Detector:
                     out.append(e)
                     continue
                 if k in frames:
-                    self._refine_frames = {index_of[k]: frames[k]}
+                    self._refine_frames = frames[k]
                 seg = segs[e.ball]
                 t = e.time
                 if e.kind == "release":
@@ -528,7 +545,7 @@ class _Detector:
                         if e.kind == "ball":
                             xo, vo = (np.array(f) for f in segs[e.other].scalar_state(t))
                         else:
-                            xo, vo = self._taylor_point(index_of[k], t)
+                            xo, vo = self._taylor_contact(points_of[k], x, t)
                         y = x - xo
                         dist = math.sqrt(float(y @ y))
                         g_dot = float(y @ (v - vo)) / dist
@@ -588,8 +605,6 @@ class _Detector:
         # colliders: every piece's samples against each collider in one interpolation
         for cname, collider in self.colliders.items():
             idx = self.point_index[cname]
-            if len(idx) != 1:
-                return False
             mine, mine_begins = [], []
             for q, begin, (lo_b, hi_b) in zip(pieces, begins, boxes):
                 if not self.scene.collides(q[0], cname):
@@ -625,8 +640,7 @@ class _Detector:
             a = np.array([q[3]._plain()[5] for q in mine])[piece]
             tau = (T_all - np.array([q[3].t0 for q in mine])[piece])[:, None]
             reach = np.array([collider.radius + q[3].radius for q in mine])[piece]
-            g_all = np.linalg.norm(x0 + (v0 + 0.5 * a * tau) * tau - pos[:, 0], axis=-1) - reach
-            s_all = np.linalg.norm(v0 + a * tau - vel[:, 0], axis=-1)
+            g_all, s_all = _gap_and_speed_np(x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau, pos, vel, reach)
             if any(q[3].ode is not None for q in mine):
                 return False
             # _clear's rules on all pieces at once (per piece: arming, approaching crossings, dips),
@@ -651,9 +665,7 @@ class _Detector:
                 seg, r = mine[piece[i]][3], collider.radius + mine[piece[i]][3].radius
 
                 def gap_and_speed(T, seg=seg, r=r):
-                    p_, v_ = self.paths.at_np(T, idx)
-                    x, v = seg.state_np(T)
-                    return np.linalg.norm(x - p_[:, 0], axis=-1) - r, np.linalg.norm(v - v_[:, 0], axis=-1)
+                    return _gap_and_speed_np(*seg.state_np(T), *self.paths.at_np(T, idx), r)
 
                 if not self._clear(gap_and_speed, np.linspace(T_all[i], T_all[i + 1], 9), 0.0, False, 1):
                     return False
@@ -897,6 +909,17 @@ class _Detector:
         return (p + v * d + 0.5 * a * d * d + jerk * (d * d * d / 6), R + (W * d + 0.5 * A * d * d) @ R,
                 v + a * d + 0.5 * jerk * d * d, w + alpha * d + 0.5 * alpha_dot * d * d)
 
+    def _taylor_contact(self, indices: list[int], x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The collider's core point nearest the ball centre ``x`` and its velocity at ``t`` on
+        the refinement's frames: a sphere's centre, or a capsule's closest segment point (the
+        segment's end velocities interpolated, as :func:`~torchhoi.sim.bodies.collider_contact`)."""
+        if len(indices) == 1:
+            return self._taylor_point(indices[0], t)
+        (a, va), (b, vb) = (self._taylor_point(i, t) for i in indices)
+        ab = b - a
+        s = min(max(float((x - a) @ ab) / float(ab @ ab), 0.0), 1.0)
+        return a + s * ab, va + s * (vb - va)
+
     def _taylor_point(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_taylor`'s position and velocity only (the Newton steps need no rotation)."""
         t0, p, _, v, _, a, _, jerk, _, _, _ = self._refine_frames[index]
@@ -945,9 +968,8 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
     by less than 2e-7 s. ``refinements=1`` returns the first (its times ~1e-10 s from the roots
     after a typical edit step, but not checked): for a caller that polishes the times itself,
     as :func:`~torchhoi.sim.linear.linearize` does with exact kinematics, at no extra cost."""
-    if (any(e.time > t_end for e in predicted) or any(len(c.points) != 1 for c in scene.colliders.values())
-            or any(b.has_air_forces for b in scene.balls.values())):
-        return None  # capsules and ODE flights: not followed here (before any kinematics is sampled)
+    if any(e.time > t_end for e in predicted) or any(b.has_air_forces for b in scene.balls.values()):
+        return None  # ODE flights: not followed here (before any kinematics is sampled)
     part_times = [e.time for e in predicted if e.kind in ("collider", "catch", "release")]
     detector = _Detector(scene, t_end, grid_dt, rest_speed, "auto", exact=False, frame_times=part_times)
     events = list(predicted)
