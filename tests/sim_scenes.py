@@ -53,3 +53,16 @@ def catching_scene(hold=None):
     if hold is not None:
         s.add_grasp("catch", Grasp("ball", "palm", hold=hold))
     return s
+
+
+def capsule_scene():
+    """The paddles (to 1.2 s) with a capsule on the middle paddle and two balls dropped on it,
+    one in its interior and one past its end (the bat's collider, in small)."""
+    from torchhoi.scenes import three_paddles
+    scene = three_paddles(1.2)
+    motion = scene.characters["paddler"]
+    scene.add_collider("bar", CapsuleCollider(BodyPart.on(motion, "p1", [-0.4, 0.45, 0.0]),
+                                              BodyPart.on(motion, "p1", [0.5, 0.6, 0.1]), 0.04, restitution=0.8))
+    scene.add_ball("high", Ball([0.1, 1.6, 0.02], [0.1, 0.0, 0.0], radius=0.05, restitution=0.9))
+    scene.add_ball("end", Ball([0.53, 1.8, 0.1], [0.0, 0.0, 0.0], radius=0.05, restitution=0.9))
+    return scene

@@ -211,13 +211,8 @@ def test_fast_and_jacrev_editors_take_the_same_step():
 
 def test_rows_match_jacrev_on_a_moving_capsule():
     """Balls hitting a capsule (the bat's collider) in its interior and past one end."""
-    from torchhoi.sim import Ball, CapsuleCollider
-    scene = three_paddles(1.2)
-    motion = scene.characters["paddler"]
-    scene.add_collider("bar", CapsuleCollider(BodyPart.on(motion, "p1", [-0.4, 0.45, 0.0]),
-                                              BodyPart.on(motion, "p1", [0.5, 0.6, 0.1]), 0.04, restitution=0.8))
-    scene.add_ball("high", Ball([0.1, 1.6, 0.02], [0.1, 0.0, 0.0], radius=0.05, restitution=0.9))
-    scene.add_ball("end", Ball([0.53, 1.8, 0.1], [0.0, 0.0, 0.0], radius=0.05, restitution=0.9))
+    from sim_scenes import capsule_scene
+    scene = capsule_scene()
     detected = detect_events(scene, 1.2)
     assert {e.ball for e in detected if e.other == "bar"} == {"high", "end"}
     constraints = [BallState(f"at_{b}", ball=b, time=1.15, target=[0.0, 0.0, 0.0]) for b in ("high", "end")]

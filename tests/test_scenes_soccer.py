@@ -1,8 +1,6 @@
 """Soccer-ball juggling: a crude keepie-uppie, then the session authors foot, knee, head, foot."""
 import math
 
-import torch
-
 from torchhoi.edit import Editor
 from torchhoi.scenes import SCENES
 from torchhoi.scenes.soccer import TOUCHES

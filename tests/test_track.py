@@ -182,15 +182,8 @@ def test_impacts_on_a_moving_capsule_are_tracked():
     """Balls hitting a capsule (two part points) in its interior and past one end, after an edit
     of their drops: the refinement's Newton steps on the segment's closest point and the
     capsule gap checks follow the story to the roots fresh exact detection finds."""
-    from torchhoi.motion import BodyPart
-    from torchhoi.scenes import three_paddles
-    from torchhoi.sim import Ball, CapsuleCollider
-    scene = three_paddles(1.2)
-    motion = scene.characters["paddler"]
-    scene.add_collider("bar", CapsuleCollider(BodyPart.on(motion, "p1", [-0.4, 0.45, 0.0]),
-                                              BodyPart.on(motion, "p1", [0.5, 0.6, 0.1]), 0.04, restitution=0.8))
-    scene.add_ball("high", Ball([0.1, 1.6, 0.02], [0.1, 0.0, 0.0], radius=0.05, restitution=0.9))
-    scene.add_ball("end", Ball([0.53, 1.8, 0.1], [0.0, 0.0, 0.0], radius=0.05, restitution=0.9))
+    from sim_scenes import capsule_scene
+    scene = capsule_scene()
     t_end = 1.2
     _, predicted = _moved_story(scene, t_end, {"balls.high.position": [0.01, 0.02, 0.0],
                                                "balls.end.velocity": [0.0, 0.05, 0.0]})

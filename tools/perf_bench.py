@@ -61,7 +61,6 @@ def _add_drag(editor: Editor) -> str | None:
     traj = editor.trajectory()
     t = 0.5 * (editor.scene.start_time + editor.t_end)
     for ball, seq in traj.timed_story().items():
-        times = [x[2] for x in seq]
         later = [x for x in seq if x[2] > t]
         earlier = [x for x in seq if x[2] <= t]
         if later and earlier and earlier[-1][0] == "catch":
