@@ -567,9 +567,10 @@ class _Detector:
         """Whether ``events`` (as :meth:`refine` just replayed them) is the whole story: no free
         ball meets a plane, a collider or another free ball anywhere but at the events that end
         its flights, and every contact has the kind (catch or impact) the grasps give it.
-        Vectorised gap checks on the sampled paths with :meth:`_scan`'s rules (approaching
-        crossings only, pairs that just touched must separate, intervals where the gap could dip
-        between samples count as suspect); False on anything suspect, so the caller detects
+        Vectorised gap checks on the sampled paths (spheres and capsules) with :meth:`_scan`'s
+        rules: approaching crossings only, pairs that just touched must separate, intervals where
+        the gap could dip between samples are sampled again (8 levels; what is still suspect
+        then is no crossing, as for the detection). False on a crossing, so the caller detects
         afresh. Rests are not tracked."""
         if any(e.kind == "rest" or e.rests for e in events):
             return False
@@ -999,7 +1000,9 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     off; if an event does not converge (a near miss the interpolated paths turned into a
     contact), the story is detected again exactly. The fast edit path uses it."""
     if not exact and any(len(c.points) != 1 for c in scene.colliders.values()):
-        exact = True  # refine() and verify() follow sphere colliders only: capsules take the exact search
+        # capsules take the exact search: on a fast bat's interpolated path the sampled search meets
+        # near misses that the exact one does not, and then runs both (1.12x the baseball drag)
+        exact = True
     detector = _Detector(scene, t_end, grid_dt, rest_speed, flight, exact)
     events = detector.run(max_events)
     if not exact:
