@@ -183,6 +183,20 @@ def _gap_and_speed_np(x: np.ndarray, v: np.ndarray, pos: np.ndarray, vel: np.nda
     return np.linalg.norm(x - q, axis=-1) - reach, np.linalg.norm(v - vq, axis=-1) + spread
 
 
+def _crossings(T: np.ndarray, g: np.ndarray, speed: np.ndarray, arm, piece: np.ndarray, starts: np.ndarray):
+    """The rules of a gap check on samples ``T`` of one or several pieces (``piece`` per sample,
+    ``starts`` each piece's first sample): per interval, whether the gap crosses to contact
+    (``hit``) or could dip to it between the samples (``suspect``: the mean of the ends below
+    ``1.5 speed dt``), counted only once the piece is armed, its gap past ``arm`` (a pair that
+    just touched, gap ~0 at the start, or a released ball within its separation, must move
+    apart first)."""
+    armed = np.maximum.accumulate(np.where(g > np.maximum(arm, 1e-9), np.arange(T.shape[0]), -1)) >= starts[piece]
+    bound = 1.5 * np.maximum(speed[1:], speed[:-1]) * np.diff(T)
+    positive = (piece[:-1] == piece[1:]) & armed[:-1] & (g[:-1] > 0)
+    hit = positive & (g[1:] <= 0)
+    return hit, positive & ~hit & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
+
+
 class _Detector:
     def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto",
                  exact: bool = True, frame_times: list[float] | None = None) -> None:
@@ -320,18 +334,7 @@ class _Detector:
             return None
 
         def gap_and_speed(T: np.ndarray):
-            pos, vel = self.paths.at_np(T, idx)
-            x, v = seg.state_np(T)
-            if capsule:
-                ab = pos[:, 1] - pos[:, 0]
-                s = np.clip(((x - pos[:, 0]) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)[:, None]
-                q = pos[:, 0] + s * ab
-                vq = vel[:, 0] + s * (vel[:, 1] - vel[:, 0])
-                # the segment's far points may move faster than the one nearest the ball (a bat tip)
-                spread = np.linalg.norm(vel[:, 1] - vel[:, 0], axis=-1)
-            else:
-                q, vq, spread = pos[:, 0], vel[:, 0], 0.0
-            return np.linalg.norm(x - q, axis=-1) - radius, np.linalg.norm(v - vq, axis=-1) + spread
+            return _gap_and_speed_np(*seg.state_np(T), *self.paths.at_np(T, idx), radius)
 
         def gap_scalar(t: float) -> float:
             pos, _ = self.paths.at_scalar(t, idx)
@@ -618,6 +621,8 @@ class _Detector:
                 mine_begins.append(begin)
             if not mine:
                 continue
+            if any(q[3].ode is not None for q in mine):
+                return False
 
             def touches(e) -> bool:  # the event is a contact with this collider
                 return e is not None and e.kind in ("collider", "catch", "release") and \
@@ -642,24 +647,12 @@ class _Detector:
             tau = (T_all - np.array([q[3].t0 for q in mine])[piece])[:, None]
             reach = np.array([collider.radius + q[3].radius for q in mine])[piece]
             g_all, s_all = _gap_and_speed_np(x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau, pos, vel, reach)
-            if any(q[3].ode is not None for q in mine):
-                return False
-            # _clear's rules on all pieces at once (per piece: arming, approaching crossings, dips),
-            # then the suspect intervals sampled again one by one
+            # _clear's rules on all pieces at once, then the suspect intervals sampled again one by one
             sizes = np.array([T.shape[0] for T in Ts])
-            starts = np.cumsum(sizes) - sizes
-            arm = np.array([max(self.release_separation if q[5] == cname else 0.0, 1e-9) for q in mine])[piece]
-            last_armed = np.maximum.accumulate(np.where(g_all > arm, np.arange(T_all.shape[0]), -1))
-            armed = last_armed >= starts[piece]
-            inside = piece[:-1] == piece[1:]  # intervals within one piece
-            bound = 1.5 * np.maximum(s_all[1:], s_all[:-1]) * np.diff(T_all)
-            positive = inside & armed[:-1] & (g_all[:-1] > 0)
-            hit = positive & (g_all[1:] <= 0)
-            suspect = positive & ~hit & (0.5 * (g_all[:-1] + g_all[1:] - bound) <= 0)
-            for k, ends_here in enumerate(ends):
-                if ends_here:
-                    last = starts[k] + sizes[k] - 2  # the final contact, in the piece's last interval
-                    hit[last] = suspect[last] = False
+            arm = np.array([self.release_separation if q[5] == cname else 0.0 for q in mine])[piece]
+            hit, suspect = _crossings(T_all, g_all, s_all, arm, piece, np.cumsum(sizes) - sizes)
+            last = (np.cumsum(sizes) - 2)[np.array(ends)]  # the final contacts, in their pieces' last intervals
+            hit[last] = suspect[last] = False
             if hit.any():
                 return False
             for i in np.flatnonzero(suspect):
@@ -698,21 +691,14 @@ class _Detector:
         return True
 
     @classmethod
-    def _clear(cls, gap_and_speed, T: np.ndarray, arm_gap: float, ends_here: bool, depth: int = 0,
-               samples: tuple | None = None) -> bool:
+    def _clear(cls, gap_and_speed, T: np.ndarray, arm_gap: float, ends_here: bool, depth: int = 0) -> bool:
         """No approaching crossing on ``[T[0], T[-1]]`` except (when ``ends_here``) the final
         contact in the last interval; intervals where the gap could dip between samples are
         sampled again at 9 points, up to 8 levels, with :meth:`_scan`'s rules: an interval still
         suspect at the last level (8^-8 of a grid step, typically next to a contact where the
-        gap is ~0) holds no crossing the detection would find either. ``samples``: the gap and
-        speed at ``T`` when already computed."""
-        g, speed = gap_and_speed(T) if samples is None else samples
-        bound = 1.5 * np.maximum(speed[1:], speed[:-1]) * np.diff(T)
-        # a pair that just touched (gap ~1e-12 at the piece's start) must separate first
-        armed = (np.maximum.accumulate(g > max(arm_gap, 1e-9)))[:-1]
-        positive = armed & (g[:-1] > 0)
-        hit = positive & (g[1:] <= 0)
-        suspect = positive & ~hit & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
+        gap is ~0) holds no crossing the detection would find either."""
+        g, speed = gap_and_speed(T)
+        hit, suspect = _crossings(T, g, speed, arm_gap, np.zeros(T.shape[0], dtype=np.int64), np.zeros(1, np.int64))
         if ends_here:
             hit[-1] = suspect[-1] = False
         if hit.any():
@@ -842,7 +828,7 @@ class _Detector:
             arm = R @ seg.offset.numpy()
             segs[ball] = self._free_plain(ball, t, p + arm, v + cross_np(w, arm), w, grasp.collider)
             return True
-        x0, v0, a = self._segment_plain(seg)
+        x0, v0, a = seg._plain()[3:]
         tau = t - seg.t0
         x, v = x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau
         if kind in ("collider", "catch"):
@@ -871,7 +857,7 @@ class _Detector:
             bo = self.balls[other]
             if bo.friction != 0.0 or other in self.ode_balls:
                 return False
-            xo0, vo0, ao = self._segment_plain(so)
+            xo0, vo0, ao = so._plain()[3:]
             tau_o = t - so.t0
             xo, vo = xo0 + (vo0 + 0.5 * ao * tau_o) * tau_o, vo0 + ao * tau_o
             d = x - xo
@@ -882,10 +868,6 @@ class _Detector:
             segs[other] = self._free_plain(other, t, xo, vo - impulse / bo.mass * n, so.w, None)
             return True
         return False
-
-    @staticmethod
-    def _segment_plain(seg: _Segment) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return seg._plain()[3:]
 
     def _free_plain(self, ball: str, t: float, x: np.ndarray, v: np.ndarray, w, released_from: str | None
                     ) -> _Segment:

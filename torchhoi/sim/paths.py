@@ -23,11 +23,17 @@ def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tu
     ``(S,)``, evaluated (with its derivative) at times ``t`` ``(N,)`` inside ``[T[0], T[-1]]``."""
     i = np.clip(np.searchsorted(T, t, side="right") - 1, 0, T.shape[0] - 2)
     h = (T[i + 1] - T[i]).reshape(-1, *([1] * (X.ndim - 1)))
-    s = (t - T[i]).reshape(h.shape) / h
-    p0, p1, m0, m1 = X[i], X[i + 1], V[i] * h, V[i + 1] * h
-    s2, s3 = s * s, s * s * s
-    pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
-    vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / h
+    return _hermite(X[i], X[i + 1], V[i], V[i + 1], (t - T[i]).reshape(h.shape) / h, h)
+
+
+def _hermite(p0, p1, v0, v1, s, h):
+    """The cubic through ``(p0, v0)`` and ``(p1, v1)`` an interval ``h`` apart, and its
+    derivative, at the fraction ``s`` of the interval (arrays or tensors, broadcasting)."""
+    m0, m1 = v0 * h, v1 * h
+    s2 = s * s
+    s3 = s2 * s
+    pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * m1
+    vel = ((6 * s2 - 6 * s) * (p0 - p1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / h
     return pos, vel
 
 
@@ -104,13 +110,8 @@ class PartPaths:
         """Interpolated positions and velocities ``(N, P, 3)`` at times ``t`` ``(N,)`` (clamped to the grid)."""
         u = ((t - self.start) / self.dt).clamp(0, self.times.shape[0] - 1)
         i = torch.floor(u).long().clamp(max=self.times.shape[0] - 2)
-        s = (u - i)[:, None, None]
-        p0, p1 = self.positions[i], self.positions[i + 1]
-        m0, m1 = self.velocities[i] * self.dt, self.velocities[i + 1] * self.dt
-        s2, s3 = s * s, s * s * s
-        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (-2 * s3 + 3 * s2) * p1 + (s3 - s2) * m1
-        vel = ((6 * s2 - 6 * s) * p0 + (3 * s2 - 4 * s + 1) * m0 + (-6 * s2 + 6 * s) * p1 + (3 * s2 - 2 * s) * m1) / self.dt
-        return pos, vel
+        return _hermite(self.positions[i], self.positions[i + 1], self.velocities[i], self.velocities[i + 1],
+                        (u - i)[:, None, None], self.dt)
 
     def at_np(self, t: np.ndarray, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`at` in NumPy for some points: ``(N, len(indices), 3)`` (the grid is uniform, so
@@ -118,15 +119,10 @@ class PartPaths:
         n = self.np_times.shape[0]
         u = np.clip((t - self.start) / self.dt, 0.0, n - 1)
         i = np.minimum(u.astype(np.int64), n - 2)
-        s = (u - i)[:, None, None]
         rows, cols = i[:, None], np.asarray(indices)[None, :]  # only the samples needed, not whole columns
         P, V = self.np_positions, self.np_velocities
-        p0, p1, m0, m1 = P[rows, cols], P[rows + 1, cols], V[rows, cols] * self.dt, V[rows + 1, cols] * self.dt
-        s2 = s * s
-        s3 = s2 * s
-        pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * m1
-        vel = ((6 * s2 - 6 * s) * (p0 - p1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / self.dt
-        return pos, vel
+        return _hermite(P[rows, cols], P[rows + 1, cols], V[rows, cols], V[rows + 1, cols], (u - i)[:, None, None],
+                        self.dt)
 
     def box(self, t0: float, t1: float, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the points' paths over ``[t0, t1]``: the samples inside and around it, padded
