@@ -221,3 +221,20 @@ def test_rows_match_jacrev_on_a_moving_capsule():
     C1, J1 = _fast_rows(scene, detected, 1.2, constraints)
     assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
     assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+
+
+def test_rows_match_jacrev_through_bounces_on_an_editable_plane():
+    """A ball bouncing on a tilted plane whose normal, offset and restitution are controls."""
+    from torchhoi.sim import Ball, Plane, Scene
+    scene = Scene()
+    scene.add_plane("ground", Plane(normal=[0.05, 1.0, 0.02], offset=-0.1, restitution=0.9))
+    scene.add_ball("b", Ball([0.0, 0.8, 0.0], [0.3, 0.0, 0.1], radius=0.05, restitution=0.8))
+    detected = detect_events(scene, 1.5)
+    assert sum(e.kind == "plane" for e in detected) >= 2 and not any(e.rests for e in detected)
+    assert any(n.startswith("planes.ground.") for n in scene.control_names())
+    constraints = [BallState("at", ball="b", time=1.45, target=[0.0, 0.0, 0.0]),
+                   BallState("v", ball="b", time=1.2, quantity="velocity", target=[0.0, 0.0, 0.0])]
+    C0, J0 = _jacrev_rows(scene, detected, 1.5, constraints)
+    C1, J1 = _fast_rows(scene, detected, 1.5, constraints)
+    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
+    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()

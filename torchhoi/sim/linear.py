@@ -273,10 +273,14 @@ class LinearTrajectory:
         """``v+ = v - (1 + eps) ((v - vq) . n) n`` with ``n = y / |y|``, and its Jacobian."""
         dist = torch.linalg.vector_norm(y)
         n = y / dist
-        dn = (eye - torch.outer(n, n)) @ dy / dist
-        rel = v - vq
+        return LinearTrajectory._reflect(v, dv, v - vq, dv - dvq, n, (eye - torch.outer(n, n)) @ dy / dist, eps, d_eps)
+
+    @staticmethod
+    def _reflect(v, dv, rel, d_rel, n, dn, eps, d_eps):
+        """``v+ = v - (1 + eps) (rel . n) n`` for the velocity ``rel`` relative to the surface
+        along the unit normal ``n``, and its Jacobian (``d_rel``, ``dn``, ``d_eps`` given)."""
         sn = rel @ n
-        d_sn = n @ (dv - dvq) + rel @ dn
+        d_sn = n @ d_rel + rel @ dn
         k, f = float(1 + eps), float(sn)
         return v - (1 + eps) * sn * n, torch.addr(torch.add(dv, dn, alpha=-k * f), n, k * d_sn + f * d_eps, alpha=-1.0)
 
@@ -373,9 +377,7 @@ class LinearTrajectory:
                 x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
                 e_p, de_p = self.param(f"planes.{e.other}.restitution")
                 eps, d_eps = e_b * e_p, e_p * de_b + e_b * de_p
-                vn = n @ v
-                v_new = v - (1 + eps) * vn * n
-                dv_new = dv - (1 + eps) * (torch.outer(n, n @ dv + v @ dn) + vn * dn) - vn * torch.outer(n, d_eps)
+                v_new, dv_new = self._reflect(v, dv, v, dv, n, dn, eps, d_eps)  # the plane is at rest
                 if e.rests:
                     P = eye - torch.outer(n, n)
                     segs[e.ball].append(_Seg("rest", t_c, dt_c, x, dx, P @ v_new, P @ dv_new, P @ g))
