@@ -131,6 +131,23 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
 _AXIS_GROUPS: dict = {}
 
 
+def _axis_groups(skeleton, lv: Tensor) -> tuple:
+    """The joints ``lv`` (level-order positions) grouped by their channels' axis sequence:
+    ``(skeleton, [(sequence, member positions)], the order that undoes the grouping, one group?)``."""
+    key = (id(skeleton), tuple(lv.tolist()))
+    groups = _AXIS_GROUPS.get(key)
+    if groups is None or groups[0] is not skeleton:
+        axes = skeleton._rot_unit_axis[lv].argmax(-1).tolist()  # (S, slots)
+        by_axes: dict[tuple, list[int]] = {}
+        for j, a in enumerate(axes):
+            by_axes.setdefault(tuple(a), []).append(j)
+        members = [(a, torch.tensor(js, dtype=torch.long)) for a, js in by_axes.items()]
+        order = torch.argsort(torch.cat([js for _, js in members]))
+        groups = (skeleton, members, order, len(members) == 1)
+        _AXIS_GROUPS[key] = groups
+    return groups
+
+
 def _local_rotations(skeleton, lv: Tensor, angles: Tensor) -> tuple[Tensor, Tensor]:
     """Each joint's local rotation ``R = R_a0(q0) R_a1(q1) ...`` ``(N, S, 3, 3)`` from its
     channels' angles ``(N, S, slots)``, and each channel's axis in the joint's frame before its
@@ -143,18 +160,7 @@ def _local_rotations(skeleton, lv: Tensor, angles: Tensor) -> tuple[Tensor, Tens
 
     a handful of elementwise ops per channel instead of a batched 3x3 product (which costs
     ~100 ns a matrix: the most expensive part of forward kinematics on a sampling grid)."""
-    key = (id(skeleton), tuple(lv.tolist()))
-    groups = _AXIS_GROUPS.get(key)
-    if groups is None or groups[0] is not skeleton:
-        axes = skeleton._rot_unit_axis[lv].argmax(-1).tolist()  # (S, slots)
-        by_axes: dict[tuple, list[int]] = {}
-        for j, a in enumerate(axes):
-            by_axes.setdefault(tuple(a), []).append(j)
-        members = [(a, torch.tensor(js, dtype=torch.long)) for a, js in by_axes.items()]
-        order = torch.argsort(torch.cat([js for _, js in members]))
-        groups = (skeleton, members, order, len(members) == 1)
-        _AXIS_GROUPS[key] = groups
-    _, members, order, single = groups
+    _, members, order, single = _axis_groups(skeleton, lv)
     cos, sin = torch.cos(angles), torch.sin(angles)
     N, dtype = angles.shape[0], angles.dtype
     eye = torch.eye(3, dtype=dtype)
@@ -237,11 +243,98 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
     return out + (torch.cat(ws, 1), torch.cat(vs, 1)) if hd is not None else out
 
 
+def _local_rotations_t(skeleton, lv: Tensor, cos: Tensor, sin: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`_local_rotations` in the time-last layout of :func:`_point_frames`: ``cos``, ``sin``
+    of the channels' angles ``(S, slots, N)`` give the local rotations ``(3, 3, S, N)`` (row,
+    column) and the channels' axes before their own rotation ``(slots, 3, S, N)``."""
+    _, members, order, single = _axis_groups(skeleton, lv)
+    N = cos.shape[-1]
+    eye = torch.eye(3, dtype=cos.dtype)
+    rotations, axes_out = [], []
+    for sequence, js in members:
+        c, s_ = (cos, sin) if single else (cos[js], sin[js])
+        M = c.shape[0]
+        cols = [eye[k][:, None, None].expand(3, M, N) for k in range(3)]
+        axes = []
+        for slot, a in enumerate(sequence):
+            axes.append(cols[a])
+            i, j = (a + 1) % 3, (a + 2) % 3
+            cq, sq = c[:, slot], s_[:, slot]
+            cols[i], cols[j] = cq * cols[i] + sq * cols[j], cq * cols[j] - sq * cols[i]
+        rotations.append(torch.stack(cols, 1))
+        axes_out.append(torch.stack(axes, 0))
+    if single:
+        return rotations[0], axes_out[0]
+    return torch.cat(rotations, 2)[:, :, order], torch.cat(axes_out, 2)[:, :, order]
+
+
+def _point_frames(skeleton, chains: _Chains, h: Tensor, hd: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Positions ``(N, P, 3)``, rotations ``(N, P, 3, 3)``, velocities and angular velocities of
+    the chains' points at poses ``h`` with DOF rates ``hd`` ``(N, n_dofs)``: :func:`_kinematics`
+    for many times and few points (a sampling grid).
+
+    The arrays are laid out time-last (``(3, S, N)`` positions, ``(3, 3, S, N)`` rotations), so
+    that every op runs over contiguous rows of ``N`` numbers; a level's frames are the parent's
+    rotation times the local columns ``rotation | offset | angular rate | translation rate``
+    written as three broadcast products (a batched 3x3 product over ``N x S`` small matrices, or
+    the ``(N, S, 3)`` layout's strided rows, cost ~2x more on a grid of 600 times)."""
+    N = h.shape[0]
+    pad = torch.zeros(1, N, dtype=h.dtype)
+    hp, rp = torch.cat([h.T, pad]), torch.cat([hd.T, pad])  # (n_dofs + 1, N)
+    lv = skeleton._level_inverse[chains.subset]
+    rot_index, trans_index = skeleton._rot_index[lv], skeleton._trans_index[lv]  # (S, slots), (S, 3)
+    angles = hp[rot_index]  # (S, slots, N)
+    R_local, axes = _local_rotations_t(skeleton, lv, torch.cos(angles), torch.sin(angles))
+    t_local = skeleton.offsets[chains.subset].to(h.dtype).T[:, :, None] + hp[trans_index].transpose(0, 1)
+    w_local = (axes * rp[rot_index].transpose(0, 1)[:, None]).sum(0)  # (3, S, N)
+    local = torch.cat([R_local, t_local[:, None], w_local[:, None], rp[trans_index].transpose(0, 1)[:, None]], 1)
+    Rs, ps, ws, vs = [], [], [], []
+    start = 0
+    for d, (members, parent_slots, how) in enumerate(chains.levels):
+        M = members.shape[0]
+        L = local[:, :, start:start + M]
+        start += M
+        if d == 0:
+            R, p, w, v = L[:, :3], L[:, 3], L[:, 4], L[:, 5]
+        else:
+            parent = [Rs[-1], ps[-1], ws[-1], vs[-1]]
+            if how == "expand":
+                parent = [x.expand(*x.shape[:-2], M, N) for x in parent]
+            elif how == "index":
+                parent = [x[..., parent_slots, :] for x in parent]
+            P, p_par, w_par, v_par = parent
+            world = P[:, 0, None] * L[0] + P[:, 1, None] * L[1] + P[:, 2, None] * L[2]  # (3, 6, M, N)
+            R, arm = world[:, :3], world[:, 3]
+            p = p_par + arm
+            w = w_par + world[:, 4]
+            v = v_par + torch.linalg.cross(w_par, arm, dim=0) + world[:, 5]
+        Rs.append(R)
+        ps.append(p)
+        ws.append(w)
+        vs.append(v)
+    # each point's joint by (level, slot): no concatenation of all the levels
+    sizes = [m.shape[0] for m, _, _ in chains.levels]
+    where = []
+    for k in chains.point_joint.tolist():
+        d = 0
+        while k >= sizes[d]:
+            k -= sizes[d]
+            d += 1
+        where.append((d, k))
+    Rj = torch.stack([Rs[d][:, :, k] for d, k in where], 2)  # (3, 3, P, N)
+    arm = (Rj * chains.offsets.T[None, :, :, None]).sum(1)  # (3, P, N)
+    wj = torch.stack([ws[d][:, k] for d, k in where], 1)
+    x = torch.stack([ps[d][:, k] for d, k in where], 1) + arm
+    v = torch.stack([vs[d][:, k] for d, k in where], 1) + torch.linalg.cross(wj, arm, dim=0)
+    Rx = (Rj[:, :, None] * chains.rotations.permute(1, 2, 0)[None, :, :, :, None]).sum(1)  # (3, 3, P, N)
+    return x.permute(2, 1, 0), Rx.permute(3, 2, 0, 1), v.permute(2, 1, 0), wj.permute(2, 1, 0)
+
+
 _COMPILED: dict = {"on": False, "functions": {}}
 
 
 def set_compiled(enabled: bool) -> None:
-    """Run the kinematics kernel under ``torch.compile`` (optional; eager is the default).
+    """Run the kinematics kernels under ``torch.compile`` (optional; eager is the default).
     Batch sizes are padded to powers of two (at least 64), so each size compiles once and an
     editing session does not recompile; the first use of a size costs ~10-20 s."""
     _COMPILED["on"] = bool(enabled)
@@ -252,17 +345,19 @@ def compiled_sizes() -> list[int]:
     return sorted({key[-1] for key in _COMPILED["functions"]})
 
 
-def _kinematics_any(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
-    """:func:`_kinematics`, compiled on padded sizes when :func:`set_compiled` is on."""
+def _kinematics_any(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None, kernel=None):
+    """``kernel`` (:func:`_kinematics` unless given), compiled on padded sizes when
+    :func:`set_compiled` is on."""
+    kernel = _kinematics if kernel is None else kernel
     if not _COMPILED["on"]:
-        return _kinematics(skeleton, chains, h, hd)
+        return kernel(skeleton, chains, h, hd)
     N = h.shape[0]
     size = max(64, 1 << (N - 1).bit_length())
     pad = lambda x: torch.cat([x, x[-1:].expand(size - N, -1)]) if x is not None else None  # noqa: E731
-    key = (id(skeleton), tuple(chains.subset.tolist()), hd is None, size)
+    key = (kernel.__name__, id(skeleton), tuple(chains.subset.tolist()), hd is None, size)
     fn = _COMPILED["functions"].get(key)
     if fn is None:
-        fn = torch.compile(lambda h, hd: _kinematics(skeleton, chains, h, hd), dynamic=False)
+        fn = torch.compile(lambda h, hd: kernel(skeleton, chains, h, hd), dynamic=False)
         _COMPILED["functions"][key] = fn
     return tuple(out[:N] for out in fn(pad(h), pad(hd)))
 
@@ -295,12 +390,7 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
     chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
     with torch.no_grad():
         h, hd = motion.dofs_and_rates(times)
-        p, R, _, _, w, v = _kinematics_any(motion.skeleton, chains, h, hd)
-        k = chains.point_joint
-        Rj = R[:, k]
-        arm = (Rj @ chains.offsets[:, :, None]).squeeze(-1)
-        wj = w[:, k]
-        return p[:, k] + arm, Rj @ chains.rotations, v[:, k] + torch.linalg.cross(wj, arm, dim=-1), wj
+        return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
 
 
 def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns: dict[str, slice], n_u: int,
