@@ -198,3 +198,33 @@ def test_impacts_on_a_moving_capsule_are_tracked():
         match = min(refined.items(), key=lambda kv: abs(kv[1] - e.time) if kv[0][:3] == (e.kind, e.ball, e.other)
                     else math.inf)
         assert abs(match[1] - e.time) < 1e-10
+
+
+def test_vectorised_broad_phase_bounds_equal_the_per_window_ones():
+    """verify()'s broad phase: PartPaths.boxes and _flight_boxes (all windows at once) against
+    PartPaths.box and _Segment.box window by window, on random windows (empty ones, windows
+    past either end of the grid, parabola vertices inside and outside)."""
+    import numpy as np
+
+    from torchhoi.sim.detect import _Detector, _flight_boxes
+    scene = _caught_scene()
+    detected = detect_events(scene, T_END)
+    detector = _Detector(scene, T_END, 1 / 120, 0.02, "auto", exact=False)
+    assert detector.refine(detected) is not None
+    rng = np.random.default_rng(0)
+    t0 = rng.uniform(scene.start_time - 0.2, T_END + 0.1, 300)
+    t1 = t0 + rng.uniform(0.0, 0.8, 300)
+    t1[:10] = t0[:10]
+    lo, hi = detector.paths.boxes(t0, t1, [0, 1])
+    for k in range(300):
+        a, b = detector.paths.box(t0[k], t1[k], [0, 1])
+        np.testing.assert_array_equal(lo[k], a)
+        np.testing.assert_array_equal(hi[k], b)
+    flights = [s for line in detector.timeline.values() for _, s, _ in line if s.kind == "free"]
+    assert len(flights) >= 3
+    segs = [flights[k % len(flights)] for k in range(300)]
+    lo, hi = _flight_boxes(segs, t0, t1)
+    for k in range(300):
+        a, b = segs[k].box(t0[k], t1[k])
+        np.testing.assert_allclose(lo[k], a, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(hi[k], b, rtol=0, atol=1e-15)

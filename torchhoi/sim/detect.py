@@ -127,6 +127,25 @@ class _Segment:
         return self.x0 + self.v0 * tau + 0.5 * self.a * tau * tau, self.v0 + self.a * tau
 
 
+def _flight_boxes(segs: list[_Segment], t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`_Segment.box` of closed-form flights ``segs`` over ``[t0[k], t1[k]]``, vectorised:
+    ``(K, 3)`` bounds from both ends and the parabola's vertex where it lies inside."""
+    plain = [s._plain() for s in segs]
+    x0, v0, a = (np.array([q[i] for q in plain]) for i in (3, 4, 5))
+    start = np.array([s.t0 for s in segs])[:, None]
+    tau0, tau1 = t0[:, None] - start, t1[:, None] - start
+
+    def at(tau):
+        return x0 + v0 * tau + 0.5 * a * tau * tau
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vertex = np.where(a != 0, -v0 / a, np.nan)
+    inside = (tau0 < vertex) & (vertex < tau1)
+    ends = np.stack([at(tau0), at(tau1)])
+    peak = np.where(inside, at(np.where(inside, vertex, 0.0)), ends[0])
+    return np.minimum(ends.min(0), peak), np.maximum(ends.max(0), peak)
+
+
 def _plane_root(seg: _Segment, n: Tensor, d: float, r: float, t_now: float) -> float | None:
     A = 0.5 * float(n @ seg.a)
     B = float(n @ seg.v0)
@@ -597,7 +616,14 @@ class _Detector:
                 if seg.kind == "free" and t1 > t0:
                     pieces.append((ball, t0, t1, seg, end, seg.released_from))
                     begins.append(begin)
-        boxes = [q[3].box(q[1], q[2]) for q in pieces]  # each flight's bounds, for the broad phases
+        # each flight's bounds, for the broad phases
+        starts, stops = np.array([q[1] for q in pieces]), np.array([q[2] for q in pieces])
+        if any(q[3].ode is not None for q in pieces):
+            boxes = [q[3].box(q[1], q[2]) for q in pieces]
+        elif pieces:
+            boxes = list(zip(*_flight_boxes([q[3] for q in pieces], starts, stops)))
+        else:
+            boxes = []
         for ball, t0, t1, seg, end, released in pieces:
             for pname, (n, d, _e) in self.planes.items():
                 if not self.scene.collides(ball, pname):
@@ -610,10 +636,10 @@ class _Detector:
         for cname, collider in self.colliders.items():
             idx = self.point_index[cname]
             mine, mine_begins = [], []
-            for q, begin, (lo_b, hi_b) in zip(pieces, begins, boxes):
+            lows, highs = self.paths.boxes(starts, stops, idx) if pieces else ((), ())
+            for q, begin, (lo_b, hi_b), lo_c, hi_c in zip(pieces, begins, boxes, lows, highs):
                 if not self.scene.collides(q[0], cname):
                     continue
-                lo_c, hi_c = self.paths.box(q[1], q[2], idx)
                 reach = collider.radius + q[3].radius
                 if np.any(lo_b - hi_c > reach) or np.any(lo_c - hi_b > reach):
                     continue

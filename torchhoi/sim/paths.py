@@ -137,6 +137,25 @@ class PartPaths:
         step = np.abs(self.np_velocities[i0:i1, indices]).max() * self.dt if i1 > i0 else 0.0
         return P.min(0) - step, P.max(0) + step
 
+    def boxes(self, t0: np.ndarray, t1: np.ndarray, indices: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`box` for many windows ``[t0[k], t1[k]]`` at once: ``(K, 3)`` bounds."""
+        n = self.np_times.shape[0]
+        i0 = np.maximum(np.floor((t0 - self.start) / self.dt).astype(np.int64), 0)
+        i1 = np.minimum(np.ceil((t1 - self.start) / self.dt).astype(np.int64) + 1, n)
+        empty = i1 <= i0
+        i0 = np.where(empty, np.clip(i0, 0, n - 1), i0)
+        i1 = np.where(empty, i0 + 1, i1)
+        P = self.np_positions[:, indices]  # (G, I, 3)
+        # per-sample bounds over the points, then each window's by one reduceat over (start, end)
+        # pairs (a row past the end keeps every end index valid)
+        pad = lambda x: np.concatenate([x, x[-1:]])  # noqa: E731
+        lo, hi = pad(P.min(1)), pad(P.max(1))
+        speed = pad(np.abs(self.np_velocities[:, indices]).max(axis=(1, 2)))
+        pairs = np.stack([i0, i1], 1).reshape(-1)
+        step = np.maximum.reduceat(speed, pairs)[::2] * self.dt
+        return (np.minimum.reduceat(lo, pairs)[::2] - step[:, None],
+                np.maximum.reduceat(hi, pairs)[::2] + step[:, None])
+
     def at_scalar(self, t: float, indices: Sequence[int]) -> tuple[list[list[float]], list[list[float]]]:
         """:meth:`at` for one time and some points, in plain floats."""
         if self._p is None:  # frames mode keeps arrays only
