@@ -514,6 +514,9 @@ class LinearTrajectory:
 
     def _flights(self, ball: str, index: list[int], times: list[float]) -> StateJet:
         """Closed-form states at ``times`` in the free or resting segments ``index``, vectorised."""
+        if len(times) == 1:  # one time (most constraints): the segment's fused update, no gathers
+            x, dx, v, dv = self._flight(self.segments[ball][index[0]], torch.tensor(times[0], dtype=D), None)
+            return StateJet(x[None], dx[None], v[None], dv[None])
         stacked = self._stacked.get(ball)
         if stacked is None:
             segs = self.segments[ball]
@@ -532,9 +535,9 @@ class LinearTrajectory:
         """A body-part point's position and velocity at ``times`` with their Jacobians."""
         if character not in self.scene.characters:
             raise KeyError(f"no character {character!r}; characters: {', '.join(self.scene.characters)}")
-        point = BodyPart.on(self.scene.characters[character], joint, offset)
         times = [float(t) for t in times]
         if self.recording:
+            point = BodyPart.on(self.scene.characters[character], joint, offset)
             for t in times:
                 self._request(point, t)
             return self._placeholder(len(times))
