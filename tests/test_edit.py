@@ -371,3 +371,27 @@ def test_kkt_cholesky_and_svd_paths_agree_with_the_pseudo_inverse():
     assert sol.rank == 7 and torch.allclose(sol.du, expected, atol=1e-9) and not sol.conflicting
     sol = solve_kkt(redundant, torch.cat([b, b[:1] + 1.0]), w)  # the copy asks for something else
     assert sol.conflicting
+
+
+def test_fast_steps_leave_nothing_of_inference_mode_behind():
+    """The closed-form path runs in torch.inference_mode; what it hands back (rows, residuals,
+    the scene's parameters after the step, the metric) is ordinary tensors, so a training script
+    can differentiate through the scene afterwards and the jacrev path still works."""
+    from torchhoi.sim import simulate
+    ed = Editor(bouncing(), 1.5, fast=True)
+    x = state_at(ed, "b", 1.0)
+    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    for k in range(3):
+        assert ed.step({"grab": (x + 0.01 * (k + 1)).tolist()}).accepted
+    u = ed.scene.flatten()
+    J, C, _, _ = ed._rows(u, list(ed.constraints.values()))
+    assert not J.is_inference() and not C.is_inference()
+    assert not any(p.is_inference() for p in ed.scene.parameters())
+    assert not ed.scene.metric().is_inference()
+    loss = simulate(ed.scene, 1.5).state("b", torch.tensor(1.0, dtype=D)).position.sum()
+    loss.backward()  # autograd through parameters the fast path wrote
+    grads = [p.grad for p in ed.scene.parameters() if p.grad is not None]
+    assert grads and all(torch.isfinite(g).all() for g in grads)
+    slow = Editor(ed.scene, 1.5, fast=False)
+    slow.add(BallState("grab", ball="b", time=1.0, target=(x + 0.05).tolist()))
+    assert slow.step().accepted

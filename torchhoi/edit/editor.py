@@ -218,7 +218,9 @@ class Editor:
                     J, C, sizes, story = entry.result
                     shifted = self._shifted(C, sizes, constraints, entry.targets, targets)
                     if shifted is None:
-                        shifted = torch.cat([r[0] for r in rows_on(entry.lin, constraints)])
+                        with torch.inference_mode():
+                            values = [r[0] for r in rows_on(entry.lin, constraints)]
+                        shifted = torch.cat(values)
                     moved = entry._replace(targets=targets, result=(J, shifted, sizes, story))
                     self._fast_cache = [moved] + [e for e in self._fast_cache if e is not entry]
                     return moved.result
@@ -252,7 +254,11 @@ class Editor:
         try:
             if swap:
                 self._apply(u)
-            story, rows, dT, lin = run()
+            # inference mode: no autograd bookkeeping (view tracking, version counters) on the
+            # ~2000 small ops of this path (measured 0.83x the step under no_grad); J and C are
+            # concatenated below, outside it, as ordinary tensors
+            with torch.inference_mode():
+                story, rows, dT, lin = run()
         except Unsupported:
             if self.fast:
                 raise
