@@ -76,6 +76,17 @@ def test_point_jets_match_autograd_through_forward_kinematics(blend_is_control):
     R, dR = value[:, 9:].reshape(-1, 3, 3), J[:, 9:].reshape(-1, 3, 3, u.numel())
     predicted = torch.einsum("nijp,njk->nikp", skew(jets.d_rotation.permute(0, 2, 1)).permute(0, 2, 3, 1), R)
     assert torch.allclose(predicted, dR, atol=1e-12, rtol=0)
+    # accelerations (closed form on differenced DOF rates) against forward mode in time through
+    # the motion and the skeleton's kinematics (t = 0 is the clip's first instant: left out, a
+    # one-sided derivative there)
+    for k in range(times.numel() - 1):
+        def rates(t, k=k):
+            s = body_part_states([points[int(which[k])]], t)[0]
+            return torch.cat([s.linear_velocity, s.angular_velocity])
+        with torch.no_grad():
+            want = torch.func.jacfwd(rates)(times[k])
+        got = torch.cat([jets.acceleration[k], jets.angular_acceleration[k]])
+        assert torch.allclose(got, want, atol=1e-6 * max(1.0, float(want.abs().max())), rtol=0), (k, got, want)
     # the detection's grid sampling gives the same values
     p, Rv, v, w = point_values(points, times)
     assert torch.allclose(p[torch.arange(6), which], jets.position, atol=1e-13)

@@ -72,8 +72,9 @@ def test_compiled_kinematics_match_eager():
 
 def test_ab_step_compares_a_commit_with_the_working_tree_in_one_process():
     import ab_step
-    out = ab_step.main(["HEAD", "--scene", "kick", "--rounds", "2", "--steps", "1"])
-    assert out["ref"]["steps"] == out["tree"]["steps"] == 2
+    out = ab_step.main(["HEAD", "--scene", "kick", "--rounds", "3", "--steps", "1"])
+    assert out["ref"]["steps"] == out["tree"]["steps"] == 3
+    assert 0 < out["ratio_paired"] < 10  # the median of the three rounds' ratios
     assert out["ref"]["median_ms"] > 0 and out["tree"]["median_ms"] > 0
     assert out["ratio_tree_over_ref"] == pytest.approx(out["tree"]["median_ms"] / out["ref"]["median_ms"], rel=1e-2)
     assert "torchhoi_ref" in sys.modules and sys.modules["torchhoi_ref"].__file__ != sys.modules["torchhoi"].__file__

@@ -7,7 +7,8 @@ scripted once with the working tree, pickled, and loaded into both versions (``R
 ``torchhoi`` is extracted with ``git archive`` and imported as ``torchhoi_ref``); each then
 drags the same ball by 1 mm a step (``perf_bench._drag_steps``), in alternating rounds. Prints
 one JSON object: each version's median and 10th-percentile step (ms), how many steps it
-refused, and the ratio of the medians.
+refused, the ratio of the medians and the median of the rounds' ratios (``ratio_paired``; with
+many one-step rounds the steady one when the machine's speed swings by 1.4x every second).
 """
 from __future__ import annotations
 
@@ -87,18 +88,25 @@ def main(argv=None) -> dict:
             editors[label] = (editor, drag, module.edit.EditError)
         steps: dict[str, list[float]] = {"ref": [], "tree": []}
         refused = {"ref": 0, "tree": 0}
+        paired = []  # per round: the tree's median over the ref's, measured moments apart
         for k in range(args.rounds):
+            medians = {}
             for label in (("ref", "tree") if k % 2 else ("tree", "ref")):
                 editor, drag, error = editors[label]
                 reports = _drag_steps(editor, drag, args.steps, error=error)
                 refused[label] += sum(not r.accepted for r in reports)  # (a drag into a story change)
                 steps[label] += [r.milliseconds for r in reports]
+                medians[label] = statistics.median(r.milliseconds for r in reports)
+            paired.append(medians["tree"] / medians["ref"])
     out = {"scene": args.scene, "ref": args.ref}
     for label, values in steps.items():
         values.sort()
         out[label] = {"median_ms": round(statistics.median(values), 2), "p10_ms": round(values[len(values) // 10], 2),
                       "steps": len(values), "refused": refused[label]}
     out["ratio_tree_over_ref"] = round(out["tree"]["median_ms"] / out["ref"]["median_ms"], 3)
+    # the median of the rounds' ratios: robust to the machine's speed changing between rounds
+    # (use many short rounds: --steps 1)
+    out["ratio_paired"] = round(statistics.median(paired), 3)
     print(json.dumps(out, indent=1))
     return out
 

@@ -92,14 +92,17 @@ def _drag_steps(editor: Editor, name: str | None, steps: int, delta: float = 1e-
 
 
 def _fast_parts(editor: Editor, repeats: int) -> dict:
-    """The step's parts at the editor's current u, each timed on its own."""
+    """The step's parts at the editor's current u, each timed on its own (in inference mode, as
+    the editor runs them)."""
     scene, t_end = editor.scene, editor.t_end
     constraints = list(editor.constraints.values())
     grid = editor.fast_grid_dt
-    detected = detect_events(scene, t_end, grid_dt=grid, exact=False)
-    out = {"detect_ms": _median_ms(lambda: detect_events(scene, t_end, grid_dt=grid, exact=False), repeats),
-           "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=grid, refinements=1), repeats),
-           "rows_ms": _median_ms(lambda: linearize(scene, detected, t_end, constraints), repeats)}
+    with torch.inference_mode():
+        detected = detect_events(scene, t_end, grid_dt=grid, exact=False)
+        out = {"detect_ms": _median_ms(lambda: detect_events(scene, t_end, grid_dt=grid, exact=False), repeats),
+               "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=grid, refinements=1),
+                                      repeats),
+               "rows_ms": _median_ms(lambda: linearize(scene, detected, t_end, constraints), repeats)}
     J, C, sizes, _ = editor._rows(scene.flatten(), constraints)
     # the rows a step solves: the equalities and the violated inequalities (the active set)
     active = torch.cat([(C[o: o + k] > 0) if c.inequality else torch.ones(k, dtype=torch.bool)

@@ -23,8 +23,12 @@ from ``dJ_m/dh_l = omega_l x J_m`` for ``l <= m`` and ``omega_m x J_l`` for ``m 
 rotation of the sub-chain, and the Jacobi identity). The DOFs depend on ``u`` through the
 motion: :meth:`SplineMotion.dof_blocks` gives ``dh/dc = B(t)`` (the B-spline basis, separable
 per DOF); parameters without such blocks (blend weights, time warps) get theirs by
-``torch.func.jacfwd``. Accelerations (values only, for first-order extension in time) come from
-central differences of the velocities, as in :func:`torchhoi.sim.simulate.replay`.
+``torch.func.jacfwd``. Accelerations (values only, for first-order extension in time) follow
+from the same identities, ``a = sum_m (W_<=m x J_m + omega_m x V_>m) hd_m + J_m hdd_m`` and
+``alpha = sum_m (W_<m x omega_m) hd_m + omega_m hdd_m``, with the DOFs' second derivatives
+``hdd`` by central differences of their rates (the motion alone; the kinematics runs at the
+requested times only). :func:`torchhoi.sim.simulate.replay` differences the parts' velocities
+instead; the two agree to the differences' roundoff (~1e-9 relative).
 """
 from __future__ import annotations
 
@@ -405,19 +409,24 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
     N = times.shape[0]
     h_step = _ACCEL_STEP
     with torch.no_grad():
-        T3 = torch.cat([times, times - h_step, times + h_step])
-        h3, hd3 = motion.dofs_and_rates(T3)
-        p, R, R_par, axes_local = _kinematics_any(skeleton, chains, h3)
-        x3, Rx3, omega3, J3, rate3, dof = _chain_columns(chains, which.repeat(3), p, R, R_par, axes_local, hd3)
-        v3, w3 = (J3 * rate3).sum(1), (omega3 * rate3).sum(1)
-        acc = (v3[2 * N:] - v3[N:2 * N]) / (2 * h_step)
-        ang_acc = (w3[2 * N:] - w3[N:2 * N]) / (2 * h_step)
-        x, Rx, vx, wx = x3[:N], Rx3[:N], v3[:N], w3[:N]
-        omega, J, rate, dof = omega3[:N], J3[:N], rate3[:N], dof[:N]
+        # the DOFs' second derivatives by central differences of their rates (the motion alone:
+        # no kinematics at the shifted times), the accelerations then in closed form below
+        h3, hd3 = motion.dofs_and_rates(torch.cat([times, times - h_step, times + h_step]))
+        h, hd = h3[:N], hd3[:N]
+        hdd = (hd3[2 * N:] - hd3[N:2 * N]) / (2 * h_step)
+        p, R, R_par, axes_local = _kinematics_any(skeleton, chains, h)
+        x, Rx, omega, J, rate, dof = _chain_columns(chains, which, p, R, R_par, axes_local, hd)
+        rate2 = torch.cat([hdd, torch.zeros(N, 1, dtype=x.dtype)], -1)[torch.arange(N)[:, None], dof][..., None]
         Jr, Wr = J * rate, omega * rate
+        vx, wx = Jr.sum(1), Wr.sum(1)
         V_from = Jr.flip(1).cumsum(1).flip(1)
         W_upto = Wr.cumsum(1)
         W_before, W_after = W_upto - Wr, W_upto[:, -1:] - W_upto
+        # dJ_m/dt = W_<=m x J_m + omega_m x V_>m and d omega_m/dt = W_<m x omega_m (the identities
+        # above, summed against the rates)
+        acc = ((torch.linalg.cross(W_upto, J, dim=-1) + torch.linalg.cross(omega, V_from - Jr, dim=-1)) * rate
+               + J * rate2).sum(1)
+        ang_acc = (torch.linalg.cross(W_before, omega, dim=-1) * rate + omega * rate2).sum(1)
         dv_dh = torch.linalg.cross(omega, V_from, dim=-1) + torch.linalg.cross(W_before, J, dim=-1)
         dw_dh = torch.linalg.cross(omega, W_after, dim=-1)
 
