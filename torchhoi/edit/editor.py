@@ -382,26 +382,28 @@ class Editor:
         if missing:
             raise EditError(f"constraints {missing} refer to events missing from the current story")
         D = self.scene.metric()
-        b_parts, keep_parts, owners = [], [], []
+        # the targets row by row in plain floats (a few tensor ops per constraint cost more)
+        b_rows, keep_rows, owners, ineq_rows = [], [], [], []
         offset = 0
+        values = C.tolist()
         for c, k in zip(constraints, sizes):
-            value = C[offset: offset + k]
+            value = values[offset: offset + k]
             if c.inequality:
-                b_parts.append(-value)  # an active row is held on its boundary, g + J du = 0
-                keep_parts.append(torch.zeros(k, dtype=torch.bool))  # joins the active set below
+                want = [-x for x in value]  # an active row is held on its boundary, g + J du = 0
             else:
                 # the paper's plain update asks only the dragged constraints to move (drifts)
-                want = -value if self.drift_free or c.name in dragged else torch.zeros_like(value)
-                norm = float(want.norm()) if k else 0.0
+                want = [-x for x in value] if self.drift_free or c.name in dragged else [0.0] * k
+                norm = math.hypot(*want)
                 if norm > self.max_drag:  # a drag: approach the target a bounded amount per step
-                    want = want * (self.max_drag / norm)
-                b_parts.append(want)
-                keep_parts.append(torch.ones(k, dtype=torch.bool))
+                    want = [x * (self.max_drag / norm) for x in want]
+            b_rows += want
+            keep_rows += [not c.inequality] * k  # inequality rows join the active set below
+            ineq_rows += [c.inequality] * k
             owners += [c.name] * k
             offset += k
-        b = torch.cat(b_parts) if b_parts else torch.zeros(0, dtype=torch.float64)
-        keep = torch.cat(keep_parts) if keep_parts else torch.zeros(0, dtype=torch.bool)
-        inequality = torch.tensor([self.constraints[o].inequality for o in owners], dtype=torch.bool)
+        b = torch.tensor(b_rows, dtype=torch.float64)
+        keep = torch.tensor(keep_rows, dtype=torch.bool)
+        inequality = torch.tensor(ineq_rows, dtype=torch.bool)
         # Primal active set for the inequality rows: solve, then add the most violated predicted
         # row (held on its boundary) and solve again, until no row is predicted to be violated.
         last_added, previous = None, None
@@ -472,11 +474,17 @@ class Editor:
     @staticmethod
     def _split(values: Tensor, constraints: list[Constraint], sizes: list[int]) -> dict[str, float]:
         out, offset = {}, 0
+        plain = values.tolist()
         for c, k in zip(constraints, sizes):
-            v = values[offset: offset + k].detach()
+            v = plain[offset: offset + k]
             offset += k
-            worst = v.clamp(min=0) if c.inequality else v.abs()
-            out[c.name] = float(worst.max()) if k else 0.0
+            # NaN (an event gone from the story) stays NaN, as the tensor max gave it
+            if any(x != x for x in v):
+                out[c.name] = math.nan
+            elif not k:
+                out[c.name] = 0.0
+            else:
+                out[c.name] = max(max(v), 0.0) if c.inequality else max(abs(x) for x in v)
         return out
 
     def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
