@@ -633,56 +633,62 @@ class _Detector:
                 if root is not None and root < t1 - 1e-9 and not (ends_here and abs(root - t1) < 1e-9):
                     return False
         # colliders: every piece's samples against each collider in one interpolation
-        for cname, collider in self.colliders.items():
+        if pieces:  # the pieces' flights as arrays (an ODE flight's are never read: refused below)
+            plain = [q[3]._plain() for q in pieces]
+            X0, V0, A0 = (np.array([f[i] for f in plain]) for i in (3, 4, 5))
+            seg_t0 = np.array([q[3].t0 for q in pieces])
+            radii = np.array([q[3].radius for q in pieces])
+            lo_b, hi_b = np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes])
+        dt = self.paths.dt
+        for cname, collider in self.colliders.items() if pieces else ():
             idx = self.point_index[cname]
-            mine, mine_begins = [], []
-            lows, highs = self.paths.boxes(starts, stops, idx) if pieces else ((), ())
-            for q, begin, (lo_b, hi_b), lo_c, hi_c in zip(pieces, begins, boxes, lows, highs):
-                if not self.scene.collides(q[0], cname):
-                    continue
-                reach = collider.radius + q[3].radius
-                if np.any(lo_b - hi_c > reach) or np.any(lo_c - hi_b > reach):
-                    continue
-                mine.append(q)
-                mine_begins.append(begin)
-            if not mine:
+            lows, highs = self.paths.boxes(starts, stops, idx)
+            reach_of = (collider.radius + radii)[:, None]
+            near = np.array([self.scene.collides(q[0], cname) for q in pieces]) & \
+                ~((lo_b - highs > reach_of).any(1) | (lows - hi_b > reach_of).any(1))
+            sel = np.flatnonzero(near)
+            if not sel.size:
                 continue
-            if any(q[3].ode is not None for q in mine):
+            if any(pieces[i][3].ode is not None for i in sel):
                 return False
 
             def touches(e) -> bool:  # the event is a contact with this collider
                 return e is not None and e.kind in ("collider", "catch", "release") and \
                     self._collider_of(e.kind, e.other) == cname
 
-            ends = [touches(end) and end.kind != "release" for _, _, _, _, end, _ in mine]
+            ends = np.array([touches(pieces[i][4]) and pieces[i][4].kind != "release" for i in sel])
+            begun = np.array([touches(begins[i]) for i in sel])
             # no samples within a quarter interval of a contact with this collider at either end
             # of a piece: the gap is ~0 there, and the interval next to such a sample looks like a
             # dip to zero that no subdivision resolves (events sit on spline knots, often on grid
             # times); the final interval, with the contact, is not checked for crossings, the
-            # first one not until the ball has moved off (arming)
-            dt = self.paths.dt
-            Ts = [np.concatenate([[t0], grid[(grid > (t0 + 0.25 * dt if touches(b) else t0))
-                                             & (grid < (t1 - 0.25 * dt if e else t1))], [t1]])
-                  for (_, t0, t1, *_), b, e in zip(mine, mine_begins, ends)]
-            T_all = np.concatenate(Ts)
+            # first one not until the ball has moved off (arming). Each piece's samples: its start,
+            # the grid times strictly inside, its end.
+            t0s, t1s = starts[sel], stops[sel]
+            first = np.searchsorted(grid, np.where(begun, t0s + 0.25 * dt, t0s), side="right")
+            stop = np.searchsorted(grid, np.where(ends, t1s - 0.25 * dt, t1s), side="left")
+            sizes = np.maximum(stop - first, 0) + 2
+            piece = np.repeat(np.arange(sel.size), sizes)
+            offsets = np.cumsum(sizes) - sizes
+            j = np.arange(piece.shape[0]) - offsets[piece]
+            inner = grid[np.clip(first[piece] + j - 1, 0, grid.shape[0] - 1)]
+            T_all = np.where(j == 0, t0s[piece], np.where(j == sizes[piece] - 1, t1s[piece], inner))
             pos, vel = self.paths.at_np(T_all, idx)
-            piece = np.repeat(np.arange(len(mine)), [T.shape[0] for T in Ts])
-            x0 = np.array([q[3]._plain()[3] for q in mine])[piece]
-            v0 = np.array([q[3]._plain()[4] for q in mine])[piece]
-            a = np.array([q[3]._plain()[5] for q in mine])[piece]
-            tau = (T_all - np.array([q[3].t0 for q in mine])[piece])[:, None]
-            reach = np.array([collider.radius + q[3].radius for q in mine])[piece]
-            g_all, s_all = _gap_and_speed_np(x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau, pos, vel, reach)
+            k = sel[piece]
+            tau = (T_all - seg_t0[k])[:, None]
+            a = A0[k]
+            g_all, s_all = _gap_and_speed_np(X0[k] + (V0[k] + 0.5 * a * tau) * tau, V0[k] + a * tau, pos, vel,
+                                             collider.radius + radii[k])
             # _clear's rules on all pieces at once, then the suspect intervals sampled again one by one
-            sizes = np.array([T.shape[0] for T in Ts])
-            arm = np.array([self.release_separation if q[5] == cname else 0.0 for q in mine])[piece]
-            hit, suspect = _crossings(T_all, g_all, s_all, arm, piece, np.cumsum(sizes) - sizes)
-            last = (np.cumsum(sizes) - 2)[np.array(ends)]  # the final contacts, in their pieces' last intervals
+            arm = np.array([self.release_separation if pieces[i][5] == cname else 0.0 for i in sel])[piece]
+            hit, suspect = _crossings(T_all, g_all, s_all, arm, piece, offsets)
+            last = (np.cumsum(sizes) - 2)[ends]  # the final contacts, in their pieces' last intervals
             hit[last] = suspect[last] = False
             if hit.any():
                 return False
             for i in np.flatnonzero(suspect):
-                seg, r = mine[piece[i]][3], collider.radius + mine[piece[i]][3].radius
+                seg = pieces[sel[piece[i]]][3]
+                r = collider.radius + seg.radius
 
                 def gap_and_speed(T, seg=seg, r=r):
                     return _gap_and_speed_np(*seg.state_np(T), *self.paths.at_np(T, idx), r)
