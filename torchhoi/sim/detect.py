@@ -146,6 +146,23 @@ def _flight_boxes(segs: list[_Segment], t0: np.ndarray, t1: np.ndarray) -> tuple
     return np.minimum(ends.min(0), peak), np.maximum(ends.max(0), peak)
 
 
+def _skew_rows(w: np.ndarray) -> np.ndarray:
+    """``[w]_x`` of every 3-vector in ``w`` ``(..., 3)``: ``(..., 3, 3)``."""
+    out = np.zeros((*w.shape, 3))
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -w[..., 2], w[..., 1], -w[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = w[..., 2], -w[..., 1], w[..., 0]
+    return out
+
+
+def _taylor_plain(frame: tuple, t: float) -> tuple[list[float], list[float]]:
+    """A point's position and velocity at ``t`` from its exact frame ``(t0, p, v, a, jerk)`` (plain
+    floats): the third-order expansion of :meth:`_Detector._taylor_point`."""
+    t0, p, v, a, j = frame
+    d = t - t0
+    return ([p[i] + d * (v[i] + d * (0.5 * a[i] + d * (j[i] / 6))) for i in range(3)],
+            [v[i] + d * (a[i] + (0.5 * d) * j[i]) for i in range(3)])
+
+
 def _plane_root(seg: _Segment, n: Tensor, d: float, r: float, t_now: float) -> float | None:
     A = 0.5 * float(n @ seg.a)
     B = float(n @ seg.v0)
@@ -525,16 +542,21 @@ class _Detector:
                 for f, value in zip(fields, values):
                     f[:, indices] = value.numpy()
         pos, rot, vel, ang = fields
+        # every event's rates at once: central differences over +-h, W = [w]_x, A = [alpha]_x + W^2
+        v0, vm, vp = vel[:n], vel[n:2 * n], vel[2 * n:]
+        w0, wm, wp = ang[:n], ang[n:2 * n], ang[2 * n:]
+        acc, jerk = (vp - vm) / (2 * h), (vp - 2 * v0 + vm) / (h * h)
+        alpha, alpha_dot = (wp - wm) / (2 * h), (wp - 2 * w0 + wm) / (h * h)
+        W, Al = _skew_rows(w0), _skew_rows(alpha)
+        A = Al + W @ W
+        # plain floats for the Newton steps on spheres (a NumPy op per 3-vector costs ~10x)
+        plain = (pos[:n].tolist(), v0.tolist(), acc.tolist(), jerk.tolist())
         frames: dict[int, dict[int, tuple]] = {}  # event -> {point index: exact frame and rates}
+        self._refine_plain: dict[int, dict[int, tuple]] = {}
         for j, (k, e) in enumerate(part):
-            frames[k] = {}
-            for c in points_of[k]:
-                v0, vm, vp = vel[j, c], vel[n + j, c], vel[2 * n + j, c]
-                w0, wm, wp = ang[j, c], ang[n + j, c], ang[2 * n + j, c]
-                alpha = (wp - wm) / (2 * h)
-                W, Al = skew_np(w0), skew_np(alpha)
-                frames[k][c] = (e.time, pos[j, c], rot[j, c], v0, w0, (vp - vm) / (2 * h), alpha,
-                                (vp - 2 * v0 + vm) / (h * h), (wp - 2 * w0 + wm) / (h * h), W, Al + W @ W)
+            frames[k] = {c: (e.time, pos[j, c], rot[j, c], v0[j, c], w0[j, c], acc[j, c], alpha[j, c], jerk[j, c],
+                             alpha_dot[j, c], W[j, c], A[j, c]) for c in points_of[k]}
+            self._refine_plain[k] = {c: (e.time, *(f[j][c] for f in plain)) for c in points_of[k]}
         segs = self._start()
         # per ball: (start time, segment, the event that began it) for verify()
         self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
@@ -562,15 +584,18 @@ class _Detector:
                         reach = seg.radius + segs[e.other].radius
                     else:
                         reach = seg.radius + self.colliders[self._collider_of(e.kind, e.other)].radius
-                    for _ in range(newton_steps):
-                        x, v = (np.array(f) for f in seg.scalar_state(t))
+                    sphere = self._refine_plain[k][points_of[k][0]] if len(points_of.get(k, ())) == 1 else None
+                    for _ in range(newton_steps):  # on plain floats
+                        x, v = seg.scalar_state(t)
                         if e.kind == "ball":
-                            xo, vo = (np.array(f) for f in segs[e.other].scalar_state(t))
+                            xo, vo = segs[e.other].scalar_state(t)
+                        elif sphere is not None:
+                            xo, vo = _taylor_plain(sphere, t)
                         else:
-                            xo, vo = self._taylor_contact(points_of[k], x, t)
-                        y = x - xo
-                        dist = math.sqrt(float(y @ y))
-                        g_dot = float(y @ (v - vo)) / dist
+                            xo, vo = (f.tolist() for f in self._taylor_contact(points_of[k], np.array(x), t))
+                        y = [x[0] - xo[0], x[1] - xo[1], x[2] - xo[2]]
+                        dist = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+                        g_dot = (y[0] * (v[0] - vo[0]) + y[1] * (v[1] - vo[1]) + y[2] * (v[2] - vo[2])) / dist
                         if not g_dot < 0:
                             return None
                         t = t - (dist - reach) / g_dot
