@@ -548,14 +548,17 @@ class _Detector:
         acc, jerk = (vp - vm) / (2 * h), (vp - 2 * v0 + vm) / (h * h)
         alpha, alpha_dot = (wp - wm) / (2 * h), (wp - 2 * w0 + wm) / (h * h)
         W, Al = _skew_rows(w0), _skew_rows(alpha)
-        A = Al + W @ W
+        R0 = rot[:n]
+        WR, AR = W @ R0, 0.5 * ((Al + W @ W) @ R0)  # dR/dt and half d2R/dt2 at the frames' times
+        acc_half, jerk_sixth, alpha_half = 0.5 * acc, jerk / 6, 0.5 * alpha_dot
         # plain floats for the Newton steps on spheres (a NumPy op per 3-vector costs ~10x)
         plain = (pos[:n].tolist(), v0.tolist(), acc.tolist(), jerk.tolist())
         frames: dict[int, dict[int, tuple]] = {}  # event -> {point index: exact frame and rates}
         self._refine_plain: dict[int, dict[int, tuple]] = {}
         for j, (k, e) in enumerate(part):
-            frames[k] = {c: (e.time, pos[j, c], rot[j, c], v0[j, c], w0[j, c], acc[j, c], alpha[j, c], jerk[j, c],
-                             alpha_dot[j, c], W[j, c], A[j, c]) for c in points_of[k]}
+            frames[k] = {c: (e.time, pos[j, c], R0[j, c], v0[j, c], w0[j, c], acc[j, c], alpha[j, c], jerk[j, c],
+                             acc_half[j, c], jerk_sixth[j, c], alpha_half[j, c], WR[j, c], AR[j, c])
+                         for c in points_of[k]}
             self._refine_plain[k] = {c: (e.time, *(f[j][c] for f in plain)) for c in points_of[k]}
         segs = self._start()
         # per ball: (start time, segment, the event that began it) for verify()
@@ -944,10 +947,10 @@ class _Detector:
         """The exact frame of point ``index`` at the event being refined, extended to ``t`` by
         Taylor expansion (third order in position, second in rotation and rates: a throwing hand's
         jerk is ~1e4 m/s^3 and ``t`` may be ~1e-7 s away)."""
-        t0, p, R, v, w, a, alpha, jerk, alpha_dot, W, A = self._refine_frames[index]
+        t0, p, R, v, w, a, alpha, jerk, a_half, jerk_sixth, alpha_half, WR, AR = self._refine_frames[index]
         d = t - t0
-        return (p + v * d + 0.5 * a * d * d + jerk * (d * d * d / 6), R + (W * d + 0.5 * A * d * d) @ R,
-                v + a * d + 0.5 * jerk * d * d, w + alpha * d + 0.5 * alpha_dot * d * d)
+        return (p + d * (v + d * (a_half + d * jerk_sixth)), R + d * (WR + d * AR),
+                v + d * (a + (0.5 * d) * jerk), w + d * (alpha + d * alpha_half))
 
     def _taylor_contact(self, indices: list[int], x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The collider's core point nearest the ball centre ``x`` and its velocity at ``t`` on
@@ -962,7 +965,7 @@ class _Detector:
 
     def _taylor_point(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_taylor`'s position and velocity only (the Newton steps need no rotation)."""
-        t0, p, _, v, _, a, _, jerk, _, _, _ = self._refine_frames[index]
+        t0, p, _, v, _, a, _, jerk, *_ = self._refine_frames[index]
         d = t - t0
         return p + d * (v + d * (0.5 * a + d * (jerk / 6))), v + d * (a + (0.5 * d) * jerk)
 
