@@ -699,9 +699,13 @@ class _Detector:
             piece = np.repeat(np.arange(sel.size), sizes)
             offsets = np.cumsum(sizes) - sizes
             j = np.arange(piece.shape[0]) - offsets[piece]
-            inner = grid[np.clip(first[piece] + j - 1, 0, grid.shape[0] - 1)]
-            T_all = np.where(j == 0, t0s[piece], np.where(j == sizes[piece] - 1, t1s[piece], inner))
-            pos, vel = self.paths.at_np(T_all, idx)
+            sample = np.clip(first[piece] + j - 1, 0, grid.shape[0] - 1)
+            ends_of = (j == 0) | (j == sizes[piece] - 1)
+            T_all = np.where(j == 0, t0s[piece], np.where(ends_of, t1s[piece], grid[sample]))
+            # grid times take their samples as they are; only the pieces' ends are interpolated
+            pos = self.paths.np_positions[sample][:, idx]
+            vel = self.paths.np_velocities[sample][:, idx]
+            pos[ends_of], vel[ends_of] = self.paths.at_np(T_all[ends_of], idx)
             k = sel[piece]
             tau = (T_all - seg_t0[k])[:, None]
             a = A0[k]

@@ -145,12 +145,16 @@ class PartPaths:
         empty = i1 <= i0
         i0 = np.where(empty, np.clip(i0, 0, n - 1), i0)
         i1 = np.where(empty, i0 + 1, i1)
-        P = self.np_positions[:, indices]  # (G, I, 3)
         # per-sample bounds over the points, then each window's by one reduceat over (start, end)
         # pairs (a row past the end keeps every end index valid)
         pad = lambda x: np.concatenate([x, x[-1:]])  # noqa: E731
-        lo, hi = pad(P.min(1)), pad(P.max(1))
-        speed = pad(np.abs(self.np_velocities[:, indices]).max(axis=(1, 2)))
+        if len(indices) == 1:
+            lo = hi = pad(self.np_positions[:, indices[0]])
+            speed = pad(np.abs(self.np_velocities[:, indices[0]]).max(1))
+        else:
+            P = self.np_positions[:, indices]  # (G, I, 3)
+            lo, hi = pad(P.min(1)), pad(P.max(1))
+            speed = pad(np.abs(self.np_velocities[:, indices]).max(axis=(1, 2)))
         pairs = np.stack([i0, i1], 1).reshape(-1)
         step = np.maximum.reduceat(speed, pairs)[::2] * self.dt
         return (np.minimum.reduceat(lo, pairs)[::2] - step[:, None],
