@@ -203,3 +203,11 @@ def test_translate_moves_every_joint_rigidly(lock_root):
     assert torch.allclose(after.rotations, before.rotations, atol=1e-14)
     with pytest.raises(ValueError, match="3 finite"):
         m.translate([0.0, float("nan"), 0.0])
+
+
+def test_basis_and_derivative_in_one_product_match_the_closed_forms():
+    s = torch.cat([torch.tensor([0.0, 1.0, 0.5, 1e-12, 1 - 1e-12], dtype=torch.float64),
+                   torch.rand(500, dtype=torch.float64, generator=torch.Generator().manual_seed(0))])
+    w, dw = bspline.basis_and_derivative(s)
+    torch.testing.assert_close(w, bspline.basis(s), atol=1e-15, rtol=0)
+    torch.testing.assert_close(dw, bspline.basis_derivative(s), atol=1e-15, rtol=0)

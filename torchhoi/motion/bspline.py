@@ -17,7 +17,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["basis", "basis_derivative", "basis_second_derivative", "segment", "evaluate", "design_matrix"]
+__all__ = ["basis", "basis_derivative", "basis_and_derivative", "basis_second_derivative", "segment", "evaluate",
+           "design_matrix"]
 
 
 def basis(s: Tensor) -> Tensor:
@@ -33,6 +34,22 @@ def basis_derivative(s: Tensor) -> Tensor:
     s2 = s * s
     one_minus = 1 - s
     return torch.stack([-one_minus * one_minus, 3 * s2 - 4 * s, -3 * s2 + 2 * s + 1, s2], dim=-1) / 2
+
+
+#: ``B`` and ``dB/ds`` as coefficients of ``[1, s, s^2, s^3]`` (columns B_0..B_3, then B'_0..B'_3)
+_POWER_BASIS = torch.tensor([[1.0, 4.0, 1.0, 0.0, -3.0, 0.0, 3.0, 0.0],
+                             [-3.0, 0.0, 3.0, 0.0, 6.0, -12.0, 6.0, 0.0],
+                             [3.0, -6.0, 3.0, 0.0, -3.0, 9.0, -9.0, 3.0],
+                             [-1.0, 3.0, -3.0, 1.0, 0.0, 0.0, 0.0, 0.0]], dtype=torch.float64) / 6
+
+
+def basis_and_derivative(s: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`basis` and :func:`basis_derivative` of local coordinates ``s`` ``(N,)`` in one
+    product ``[1, s, s^2, s^3] @ C`` (a few ops instead of two dozen; the same weights to
+    ~1e-16)."""
+    s2 = s * s
+    W = torch.stack([torch.ones_like(s), s, s2, s2 * s], -1) @ _POWER_BASIS.to(s.dtype)
+    return W[..., :4], W[..., 4:]
 
 
 def basis_second_derivative(s: Tensor) -> Tensor:

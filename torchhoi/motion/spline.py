@@ -126,8 +126,7 @@ class SplineMotion(MotionModel):
         n_segments = self.n_control - 3
         i, s = bspline.segment(u_in, n_segments)
         rows = i[:, None] + torch.arange(4)
-        w_d = bspline.basis_derivative(s)
-        w_h = bspline.basis(s)
+        w_h, w_d = bspline.basis_and_derivative(s)
         if self.extrapolation == "linear":
             return rows, w_h + (u - u_in)[:, None] * w_d, w_d / self.knot_interval
         return rows, w_h, w_d * ((u == u_in)[:, None].to(w_d.dtype) / self.knot_interval)
