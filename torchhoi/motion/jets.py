@@ -440,10 +440,9 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
             covered.add(full)
             if full not in columns or dofs.numel() == 0:
                 continue
-            # e -> chain entry holding DOF dofs[e] (or L: a zero column)
+            # e -> chain entry holding DOF dofs[e] (or L: a zero column), per point, then per request
             L, E = dof.shape[1], dofs.shape[0]
-            match = dof[:, :, None] == dofs[None, None, :]  # (N, L, E)
-            lmap = torch.where(match.any(1), match.to(torch.long).argmax(1), torch.full_like(dofs, L)[None].expand(N, -1))
+            lmap = _entry_map(chains, dofs)[which]  # (N, E)
             zero = torch.zeros(N, 4, 1, 3, dtype=x.dtype)
             gh = torch.cat([by_h, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, -1, 3))  # (N, 4, E, 3)
             ghd = torch.cat([by_hd, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, -1, 3))
@@ -468,6 +467,25 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
         # the offset arm of the point: x = p_j + R_j o moves with the joint's rotation (already in
         # J through x), and the point's rotation perturbation is the joint's.
         return PointJets(x, Rx, vx, wx, acc, ang_acc, D[:, 0], D[:, 1], D[:, 2], D[:, 3])
+
+
+_ENTRY_MAPS: dict = {}
+
+
+def _entry_map(chains: _Chains, dofs: Tensor) -> Tensor:
+    """For each of the chains' points ``(P, E)``: the chain entry that holds DOF ``dofs[e]``, or
+    ``L`` (a zero column) where the DOF is not on its chain (cached: it depends on the skeleton
+    and the motion's editable DOFs only)."""
+    key = (id(chains.entry_dof), tuple(dofs.tolist()))
+    hit = _ENTRY_MAPS.get(key)
+    if hit is not None and hit[0] is chains.entry_dof:
+        return hit[1]
+    entry_dof = chains.entry_dof  # (P, L)
+    match = entry_dof[:, :, None] == dofs[None, None, :]  # (P, L, E)
+    L = entry_dof.shape[1]
+    lmap = torch.where(match.any(1), match.to(torch.long).argmax(1), torch.full_like(dofs, L)[None])
+    _ENTRY_MAPS[key] = (entry_dof, lmap)
+    return lmap
 
 
 def _dense_dof_jacobians(motion, names: list[str], times: Tensor) -> tuple[Tensor, Tensor]:
