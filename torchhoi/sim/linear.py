@@ -551,15 +551,17 @@ class LinearTrajectory:
             if (e.kind, e.ball, e.other) == (kind, ball, other):
                 if seen == occurrence:
                     if self.recording:
-                        return torch.tensor(e.time, dtype=D), torch.zeros(self.n_u, dtype=D)
+                        return torch.tensor(e.time, dtype=D), torch.zeros(1, dtype=D)
                     _, t, dt = next(item for item in self.events if item[0] is e)
                     return t, dt
                 seen += 1
         raise LookupError(f"the story has no {kind} event #{occurrence} of {ball!r} with {other!r}")
 
     def _placeholder(self, n: int) -> StateJet:
+        """What the recording pass hands constraints: the right shapes but one column (its
+        arithmetic is discarded; n_u-wide rows would cost as much as the real pass)."""
         z = torch.zeros(n, 3, dtype=D)
-        dz = torch.zeros(n, 3, self.n_u, dtype=D)
+        dz = torch.zeros(n, 3, 1, dtype=D)
         return StateJet(z + 1.0, dz, z, dz)
 
     def refined(self) -> list[DetectedEvent]:
