@@ -68,18 +68,21 @@ class PartPaths:
         self.extra = None  # (times, positions, rotations, velocities, angular velocities) at extra_times
         if self.points and frames:
             from ..motion.jets import point_values
-            fields = [[] for _ in range(4)]
-            order = []
             by_motion: dict[int, list[int]] = {}
             for i, p in enumerate(self.points):
                 by_motion.setdefault(id(p.motion), []).append(i)
             times = self.times if extra_times is None else torch.cat([self.times, extra_times])
-            for indices in by_motion.values():
-                for f, value in zip(fields, point_values([self.points[i] for i in indices], times)):
-                    f.append(value)
-                order += indices
-            rank = torch.argsort(torch.tensor(order))
-            pos, rot, vel, ang = (torch.cat(f, 1)[:, rank] for f in fields)
+            if len(by_motion) == 1:  # one character (the usual case): its points in order already
+                pos, rot, vel, ang = point_values(self.points, times)
+            else:
+                fields = [[] for _ in range(4)]
+                order = []
+                for indices in by_motion.values():
+                    for f, value in zip(fields, point_values([self.points[i] for i in indices], times)):
+                        f.append(value)
+                    order += indices
+                rank = torch.argsort(torch.tensor(order))
+                pos, rot, vel, ang = (torch.cat(f, 1)[:, rank] for f in fields)
             if extra_times is not None:  # frames at other times, from the same kinematics pass
                 self.extra = (extra_times, pos[n:].numpy(), rot[n:].numpy(), vel[n:].numpy(), ang[n:].numpy())
                 pos, rot, vel, ang = pos[:n], rot[:n], vel[:n], ang[:n]
