@@ -211,3 +211,21 @@ def test_basis_and_derivative_in_one_product_match_the_closed_forms():
     w, dw = bspline.basis_and_derivative(s)
     torch.testing.assert_close(w, bspline.basis(s), atol=1e-15, rtol=0)
     torch.testing.assert_close(dw, bspline.basis_derivative(s), atol=1e-15, rtol=0)
+
+
+@pytest.mark.parametrize("extrapolation", ["clamp", "linear"])
+def test_dofs_and_rates_match_forward_and_velocity(extrapolation):
+    """The fast path's one-pass evaluation (the 4 weighted control points of each time) against
+    the differentiable forward() and velocity(), inside the domain and past both ends."""
+    skel, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
+                                   drop_first_frame=True)
+    m = SplineMotion.fit(skel, clip, extrapolation=extrapolation)
+    start, end = m.time_range
+    t = torch.cat([torch.linspace(start - 0.2, end + 0.2, 257, dtype=torch.float64),
+                   torch.tensor([start, end], dtype=torch.float64)])
+    with torch.no_grad():
+        h, hd = m.dofs_and_rates(t)
+        torch.testing.assert_close(h, m(t), atol=1e-12, rtol=0)
+        torch.testing.assert_close(hd, m.velocity(t), atol=1e-12, rtol=0)
+        h2, _ = m.dofs_and_rates(t.reshape(37, 7))
+    assert h2.shape == (37, 7, m.n_dofs)

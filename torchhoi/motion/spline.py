@@ -135,10 +135,9 @@ class SplineMotion(MotionModel):
         """``(h(t), dh/dt)`` ``(N, n_dofs)`` for times ``t`` ``(N,)`` in one pass (fewer ops than
         :meth:`forward` and :meth:`velocity` separately; the fast path's kinematics)."""
         rows, w_h, w_hd = self._weights(t.reshape(-1))
-        zero = torch.zeros(rows.shape[0], self.n_control, dtype=w_h.dtype)
-        W = torch.cat([zero.scatter_add(1, rows, w_h), zero.scatter_add(1, rows, w_hd)])  # (2N, K)
-        h = (W @ self.control_points().to(W.dtype)).reshape(2, *t.shape, self.n_dofs)
-        return h[0], h[1]
+        # each time's 4 control points, weighted (a dense (2N, K) basis product costs ~1.5x more)
+        h = torch.bmm(torch.stack([w_h, w_hd], 1), self.control_points().to(w_h.dtype)[rows])  # (N, 2, n_dofs)
+        return h[:, 0].reshape(*t.shape, self.n_dofs), h[:, 1].reshape(*t.shape, self.n_dofs)
 
     def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
         """``h = B(t) c`` is linear in the control points: the basis is the Jacobian (see
