@@ -138,6 +138,7 @@ class LinearTrajectory:
         self.recording = True
         self._requests: list[tuple[BodyPart, float]] = []
         self._jets: dict[int, tuple] = {}
+        self._parts: dict[tuple, BodyPart] = {}  # part_state's points, one per (character, joint, offset)
         # per ball: the segments' detected start times, kinds and holding points (for lookups)
         self._plan = self._segment_plan()
         for e in self.detected:
@@ -204,10 +205,12 @@ class LinearTrajectory:
             motion = self._requests[indices[0]][0].motion
             if id(motion) not in self._prefix:
                 raise Unsupported("a body part rides on a motion that is not a character of the scene")
-            points, slot, which = [], {}, []
+            points, slot, which, seen = [], {}, [], {}
             for i, k in enumerate(indices):
                 p = self._requests[k][0]
-                pkey = (p.joint, tuple(p.offset.tolist()), tuple(p.rotation.reshape(-1).tolist()))
+                pkey = seen.get(id(p))  # the same part object asked again (an event's hand): its key
+                if pkey is None:
+                    pkey = seen[id(p)] = (p.joint, tuple(p.offset.tolist()), tuple(p.rotation.reshape(-1).tolist()))
                 if pkey not in slot:
                     slot[pkey] = len(points)
                     points.append(p)
@@ -537,7 +540,10 @@ class LinearTrajectory:
             raise KeyError(f"no character {character!r}; characters: {', '.join(self.scene.characters)}")
         times = [float(t) for t in times]
         if self.recording:
-            point = BodyPart.on(self.scene.characters[character], joint, offset)
+            key = (character, joint, tuple(float(c) for c in offset))
+            point = self._parts.get(key)
+            if point is None:
+                point = self._parts[key] = BodyPart.on(self.scene.characters[character], joint, offset)
             for t in times:
                 self._request(point, t)
             return self._placeholder(len(times))
