@@ -5,7 +5,8 @@ Everything is measured in one run, one thread, medians over repeats:
 * ``scenes``: each built-in scene after its scripted session (plus ``juggling_cascade``, a ten-throw
   cascade: 10 catches and 10 releases), with a drag of one ball added to the session's
   constraints. ``step_ms_median`` is the full edit step (story at the new point, rows, KKT,
-  update; ``Editor(fast=True, corrections=0)``); its parts are timed on their own at the same u
+  update; ``Editor(fast=True, corrections=0)``; the median of ``3 * repeats`` drag steps); its
+  parts are timed on their own at the same u (in inference mode, as the editor runs them)
   (``detect_ms``: fresh sampled detection; ``track_ms``: the story followed from the last point,
   refined once as the editor does;
   ``rows_ms``: the closed-form linear pass; ``kkt_ms``). ``fd_step_ms_median`` is the same
@@ -147,7 +148,9 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
         fast, reason = False, str(exc)
     if not fast:
         return _bench_jacrev_only(editor, drag, session_s, repeats, fd_columns or 48, fd_eps, reason)
-    reports = _drag_steps(editor, drag, repeats + 2)
+    # the step's median over 3x repeats drag steps (after 2 warm-up ones): a step is ~10 ms and
+    # the machine's speed swings 1.4x within a second, so five samples were a noisy median
+    reports = _drag_steps(editor, drag, 3 * repeats + 2)
     steps = [r.milliseconds for r in reports[2:]]
     u = scene.flatten()
     n_u = u.numel()
