@@ -5,7 +5,8 @@ Everything is measured in one run, one thread, medians over repeats:
 * ``scenes``: each built-in scene after its scripted session (plus ``juggling_cascade``, a ten-throw
   cascade: 10 catches and 10 releases), with a drag of one ball added to the session's
   constraints. ``step_ms_median`` is the full edit step (story at the new point, rows, KKT,
-  update; ``Editor(fast=True, corrections=0)``; the median of ``3 * repeats`` drag steps); its
+  update; ``Editor(fast=True, corrections=0)``; the median of the accepted ones of ``3 * repeats``
+  drag steps, ``refused_step_ms_median`` that of steps refused for a story change); its
   parts are timed on their own at the same u (in inference mode, as the editor runs them)
   (``detect_ms``: fresh sampled detection; ``track_ms``: the story followed from the last point,
   refined once as the editor does;
@@ -151,7 +152,9 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
     # the step's median over 3x repeats drag steps (after 2 warm-up ones): a step is ~10 ms and
     # the machine's speed swings 1.4x within a second, so five samples were a noisy median
     reports = _drag_steps(editor, drag, 3 * repeats + 2)
-    steps = [r.milliseconds for r in reports[2:]]
+    # accepted steps (a refused one, a drag into a story change, tries every halving of the step)
+    steps = [r.milliseconds for r in reports[2:] if r.accepted] or [r.milliseconds for r in reports[2:]]
+    refused = [r.milliseconds for r in reports[2:] if not r.accepted]
     u = scene.flatten()
     n_u = u.numel()
     constraints = list(editor.constraints.values())  # the drag may have been dropped
@@ -160,6 +163,8 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
            "contacts": _contacts(story.detected), "n_constraints": len(constraints), "n_rows": int(J.shape[0]),
            "session_s": round(session_s, 2), "fast_path": True, "step_ms_median": round(statistics.median(steps), 2),
            "steps_accepted": sum(r.accepted for r in reports), "steps": len(reports)}
+    if refused:
+        row["refused_step_ms_median"] = round(statistics.median(refused), 2)
     row.update({k: round(v, 3) for k, v in _fast_parts(editor, repeats).items()})
     # the same step with central-difference rows
     rng = random.Random(0)
