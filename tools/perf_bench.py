@@ -404,7 +404,8 @@ def bench_perf(*, repeats: int = 5, quick: bool = False, compiled: bool = True, 
         result["scenes"] = bench_scenes(repeats, quick, scenes)
     if sections == ("scenes",):
         return result
-    result["scaling"], result["growth"] = bench_scaling(max(2, repeats // 2), quick)
+    # medians of `repeats` steps a world (two were noisy: one slow step set a row)
+    result["scaling"], result["growth"] = bench_scaling(repeats, quick)
     sizes = [1, 4, 16, 64, 256] if quick else [1, 4, 16, 64, 256, 1024, 4096]
     result["batched"] = bench_batched(sizes, "cpu")
     if torch.cuda.is_available():
