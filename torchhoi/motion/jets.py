@@ -441,7 +441,7 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
             if full not in columns or dofs.numel() == 0:
                 continue
             # e -> chain entry holding DOF dofs[e] (or L: a zero column), per point, then per request
-            L, E = dof.shape[1], dofs.shape[0]
+            E = dofs.shape[0]
             lmap = _entry_map(chains, dofs)[which]  # (N, E)
             zero = torch.zeros(N, 4, 1, 3, dtype=x.dtype)
             gh = torch.cat([by_h, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, -1, 3))  # (N, 4, E, 3)

@@ -28,7 +28,7 @@ from torch import Tensor
 from .bodies import collider_contact, collider_points
 from .flight import AirForces, ode_flight
 from .impulse import surface_impulse
-from .paths import PartPaths, cross_np, hermite_np, skew_np
+from .paths import PartPaths, cross_np, hermite_np
 
 __all__ = ["DetectedEvent", "detect_events", "track_events"]
 
