@@ -164,26 +164,8 @@ def _local_rotations(skeleton, lv: Tensor, angles: Tensor) -> tuple[Tensor, Tens
 
     a handful of elementwise ops per channel instead of a batched 3x3 product (which costs
     ~100 ns a matrix: the most expensive part of forward kinematics on a sampling grid)."""
-    _, members, order, single = _axis_groups(skeleton, lv)
-    cos, sin = torch.cos(angles), torch.sin(angles)
-    N, dtype = angles.shape[0], angles.dtype
-    eye = torch.eye(3, dtype=dtype)
-    rotations, axes_out = [], []
-    for sequence, js in members:
-        c, s_ = (cos, sin) if single else (cos[:, js], sin[:, js])
-        M = c.shape[1]
-        cols = [eye[k].expand(N, M, 3) for k in range(3)]  # the columns of P, from the identity
-        axes = []
-        for slot, a in enumerate(sequence):
-            axes.append(cols[a])
-            i, j = (a + 1) % 3, (a + 2) % 3
-            cq, sq = c[:, :, slot, None], s_[:, :, slot, None]
-            cols[i], cols[j] = cq * cols[i] + sq * cols[j], cq * cols[j] - sq * cols[i]
-        rotations.append(torch.stack(cols, -1))
-        axes_out.append(torch.stack(axes, 2))
-    if single:
-        return rotations[0], axes_out[0]
-    return torch.cat(rotations, 1)[:, order], torch.cat(axes_out, 1)[:, order]
+    R, axes = _local_rotations_t(skeleton, lv, *(f(angles).permute(1, 2, 0) for f in (torch.cos, torch.sin)))
+    return R.permute(3, 2, 0, 1), axes.permute(3, 2, 0, 1)
 
 
 def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
@@ -248,9 +230,10 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
 
 
 def _local_rotations_t(skeleton, lv: Tensor, cos: Tensor, sin: Tensor) -> tuple[Tensor, Tensor]:
-    """:func:`_local_rotations` in the time-last layout of :func:`_point_frames`: ``cos``, ``sin``
-    of the channels' angles ``(S, slots, N)`` give the local rotations ``(3, 3, S, N)`` (row,
-    column) and the channels' axes before their own rotation ``(slots, 3, S, N)``."""
+    """:func:`_local_rotations` in the time-last layout of :func:`_point_frames` (both use this
+    one): ``cos``, ``sin`` of the channels' angles ``(S, slots, N)`` give the local rotations
+    ``(3, 3, S, N)`` (row, column) and the channels' axes before their own rotation
+    ``(slots, 3, S, N)``."""
     _, members, order, single = _axis_groups(skeleton, lv)
     N = cos.shape[-1]
     eye = torch.eye(3, dtype=cos.dtype)
