@@ -255,7 +255,7 @@ class Editor:
             if swap:
                 self._apply(u)
             # inference mode: no autograd bookkeeping (view tracking, version counters) on the
-            # ~2000 small ops of this path (measured 0.83x the step under no_grad); J and C are
+            # ~2500 small ops of this path (0.92-0.96x the step, side by side); J and C are
             # concatenated below, outside it, as ordinary tensors
             with torch.inference_mode():
                 story, rows, dT, lin = run()

@@ -168,11 +168,11 @@ def _local_rotations(skeleton, lv: Tensor, angles: Tensor) -> tuple[Tensor, Tens
     return R.permute(3, 2, 0, 1), axes.permute(3, 2, 0, 1)
 
 
-def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
+def _kinematics(skeleton, chains: _Chains, h: Tensor):
     """World positions ``(N, S, 3)`` and rotations ``(N, S, 3, 3)`` of the chains' joints (level-
     major subset order) at poses ``h`` ``(N, n_dofs)``, with each joint's parent rotation and
-    its channels' local axes ``(N, S, slots, 3)``; with DOF rates ``hd``, also the joints'
-    angular and linear velocities (cheaper than chain columns for many times and few points)."""
+    its channels' local axes ``(N, S, slots, 3)``: what the jets' chain columns are built from
+    (:func:`_point_frames` is the grid's kernel, with velocities)."""
     pad = torch.zeros(h.shape[0], 1, dtype=h.dtype)
     hp = torch.cat([h, pad], dim=-1)
     subset = chains.subset
@@ -180,18 +180,10 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
     angles = hp[:, skeleton._rot_index[lv]]  # (N, S, slots)
     prefix, axes_local = _local_rotations(skeleton, lv, angles)
     t_local = skeleton.offsets[subset].to(h.dtype) + hp[:, skeleton._trans_index[lv]]
-    # each joint's local frame as columns: rotation | offset [| angular rate | translation rate],
-    # carried to the world by one batched product per level
-    columns = [prefix, t_local[..., None]]
-    if hd is not None:
-        rp = torch.cat([hd, pad], dim=-1)
-        rates = rp[:, skeleton._rot_index[lv]]  # (N, S, slots)
-        w_local = rates[:, :, 0, None] * axes_local[:, :, 0]
-        for slot in range(1, rates.shape[2]):
-            w_local = w_local + rates[:, :, slot, None] * axes_local[:, :, slot]
-        columns += [w_local[..., None], rp[:, skeleton._trans_index[lv]][..., None]]
-    local = torch.cat(columns, -1)  # (N, S, 3, 4 or 6)
-    Rs, ps, Rp, ws, vs = [], [], [], [], []
+    # each joint's local frame as columns rotation | offset, carried to the world by one batched
+    # product per level
+    local = torch.cat([prefix, t_local[..., None]], -1)  # (N, S, 3, 4)
+    Rs, ps, Rp = [], [], []
     start = 0
     for d, (members, parent_slots, how) in enumerate(chains.levels):
         M = members.shape[0]
@@ -208,25 +200,14 @@ def _kinematics(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None):
         if d == 0:
             R_par = torch.eye(3, dtype=h.dtype).expand(h.shape[0], M, 3, 3)
             R, p = prefix[:, sl], t_local[:, sl]
-            if hd is not None:
-                w, v = local[:, sl, :, 4], local[:, sl, :, 5]
         else:
             R_par = parent(Rs[-1])
             world = R_par @ local[:, sl]
-            R, arm = world[..., :3], world[..., 3]
-            p = parent(ps[-1]) + arm
-            if hd is not None:
-                w_par = parent(ws[-1])
-                w = w_par + world[..., 4]
-                v = parent(vs[-1]) + torch.linalg.cross(w_par, arm, dim=-1) + world[..., 5]
+            R, p = world[..., :3], parent(ps[-1]) + world[..., 3]
         Rs.append(R)
         ps.append(p)
         Rp.append(R_par)
-        if hd is not None:
-            ws.append(w)
-            vs.append(v)
-    out = (torch.cat(ps, 1), torch.cat(Rs, 1), torch.cat(Rp, 1), axes_local)
-    return out + (torch.cat(ws, 1), torch.cat(vs, 1)) if hd is not None else out
+    return torch.cat(ps, 1), torch.cat(Rs, 1), torch.cat(Rp, 1), axes_local
 
 
 def _local_rotations_t(skeleton, lv: Tensor, cos: Tensor, sin: Tensor) -> tuple[Tensor, Tensor]:
@@ -332,19 +313,21 @@ def compiled_sizes() -> list[int]:
     return sorted({key[-1] for key in _COMPILED["functions"]})
 
 
-def _kinematics_any(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None, kernel=None):
-    """``kernel`` (:func:`_kinematics` unless given), compiled on padded sizes when
-    :func:`set_compiled` is on."""
-    kernel = _kinematics if kernel is None else kernel
+def _kinematics_any(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = None, kernel=_kinematics):
+    """``kernel(skeleton, chains, h)`` (or with DOF rates, ``kernel(..., h, hd)``: the grid's
+    :func:`_point_frames`), compiled on padded sizes when :func:`set_compiled` is on."""
+    def run(h: Tensor, hd: Tensor | None):
+        return kernel(skeleton, chains, h) if hd is None else kernel(skeleton, chains, h, hd)
+
     if not _COMPILED["on"]:
-        return kernel(skeleton, chains, h, hd)
+        return run(h, hd)
     N = h.shape[0]
     size = max(64, 1 << (N - 1).bit_length())
     pad = lambda x: torch.cat([x, x[-1:].expand(size - N, -1)]) if x is not None else None  # noqa: E731
     key = (kernel.__name__, id(skeleton), tuple(chains.subset.tolist()), hd is None, size)
     fn = _COMPILED["functions"].get(key)
     if fn is None:
-        fn = torch.compile(lambda h, hd: kernel(skeleton, chains, h, hd), dynamic=False)
+        fn = torch.compile(run, dynamic=False)
         _COMPILED["functions"][key] = fn
     return tuple(out[:N] for out in fn(pad(h), pad(hd)))
 
