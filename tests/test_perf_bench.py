@@ -68,6 +68,16 @@ def test_compiled_kinematics_match_eager():
     for a, b in zip(eager, compiled):
         assert torch.allclose(a, b, atol=1e-12)
     assert 64 in jets.compiled_sizes()
+    # other points on the same joints: not the first call's offsets
+    moved = [BodyPart.on(motion, "p0", [0.1, -0.2, 0.05]), BodyPart.on(motion, "p2", [0.0, 0.0, 0.3])]
+    eager = jets.point_values(moved, times)
+    jets.set_compiled(True)
+    try:
+        compiled = jets.point_values(moved, times)
+    finally:
+        jets.set_compiled(False)
+    for a, b in zip(eager, compiled):
+        assert torch.allclose(a, b, atol=1e-12)
 
 
 def test_ab_step_compares_a_commit_with_the_working_tree_in_one_process():

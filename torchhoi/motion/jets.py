@@ -324,7 +324,10 @@ def _kinematics_any(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = No
     N = h.shape[0]
     size = max(64, 1 << (N - 1).bit_length())
     pad = lambda x: torch.cat([x, x[-1:].expand(size - N, -1)]) if x is not None else None  # noqa: E731
-    key = (kernel.__name__, id(skeleton), tuple(chains.subset.tolist()), hd is None, size)
+    # the compiled function keeps this call's chains: their points' offsets and rotations are part
+    # of what it was compiled for
+    key = (kernel.__name__, id(skeleton), tuple(chains.subset.tolist()), tuple(chains.point_joint.tolist()),
+           tuple(chains.offsets.reshape(-1).tolist()), tuple(chains.rotations.reshape(-1).tolist()), hd is None, size)
     fn = _COMPILED["functions"].get(key)
     if fn is None:
         fn = torch.compile(run, dynamic=False)
