@@ -228,3 +228,38 @@ def test_vectorised_broad_phase_bounds_equal_the_per_window_ones():
         a, b = segs[k].box(t0[k], t1[k])
         np.testing.assert_allclose(lo[k], a, rtol=0, atol=1e-15)
         np.testing.assert_allclose(hi[k], b, rtol=0, atol=1e-15)
+
+
+def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
+    """verify()'s second phase: _clear_intervals (all suspect intervals level by level) against
+    _Detector._clear (each interval recursively) on gaps that dip near zero: near misses that
+    stay suspect for several levels, grazing ones that clear, and crossings found only at the
+    deeper levels; each interval alone and all of them together."""
+    import numpy as np
+
+    from torchhoi.sim.detect import _clear_intervals, _Detector
+    rng = np.random.default_rng(1)
+    M = 200
+    centre = rng.uniform(0.0, 1.0, M)
+    curve = rng.uniform(5.0, 500.0, M)
+    low = rng.choice([-1e-3, -1e-7, 1e-12, 1e-7, 1e-5, 1e-3, 0.05], M)  # the gap's minimum
+    t0 = centre - rng.uniform(0.001, 0.02, M)
+    t1 = centre + rng.uniform(0.001, 0.02, M)
+
+    def gap(T, k):  # a parabola dipping to ``low`` at ``centre``, and a bound on its rate
+        return curve[k] * (T - centre[k]) ** 2 + low[k], np.abs(2 * curve[k] * (T - centre[k])) + 1e-3
+
+    def together(T, owner):
+        g, s = gap(T, owner[:, None])
+        return g.reshape(-1), s.reshape(-1)
+
+    verdicts = []
+    for k in range(M):
+        one = _Detector._clear(lambda T, k=k: gap(T, k), np.linspace(t0[k], t1[k], 9), 0.0, False, 1)
+        verdicts.append(one)
+        assert _clear_intervals(together, t0[k: k + 1], t1[k: k + 1], np.array([k])) == one, k
+    verdicts = np.array(verdicts)
+    assert verdicts.any() and not verdicts.all()  # both kinds occur
+    assert _clear_intervals(together, t0, t1, np.arange(M)) == verdicts.all()
+    clear = np.flatnonzero(verdicts)
+    assert _clear_intervals(together, t0[clear], t1[clear], clear)

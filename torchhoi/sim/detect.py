@@ -233,6 +233,29 @@ def _crossings(T: np.ndarray, g: np.ndarray, speed: np.ndarray, arm, piece: np.n
     return hit, positive & ~hit & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
 
 
+
+def _clear_intervals(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, levels: int = 8) -> bool:
+    """:meth:`_Detector._clear` (no arming gap, no final contact) on many suspect intervals
+    ``[t0, t1]`` at once, level by level: each sampled again at 9 points (``gaps(T, owner)``:
+    the gaps and speed bounds at the times ``T`` ``(M, 9)`` of the intervals' owners ``(M,)``,
+    flattened), an approaching crossing in any of them is a hit, and the intervals still
+    suspect go to the next level (up to ``levels``, as deep as the one-by-one recursion)."""
+    for _ in range(levels):
+        if not t0.size:
+            return True
+        T = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0.0, 1.0, 9)
+        T[:, -1] = t1
+        g, speed = gaps(T, owner)
+        M = t0.shape[0]
+        piece = np.repeat(np.arange(M), 9)
+        hit, suspect = _crossings(T.reshape(-1), g, speed, 0.0, piece, np.arange(M) * 9)
+        if hit.any():
+            return False
+        where = np.flatnonzero(suspect)
+        T = T.reshape(-1)
+        t0, t1, owner = T[where], T[where + 1], owner[piece[where]]
+    return True
+
 class _Detector:
     def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto",
                  exact: bool = True, frame_times: list[float] | None = None) -> None:
@@ -711,21 +734,27 @@ class _Detector:
             a = A0[k]
             g_all, s_all = _gap_and_speed_np(X0[k] + (V0[k] + 0.5 * a * tau) * tau, V0[k] + a * tau, pos, vel,
                                              collider.radius + radii[k])
-            # _clear's rules on all pieces at once, then the suspect intervals sampled again one by one
+            # _clear's rules on all pieces at once, then all the suspect intervals sampled again together
             arm = np.array([self.release_separation if pieces[i][5] == cname else 0.0 for i in sel])[piece]
             hit, suspect = _crossings(T_all, g_all, s_all, arm, piece, offsets)
             last = (np.cumsum(sizes) - 2)[ends]  # the final contacts, in their pieces' last intervals
             hit[last] = suspect[last] = False
             if hit.any():
                 return False
-            for i in np.flatnonzero(suspect):
-                seg = pieces[sel[piece[i]]][3]
-                r = collider.radius + seg.radius
+            where = np.flatnonzero(suspect)
+            if where.size:
+                k = sel[piece[where]]
 
-                def gap_and_speed(T, seg=seg, r=r):
-                    return _gap_and_speed_np(*seg.state_np(T), *self.paths.at_np(T, idx), r)
+                def gaps(T, k):  # (M, S) sample times of the intervals' pieces k (M,)
+                    tau = (T - seg_t0[k][:, None])[..., None]
+                    a = A0[k][:, None]
+                    pos, vel = self.paths.at_np(T.reshape(-1), idx)
+                    x = (X0[k][:, None] + (V0[k][:, None] + 0.5 * a * tau) * tau).reshape(-1, 3)
+                    g, s = _gap_and_speed_np(x, (V0[k][:, None] + a * tau).reshape(-1, 3), pos, vel,
+                                             np.repeat(collider.radius + radii[k], T.shape[1]))
+                    return g, s
 
-                if not self._clear(gap_and_speed, np.linspace(T_all[i], T_all[i + 1], 9), 0.0, False, 1):
+                if not _clear_intervals(gaps, T_all[where], T_all[where + 1], k):
                     return False
         # ball pairs: each piece's bounds over its own window, all pairs compared at once
         if len(pieces) > 1:
