@@ -57,7 +57,7 @@ def test_tracking_finds_the_roots_that_fresh_detection_finds():
     off = max(abs(a.time - b.time) for a, b in zip(predicted, exact))
     assert 1e-4 < off < 1e-3  # the prediction is first order: ~5e-4 s to refine
     for refinements in (4, 1):
-        tracked = track_events(scene, T_END, predicted, grid_dt=1 / 120, refinements=refinements)
+        tracked = track_events(scene, T_END, predicted, grid_dt=1 / 60, refinements=refinements)
         assert tracked is not None and _signature(tracked) == _signature(exact)
         err = max(abs(a.time - b.time) for a, b in zip(tracked, exact))
         assert err < (1e-13 if refinements == 4 else 1e-9)  # ~1e-11 after one
@@ -73,23 +73,23 @@ def test_a_story_that_is_no_longer_the_story_is_not_tracked():
     # the catch and the release after it forgotten: b0 would fly through the left hand
     dropped = [e for i, e in enumerate(predicted) if not (i == catch or (i > catch and e.kind == "release"
                                                                          and e.ball == "b0"))]
-    assert track_events(scene, T_END, dropped, grid_dt=1 / 120, refinements=1) is None
+    assert track_events(scene, T_END, dropped, grid_dt=1 / 60, refinements=1) is None
     # events past the horizon cannot be followed either
     late = predicted + [replace(predicted[-1], time=T_END + 0.1)]
-    assert track_events(scene, T_END, late, grid_dt=1 / 120) is None
+    assert track_events(scene, T_END, late, grid_dt=1 / 60) is None
 
 
 def _refined_both_ways(scene, t_end, monkeypatch):
     """The refinement of a sampled story with its NumPy replay and with the tensor one (the
     NumPy path switched off), and the two timelines."""
     from torchhoi.sim.detect import _Detector
-    events = detect_events(scene, t_end, grid_dt=1 / 120, exact=False)
+    events = detect_events(scene, t_end, grid_dt=1 / 60, exact=False)
     part_times = [e.time for e in events if e.kind in ("collider", "catch", "release")]
     out = []
     for plain in (True, False):
         if not plain:
             monkeypatch.setattr(_Detector, "_apply_plain", lambda self, *a: False)
-        detector = _Detector(scene, t_end, 1 / 120, 0.02, exact=False, frame_times=part_times)
+        detector = _Detector(scene, t_end, 1 / 60, 0.02, exact=False, frame_times=part_times)
         # the predicted story a step would bring: every time 2e-5 s off
         refined = detector.refine([replace(e, time=e.time + 2e-5) for e in events], max_shift=5e-3)
         assert refined is not None
@@ -122,7 +122,7 @@ def test_the_refinements_numpy_replay_is_the_tensor_replay(monkeypatch):
 
 def _moved_story(scene, t_end, moves):
     """The story before and the first-order prediction after ``moves`` (parameter name -> change)."""
-    detected = detect_events(scene, t_end, grid_dt=1 / 120, exact=False)
+    detected = detect_events(scene, t_end, grid_dt=1 / 60, exact=False)
     lin, _ = linearize(scene, detected, t_end, [])
     dT = torch.stack([dt for _, _, dt in lin.events])
     du = torch.zeros_like(scene.flatten())
@@ -147,7 +147,7 @@ def test_plane_contacts_predicted_late_are_tracked():
     exact = detect_events(scene, t_end)
     assert _signature(predicted) == _signature(exact) and {e.kind for e in exact} == {"plane"}
     assert max(a.time - b.time for a, b in zip(predicted, exact)) > 1e-5  # late
-    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 120, refinements=1)
+    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 60, refinements=1)
     assert tracked is not None
     lin, _ = linearize(scene, tracked, t_end, [])
     assert max(abs(a.time - b.time) for a, b in zip(lin.refined(), exact)) < 1e-12
@@ -172,7 +172,7 @@ def test_a_flight_that_starts_at_an_impact_on_a_fast_part_is_tracked():
     change[::7] = 1e-3
     _, predicted = _moved_story(scene, t_end, {name: change})
     exact = detect_events(scene, t_end)
-    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 120, refinements=1)
+    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 60, refinements=1)
     assert tracked is not None and _signature(tracked) == _signature(exact)
     lin, _ = linearize(scene, tracked, t_end, [])
     assert max(abs(a.time - b.time) for a, b in zip(lin.refined(), exact)) < 1e-12
@@ -190,7 +190,7 @@ def test_impacts_on_a_moving_capsule_are_tracked():
     exact = detect_events(scene, t_end)
     assert {e.ball for e in exact if e.other == "bar"} == {"high", "end"}
     assert sorted(_signature(predicted)) == sorted(_signature(exact))
-    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 120, refinements=1)
+    tracked = track_events(scene, t_end, predicted, grid_dt=1 / 60, refinements=1)
     assert tracked is not None
     lin, _ = linearize(scene, tracked, t_end, [])
     refined = {(e.kind, e.ball, e.other, round(e.time, 6)): e.time for e in lin.refined()}
@@ -209,7 +209,7 @@ def test_vectorised_broad_phase_bounds_equal_the_per_window_ones():
     from torchhoi.sim.detect import _Detector, _flight_boxes
     scene = _caught_scene()
     detected = detect_events(scene, T_END)
-    detector = _Detector(scene, T_END, 1 / 120, 0.02, "auto", exact=False)
+    detector = _Detector(scene, T_END, 1 / 60, 0.02, "auto", exact=False)
     assert detector.refine(detected) is not None
     rng = np.random.default_rng(0)
     t0 = rng.uniform(scene.start_time - 0.2, T_END + 0.1, 300)

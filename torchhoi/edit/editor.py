@@ -95,12 +95,16 @@ class Editor:
         corrections: chord corrections after each step (each costs one simulation); 0 leaves
             preserved constraints at the ``O(|du|^2)`` a Gauss-Newton step leaves (re-satisfied by
             the next step).
+        fast_grid_dt: spacing of the closed-form path's sampling grid (the body parts' paths for
+            its detection and story check; the event times are then refined on exact kinematics,
+            and intervals where a gap could dip between samples are sampled again, so the grid
+            sets the cost, not the accuracy: 1/60 s steps 0.82-1.0x the 1/120 s ones, same stories).
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
     """
 
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
-                 fast_grid_dt: float = 1 / 120, **simulate_options) -> None:
+                 fast_grid_dt: float = 1 / 60, **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
