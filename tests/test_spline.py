@@ -229,3 +229,26 @@ def test_dofs_and_rates_match_forward_and_velocity(extrapolation):
         torch.testing.assert_close(hd, m.velocity(t), atol=1e-12, rtol=0)
         h2, _ = m.dofs_and_rates(t.reshape(37, 7))
     assert h2.shape == (37, 7, m.n_dofs)
+
+
+def test_dofs_and_rates_of_some_columns_are_those_columns():
+    """``dofs_and_rates(t, dofs)`` (the grid's kinematics reads only its chains' DOFs): the same
+    columns as the full evaluation, for a spline, a blend with an active clip and the base
+    class's default."""
+    from torchhoi.motion.base import MotionModel
+    from torchhoi.scenes import three_ball_juggling
+    from torchhoi.motion.blend import BlendMotion
+    motion = three_ball_juggling().characters["juggler"]
+    blended = BlendMotion(list(motion.motions), list(motion.warps), window=motion.window,
+                          transition=motion.transition, alpha=0.4)
+    assert blended._active() == [0]
+    t = torch.linspace(motion.time_range[0] - 0.1, motion.time_range[1] + 0.1, 41, dtype=torch.float64)
+    dofs = torch.tensor([0, 5, 3, 17, motion.n_dofs - 1])
+    for m in [motion, blended, *motion.motions]:
+        h, hd = m.dofs_and_rates(t)
+        hs, hds = m.dofs_and_rates(t, dofs)
+        torch.testing.assert_close(hs, h[:, dofs], rtol=0, atol=1e-15)
+        torch.testing.assert_close(hds, hd[:, dofs], rtol=0, atol=1e-15)
+        hb, hdb = MotionModel.dofs_and_rates(m, t, dofs)
+        torch.testing.assert_close(hb, h[:, dofs], rtol=0, atol=1e-12)
+        torch.testing.assert_close(hdb, hd[:, dofs], rtol=0, atol=1e-9)

@@ -47,9 +47,12 @@ class MotionModel(nn.Module):
         """``dh/dt`` ``(*t.shape, n_dofs)``; by default ``torch.func.jvp`` of :meth:`forward` in ``t``."""
         return torch.func.jvp(self.forward, (t,), (torch.ones_like(t),))[1]
 
-    def dofs_and_rates(self, t: Tensor) -> tuple[Tensor, Tensor]:
-        """``(h(t), dh/dt)`` together (subclasses may share work between them)."""
-        return self(t), self.velocity(t)
+    def dofs_and_rates(self, t: Tensor, dofs: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``(h(t), dh/dt)`` together (subclasses may share work between them); with ``dofs``
+        ``(M,)`` only those columns ``(*t.shape, M)`` (the kinematics of a few chains reads a few
+        DOFs: subclasses may skip the others)."""
+        h, hd = self(t), self.velocity(t)
+        return (h, hd) if dofs is None else (h[..., dofs], hd[..., dofs])
 
     def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
         """Separable DOF Jacobians for the analytic fast path (:mod:`torchhoi.motion.jets`): a list

@@ -152,10 +152,11 @@ class BlendMotion(MotionModel):
         evaluations; a zero weight contributes exactly nothing)."""
         return [k for k, a in enumerate(self.alpha.detach().tolist()) if a != 0.0]
 
-    def dofs_and_rates(self, t: Tensor) -> tuple[Tensor, Tensor]:
-        """``(h, dh/dt)`` in one pass; clips with weight exactly 0 are skipped (values only: use
-        :meth:`forward` / :meth:`velocity` for gradients in the weights)."""
-        h0, v0 = self.motions[0].dofs_and_rates(t)
+    def dofs_and_rates(self, t: Tensor, dofs: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``(h, dh/dt)`` in one pass (``dofs``: only those columns); clips with weight exactly 0
+        are skipped (values only: use :meth:`forward` / :meth:`velocity` for gradients in the
+        weights)."""
+        h0, v0 = self.motions[0].dofs_and_rates(t, dofs)
         active = self._active()
         if not active:
             return h0, v0
@@ -164,7 +165,7 @@ class BlendMotion(MotionModel):
         for k in active:
             motion, warp = self.motions[k + 1], self.warps[k]
             tk = warp(t)
-            hk, vk = motion.dofs_and_rates(tk)
+            hk, vk = motion.dofs_and_rates(tk, dofs)
             alpha = self.alpha[k]
             h = h + (a * alpha)[..., None] * (hk - h0)
             v = v + alpha * (a_dot[..., None] * (hk - h0) + a[..., None] * (vk * warp.derivative(t)[..., None] - v0))

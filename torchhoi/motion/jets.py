@@ -70,6 +70,9 @@ class _Chains(NamedTuple):
     entry_slot: Tensor  # (P, L) rotation slot or translation axis
     entry_dof: Tensor  # (P, L) DOF index (n_dofs for padding)
     point_joint: Tensor  # (P,) flattened subset index of each point's joint
+    dofs: Tensor  # (M,) the DOFs the chains read (the grid's kernel takes h in these columns only)
+    rot_index: Tensor  # (S, slots) each subset joint's rotation channels in those columns (M: none)
+    trans_index: Tensor  # (S, 3) its translation channels there (M: none)
 
 
 _CACHE: dict = {}
@@ -126,8 +129,15 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
     L = max(len(r) for r in rows)
     pad = [(0, 0, 0, n)]
     table = torch.tensor([r + pad * (L - len(r)) for r in rows], dtype=torch.long)  # (P, L, 4)
-    chains = _Chains(torch.cat([m for m, _, _ in levels]), offsets, rotations, levels, table[..., 0], table[..., 1],
-                     table[..., 2], table[..., 3], torch.tensor([flat[j] for j in joints], dtype=torch.long))
+    subset = torch.cat([m for m, _, _ in levels])
+    lv = skeleton._level_inverse[subset]
+    rot_full, trans_full = skeleton._rot_index[lv], skeleton._trans_index[lv]  # columns of h, n: none
+    read = sorted((set(rot_full.reshape(-1).tolist()) | set(trans_full.reshape(-1).tolist())) - {n})
+    column = torch.full((n + 1,), len(read), dtype=torch.long)
+    column[read] = torch.arange(len(read))
+    chains = _Chains(subset, offsets, rotations, levels, table[..., 0], table[..., 1], table[..., 2], table[..., 3],
+                     torch.tensor([flat[j] for j in joints], dtype=torch.long), torch.tensor(read, dtype=torch.long),
+                     column[rot_full], column[trans_full])
     _CACHE[key] = (skeleton, chains)
     return chains
 
@@ -238,8 +248,8 @@ def _local_rotations_t(skeleton, lv: Tensor, cos: Tensor, sin: Tensor) -> tuple[
 
 def _point_frames(skeleton, chains: _Chains, h: Tensor, hd: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Positions ``(N, P, 3)``, rotations ``(N, P, 3, 3)``, velocities and angular velocities of
-    the chains' points at poses ``h`` with DOF rates ``hd`` ``(N, n_dofs)``: :func:`_kinematics`
-    for many times and few points (a sampling grid).
+    the chains' points at poses ``h`` with DOF rates ``hd`` ``(N, M)`` in the chains' columns
+    ``chains.dofs`` only: :func:`_kinematics` for many times and few points (a sampling grid).
 
     The arrays are laid out time-last (``(3, S, N)`` positions, ``(3, 3, S, N)`` rotations), so
     that every op runs over contiguous rows of ``N`` numbers; a level's frames are the parent's
@@ -250,7 +260,7 @@ def _point_frames(skeleton, chains: _Chains, h: Tensor, hd: Tensor) -> tuple[Ten
     pad = torch.zeros(1, N, dtype=h.dtype)
     hp, rp = torch.cat([h.T, pad]), torch.cat([hd.T, pad])  # (n_dofs + 1, N)
     lv = skeleton._level_inverse[chains.subset]
-    rot_index, trans_index = skeleton._rot_index[lv], skeleton._trans_index[lv]  # (S, slots), (S, 3)
+    rot_index, trans_index = chains.rot_index, chains.trans_index  # (S, slots), (S, 3) rows of hp
     angles = hp[rot_index]  # (S, slots, N)
     R_local, axes = _local_rotations_t(skeleton, lv, torch.cos(angles), torch.sin(angles))
     t_local = skeleton.offsets[chains.subset].to(h.dtype).T[:, :, None] + hp[trans_index].transpose(0, 1)
@@ -362,7 +372,7 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
     motion = points[0].motion
     chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
     with torch.no_grad():
-        h, hd = motion.dofs_and_rates(times)
+        h, hd = motion.dofs_and_rates(times, chains.dofs)  # the chains' columns (~40 of ~100 on a body)
         return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
 
 

@@ -131,13 +131,16 @@ class SplineMotion(MotionModel):
             return rows, w_h + (u - u_in)[:, None] * w_d, w_d / self.knot_interval
         return rows, w_h, w_d * ((u == u_in)[:, None].to(w_d.dtype) / self.knot_interval)
 
-    def dofs_and_rates(self, t: Tensor) -> tuple[Tensor, Tensor]:
+    def dofs_and_rates(self, t: Tensor, dofs: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``(h(t), dh/dt)`` ``(N, n_dofs)`` for times ``t`` ``(N,)`` in one pass (fewer ops than
-        :meth:`forward` and :meth:`velocity` separately; the fast path's kinematics)."""
+        :meth:`forward` and :meth:`velocity` separately; the fast path's kinematics); with
+        ``dofs`` ``(M,)``, only those columns, from those columns of the control points."""
         rows, w_h, w_hd = self._weights(t.reshape(-1))
+        c = torch.cat([self.control, self.locked_control.to(self.control.dtype)], dim=1)
+        c = c[:, self._dof_order if dofs is None else self._dof_order[dofs]].to(w_h.dtype)
         # each time's 4 control points, weighted (a dense (2N, K) basis product costs ~1.5x more)
-        h = torch.bmm(torch.stack([w_h, w_hd], 1), self.control_points().to(w_h.dtype)[rows])  # (N, 2, n_dofs)
-        return h[:, 0].reshape(*t.shape, self.n_dofs), h[:, 1].reshape(*t.shape, self.n_dofs)
+        h = torch.bmm(torch.stack([w_h, w_hd], 1), c[rows])  # (N, 2, M)
+        return h[:, 0].reshape(*t.shape, c.shape[1]), h[:, 1].reshape(*t.shape, c.shape[1])
 
     def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
         """``h = B(t) c`` is linear in the control points: the basis is the Jacobian (see

@@ -84,6 +84,9 @@ for _i, _j, _k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
     _LEVI[_i, _j, _k], _LEVI[_i, _k, _j] = -1.0, 1.0  # _skew(b)[i, j] = -eps_ijk b_k
 
 
+_PLACEHOLDERS: dict[int, StateJet] = {}
+
+
 def _skew(b: Tensor) -> Tensor:
     """``[b]_x`` ``(..., 3, 3)`` in one op (``_skew(b) @ c == b x c``)."""
     if b.dim() == 1:
@@ -436,6 +439,7 @@ class LinearTrajectory:
             self.events.append((e, t_c, dt_c))
         self.segments = segs
         self._stacked: dict[str, tuple] = {}
+        self._times: list[float] | None = None
 
     def _capsule_impact(self, e, s, ball, t_star, xs, dxs, vs, dvs, jets, e_b, de_b, segs, g, eye):
         """An impact on a capsule (segment ``a b`` of two part points, radius ``r_c``): the
@@ -563,21 +567,33 @@ class LinearTrajectory:
                 seen += 1
         raise LookupError(f"the story has no {kind} event #{occurrence} of {ball!r} with {other!r}")
 
-    def _placeholder(self, n: int) -> StateJet:
+    @staticmethod
+    def _placeholder(n: int) -> StateJet:
         """What the recording pass hands constraints: the right shapes but one column (its
-        arithmetic is discarded; n_u-wide rows would cost as much as the real pass)."""
-        z = torch.zeros(n, 3, dtype=D)
-        dz = torch.zeros(n, 3, 1, dtype=D)
-        return StateJet(z + 1.0, dz, z, dz)
+        arithmetic is discarded; n_u-wide rows would cost as much as the real pass), made once
+        per size (read-only: a constraint's arithmetic makes new tensors)."""
+        hit = _PLACEHOLDERS.get(n)
+        if hit is None:
+            with torch.inference_mode(False):  # ordinary tensors, whichever mode made them first
+                z = torch.zeros(n, 3, dtype=D)
+                dz = torch.zeros(n, 3, 1, dtype=D)
+                hit = _PLACEHOLDERS[n] = StateJet(z + 1.0, dz, z, dz)
+        return hit
+
+    def _event_times(self) -> list[float]:
+        """The events' Newton-corrected times as floats (one conversion for all of them)."""
+        if self._times is None:
+            self._times = torch.stack([t for _, t, _ in self.events]).tolist() if self.events else []
+        return self._times
 
     def refined(self) -> list[DetectedEvent]:
         """The story with each event at its Newton-corrected time (what :meth:`evaluate` found)."""
-        times = {id(e): float(t) for e, t, _ in self.events}
+        times = {id(e): t for (e, _, _), t in zip(self.events, self._event_times())}
         return [replace(e, time=times[id(e)]) for e in self.detected]
 
     def time_error(self) -> float:
         """Largest ``|t_c - t*|`` of the story's events (s): how far from its roots it was evaluated."""
-        return max((abs(float(t) - e.time) for e, t, _ in self.events), default=0.0)
+        return max((abs(t - e.time) for (e, _, _), t in zip(self.events, self._event_times())), default=0.0)
 
 
 def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 1e-9, max_passes: int = 3,
