@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import torch
@@ -238,7 +238,7 @@ class Editor:
             detected = None
             if previous is not None and previous.result[3].detected:
                 shift = (previous.dT @ (u - previous.u)).tolist()
-                predicted = [replace(e, time=e.time + d) for e, d in zip(previous.result[3].detected, shift)]
+                predicted = [e.at(e.time + d) for e, d in zip(previous.result[3].detected, shift)]
                 # one refinement: linearize() below moves every event to its root by a Newton step
                 # on exact kinematics (and passes again if that step was not negligible)
                 detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.fast_grid_dt,

@@ -52,6 +52,11 @@ class DetectedEvent:
     rests: bool = False
     simultaneous: bool = False
 
+    def at(self, time: float) -> "DetectedEvent":
+        """The same event at another ``time`` (``dataclasses.replace`` costs ~2x: a story's
+        events are moved every edit step)."""
+        return DetectedEvent(time, self.kind, self.ball, self.other, self.rests, self.simultaneous)
+
 
 @dataclass
 class _Segment:
@@ -272,6 +277,8 @@ class _Detector:
         self.planes = {n: (p.unit_normal().detach(), float(p.offset.detach()), float(p.restitution.detach()))
                        for n, p in scene.planes.items()}
         self.colliders = dict(scene.colliders)
+        # each grasp's collider, read per event by refine() and verify() (a module look-up each)
+        self._grasp_collider = {name: g.collider for name, g in scene.grasps.items()}
         points = collider_points(list(self.colliders.values()))
         self.point_index: dict[str, list[int]] = {}
         k = 0
@@ -629,7 +636,7 @@ class _Detector:
                     return None
                 if not self._apply_plain(segs, e.kind, e.ball, e.other, t):
                     self._apply(segs, e.kind, e.ball, e.other, t)
-                out.append(replace(e, time=t))
+                out.append(e.at(t))
                 for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
                     self.timeline[b].append((t, segs[b], out[-1]))
         finally:
@@ -974,7 +981,7 @@ class _Detector:
 
     def _collider_of(self, kind: str, other: str) -> str:
         """The collider of a ``collider`` event (``other``) or a catch or release (its grasp's)."""
-        return other if kind == "collider" else self.scene.grasps[other].collider
+        return other if kind == "collider" else self._grasp_collider[other]
 
     def _taylor(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The exact frame of point ``index`` at the event being refined, extended to ``t`` by

@@ -31,7 +31,6 @@ paths agree to ~1e-9 relative, the roundoff of their independent differenced par
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import NamedTuple, Sequence
 
 import torch
@@ -589,7 +588,7 @@ class LinearTrajectory:
     def refined(self) -> list[DetectedEvent]:
         """The story with each event at its Newton-corrected time (what :meth:`evaluate` found)."""
         times = {id(e): t for (e, _, _), t in zip(self.events, self._event_times())}
-        return [replace(e, time=times[id(e)]) for e in self.detected]
+        return [e.at(times[id(e)]) for e in self.detected]
 
     def time_error(self) -> float:
         """Largest ``|t_c - t*|`` of the story's events (s): how far from its roots it was evaluated."""
