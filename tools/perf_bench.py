@@ -102,8 +102,8 @@ def _fast_parts(editor: Editor, repeats: int) -> dict:
     with torch.inference_mode():
         detected = detect_events(scene, t_end, grid_dt=grid, exact=False)
         out = {"detect_ms": _median_ms(lambda: detect_events(scene, t_end, grid_dt=grid, exact=False), repeats),
-               "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=grid, refinements=1),
-                                      repeats),
+               "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=editor.track_grid_dt,
+                                                           refinements=1), repeats),
                "rows_ms": _median_ms(lambda: linearize(scene, detected, t_end, constraints), repeats)}
     J, C, sizes, _ = editor._rows(scene.flatten(), constraints)
     # the rows a step solves: the equalities and the violated inequalities (the active set)

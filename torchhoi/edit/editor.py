@@ -95,16 +95,19 @@ class Editor:
         corrections: chord corrections after each step (each costs one simulation); 0 leaves
             preserved constraints at the ``O(|du|^2)`` a Gauss-Newton step leaves (re-satisfied by
             the next step).
-        fast_grid_dt: spacing of the closed-form path's sampling grid (the body parts' paths for
-            its detection and story check; the event times are then refined on exact kinematics,
-            and intervals where a gap could dip between samples are sampled again, so the grid
-            sets the cost, not the accuracy: 1/60 s steps 0.82-1.0x the 1/120 s ones, same stories).
+        fast_grid_dt: spacing of the sampled body-part paths on which the closed-form path
+            detects a story afresh (its times are then refined on exact kinematics; a coarser grid
+            meets more near misses that send detection to the exact search: soccer's at 1/60 s).
+        track_grid_dt: the same for the story check of an edit step (the previous story, moved
+            to first order, refined and verified; intervals where a gap could dip between samples
+            are sampled again, so the grid sets the cost, not the accuracy: 1/60 s steps take
+            0.82-1.0x the 1/120 s ones, with the same stories).
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
     """
 
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
-                 fast_grid_dt: float = 1 / 60, **simulate_options) -> None:
+                 fast_grid_dt: float = 1 / 120, track_grid_dt: float = 1 / 60, **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
@@ -115,6 +118,7 @@ class Editor:
         self.fast = fast
         self.corrections = int(corrections)
         self.fast_grid_dt = float(fast_grid_dt)
+        self.track_grid_dt = float(track_grid_dt)
         self._fast_cache: list = []
         self.constraints: dict[str, Constraint] = {}
         self._history = _History([self._snapshot()], ["start"], 0)
@@ -241,7 +245,7 @@ class Editor:
                 predicted = [e.at(e.time + d) for e, d in zip(previous.result[3].detected, shift)]
                 # one refinement: linearize() below moves every event to its root by a Newton step
                 # on exact kinematics (and passes again if that step was not negligible)
-                detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.fast_grid_dt,
+                detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.track_grid_dt,
                                         refinements=1, **options)
             if detected is None:
                 detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False,
