@@ -263,3 +263,35 @@ def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
     assert _clear_intervals(together, t0, t1, np.arange(M)) == verdicts.all()
     clear = np.flatnonzero(verdicts)
     assert _clear_intervals(together, t0[clear], t1[clear], clear)
+
+
+def test_a_sampled_story_one_refinement_cannot_follow_is_tracked_not_detected_again(monkeypatch):
+    """detect_events(exact=False) when the sampled times are beyond one refinement's reach (here:
+    a refinement allowed to move no event at all; in the ten-throw cascade the interpolated
+    hands' errors add up to 2.6e-4 s by the tenth catch): the story is followed as an edit step's
+    (track_events: refinements, then the story check), not searched again exactly, and it is the
+    exact search's story at its times."""
+    from torchhoi.sim.detect import _Detector
+    scene = _caught_scene()
+    exact = detect_events(scene, T_END)
+    original = _Detector.refine
+    calls = {"strict": 0, "exact runs": 0}
+
+    def strict_first(self, events, newton_steps=3, max_shift=1e-4):
+        if max_shift == 1e-4:  # detect_events' own refinement: fails
+            calls["strict"] += 1
+            return None
+        return original(self, events, newton_steps, max_shift)
+
+    run = _Detector.run
+
+    def counted(self, max_events):
+        calls["exact runs"] += self.exact
+        return run(self, max_events)
+
+    monkeypatch.setattr(_Detector, "refine", strict_first)
+    monkeypatch.setattr(_Detector, "run", counted)
+    found = detect_events(scene, T_END, grid_dt=1 / 120, exact=False)
+    assert calls == {"strict": 1, "exact runs": 0}
+    assert _signature(found) == _signature(exact)
+    assert max(abs(a.time - b.time) for a, b in zip(found, exact)) < 1e-9

@@ -1080,7 +1080,12 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     times at once (:meth:`_Detector.refine`: one batched exact kinematics call at the detected
     times and Newton steps along the story), to ~1e-14 s where the sampled times were ~1e-7 s
     off; if an event does not converge (a near miss the interpolated paths turned into a
-    contact), the story is detected again exactly. The fast edit path uses it."""
+    contact), the story is detected again exactly. The fast edit path uses it.
+
+    Over a long chain of catches and throws the interpolated hands' errors add up (the cascade's
+    tenth catch is found 2.6e-4 s off, past one refinement's reach): such a story is first
+    followed as an edit step's is (:func:`track_events`: refinements until the times settle, then
+    the story check), and detected exactly only if that fails too."""
     if not exact and any(len(c.points) != 1 for c in scene.colliders.values()):
         # capsules take the exact search: on a fast bat's interpolated path the sampled search meets
         # near misses that the exact one does not, and then runs both (1.12x the baseball drag)
@@ -1089,6 +1094,9 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     events = detector.run(max_events)
     if not exact:
         refined = detector.refine(events)
+        if refined is None and not any(e.kind == "rest" or e.rests for e in events) and flight == "auto":
+            # times further off than one refinement follows (rests: not checked by the story check)
+            refined = track_events(scene, t_end, events, grid_dt=grid_dt, rest_speed=rest_speed)
         if refined is None:  # a contact of the sampled paths that the exact ones do not make (a
             # near miss within the interpolation error): the sampled story cannot be trusted
             return _Detector(scene, t_end, grid_dt, rest_speed, flight, True).run(max_events)
