@@ -395,3 +395,36 @@ def test_fast_steps_leave_nothing_of_inference_mode_behind():
     slow = Editor(ed.scene, 1.5, fast=False)
     slow.add(BallState("grab", ball="b", time=1.0, target=(x + 0.05).tolist()))
     assert slow.step().accepted
+
+
+
+def test_a_trial_in_another_story_takes_no_rows(monkeypatch):
+    """The closed-form path refuses a step length whose detected story differs before it takes
+    any rows (the kinematic jets, the event algebra and the constraints' rows cost most of a
+    trial, and a refused trial needs none of them): in the story-change step of the paddle scene
+    only the accepted trial takes rows, and the step ends as when every trial took them."""
+    import torchhoi.sim.linear as linear
+    evaluate = Editor._evaluate
+
+    def stepped(early: bool):
+        scene = paddle_scene()
+        ed = Editor(scene, 1.0, max_drag=1.0, fast=True)
+        x = ed.trajectory().state("ball", torch.tensor(0.1, dtype=D)).position
+        ed.add(BallState("throw", ball="ball", time=0.1, target=x.tolist()))
+        ed.step()  # the start point's rows on the fast path
+        calls = []
+        original = linear.linearize
+        with monkeypatch.context() as m:
+            m.setattr(linear, "linearize", lambda *a, **k: calls.append(1) or original(*a, **k))
+            if not early:  # every trial with its rows, as before
+                m.setattr(Editor, "_evaluate", lambda self, u, c, split=False, missing_ok=False, same_as=None:
+                          evaluate(self, u, c, split, missing_ok))
+            report = ed.step({"throw": (x + torch.tensor([0.9, 0.0, 0.0], dtype=D)).tolist()})
+        return report, len(calls), scene.flatten()
+
+    fast, rows_fast, u_fast = stepped(True)
+    slow, rows_slow, u_slow = stepped(False)
+    assert fast.signature_changed and fast.tries > 1
+    assert rows_fast == int(fast.accepted) < rows_slow == slow.tries
+    assert (fast.accepted, fast.tries, fast.eps) == (slow.accepted, slow.tries, slow.eps)
+    torch.testing.assert_close(u_fast, u_slow, rtol=0, atol=0)

@@ -29,6 +29,7 @@ from torch import Tensor
 from .._functional import call_with
 from ..sim import detect_events, replay, simulate
 from ..sim.detect import track_events
+from ..sim.simulate import Trajectory
 from .constraints import Constraint
 from .kkt import solve_kkt
 
@@ -155,12 +156,17 @@ class Editor:
         return simulate(self.scene, self.t_end, **self.simulate_options)
 
     # ------------------------------------------------------------------ evaluation
-    def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False, missing_ok: bool = False):
+    def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False, missing_ok: bool = False,
+                  same_as: tuple | None = None):
         """Simulate at ``u`` and evaluate ``constraints`` (with ``missing_ok``, a constraint whose
-        event is gone from the story evaluates to NaN instead of raising: that trial is refused)."""
-        fast = self._fast_rows(u, constraints, missing_ok)
+        event is gone from the story evaluates to NaN instead of raising: that trial is refused).
+        ``same_as=(story, tail)``: on the closed-form path, a story that differs from it is
+        returned without values (``None``): a refused trial needs no rows."""
+        fast = self._fast_rows(u, constraints, missing_ok, same_as=same_as)
         if fast is not None:
             J, flat, sizes, story = fast
+            if flat is None:
+                return story, None
             return story, (self._split(flat, constraints, sizes) if split else flat)
         params = self.scene.unflatten(u)
 
@@ -205,10 +211,13 @@ class Editor:
         J, C = torch.func.jacrev(f, has_aux=True)(u)
         return J, C, box["sizes"], box["signature"]
 
-    def _fast_rows(self, u: Tensor, constraints: list[Constraint], missing_ok: bool = False):
+    def _fast_rows(self, u: Tensor, constraints: list[Constraint], missing_ok: bool = False,
+                   same_as: tuple | None = None):
         """``(J, C, sizes, story)`` by the closed-form path, or None where it does not apply
         (``fast=False``, or an unsupported scene or constraint with ``fast=None``). Results are
-        kept for the last few ``u`` (a step's trial point is the next step's start)."""
+        kept for the last few ``u`` (a step's trial point is the next step's start). With
+        ``same_as=(story, tail)``, a detected story that is not that one (``Story.same_story``)
+        comes back alone, ``(None, None, None, story)``, before any rows are taken."""
         if self.fast is False or self.simulate_options.get("flight", "auto") != "auto":
             return None
         from ..sim.linear import Unsupported, linearize, rows_on
@@ -250,6 +259,10 @@ class Editor:
             if detected is None:
                 detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False,
                                          max_events=self.simulate_options.get("max_events", 10_000), **options)
+            if same_as is not None:
+                found = Story(self.scene.balls, detected, self.t_end)
+                if not same_as[0].same_story(found, tail=same_as[1]):
+                    return found, None, None, None  # a refused trial: no kinematics, no rows
             lin, rows = linearize(self.scene, detected, self.t_end, constraints, missing_ok=missing_ok)
             dT = torch.stack([dt for _, _, dt in lin.events]) if lin.events else torch.zeros(0, u.numel(),
                                                                                            dtype=torch.float64)
@@ -274,6 +287,8 @@ class Editor:
         finally:
             if swap:
                 self._apply(saved)
+        if rows is None:
+            return None, None, None, story
         n = u.numel()
         C = torch.cat([r[0] for r in rows]) if rows else torch.zeros(0, dtype=torch.float64)
         J = torch.cat([r[1].reshape(-1, n) for r in rows]) if rows else torch.zeros(0, n, dtype=torch.float64)
@@ -437,12 +452,16 @@ class Editor:
         if not torch.isfinite(sol.du).all():
             raise EditError("the step is not finite; nothing was changed")
         eps, changed = 1.0, False
+        # u0's rows came from the closed-form path (its story is a plain Story, not a Trajectory):
+        # a trial whose detected story differs is refused before its rows are taken
+        same_as = None if isinstance(signature, Trajectory) else (signature, self.story_guard)
         for tries in range(1, self.max_halvings + 2):
             u1 = u0 + eps * sol.du
-            traj, values = self._evaluate(u1, constraints, missing_ok=True)
-            residuals = self._split(values, constraints, sizes)
-            if signature.same_story(traj, tail=self.story_guard):
-                break
+            traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as)
+            if values is not None:
+                residuals = self._split(values, constraints, sizes)
+                if signature.same_story(traj, tail=self.story_guard):
+                    break
             changed = True
             eps *= 0.5
         else:
