@@ -156,9 +156,9 @@ def test_rows_match_jacrev_on_the_paddles():
     assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
 
 
-def test_rows_match_jacrev_through_a_catch_and_a_release():
-    """The juggling story: releases from held-from-start grasps, a catch (offset in the hand),
-    the release of the caught ball, timed and floating collisions and a clearance."""
+def _caught_juggling():
+    """Juggling to 1.35 s: b0 thrown from the right hand at 0.3 s, caught by the left at ~0.9 s,
+    held 0.3 s and thrown again; b1 and b2 released from the start grasps."""
     scene = three_ball_juggling()
     editor = Editor(scene, t_end=1.0)
     plan = scene.cascade[0]  # b0 from the right hand at 0.3 s to the left at 0.9 s
@@ -168,8 +168,28 @@ def test_rows_match_jacrev_through_a_catch_and_a_release():
         scene.exclude_pair(b, "ground")
     reach(editor, pin, label="throw")
     editor.add_grasp_at("catch", "b0", "lhand", hold=0.3)
-    editor.t_end = 1.35
-    detected = detect_events(scene, 1.35)
+    return scene, detect_events(scene, 1.35)
+
+
+def test_clearance_rows_through_a_catch_match_jacrev():
+    """Clearance windows whose samples are in flight, held and in flight again (each segment's
+    gap rows taken without the balls' full Jacobians), between two balls and between a ball and
+    a hand, against jacrev through the replay."""
+    scene, detected = _caught_juggling()
+    constraints = [Clearance("span", ball="b0", other="b1", start=0.8, end=1.3, distance=0.2, samples=11),
+                   Clearance("other_first", ball="b1", other="b0", start=0.85, end=1.25, distance=0.2, samples=7),
+                   Clearance("hand", ball="b0", other="juggler:RightHand", start=0.7, end=1.3, distance=0.05,
+                             samples=9)]
+    C0, J0 = _jacrev_rows(scene, detected, 1.35, constraints)
+    C1, J1 = _fast_rows(scene, detected, 1.35, constraints)
+    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
+    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+
+
+def test_rows_match_jacrev_through_a_catch_and_a_release():
+    """The juggling story: releases from held-from-start grasps, a catch (offset in the hand),
+    the release of the caught ball, timed and floating collisions and a clearance."""
+    scene, detected = _caught_juggling()
     kinds = [(e.kind, e.ball) for e in detected]
     assert ("catch", "b0") in kinds and kinds.count(("release", "b0")) == 2
     constraints = [Collision("keep", ball="b0", other="catch", event_kind="catch", time=0.9),

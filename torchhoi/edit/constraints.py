@@ -238,16 +238,22 @@ class Clearance(Constraint):
 
     def linearize(self, lin) -> tuple[Tensor, Tensor]:
         t = torch.linspace(self.start, self.end, self.samples, dtype=D).tolist()
-        a = lin.ball_state(self.ball, t)
+        # the gap's rows n . (dx_a - dx_b) straight from each segment (the balls' full
+        # (T, 3, n_u) Jacobians were most of this constraint's cost)
+        a, a_rows = lin.ball_positions(self.ball, t)
         if ":" in self.other:
             character, joint = self.other.split(":", 1)
-            b = lin.part_state(character, joint, [0.0, 0.0, 0.0], t)
+            part = lin.part_state(character, joint, [0.0, 0.0, 0.0], t)
+            b = part.position
+
+            def b_rows(N: Tensor) -> Tensor:
+                return torch.einsum("tc,tcu->tu", N, part.d_position)
         else:
-            b = lin.ball_state(self.other, t)
-        y = a.position - b.position
+            b, b_rows = lin.ball_positions(self.other, t)
+        y = a - b
         dist = torch.linalg.vector_norm(y, dim=-1)
         n = y / dist[:, None]
-        return self.distance - dist, -torch.einsum("tc,tcu->tu", n, a.d_position - b.d_position)
+        return self.distance - dist, b_rows(n) - a_rows(n)
 
 
 @dataclass

@@ -16,7 +16,8 @@ implicit-function event time, impulses, grasps), differentiated by hand::
 Body-part states and their Jacobians at every event and query time come from one call of
 :func:`~torchhoi.motion.jets.point_jets` per motion (analytic forward kinematics). Constraints
 ask for ball states, part states and event times (:meth:`ball_state`, :meth:`part_state`,
-:meth:`event_time`); they are first run in a recording pass that only collects the times, so that
+:meth:`event_time`; :meth:`ball_positions` for rows along given directions, a gap's); they are
+first run in a recording pass that only collects the times, so that
 all kinematics is evaluated in one batch.
 
 Supported: closed-form flights (no drag, lift or ODE), frictionless impacts, sphere and capsule
@@ -517,6 +518,62 @@ class LinearTrajectory:
             r = torch.tensor(rows, dtype=torch.long)
             x[r], dx[r], v[r], dv[r] = values
         return StateJet(x, dx, v, dv)
+
+    def ball_positions(self, ball: str, times: Sequence[float]) -> tuple[Tensor, object]:
+        """The ball's positions ``(T, 3)`` at ``times`` and ``rows(N)``: the rows
+        ``N_t . dx(t)/du`` ``(T, n_u)`` along directions ``N`` ``(T, 3)`` (a gap's rows), without
+        the ``(T, 3, n_u)`` Jacobians of :meth:`ball_state` (its requests are the same)."""
+        if self.recording:
+            jet = self.ball_state(ball, times)
+            return jet.position, lambda N: jet.d_position[:, 0, :]
+        times = [float(t) for t in times]
+        segs = self.segments[ball]
+        index = [self._segment_index(ball, t) for t in times]
+        held = [i for i, k in enumerate(index) if segs[k].kind == "held"]
+        jets = self._take(len(held)) if held else None
+        groups = []  # (rows, segment, part states of its held rows or None)
+        for k in sorted(set(index)):
+            rows = [i for i in range(len(times)) if index[i] == k]
+            part = None
+            if segs[k].kind == "held":
+                pick = torch.tensor([held.index(i) for i in rows], dtype=torch.long)
+                part = self._at_request(tuple(f[pick] for f in jets))
+            groups.append((rows, segs[k], part))
+        positions, pieces = [], []
+        for rows, seg, part in groups:
+            if part is None:
+                tau = torch.tensor([times[i] for i in rows], dtype=D) - seg.t0
+                v = seg.v0 + seg.a * tau[:, None]
+                positions.append(seg.x0 + (seg.v0 + 0.5 * seg.a * tau[:, None]) * tau[:, None])
+                pieces.append((seg, tau, v, None))
+            else:
+                arm = part[1] @ seg.offset  # R o
+                positions.append(part[0] + arm)
+                pieces.append((seg, None, arm, part))
+        order = [i for rows, _, _ in groups for i in rows]
+        permute = None if order == sorted(order) else torch.argsort(torch.tensor(order, dtype=torch.long))
+        x = torch.cat(positions) if len(positions) > 1 else positions[0]
+        if permute is not None:
+            x = x[permute]
+
+        def rows(N: Tensor) -> Tensor:
+            N = N if permute is None else N[torch.tensor(order, dtype=torch.long)]
+            out, start = [], 0
+            for (seg, tau, v_or_arm, part), (r, _, _) in zip(pieces, groups):
+                n = N[start: start + len(r)]
+                start += len(r)
+                if part is None:  # x = x0 + v0 tau + a tau^2 / 2: dx = dx0 + tau dv0 - v dt0
+                    out.append(torch.addr(n @ seg.dx0 + tau[:, None] * (n @ seg.dv0), (n * v_or_arm).sum(-1), seg.dt0,
+                                          alpha=-1.0))
+                else:  # x = p + R o: dx = dp + R do - [R o]x dtheta, so n.dx = n.dp + (R^T n).do - (n x Ro).dtheta
+                    p, R, _, _, dp, dth, _, _ = part
+                    out.append(torch.einsum("tc,tcu->tu", n, dp)
+                               + (R.transpose(1, 2) @ n[:, :, None]).squeeze(-1) @ seg.d_offset
+                               - torch.einsum("tc,tcu->tu", torch.linalg.cross(n, v_or_arm, dim=-1), dth))
+            J = torch.cat(out) if len(out) > 1 else out[0]
+            return J if permute is None else J[permute]
+
+        return x, rows
 
     def _flights(self, ball: str, index: list[int], times: list[float]) -> StateJet:
         """Closed-form states at ``times`` in the free or resting segments ``index``, vectorised."""
