@@ -244,13 +244,18 @@ class LinearTrajectory:
     # ------------------------------------------------------------------ the story
     def _flight(self, s: _Seg, t: Tensor, dt: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Closed-form state at times ``t`` (``()`` or ``(T,)``) whose Jacobian is ``dt`` (None: fixed)."""
+        if t.dim() == 0:  # one time: fused updates with the elapsed time as a float (one op each)
+            d = float(t - s.t0)
+            v = torch.add(s.v0, s.a, alpha=d)
+            x = torch.add(torch.add(s.x0, s.v0, alpha=d), s.a, alpha=0.5 * d * d)
+            if dt is None:
+                return (x, torch.addr(torch.add(s.dx0, s.dv0, alpha=d), v, s.dt0, alpha=-1.0), v,
+                        torch.addr(s.dv0, s.a, s.dt0, alpha=-1.0))
+            shift = dt - s.dt0
+            return x, torch.addr(torch.add(s.dx0, s.dv0, alpha=d), v, shift), v, torch.addr(s.dv0, s.a, shift)
         tau = (t - s.t0)[..., None]
         v = s.v0 + s.a * tau
         x = s.x0 + (s.v0 + 0.5 * s.a * tau) * tau
-        if t.dim() == 0:  # one time: fused updates (each a single op on the n_u-wide rows)
-            shift = -s.dt0 if dt is None else dt - s.dt0
-            return (x, torch.addr(torch.add(s.dx0, s.dv0, alpha=float(tau)), v, shift), v,
-                    torch.addr(s.dv0, s.a, shift))
         shift = (-s.dt0 if dt is None else dt - s.dt0)[..., None, :]
         return x, s.dx0 + tau[..., None] * s.dv0 + v[..., :, None] * shift, v, s.dv0 + s.a[:, None] * shift
 
@@ -258,9 +263,10 @@ class LinearTrajectory:
     def _later(s: _Seg, x, dx, v, dv, delta: Tensor, d_time: Tensor):
         """A flight state moved from ``t*`` (Jacobians at fixed time) to ``t* + delta`` whose
         Jacobian is ``d_time`` (exact: the flight is quadratic)."""
-        v_new = v + s.a * delta
-        return x + (v + 0.5 * s.a * delta) * delta, torch.addr(torch.add(dx, dv, alpha=float(delta)), v_new, d_time), \
-            v_new, torch.addr(dv, s.a, d_time)
+        d = float(delta)
+        v_new = torch.add(v, s.a, alpha=d)
+        return torch.add(torch.add(x, v, alpha=d), s.a, alpha=0.5 * d * d), \
+            torch.addr(torch.add(dx, dv, alpha=d), v_new, d_time), v_new, torch.addr(dv, s.a, d_time)
 
     def _contact(self, s: _Seg, t_star, xs, dxs, vs, dvs, q, dq, vq, reach):
         """The implicit-function event time on the gap ``|x - q| - reach`` (``q``'s velocity
