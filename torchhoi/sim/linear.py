@@ -260,7 +260,7 @@ class LinearTrajectory:
         return x, s.dx0 + tau[..., None] * s.dv0 + v[..., :, None] * shift, v, s.dv0 + s.a[:, None] * shift
 
     @staticmethod
-    def _later(s: _Seg, x, dx, v, dv, delta: Tensor, d_time: Tensor):
+    def _later(s: _Seg, x, dx, v, dv, delta: Tensor | float, d_time: Tensor):
         """A flight state moved from ``t*`` (Jacobians at fixed time) to ``t* + delta`` whose
         Jacobian is ``d_time`` (exact: the flight is quadratic)."""
         d = float(delta)
@@ -270,13 +270,13 @@ class LinearTrajectory:
 
     def _contact(self, s: _Seg, t_star, xs, dxs, vs, dvs, q, dq, vq, reach):
         """The implicit-function event time on the gap ``|x - q| - reach`` (``q``'s velocity
-        ``vq``; ``g_dot`` detached): ``delta = t_c - t*``, ``t_c``, ``dt_c`` and the ball's state
-        at ``t_c``."""
+        ``vq``; ``g_dot`` detached): ``delta = t_c - t*`` (a float), ``t_c``, ``dt_c`` and the
+        ball's state at ``t_c``."""
         y = xs - q
-        dist = torch.linalg.vector_norm(y)
+        dist = float(torch.linalg.vector_norm(y))
         n = y / dist
-        g_dot = n @ (vs - vq)
-        dt_c = (n @ (dq - dxs)) / g_dot
+        g_dot = float(n @ (vs - vq))
+        dt_c = (n / g_dot) @ (dq - dxs)
         delta = (reach - dist) / g_dot
         return delta, t_star + delta, dt_c, self._later(s, xs, dxs, vs, dvs, delta, dt_c)
 
@@ -297,10 +297,11 @@ class LinearTrajectory:
         return v - (1 + eps) * sn * n, torch.addr(torch.add(dv, dn, alpha=-k * f), n, k * d_sn + f * d_eps, alpha=-1.0)
 
     @staticmethod
-    def _part_at(jet: tuple, delta: Tensor, d_time: Tensor):
+    def _part_at(jet: tuple, delta: float, d_time: Tensor):
         """A point's state at ``t* + delta`` (first order; ``d_time`` the time's Jacobian)."""
         p, R, v, w, acc, ang, dp, dth, dv, dw = jet
-        return (p + v * delta, R + (_skew(w) @ R) * delta, v + acc * delta, w + ang * delta,
+        return (torch.add(p, v, alpha=delta), torch.add(R, _skew(w) @ R, alpha=delta), torch.add(v, acc, alpha=delta),
+                torch.add(w, ang, alpha=delta),
                 torch.addr(dp, v, d_time), torch.addr(dth, w, d_time), torch.addr(dv, acc, d_time),
                 torch.addr(dw, ang, d_time))
 
@@ -364,7 +365,7 @@ class LinearTrajectory:
                     t_c, dt_c = catch_time[e.other]
                     hold, d_hold = self.param(f"grasps.{e.other}.hold")
                     t_r, dt_r = t_c + hold, dt_c + d_hold
-                x, dx, v, dv = self._held(s, self._part_at(event_jets[id(e)], t_r - t_star, dt_r))
+                x, dx, v, dv = self._held(s, self._part_at(event_jets[id(e)], float(t_r - t_star), dt_r))
                 segs[e.ball].append(_Seg("free", t_r, dt_r, x, dx, v, dv, g))
                 self.events.append((e, t_r, dt_r))
                 continue
@@ -404,10 +405,10 @@ class LinearTrajectory:
                 collider = scene.colliders[cname]
                 delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, p, dp, vp,
                                                                  collider.radius + ball.radius)
-                pc = p + vp * delta
+                pc = torch.add(p, vp, alpha=delta)
                 y, dy = x - pc, torch.addr(dx - dp, vp, dt_c, alpha=-1.0)
                 if e.kind == "catch":
-                    Rc = R + (_skew(wp) @ R) * delta
+                    Rc = torch.add(R, _skew(wp) @ R, alpha=delta)
                     o = Rc.T @ y
                     do = Rc.T @ (dy + _skew(y) @ torch.addr(dth, wp, dt_c))
                     catch_time[e.other] = (t_c, dt_c)
