@@ -319,7 +319,8 @@ class LinearTrajectory:
         K = _skew(arm)
         d_arm = R @ s.d_offset - K @ dth
         W = _skew(w)
-        return p + arm, dp + d_arm, v + (W @ arm[..., None]).squeeze(-1), dv - K @ dw + W @ d_arm
+        spin = W @ arm if arm.dim() == 1 else (W @ arm[..., None]).squeeze(-1)  # w x (R o)
+        return p + arm, dp + d_arm, v + spin, dv - K @ dw + W @ d_arm
 
     def _run(self) -> None:
         scene = self.scene
@@ -409,8 +410,9 @@ class LinearTrajectory:
                 y, dy = x - pc, torch.addr(dx - dp, vp, dt_c, alpha=-1.0)
                 if e.kind == "catch":
                     Rc = torch.add(R, _skew(wp) @ R, alpha=delta)
-                    o = Rc.T @ y
-                    do = Rc.T @ (dy + _skew(y) @ torch.addr(dth, wp, dt_c))
+                    RcT = Rc.T
+                    o = RcT @ y
+                    do = RcT @ (dy + _skew(y) @ torch.addr(dth, wp, dt_c))
                     catch_time[e.other] = (t_c, dt_c)
                     segs[e.ball].append(_Seg("held", t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
                 else:
