@@ -252,8 +252,11 @@ def _world_step(repeats: int, **size) -> dict:
     duration = size.get("duration", 2.0)
     scene = paddle_world(**size)
     editor = Editor(scene, duration, fast=True, corrections=0)
-    _add_drag(editor)  # held at its current place: over seconds of bouncing any drag changes the story
-    reports = [editor.step(label="bench") for _ in range(repeats + 1)]
+    # held at its current place and nudged by 10 um a step: over seconds of bouncing a real drag
+    # changes the story, and a held one converges until u stops changing, when a step is only a
+    # cache hit (a 1.2 ms "step" set the knot sweep's slope to 1.5 in one run)
+    drag = _add_drag(editor)
+    reports = _drag_steps(editor, drag, repeats + 1, delta=1e-5)
     story = editor._rows(scene.flatten(), list(editor.constraints.values()))[3]
     return {**size, "n_controls": scene.flatten().numel(), "n_contacts": sum(_contacts(story.detected).values()),
             "step_ms": round(statistics.median(r.milliseconds for r in reports[1:]), 2)}
