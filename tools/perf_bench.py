@@ -252,14 +252,18 @@ def _world_step(repeats: int, **size) -> dict:
     duration = size.get("duration", 2.0)
     scene = paddle_world(**size)
     editor = Editor(scene, duration, fast=True, corrections=0)
-    # held at its current place and nudged by 10 um a step: over seconds of bouncing a real drag
-    # changes the story, and a held one converges until u stops changing, when a step is only a
-    # cache hit (a 1.2 ms "step" set the knot sweep's slope to 1.5 in one run)
-    drag = _add_drag(editor)
-    reports = _drag_steps(editor, drag, repeats + 1, delta=1e-5)
+    _add_drag(editor)  # held at its current place: over seconds of bouncing any drag changes the story
+    reports, moved = [], []
+    for _ in range(repeats + 1):
+        u = scene.flatten()
+        reports.append(editor.step(label="bench"))
+        moved.append(not torch.equal(u, scene.flatten()))
+    # a held drag converges until u stops changing, and then a step is a cache hit (a 1.2 ms
+    # "step" set the knot sweep's slope to 1.5 in one run): steps that moved u are timed
+    timed = [r.milliseconds for r, m in zip(reports[1:], moved[1:]) if m] or [r.milliseconds for r in reports[1:]]
     story = editor._rows(scene.flatten(), list(editor.constraints.values()))[3]
     return {**size, "n_controls": scene.flatten().numel(), "n_contacts": sum(_contacts(story.detected).values()),
-            "step_ms": round(statistics.median(r.milliseconds for r in reports[1:]), 2)}
+            "step_ms": round(statistics.median(timed), 2), "steps_timed": len(timed)}
 
 
 def _slope(rows: list[dict], x: str, y: str = "step_ms") -> float:
