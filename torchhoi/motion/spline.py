@@ -88,9 +88,11 @@ class SplineMotion(MotionModel):
     def time_range(self) -> tuple[float, float]:
         return self.start_time, self.start_time + (self.n_control - 3) * self.knot_interval
 
-    def control_points(self) -> Tensor:
-        """All control points ``(K, n_dofs)`` (editable and locked) in the DOF layout."""
-        return torch.cat([self.control, self.locked_control.to(self.control.dtype)], dim=1)[:, self._dof_order]
+    def control_points(self, dofs: Tensor | None = None) -> Tensor:
+        """All control points ``(K, n_dofs)`` (editable and locked) in the DOF layout (``dofs``:
+        only those columns)."""
+        order = self._dof_order if dofs is None else self._dof_order[dofs]
+        return torch.cat([self.control, self.locked_control.to(self.control.dtype)], dim=1)[:, order]
 
     def _parameter(self, t: Tensor) -> tuple[Tensor, Tensor]:
         u = (t - self.start_time) / self.knot_interval
@@ -136,8 +138,7 @@ class SplineMotion(MotionModel):
         :meth:`forward` and :meth:`velocity` separately; the fast path's kinematics); with
         ``dofs`` ``(M,)``, only those columns, from those columns of the control points."""
         rows, w_h, w_hd = self._weights(t.reshape(-1))
-        c = torch.cat([self.control, self.locked_control.to(self.control.dtype)], dim=1)
-        c = c[:, self._dof_order if dofs is None else self._dof_order[dofs]].to(w_h.dtype)
+        c = self.control_points(dofs).to(w_h.dtype)
         # each time's 4 control points, weighted (a dense (2N, K) basis product costs ~1.5x more)
         h = torch.bmm(torch.stack([w_h, w_hd], 1), c[rows])  # (N, 2, M)
         return h[:, 0].reshape(*t.shape, c.shape[1]), h[:, 1].reshape(*t.shape, c.shape[1])

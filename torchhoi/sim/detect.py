@@ -238,7 +238,6 @@ def _crossings(T: np.ndarray, g: np.ndarray, speed: np.ndarray, arm, piece: np.n
     return hit, positive & ~hit & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
 
 
-
 def _clear_intervals(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, levels: int = 8) -> bool:
     """:meth:`_Detector._clear` (no arming gap, no final contact) on many suspect intervals
     ``[t0, t1]`` at once, level by level: each sampled again at 9 points (``gaps(T, owner)``:
@@ -260,6 +259,7 @@ def _clear_intervals(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, le
         T = T.reshape(-1)
         t0, t1, owner = T[where], T[where + 1], owner[piece[where]]
     return True
+
 
 class _Detector:
     def __init__(self, scene, t_end: float, grid_dt: float, rest_speed: float, flight: str = "auto",
@@ -757,9 +757,8 @@ class _Detector:
                     a = A0[k][:, None]
                     pos, vel = self.paths.at_np(T.reshape(-1), idx)
                     x = (X0[k][:, None] + (V0[k][:, None] + 0.5 * a * tau) * tau).reshape(-1, 3)
-                    g, s = _gap_and_speed_np(x, (V0[k][:, None] + a * tau).reshape(-1, 3), pos, vel,
+                    return _gap_and_speed_np(x, (V0[k][:, None] + a * tau).reshape(-1, 3), pos, vel,
                                              np.repeat(collider.radius + radii[k], T.shape[1]))
-                    return g, s
 
                 if not _clear_intervals(gaps, T_all[where], T_all[where + 1], k):
                     return False

@@ -559,14 +559,17 @@ class LinearTrajectory:
                 arm = part[1] @ seg.offset  # R o
                 positions.append(part[0] + arm)
                 pieces.append((seg, None, arm, part))
-        order = [i for rows, _, _ in groups for i in rows]
-        permute = None if order == sorted(order) else torch.argsort(torch.tensor(order, dtype=torch.long))
+        order = [i for rows, _, _ in groups for i in rows]  # the samples in segment order
+        gather = permute = None
+        if order != sorted(order):
+            gather = torch.tensor(order, dtype=torch.long)
+            permute = torch.argsort(gather)
         x = torch.cat(positions) if len(positions) > 1 else positions[0]
         if permute is not None:
             x = x[permute]
 
         def rows(N: Tensor) -> Tensor:
-            N = N if permute is None else N[torch.tensor(order, dtype=torch.long)]
+            N = N if gather is None else N[gather]
             out, start = [], 0
             for (seg, tau, v_or_arm, part), (r, _, _) in zip(pieces, groups):
                 n = N[start: start + len(r)]
