@@ -232,12 +232,13 @@ def test_vectorised_broad_phase_bounds_equal_the_per_window_ones():
 
 def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
     """verify()'s second phase: _clear_intervals (all suspect intervals level by level) against
-    _Detector._clear (each interval recursively) on gaps that dip near zero: near misses that
+    the recursion per interval it replaced (here, as the reference) and _Detector._clear (the
+    ball pairs' check, now on _clear_intervals) on gaps that dip near zero: near misses that
     stay suspect for several levels, grazing ones that clear, and crossings found only at the
     deeper levels; each interval alone and all of them together."""
     import numpy as np
 
-    from torchhoi.sim.detect import _clear_intervals, _Detector
+    from torchhoi.sim.detect import _clear_intervals, _crossings, _Detector
     rng = np.random.default_rng(1)
     M = 200
     centre = rng.uniform(0.0, 1.0, M)
@@ -253,9 +254,19 @@ def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
         g, s = gap(T, owner[:, None])
         return g.reshape(-1), s.reshape(-1)
 
+    def one_by_one(gap_and_speed, T, depth):  # the recursion per interval the story check had
+        g, speed = gap_and_speed(T)
+        hit, suspect = _crossings(T, g, speed, 0.0, np.zeros(T.shape[0], dtype=np.int64), np.zeros(1, np.int64))
+        if hit.any():
+            return False
+        return all(depth >= 8 or one_by_one(gap_and_speed, np.linspace(T[i], T[i + 1], 9), depth + 1)
+                   for i in np.flatnonzero(suspect))
+
     verdicts = []
     for k in range(M):
-        one = _Detector._clear(lambda T, k=k: gap(T, k), np.linspace(t0[k], t1[k], 9), 0.0, False, 1)
+        T = np.linspace(t0[k], t1[k], 9)
+        one = one_by_one(lambda T, k=k: gap(T, k), T, 1)
+        assert _Detector._clear(lambda T, k=k: gap(T, k), T, 0.0, False, 1) == one, k
         verdicts.append(one)
         assert _clear_intervals(together, t0[k: k + 1], t1[k: k + 1], np.array([k])) == one, k
     verdicts = np.array(verdicts)

@@ -258,7 +258,7 @@ def _point_frames(skeleton, chains: _Chains, h: Tensor, hd: Tensor) -> tuple[Ten
     the ``(N, S, 3)`` layout's strided rows, cost ~2x more on a grid of 600 times)."""
     N = h.shape[0]
     pad = torch.zeros(1, N, dtype=h.dtype)
-    hp, rp = torch.cat([h.T, pad]), torch.cat([hd.T, pad])  # (n_dofs + 1, N)
+    hp, rp = torch.cat([h.T, pad]), torch.cat([hd.T, pad])  # (M + 1, N): row M reads as zero
     lv = skeleton._level_inverse[chains.subset]
     rot_index, trans_index = chains.rot_index, chains.trans_index  # (S, slots), (S, 3) rows of hp
     angles = hp[rot_index]  # (S, slots, N)

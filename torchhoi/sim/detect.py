@@ -239,8 +239,9 @@ def _crossings(T: np.ndarray, g: np.ndarray, speed: np.ndarray, arm, piece: np.n
 
 
 def _clear_intervals(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, levels: int = 8) -> bool:
-    """:meth:`_Detector._clear` (no arming gap, no final contact) on many suspect intervals
-    ``[t0, t1]`` at once, level by level: each sampled again at 9 points (``gaps(T, owner)``:
+    """The gap checks' resampling (:meth:`_Detector._clear`'s rules, no arming gap, no final
+    contact) on many suspect intervals ``[t0, t1]`` at once, level by level, breadth first where
+    a recursion per interval went depth first: each sampled again at 9 points (``gaps(T, owner)``:
     the gaps and speed bounds at the times ``T`` ``(M, 9)`` of the intervals' owners ``(M,)``,
     flattened), an approaching crossing in any of them is a hit, and the intervals still
     suspect go to the next level (up to ``levels``, as deep as the one-by-one recursion)."""
@@ -697,6 +698,13 @@ class _Detector:
             seg_t0 = np.array([q[3].t0 for q in pieces])
             radii = np.array([q[3].radius for q in pieces])
             lo_b, hi_b = np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes])
+
+        def flights(T: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """Centres and velocities of the pieces ``k`` at the times ``T`` (one per sample)."""
+            tau = (T - seg_t0[k])[:, None]
+            a = A0[k]
+            return X0[k] + (V0[k] + 0.5 * a * tau) * tau, V0[k] + a * tau
+
         dt = self.paths.dt
         for cname, collider in self.colliders.items() if pieces else ():
             idx = self.point_index[cname]
@@ -737,10 +745,7 @@ class _Detector:
             vel = self.paths.np_velocities[sample][:, idx]
             pos[ends_of], vel[ends_of] = self.paths.at_np(T_all[ends_of], idx)
             k = sel[piece]
-            tau = (T_all - seg_t0[k])[:, None]
-            a = A0[k]
-            g_all, s_all = _gap_and_speed_np(X0[k] + (V0[k] + 0.5 * a * tau) * tau, V0[k] + a * tau, pos, vel,
-                                             collider.radius + radii[k])
+            g_all, s_all = _gap_and_speed_np(*flights(T_all, k), pos, vel, collider.radius + radii[k])
             # _clear's rules on all pieces at once, then all the suspect intervals sampled again together
             arm = np.array([self.release_separation if pieces[i][5] == cname else 0.0 for i in sel])[piece]
             hit, suspect = _crossings(T_all, g_all, s_all, arm, piece, offsets)
@@ -749,19 +754,13 @@ class _Detector:
             if hit.any():
                 return False
             where = np.flatnonzero(suspect)
-            if where.size:
-                k = sel[piece[where]]
 
-                def gaps(T, k):  # (M, S) sample times of the intervals' pieces k (M,)
-                    tau = (T - seg_t0[k][:, None])[..., None]
-                    a = A0[k][:, None]
-                    pos, vel = self.paths.at_np(T.reshape(-1), idx)
-                    x = (X0[k][:, None] + (V0[k][:, None] + 0.5 * a * tau) * tau).reshape(-1, 3)
-                    return _gap_and_speed_np(x, (V0[k][:, None] + a * tau).reshape(-1, 3), pos, vel,
-                                             np.repeat(collider.radius + radii[k], T.shape[1]))
+            def gaps(T, owner, r=collider.radius):  # (M, 9) sample times of the intervals of pieces owner (M,)
+                k, T = np.repeat(owner, T.shape[1]), T.reshape(-1)
+                return _gap_and_speed_np(*flights(T, k), *self.paths.at_np(T, idx), r + radii[k])
 
-                if not _clear_intervals(gaps, T_all[where], T_all[where + 1], k):
-                    return False
+            if not _clear_intervals(gaps, T_all[where], T_all[where + 1], sel[piece[where]]):
+                return False
         # ball pairs: each piece's bounds over its own window, all pairs compared at once
         if len(pieces) > 1:
             boxes = np.array(boxes)  # (P, 2, 3)
@@ -802,12 +801,9 @@ class _Detector:
             hit[-1] = suspect[-1] = False
         if hit.any():
             return False
-        for k in np.flatnonzero(suspect):
-            if depth >= 8:
-                continue
-            if not cls._clear(gap_and_speed, np.linspace(T[k], T[k + 1], 9), 0.0, False, depth + 1):
-                return False
-        return True
+        where = np.flatnonzero(suspect)
+        return _clear_intervals(lambda T, _: gap_and_speed(T.reshape(-1)), T[where], T[where + 1],
+                                np.zeros(where.size, dtype=np.int64), levels=8 - depth)
 
     def _initial_contacts(self, segs: dict[str, _Segment]) -> list[DetectedEvent]:
         """Balls that start touching a floor-like plane and not leaving it start at rest on it
