@@ -373,6 +373,30 @@ def test_kkt_cholesky_and_svd_paths_agree_with_the_pseudo_inverse():
     assert sol.conflicting
 
 
+def test_kkt_nearly_dependent_rows_take_the_qr_path_not_the_svd(monkeypatch):
+    """Rows pinning a catch's time and its place together are nearly dependent (cond ~1e6-1e7,
+    the cascade's 43 rows): the Cholesky test fails, and a QR of the scaled rows gives the SVD's
+    minimum-norm step (to its own accuracy) without the SVD's cost; a truly repeated row still
+    reaches the SVD path."""
+    from torchhoi.edit import kkt
+    g = torch.Generator().manual_seed(1)
+    J = torch.randn(12, 60, dtype=D, generator=g)
+    J[10:] = J[:2] + 1e-7 * torch.randn(2, 60, dtype=D, generator=g)  # cond ~1e7
+    b = J @ torch.randn(60, dtype=D, generator=g)  # reachable targets, as a step's
+    w = torch.rand(60, dtype=D, generator=g) + 0.5
+    scale = w.rsqrt()
+    expected = scale * (torch.linalg.pinv(J * scale) @ b)
+    svd = torch.linalg.svd
+    calls = []
+    monkeypatch.setattr(kkt.torch.linalg, "svd", lambda *a, **k: calls.append(1) or svd(*a, **k))
+    sol = kkt.solve_kkt(J, b, w)
+    assert not calls and sol.rank == 12 and not sol.conflicting
+    assert float((sol.du - expected).abs().max() / expected.abs().max()) < 1e-7
+    assert float((J @ sol.du - b).abs().max()) < 1e-9
+    sol = kkt.solve_kkt(torch.cat([J, J[:1]]), torch.cat([b, b[:1]]), w)  # exactly redundant: the SVD
+    assert calls and sol.rank == 12 and not sol.conflicting
+
+
 def test_fast_steps_leave_nothing_of_inference_mode_behind():
     """The closed-form path runs in torch.inference_mode; what it hands back (rows, residuals,
     the scene's parameters after the step, the metric) is ordinary tensors, so a training script

@@ -6,8 +6,10 @@ metric ``D`` ``(n,)`` (positive weights). Jain & Liu eq. 7::
     min du^T D du   s.t.  J du = b     =>   du = D^-1 J^T (J D^-1 J^T)^-1 b     (Schur complement)
 
 ``J D^-1 J^T`` is only ``m x m``: when it is well conditioned, a Cholesky factorisation of it
-solves the step (~20x cheaper than an SVD of the ``m x n`` rows). Redundant rows
-(rank-deficient ``J``) are handled by the SVD-based solve; rows that cannot all hold (``b``
+solves the step (~10x cheaper than an SVD of the ``m x n`` rows); when it is not (rows that
+are nearly dependent, cond ~1e6 and up), a QR factorisation ``A^T = QR`` of the scaled rows does,
+without squaring their condition number. Redundant rows (rank-deficient ``J``) are handled by
+the SVD-based solve; rows that cannot all hold (``b``
 outside the range of ``J``) are reported by name instead of being silently least-squared.
 """
 from __future__ import annotations
@@ -50,6 +52,18 @@ def solve_kkt(J: Tensor, b: Tensor, D: Tensor, *, rtol: float = 1e-10, conflict_
         residual = J @ du - b
         if not bool((residual.detach().abs() > conflict_tol * (1.0 + b.detach().abs().max())).any()):
             return KKTSolution(du, J.shape[0], residual, [])
+    if J.shape[0] <= J.shape[1]:
+        # cond(A) >~ 1e6 (the normal equations would lose its square) or conflicting rows: A^T = QR
+        # keeps cond(A) unsquared at ~1/3 the cost of the SVD (0.45 vs 1.1 ms for 43 x 990 rows;
+        # rows that pin a catch's time and its place together are that ill-conditioned); R has A's
+        # singular values, so the rank decision is the SVD path's
+        Q, R = torch.linalg.qr(A.T)
+        S = torch.linalg.svdvals(R)
+        if bool(S.min() > rtol * S.max()):
+            du = scale * (Q @ torch.linalg.solve_triangular(R.T, b[:, None], upper=False)[:, 0])
+            residual = J @ du - b
+            if not bool((residual.detach().abs() > conflict_tol * (1.0 + b.detach().abs().max())).any()):
+                return KKTSolution(du, J.shape[0], residual, [])
     U, S, Vh = torch.linalg.svd(A, full_matrices=False)
     keep = S > rtol * S.max() if S.numel() else S.bool()
     rank = int(keep.sum())
