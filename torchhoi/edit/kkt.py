@@ -44,14 +44,20 @@ def solve_kkt(J: Tensor, b: Tensor, D: Tensor, *, rtol: float = 1e-10, conflict_
         return KKTSolution(torch.zeros(J.shape[1], dtype=J.dtype), 0, b, [])
     scale = D.rsqrt()
     A = J * scale  # J D^-1/2: then du = D^-1/2 pinv(A) b
+    limit = conflict_tol * (1.0 + b.detach().abs().max())
+
+    def solved(du: Tensor) -> KKTSolution | None:
+        """The full-rank solution ``du``, or None where a row is not met (conflicting rows)."""
+        residual = J @ du - b
+        return None if bool((residual.detach().abs() > limit).any()) else KKTSolution(du, J.shape[0], residual, [])
+
     gram = A @ A.T
     L, info = torch.linalg.cholesky_ex(gram)
     diagonal = torch.diagonal(L).detach()
     if int(info) == 0 and float(diagonal.min()) ** 2 > 1e-12 * float(torch.diagonal(gram).detach().max()):
-        du = scale * (A.T @ torch.cholesky_solve(b[:, None], L)[:, 0])  # full row rank, cond(A) < 1e6
-        residual = J @ du - b
-        if not bool((residual.detach().abs() > conflict_tol * (1.0 + b.detach().abs().max())).any()):
-            return KKTSolution(du, J.shape[0], residual, [])
+        sol = solved(scale * (A.T @ torch.cholesky_solve(b[:, None], L)[:, 0]))  # full row rank, cond(A) < 1e6
+        if sol is not None:
+            return sol
     if J.shape[0] <= J.shape[1]:
         # cond(A) >~ 1e6 (the normal equations would lose its square) or conflicting rows: A^T = QR
         # keeps cond(A) unsquared at ~1/3 the cost of the SVD (0.45 vs 1.1 ms for 43 x 990 rows;
@@ -60,15 +66,13 @@ def solve_kkt(J: Tensor, b: Tensor, D: Tensor, *, rtol: float = 1e-10, conflict_
         Q, R = torch.linalg.qr(A.T)
         S = torch.linalg.svdvals(R)
         if bool(S.min() > rtol * S.max()):
-            du = scale * (Q @ torch.linalg.solve_triangular(R.T, b[:, None], upper=False)[:, 0])
-            residual = J @ du - b
-            if not bool((residual.detach().abs() > conflict_tol * (1.0 + b.detach().abs().max())).any()):
-                return KKTSolution(du, J.shape[0], residual, [])
+            sol = solved(scale * (Q @ torch.linalg.solve_triangular(R.T, b[:, None], upper=False)[:, 0]))
+            if sol is not None:
+                return sol
     U, S, Vh = torch.linalg.svd(A, full_matrices=False)
     keep = S > rtol * S.max() if S.numel() else S.bool()
     rank = int(keep.sum())
     coeff = torch.where(keep, (U.T @ b) / torch.where(keep, S, torch.ones_like(S)), torch.zeros_like(S))
     du = scale * (Vh.T @ coeff)
     residual = J @ du - b
-    bad = residual.abs() > conflict_tol * (1.0 + b.abs().max())
-    return KKTSolution(du, rank, residual, torch.nonzero(bad).flatten().tolist())
+    return KKTSolution(du, rank, residual, torch.nonzero(residual.detach().abs() > limit).flatten().tolist())
