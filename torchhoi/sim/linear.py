@@ -507,26 +507,38 @@ class LinearTrajectory:
             return self._placeholder(len(times))
         segs = self.segments[ball]
         index = [self._segment_index(ball, t) for t in times]
-        held = [i for i, k in enumerate(index) if segs[k].kind == "held"]
-        T = len(times)
-        if not held:  # every sample in flight: one gather of the segments' starts, one evaluation
+        if all(segs[k].kind != "held" for k in index):  # all in flight: one gather, one evaluation
             return self._flights(ball, index, times)
-        jets = self._take(len(held))
+        T = len(times)
         x = torch.zeros(T, 3, dtype=D)
         v = torch.zeros(T, 3, dtype=D)
         dx = torch.zeros(T, 3, self.n_u, dtype=D)
         dv = torch.zeros(T, 3, self.n_u, dtype=D)
-        for k in sorted(set(index)):
-            rows = [i for i in range(T) if index[i] == k]
-            s = segs[k]
-            if s.kind == "held":
-                pick = torch.tensor([held.index(i) for i in rows], dtype=torch.long)
-                values = self._held(s, self._at_request(tuple(f[pick] for f in jets)))
+        for rows, s, part in self._by_segment(ball, index):
+            if part is not None:
+                values = self._held(s, part)
             else:
                 values = self._flight(s, torch.tensor([times[i] for i in rows], dtype=D), None)
             r = torch.tensor(rows, dtype=torch.long)
             x[r], dx[r], v[r], dv[r] = values
         return StateJet(x, dx, v, dv)
+
+    def _by_segment(self, ball: str, index: list[int]) -> list[tuple[list[int], _Seg, tuple | None]]:
+        """The samples in segments ``index`` (one per sample) grouped by segment: ``(rows,
+        segment, the part's states at its held rows or None)``, the held rows' jets taken in
+        request order (as the recording pass asked for them)."""
+        segs = self.segments[ball]
+        held = [i for i, k in enumerate(index) if segs[k].kind == "held"]
+        jets = self._take(len(held)) if held else None
+        groups = []
+        for k in sorted(set(index)):
+            rows = [i for i in range(len(index)) if index[i] == k]
+            part = None
+            if segs[k].kind == "held":
+                pick = torch.tensor([held.index(i) for i in rows], dtype=torch.long)
+                part = self._at_request(tuple(f[pick] for f in jets))
+            groups.append((rows, segs[k], part))
+        return groups
 
     def ball_positions(self, ball: str, times: Sequence[float]) -> tuple[Tensor, object]:
         """The ball's positions ``(T, 3)`` at ``times`` and ``rows(N)``: the rows
@@ -536,18 +548,7 @@ class LinearTrajectory:
             jet = self.ball_state(ball, times)
             return jet.position, lambda N: jet.d_position[:, 0, :]
         times = [float(t) for t in times]
-        segs = self.segments[ball]
-        index = [self._segment_index(ball, t) for t in times]
-        held = [i for i, k in enumerate(index) if segs[k].kind == "held"]
-        jets = self._take(len(held)) if held else None
-        groups = []  # (rows, segment, part states of its held rows or None)
-        for k in sorted(set(index)):
-            rows = [i for i in range(len(times)) if index[i] == k]
-            part = None
-            if segs[k].kind == "held":
-                pick = torch.tensor([held.index(i) for i in rows], dtype=torch.long)
-                part = self._at_request(tuple(f[pick] for f in jets))
-            groups.append((rows, segs[k], part))
+        groups = self._by_segment(ball, [self._segment_index(ball, t) for t in times])
         positions, pieces = [], []
         for rows, seg, part in groups:
             if part is None:
@@ -578,7 +579,7 @@ class LinearTrajectory:
                     out.append(torch.addr(n @ seg.dx0 + tau[:, None] * (n @ seg.dv0), (n * v_or_arm).sum(-1), seg.dt0,
                                           alpha=-1.0))
                 else:  # x = p + R o: dx = dp + R do - [R o]x dtheta, so n.dx = n.dp + (R^T n).do - (n x Ro).dtheta
-                    p, R, _, _, dp, dth, _, _ = part
+                    _, R, _, _, dp, dth, _, _ = part
                     out.append(torch.einsum("tc,tcu->tu", n, dp)
                                + (R.transpose(1, 2) @ n[:, :, None]).squeeze(-1) @ seg.d_offset
                                - torch.einsum("tc,tcu->tu", torch.linalg.cross(n, v_or_arm, dim=-1), dth))
