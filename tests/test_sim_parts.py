@@ -126,3 +126,40 @@ def test_the_same_hand_catches_a_ball_twice_with_two_grasps():
     traj = simulate(s, 1.8)
     kinds = [(k, o) for k, _, o in traj.signature]
     assert kinds[:4] == [("catch", "catch"), ("release", "catch"), ("catch", "again"), ("release", "again")]
+
+
+def test_all_balls_states_take_one_kinematics_pass_and_match_each_ball_alone(monkeypatch):
+    # the juggling scene: three balls, each held and flying in turn (held segments on two hands)
+    from torchhoi.scenes import three_ball_juggling
+    scene = three_ball_juggling()
+    traj = simulate(scene, 1.4)
+    assert sum(s.kind == "held" for segs in traj.segments.values() for s in segs) >= 3
+    t = torch.linspace(0.0, 1.4, 57, dtype=D)
+    alone = {b: traj.state(b, t) for b in scene.balls}
+    motion = scene.characters["juggler"]
+    calls = []
+    original = type(motion).kinematics
+    monkeypatch.setattr(type(motion), "kinematics", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
+    together = traj.states(t)
+    assert len(calls) == 1  # every held segment of every ball from one forward-kinematics pass
+    for b in scene.balls:
+        for x, y in zip(together[b], alone[b]):
+            torch.testing.assert_close(x, y, atol=0, rtol=0)
+    # a held ball rides on its hand: x = p + R o (the part's own evaluation as the oracle)
+    segs = traj.segments["b0"]
+    held = next(s for s in segs if s.kind == "held")
+    inside = held.t0.detach() + torch.tensor([0.01, 0.02], dtype=D)
+    part = held.point.state(inside)
+    expected = part.position + (part.rotation @ held.offset.detach()[:, None]).squeeze(-1)
+    torch.testing.assert_close(traj.states(inside, ["b0"])["b0"].position, expected, atol=1e-12, rtol=0)
+    # differentiable as each ball's own state: the same Jacobian
+    u = scene.flatten()
+
+    def positions(u, one=None):
+        tr = torch.func.functional_call(scene, scene.unflatten(u), (1.4,))
+        return torch.stack([tr.state(b, t[::8]).position for b in scene.balls]) if one else tr.positions(t[::8])
+
+    torch.testing.assert_close(jacrev(positions)(u).transpose(0, 1), jacrev(lambda u: positions(u, True))(u),
+                               atol=1e-12, rtol=0)
+    with pytest.raises(KeyError, match="no ball"):
+        traj.states(t, ["nope"])

@@ -27,7 +27,7 @@ import torch
 from torch import Tensor
 
 from .._functional import call_with, current_tensors
-from ..motion import BodyPart, body_part_states
+from ..motion import BodyPart, BodyPartState, body_part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_contact, collider_points
 from .detect import DetectedEvent, detect_events
@@ -150,10 +150,28 @@ class Trajectory(Story):
 
     def state(self, ball: str, t: Tensor) -> BallState:
         """The ball's state at times ``t`` (any shape), differentiable in ``t`` and the parameters."""
-        if ball not in self.segments:
-            raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
+        return self.states(t, [ball])[ball]
+
+    def states(self, t: Tensor, balls: Sequence[str] | None = None) -> dict[str, BallState]:
+        """``{ball: state at times t}`` for ``balls`` (default all): the held segments' parts
+        evaluated together, one forward-kinematics pass per motion for every ball and segment
+        (a viewer's trails and a loss over all balls cost one kinematics call, not one per
+        segment)."""
+        balls = list(self.segments) if balls is None else list(balls)
+        for ball in balls:
+            if ball not in self.segments:
+                raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
         t = torch.as_tensor(t, dtype=torch.float64)
-        segs = self.segments[ball]
+        held_points = list({id(s.point): s.point for b in balls for s in self.segments[b] if s.kind == "held"}.values())
+        parts = {}
+        if held_points:
+            found = call_with(self.scene, self._tensors, body_part_states, held_points, t)
+            parts = {id(p): s for p, s in zip(held_points, found)}
+        return {b: self._ball_state(self.segments[b], t, parts) for b in balls}
+
+    @staticmethod
+    def _ball_state(segs: list[_Segment], t: Tensor, parts: dict[int, BodyPartState]) -> BallState:
+        """One ball's state at ``t`` from its segments; ``parts``: its holding parts' states at ``t``."""
         starts = torch.stack([s.t0.detach() for s in segs])
         # segment index by comparisons (vmap-safe): the last segment starting at or before t
         index = ((t.detach()[..., None] >= starts).sum(-1) - 1).clamp(0, len(segs) - 1)
@@ -164,6 +182,8 @@ class Trajectory(Story):
         tau = (t - t0)[..., None]
         position = x0 + v0 * tau + 0.5 * a * tau * tau
         velocity = v0 + a * tau
+        spin = torch.stack([s.w for s in segs])[index]
+        orientation = quat_integrate(torch.stack([s.q0 for s in segs])[index], spin, t - t0)
         for k, s in enumerate(segs):
             if s.forces is not None:  # ODE flight: integrate to the query times in this segment
                 inside = (index == k).reshape(-1)
@@ -180,30 +200,21 @@ class Trajectory(Story):
                 mask = inside.reshape(*t.shape, 1)
                 position = torch.where(mask, full_x.reshape(*t.shape, 3), position)
                 velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)
-                continue
-            if s.kind != "held":
-                continue
-            state = call_with(self.scene, self._tensors, s.point.state, t)
-            arm = (state.rotation @ s.offset[..., None]).squeeze(-1)
-            held = (index == k)[..., None]
-            position = torch.where(held, state.position + arm, position)
-            velocity = torch.where(held, state.linear_velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1),
-                                   velocity)
-        spin = torch.stack([s.w for s in segs])[index]
-        orientation = quat_integrate(torch.stack([s.q0 for s in segs])[index], spin, t - t0)
-        for k, s in enumerate(segs):
-            if s.kind == "held":  # turns with the hand: q = q_hand(t) q_hand(t0)^-1 q0
-                state = call_with(self.scene, self._tensors, s.point.state, t)
-                q_hand = matrix_to_quat(state.rotation)
-                q_rel = quat_mul(quat_conjugate(s.point_q0), s.q0)
+            elif s.kind == "held":  # rides on the hand: x = p + R o, and turns with it: q = q_hand q_hand(t0)^-1 q0
+                state = parts[id(s.point)]
+                arm = (state.rotation @ s.offset[..., None]).squeeze(-1)
                 held = (index == k)[..., None]
-                orientation = torch.where(held, quat_mul(q_hand, q_rel), orientation)
+                position = torch.where(held, state.position + arm, position)
+                velocity = torch.where(held, state.linear_velocity + torch.linalg.cross(state.angular_velocity, arm,
+                                                                                         dim=-1), velocity)
+                q_rel = quat_mul(quat_conjugate(s.point_q0), s.q0)
+                orientation = torch.where(held, quat_mul(matrix_to_quat(state.rotation), q_rel), orientation)
                 spin = torch.where(held, state.angular_velocity, spin)
         return BallState(position, velocity, orientation, spin)
 
     def positions(self, t: Tensor) -> Tensor:
         """``(..., B, 3)`` positions of all balls (scene order) at times ``t``."""
-        return torch.stack([self.state(b, t).position for b in self.segments], dim=-2)
+        return torch.stack([s.position for s in self.states(t).values()], dim=-2)
 
     def __repr__(self) -> str:
         kinds: dict[str, int] = {}
