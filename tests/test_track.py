@@ -306,3 +306,58 @@ def test_a_sampled_story_one_refinement_cannot_follow_is_tracked_not_detected_ag
     assert calls == {"strict": 1, "exact runs": 0}
     assert _signature(found) == _signature(exact)
     assert max(abs(a.time - b.time) for a, b in zip(found, exact)) < 1e-9
+
+
+def _resting_scene():
+    """Two balls dropped onto the floor, bouncing down to rest (one starts at rest), a paddle
+    hitting the other after it rests: tracking must follow rests, refuse a rest that would now
+    bounce, and see a resting ball that is hit."""
+    from torchhoi.sim import Ball, Plane, Scene
+    scene = Scene()
+    scene.add_ball("falls", Ball([0.0, 0.4, 0.0], [0.3, 0.0, 0.0], radius=0.05, restitution=0.5))
+    scene.add_ball("lies", Ball([-1.0, 0.05, 0.0], [0.0, 0.0, 0.0], radius=0.05, restitution=0.5))
+    scene.add_plane("floor", Plane())
+    return scene
+
+
+def test_stories_with_rests_are_tracked_as_fresh_detection_finds_them():
+    scene = _resting_scene()
+    t_end = 3.0
+    exact = detect_events(scene, t_end)
+    assert exact[0].kind == "rest" and any(e.rests for e in exact)
+    with torch.no_grad():
+        scene.balls["falls"].position.add_(torch.tensor([0.0, 1e-3, 0.0], dtype=D))
+    moved = detect_events(scene, t_end)
+    assert _signature(moved) == _signature(exact)
+    tracked = track_events(scene, t_end, exact, grid_dt=1 / 60)  # the old times, refined
+    assert tracked is not None and _signature(tracked) == _signature(moved)
+    assert [e.rests for e in tracked] == [e.rests for e in moved]
+    assert max(abs(a.time - b.time) for a, b in zip(tracked, moved)) < 1e-12
+
+
+def test_a_rest_that_would_bounce_or_a_resting_ball_hit_is_not_tracked():
+    from torchhoi.sim import simulate
+    scene = _resting_scene()
+    t_end = 3.0
+    traj = simulate(scene, t_end)
+    exact = traj.detected
+    assert track_events(scene, t_end, exact, grid_dt=1 / 60) is not None
+    # the same times, but a lower rest speed: the bounce that came to rest now bounces on
+    k = next(i for i, e in enumerate(exact) if e.rests and e.kind == "plane")
+    leaving = 0.5 * -float(traj.events[k].before[1][1].detach())  # restitution x normal speed
+    assert track_events(scene, t_end, exact, grid_dt=1 / 60, rest_speed=0.9 * leaving) is None
+    assert track_events(scene, t_end, exact, grid_dt=1 / 60, rest_speed=1.1 * leaving) is not None
+    # the ball that lies on the floor no longer starts at rest (it is thrown up)
+    with torch.no_grad():
+        scene.balls["lies"].velocity.copy_(torch.tensor([0.0, 1.0, 0.0], dtype=D))
+    assert track_events(scene, t_end, exact, grid_dt=1 / 60) is None
+    # the falling ball, aimed at the lying one, slides into it after coming to rest: a story
+    # without that hit (its times exact) is refused by the story check of the resting pieces
+    with torch.no_grad():
+        scene.balls["lies"].velocity.fill_(0.0)
+        scene.balls["falls"].velocity.copy_(torch.tensor([-0.6, 0.0, 0.0], dtype=D))
+    hit = detect_events(scene, t_end)
+    t_hit = next(e.time for e in hit if e.kind == "ball")
+    assert any(e.rests and e.ball == "falls" and e.time < t_hit for e in hit)
+    assert track_events(scene, t_hit + 0.2, [e for e in hit if e.time < t_hit], grid_dt=1 / 60) is None
+    assert track_events(scene, t_hit - 0.01, [e for e in hit if e.time < t_hit], grid_dt=1 / 60) is not None

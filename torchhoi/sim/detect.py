@@ -592,13 +592,16 @@ class _Detector:
                          for c in points_of[k]}
             self._refine_plain[k] = {c: (e.time, *(f[j][c] for f in plain)) for c in points_of[k]}
         segs = self._start()
+        # balls that start at rest must be the story's (rest events come first, at the start)
+        initial = self._initial_contacts(segs)
+        if [(e.ball, e.other) for e in initial] != [(e.ball, e.other) for e in events if e.kind == "rest"]:
+            return None
         # per ball: (start time, segment, the event that began it) for verify()
         self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
         out = []
         try:
             for k, e in enumerate(events):
                 if e.kind == "rest":
-                    self._initial_contacts(segs)
                     out.append(e)
                     continue
                 if k in frames:
@@ -635,8 +638,9 @@ class _Detector:
                         t = t - (dist - reach) / g_dot
                 if not abs(t - e.time) < max_shift:
                     return None
-                if not self._apply_plain(segs, e.kind, e.ball, e.other, t):
-                    self._apply(segs, e.kind, e.ball, e.other, t)
+                if not self._apply_plain(segs, e.kind, e.ball, e.other, t) and \
+                        self._apply(segs, e.kind, e.ball, e.other, t) != e.rests:
+                    return None  # a bounce that now comes to rest, or a rest that now bounces
                 out.append(e.at(t))
                 for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
                     self.timeline[b].append((t, segs[b], out[-1]))
@@ -652,9 +656,8 @@ class _Detector:
         rules: approaching crossings only, pairs that just touched must separate, intervals where
         the gap could dip between samples are sampled again (8 levels; what is still suspect
         then is no crossing, as for the detection). False on a crossing, so the caller detects
-        afresh. Rests are not tracked."""
-        if any(e.kind == "rest" or e.rests for e in events):
-            return False
+        afresh. A ball at rest on a plane (sliding with gravity's tangential part) is checked
+        like a flight, against everything but its plane."""
         pending = {key: list(names) for key, names in self.catches.items()}
         for e in events:  # catches in grasp order, impacts only where no catch was pending
             if e.kind in ("catch", "collider"):
@@ -672,7 +675,7 @@ class _Detector:
         for ball, line in self.timeline.items():
             for k, (t0, seg, begin) in enumerate(line):
                 t1, end = (line[k + 1][0], line[k + 1][2]) if k + 1 < len(line) else (self.t_end, None)
-                if seg.kind == "free" and t1 > t0:
+                if seg.kind in ("free", "rest") and t1 > t0:
                     pieces.append((ball, t0, t1, seg, end, seg.released_from))
                     begins.append(begin)
         # each flight's bounds, for the broad phases
@@ -685,7 +688,7 @@ class _Detector:
             boxes = []
         for ball, t0, t1, seg, end, released in pieces:
             for pname, (n, d, _e) in self.planes.items():
-                if not self.scene.collides(ball, pname):
+                if not self.scene.collides(ball, pname) or seg.rest_plane == pname:
                     continue
                 root = _plane_root(seg, n, d, seg.radius, t0 + 1e-9)
                 ends_here = end is not None and end.kind == "plane" and end.other == pname
@@ -1089,8 +1092,7 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     events = detector.run(max_events)
     if not exact:
         refined = detector.refine(events)
-        if refined is None and not any(e.kind == "rest" or e.rests for e in events) and flight == "auto":
-            # times further off than one refinement follows (rests: not checked by the story check)
+        if refined is None and flight == "auto":  # times further off than one refinement follows
             refined = track_events(scene, t_end, events, grid_dt=grid_dt, rest_speed=rest_speed)
         if refined is None:  # a contact of the sampled paths that the exact ones do not make (a
             # near miss within the interpolation error): the sampled story cannot be trusted
