@@ -452,3 +452,29 @@ def test_a_trial_in_another_story_takes_no_rows(monkeypatch):
     assert rows_fast == int(fast.accepted) < rows_slow == slow.tries
     assert (fast.accepted, fast.tries, fast.eps) == (slow.accepted, slow.tries, slow.eps)
     torch.testing.assert_close(u_fast, u_slow, rtol=0, atol=0)
+
+
+def test_the_trajectory_after_a_step_is_its_story_replayed_without_detection(monkeypatch):
+    from torchhoi.scenes import SCENES
+    import torchhoi.edit.editor as editor_module
+    from torchhoi.sim import simulate
+    entry = SCENES["juggling"]
+    scene = entry.build()
+    editor = Editor(scene, entry.horizon)
+    x = editor.trajectory().state("b0", torch.tensor(0.6, dtype=D)).position.detach()
+    editor.add(BallState("drag", ball="b0", time=0.6, target=x.tolist()))
+    report = editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
+    assert report.accepted
+    calls = []
+    monkeypatch.setattr(editor_module, "simulate", lambda *a, **k: calls.append(1) or simulate(*a, **k))
+    shown = editor.trajectory()
+    assert calls == []  # the story found by the step, replayed
+    fresh = simulate(scene, entry.horizon)  # the oracle: detected afresh, exactly
+    assert shown.signature == fresh.signature
+    t = torch.linspace(0.0, entry.horizon, 67, dtype=D)
+    torch.testing.assert_close(shown.positions(t), fresh.positions(t), atol=1e-9, rtol=0)
+    # parameters changed behind the editor's back: no story is kept for them, it simulates
+    with torch.no_grad():
+        scene.balls["b1"].velocity.add_(torch.tensor([0.0, 0.01, 0.0], dtype=D))
+    editor.trajectory()
+    assert calls == [1]

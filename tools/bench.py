@@ -3,6 +3,10 @@
     .venv/bin/python tools/bench.py sim [--json] [--repeats 5] [--duration 3.0]
     .venv/bin/python tools/bench.py edit [--json] [--steps 30]
     .venv/bin/python tools/bench.py perf [--json] [--plot DIR] [--quick] [--no-compile]
+    .venv/bin/python tools/bench.py viewer [--json] [--scene juggling] [--drags 12]
+
+``viewer``: a ball handle dragged in the off-screen viewer at 640x480, from release to the next
+rendered frame (:mod:`viewer_bench`).
 
 ``perf``: the edit step on every paper scene, scaling laws and batched throughput
 (:mod:`perf_bench`, whose docstring says what each number is).
@@ -141,7 +145,9 @@ def bench_edit(steps: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["sim", "edit", "perf"])
+    parser.add_argument("what", choices=["sim", "edit", "perf", "viewer"])
+    parser.add_argument("--scene", default="juggling", help="viewer: a built-in scene's name")
+    parser.add_argument("--drags", type=int, default=12, help="viewer: number of drags")
     parser.add_argument("--steps", type=int, default=30, help="edit: number of drag steps")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output too)")
     parser.add_argument("--repeats", type=int, default=5)
@@ -151,7 +157,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--no-compile", action="store_true", help="perf: skip the torch.compile figure")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
-    if args.what == "perf":
+    if args.what == "viewer":
+        from viewer_bench import bench_viewer
+        result = bench_viewer(args.scene, drags=args.drags)
+    elif args.what == "perf":
         from perf_bench import bench_perf, plot
         result = bench_perf(repeats=args.repeats, quick=args.quick, compiled=not args.no_compile)
         if args.plot:

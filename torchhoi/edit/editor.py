@@ -153,7 +153,23 @@ class Editor:
         return values
 
     def trajectory(self):
-        return simulate(self.scene, self.t_end, **self.simulate_options)
+        """The scene's trajectory now (:class:`~torchhoi.sim.Trajectory`). The story that the last
+        step found at the current parameters is replayed (no detection: a viewer's refresh after
+        a drag costs one replay); otherwise the scene is simulated."""
+        detected = self._story_now(self.scene.flatten())
+        if detected is None:
+            return simulate(self.scene, self.t_end, **self.simulate_options)
+        return replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
+
+    def _story_now(self, u: Tensor):
+        """The events detected at ``u`` in the current context by either path, if kept, in time
+        order (a tracked story keeps each ball's order; independent balls' events may have
+        passed each other)."""
+        key = (self._context(), (self.scene.structure(), self.t_end))
+        for entry in self._fast_cache:
+            if torch.equal(entry.u, u) and entry.key[1] == key[1] and torch.equal(entry.key[0], key[0]):
+                return sorted(entry.result[3].detected, key=lambda e: e.time)
+        return self._cached_events(u)
 
     # ------------------------------------------------------------------ evaluation
     def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False, missing_ok: bool = False,

@@ -16,12 +16,14 @@ import time
 
 import numpy as np
 import torch
+from torch import Tensor
 
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
+import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text renderer)
+from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
 from ..edit import BallState, Collision, EditError, Editor, PartState  # noqa: E402
-from ..motion import body_part_states  # noqa: E402
 from ..sim import CapsuleCollider  # noqa: E402
 
 __all__ = ["Viewer"]
@@ -52,6 +54,10 @@ class Viewer:
         self.editor = editor if isinstance(editor, Editor) else Editor(editor)
         self.scene = self.editor.scene
         self.plotter = pv.Plotter(off_screen=off_screen, window_size=list(window_size))
+        # VTK's default text backend sends strings to matplotlib's mathtext when matplotlib is
+        # installed, and the corner panel fits its font size by rendering its text many times:
+        # a changed panel then costs ~200 ms a frame, with FreeType ~2 ms (the panel has no TeX)
+        vtkTextRenderer.GetInstance().SetDefaultBackend(vtkTextRenderer.FreeType)
         if not msaa:
             self.plotter.disable_anti_aliasing()
         self.trajectory_fps = float(trajectory_fps)
@@ -155,48 +161,60 @@ class Viewer:
 
     # ------------------------------------------------------------------ state -> geometry
     def refresh(self) -> None:
-        """Re-simulate after an edit: trajectories, contact markers, then the pose at ``time``."""
-        self.trajectory = self.editor.trajectory()
-        self._residuals = self.editor.residuals() if self.editor.constraints else {}
-        start, end = self.scene.start_time, self.editor.t_end
-        n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
-        t = torch.linspace(start, end, n, dtype=D)
+        """Show the scene after an edit: the trajectory (the editor's story at the current
+        parameters, replayed: no detection), every trail from one batched evaluation of all
+        balls, contact markers, then the pose at ``time``."""
         with torch.no_grad():
-            for name, trail in self.trail_meshes.items():
-                pts = self.trajectory.state(name, t).position.numpy()
+            self.trajectory = self.editor.trajectory()
+            self._residuals = self.editor.residuals() if self.editor.constraints else {}
+            start, end = self.scene.start_time, self.editor.t_end
+            n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
+            t = torch.linspace(start, end, n, dtype=D)
+            for name, state in self.trajectory.states(t).items():
+                trail, pts = self.trail_meshes[name], state.position.numpy()
                 if trail.n_points != n:
                     trail.copy_from(pv.PolyData(pts, lines=np.concatenate([[n], np.arange(n)])))
                 else:
                     trail.points[:] = pts
-            contacts = [e.after[0].detach().numpy() for e in self.trajectory.events]
+            contacts = [e.after[0].numpy() for e in self.trajectory.events]
         self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
         self.set_time(self.time)
+
+    def _poses(self, t: Tensor) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Joint and end-site positions per character and collider centres per collider at ``t``:
+        one forward-kinematics pass per character, the colliders' points read off its frames."""
+        bones, centres = {}, {}
+        for name, motion in self.scene.characters.items():
+            frames = motion.kinematics(t, with_velocity=False)
+            bones[name] = torch.cat([frames.positions, frames.end_site_positions]).numpy()
+            for cname, collider in self.scene.colliders.items():
+                if collider.points[0].motion is motion:  # a collider's points ride on one motion
+                    joints = [p.joint for p in collider.points]
+                    offsets = torch.stack([p.offset for p in collider.points]).to(frames.positions.dtype)
+                    centres[cname] = frames.points(joints, offsets)[0].numpy()
+        return bones, centres
 
     def set_time(self, t: float) -> None:
         """Show the scene at time ``t`` (the slider calls this)."""
         self.time = float(min(max(t, self.scene.start_time), self.editor.t_end))
         tt = torch.tensor(self.time, dtype=D)
         with torch.no_grad():
-            for name, actor in self.ball_actors.items():
-                actor.user_matrix = _translation(self.trajectory.state(name, tt).position.numpy())
-            points = [pt for c in self.scene.colliders.values() for pt in c.points]
-            states = iter(body_part_states(points, tt))  # one forward-kinematics pass per motion
-            for name, collider in self.scene.colliders.items():
-                centres = [next(states).position.numpy() for _ in collider.points]
-                for actor, c in zip(self.collider_actors[name], centres):
-                    actor.user_matrix = _translation(c)
-                if f"shaft:{name}" in self.bone_meshes:
-                    self.bone_meshes[f"shaft:{name}"].points[:] = np.array(centres)
-            for name, motion in self.scene.characters.items():
-                frames = motion.kinematics(tt, with_velocity=False)
-                pts = torch.cat([frames.positions, frames.end_site_positions]).numpy()
-                self.bone_meshes[f"character:{name}"].points[:] = pts
+            balls = {name: s.position.numpy() for name, s in self.trajectory.states(tt).items()}
+            bones, centres = self._poses(tt)
+        for name, actor in self.ball_actors.items():
+            actor.user_matrix = _translation(balls[name])
+        for name, points in centres.items():
+            for actor, c in zip(self.collider_actors[name], points):
+                actor.user_matrix = _translation(c)
+            if f"shaft:{name}" in self.bone_meshes:
+                self.bone_meshes[f"shaft:{name}"].points[:] = points
+        for name, pts in bones.items():
+            self.bone_meshes[f"character:{name}"].points[:] = pts
         if hasattr(self, "handles"):
             for name, handle in self.handles.items():
-                handle.SetCenter(*self.trajectory.state(name, tt).position.detach().tolist())
+                handle.SetCenter(*balls[name].tolist())
             for name, handle in self.part_handles.items():
-                with torch.no_grad():
-                    handle.SetCenter(*self.scene.colliders[name].points[0].state(tt).position.tolist())
+                handle.SetCenter(*centres[name][0].tolist())
         self._update_panel()
 
     def _update_panel(self) -> None:
