@@ -478,3 +478,32 @@ def test_the_trajectory_after_a_step_is_its_story_replayed_without_detection(mon
         scene.balls["b1"].velocity.add_(torch.tensor([0.0, 0.01, 0.0], dtype=D))
     editor.trajectory()
     assert calls == [1]
+
+
+def test_ball_paths_before_and_after_a_step_are_the_simulated_positions(monkeypatch):
+    from torchhoi.scenes import SCENES
+    from torchhoi.sim import simulate
+    import torchhoi.edit.editor as editor_module
+    entry = SCENES["juggling"]
+    scene = entry.build()
+    editor = Editor(scene, entry.horizon)
+    t = torch.linspace(0.0, entry.horizon, 41, dtype=D)
+    calls = []
+    monkeypatch.setattr(editor_module, "simulate", lambda *a, **k: calls.append(1) or simulate(*a, **k))
+    before = editor.ball_paths(t)
+    editor.ball_paths(t[:3])  # a display scrubbing time: the trajectory is kept, not made again
+    assert calls == [1]
+    oracle = simulate(scene, entry.horizon)
+    for b in scene.balls:
+        torch.testing.assert_close(before[b], oracle.state(b, t).position.detach(), atol=1e-12, rtol=0)
+    x = editor.ball_paths([0.6])["b0"][0]  # in flight
+    editor.add(BallState("drag", ball="b0", time=0.6, target=x.tolist()))
+    report = editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
+    assert report.accepted and report.eps == 1.0
+    after = editor.ball_paths(t)  # from the step's closed-form evaluation
+    assert calls == [1]
+    oracle = simulate(scene, entry.horizon)
+    assert editor.story().story == oracle.story
+    for b in scene.balls:
+        torch.testing.assert_close(after[b], oracle.state(b, t).position.detach(), atol=1e-9, rtol=0)
+    assert float((editor.ball_paths([0.6])["b0"][0] - x)[1]) == pytest.approx(0.01, abs=1e-4)  # one linearised step

@@ -269,3 +269,19 @@ def test_rows_match_jacrev_through_bounces_on_an_editable_plane():
     C1, J1 = _fast_rows(scene, detected, 1.5, constraints)
     assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
     assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+
+
+def test_display_positions_of_the_closed_form_story_are_the_replays():
+    """``LinearTrajectory.positions``: every ball, in flight, held (caught and held from the
+    start) and thrown again, at once; the replay's states as the oracle."""
+    scene, detected = _caught_juggling()
+    lin, _ = linearize(scene, detected, 1.35, [])
+    t = torch.linspace(0.0, 1.35, 91, dtype=D)
+    t = torch.cat([t, torch.tensor([e.time for e in detected], dtype=D)])  # on every event too
+    shown = lin.positions(t)
+    with torch.no_grad():
+        traj = replay(scene, detected, 1.35)
+        for b in scene.balls:
+            torch.testing.assert_close(shown[b], traj.state(b, t).position, atol=1e-12, rtol=0)
+    held = {s.kind for segs in lin.segments.values() for s in segs}
+    assert held == {"free", "held"}

@@ -29,7 +29,7 @@ from torch import Tensor
 from .._functional import call_with
 from ..sim import detect_events, replay, simulate
 from ..sim.detect import track_events
-from ..sim.simulate import Trajectory
+from ..sim.simulate import Story, Trajectory
 from .constraints import Constraint
 from .kkt import solve_kkt
 
@@ -156,19 +156,55 @@ class Editor:
         """The scene's trajectory now (:class:`~torchhoi.sim.Trajectory`). The story that the last
         step found at the current parameters is replayed (no detection: a viewer's refresh after
         a drag costs one replay); otherwise the scene is simulated."""
-        detected = self._story_now(self.scene.flatten())
+        u = self.scene.flatten()
+        detected = self._story_now(u)
         if detected is None:
-            return simulate(self.scene, self.t_end, **self.simulate_options)
+            traj = simulate(self.scene, self.t_end, **self.simulate_options)
+            self._remember(u, traj.detected)
+            return traj
         return replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
+
+    def _remember(self, u: Tensor, detected) -> None:
+        """Keep the events detected at ``u`` (the last few), for the replays that follow."""
+        key = (u.detach().clone(), self._context(), (self.scene.structure(), self.t_end))
+        self._recent = ([(key, detected)] + getattr(self, "_recent", []))[:4]
+
+    def story(self) -> Story:
+        """The contact story now (:class:`~torchhoi.sim.Story`: the detected events in time order),
+        as the last step found it at the current parameters, else simulated."""
+        detected = self._story_now(self.scene.flatten())
+        return Story(self.scene.balls, detected, self.t_end) if detected is not None else self.trajectory()
+
+    def ball_paths(self, times) -> dict[str, Tensor]:
+        """Every ball's positions ``(T, 3)`` now at ``times`` ``(T,)``, detached (a display's samples):
+        from the closed-form evaluation that the last step made at the current parameters where
+        there is one (no replay, no detection), else from :meth:`trajectory`."""
+        times = torch.as_tensor(times, dtype=torch.float64).reshape(-1)
+        entry = self._entry_now(self.scene.flatten())
+        with torch.no_grad():
+            if entry is not None:
+                return entry.lin.positions(times)
+            u = self.scene.flatten()
+            shown = getattr(self, "_shown", None)  # the last trajectory made for a display, if still current
+            if shown is None or not torch.equal(shown[0], u) or not torch.equal(shown[1], self._context()) \
+                    or shown[2] != (self.scene.structure(), self.t_end):
+                shown = (u, self._context(), (self.scene.structure(), self.t_end), self.trajectory())
+                self._shown = shown
+            return {b: s.position for b, s in shown[3].states(times, detached=True).items()}
+
+    def _entry_now(self, u: Tensor):
+        """The closed-form evaluation kept at ``u`` in the current context, if any."""
+        key = (self._context(), (self.scene.structure(), self.t_end))
+        return next((e for e in self._fast_cache if torch.equal(e.u, u) and e.key[1] == key[1]
+                     and torch.equal(e.key[0], key[0])), None)
 
     def _story_now(self, u: Tensor):
         """The events detected at ``u`` in the current context by either path, if kept, in time
         order (a tracked story keeps each ball's order; independent balls' events may have
         passed each other)."""
-        key = (self._context(), (self.scene.structure(), self.t_end))
-        for entry in self._fast_cache:
-            if torch.equal(entry.u, u) and entry.key[1] == key[1] and torch.equal(entry.key[0], key[0]):
-                return sorted(entry.result[3].detected, key=lambda e: e.time)
+        entry = self._entry_now(u)
+        if entry is not None:
+            return sorted(entry.result[3].detected, key=lambda e: e.time)
         return self._cached_events(u)
 
     # ------------------------------------------------------------------ evaluation
@@ -199,8 +235,7 @@ class Editor:
             return traj, [value(c, traj) for c in constraints]
 
         traj, values = call_with(self.scene, params, run)
-        key = (u.detach().clone(), self._context(), (self.scene.structure(), self.t_end))
-        self._recent = ([(key, traj.detected)] + getattr(self, "_recent", []))[:4]
+        self._remember(u, traj.detected)
         flat = torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
         if split:
             return traj, self._split(flat, constraints, [v.numel() for v in values])
@@ -237,7 +272,6 @@ class Editor:
         if self.fast is False or self.simulate_options.get("flight", "auto") != "auto":
             return None
         from ..sim.linear import Unsupported, linearize, rows_on
-        from ..sim.simulate import Story
         targets = tuple(tuple(getattr(c, "target", ())) for c in constraints)
         key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints))
         def same(k: tuple) -> bool:  # the same context and structure (values of u aside)

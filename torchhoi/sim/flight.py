@@ -16,7 +16,14 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-__all__ = ["AirForces", "ode_flight"]
+__all__ = ["AirForces", "ballistic", "ode_flight"]
+
+
+def ballistic(x0, v0, a, tau):
+    """Position and velocity ``tau`` after ``(x0, v0)`` under constant acceleration ``a``:
+    ``(x0 + (v0 + a tau / 2) tau, v0 + a tau)``. Plain arithmetic, so the same definition serves
+    tensors (differentiable; ``tau`` ``(..., 1)`` against ``(..., 3)`` states) and NumPy arrays."""
+    return x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau
 
 
 class AirForces(torch.nn.Module):

@@ -38,8 +38,9 @@ import torch
 from torch import Tensor
 
 from ..motion import BodyPart
-from ..motion.jets import PointJets, point_jets
+from ..motion.jets import PointJets, point_jets, point_values
 from .detect import DetectedEvent
+from .flight import ballistic
 
 __all__ = ["LinearTrajectory", "Unsupported", "StateJet", "control_columns", "linearize", "rows_on"]
 
@@ -606,6 +607,33 @@ class LinearTrajectory:
         x = x0 + (v0 + 0.5 * a * tau) * tau
         shift = dt0[:, None, :]
         return StateJet(x, dx0 + tau[..., None] * dv0 - v[:, :, None] * shift, v, dv0 - a[:, :, None] * shift)
+
+    def positions(self, times: Tensor) -> dict[str, Tensor]:
+        """Every ball's positions ``(T, 3)`` at ``times`` ``(T,)``, values only (a display's samples
+        of the evaluated story, no Jacobians): flights in closed form, held balls on their parts
+        (``x = p + R o``) from one chain-only kinematics pass per motion."""
+        times = torch.as_tensor(times, dtype=D).reshape(-1)
+        held = list({id(s.point): s.point for segs in self.segments.values() for s in segs
+                     if s.kind == "held"}.values())
+        frames: dict[int, tuple[Tensor, Tensor]] = {}
+        by_motion: dict[int, list[BodyPart]] = {}
+        for p in held:
+            by_motion.setdefault(id(p.motion), []).append(p)
+        for group in by_motion.values():
+            pos, rot, _, _ = point_values(group, times)
+            frames.update({id(p): (pos[:, k], rot[:, k]) for k, p in enumerate(group)})
+        out = {}
+        for ball, segs in self.segments.items():
+            starts = torch.stack([s.t0 for s in segs])
+            index = ((times[:, None] >= starts).sum(-1) - 1).clamp(0, len(segs) - 1)
+            x0, v0, a = (torch.stack([getattr(s, f) for s in segs])[index] for f in ("x0", "v0", "a"))
+            x, _ = ballistic(x0, v0, a, (times - starts[index])[:, None])
+            for k, s in enumerate(segs):
+                if s.kind == "held":
+                    p, R = frames[id(s.point)]
+                    x = torch.where((index == k)[:, None], p + (R @ s.offset[:, None]).squeeze(-1), x)
+            out[ball] = x
+        return out
 
     def part_state(self, character: str, joint: str, offset, times: Sequence[float]) -> StateJet:
         """A body-part point's position and velocity at ``times`` with their Jacobians."""

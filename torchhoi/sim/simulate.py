@@ -20,6 +20,7 @@ local offset ``o`` fixed at the catch) and release from the part's state at the 
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -28,10 +29,11 @@ from torch import Tensor
 
 from .._functional import call_with, current_tensors
 from ..motion import BodyPart, BodyPartState, body_part_states
+from ..motion.jets import point_values
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_contact, collider_points
 from .detect import DetectedEvent, detect_events
-from .flight import AirForces, ode_flight
+from .flight import AirForces, ballistic, ode_flight
 from .impulse import surface_impulse
 
 __all__ = ["simulate", "replay", "Story", "Trajectory", "Event", "BallState"]
@@ -152,22 +154,28 @@ class Trajectory(Story):
         """The ball's state at times ``t`` (any shape), differentiable in ``t`` and the parameters."""
         return self.states(t, [ball])[ball]
 
-    def states(self, t: Tensor, balls: Sequence[str] | None = None) -> dict[str, BallState]:
+    def states(self, t: Tensor, balls: Sequence[str] | None = None, *, detached: bool = False
+               ) -> dict[str, BallState]:
         """``{ball: state at times t}`` for ``balls`` (default all): the held segments' parts
         evaluated together, one forward-kinematics pass per motion for every ball and segment
         (a viewer's trails and a loss over all balls cost one kinematics call, not one per
-        segment)."""
+        segment). ``detached=True``: values only (no graph; a display), the parts by the
+        chain-only kinematics of event detection
+        (:func:`~torchhoi.motion.jets.point_values`)."""
         balls = list(self.segments) if balls is None else list(balls)
         for ball in balls:
             if ball not in self.segments:
                 raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
         t = torch.as_tensor(t, dtype=torch.float64)
         held_points = list({id(s.point): s.point for b in balls for s in self.segments[b] if s.kind == "held"}.values())
-        parts = {}
-        if held_points:
-            found = call_with(self.scene, self._tensors, body_part_states, held_points, t)
-            parts = {id(p): s for p, s in zip(held_points, found)}
-        return {b: self._ball_state(self.segments[b], t, parts) for b in balls}
+        with torch.no_grad() if detached else contextlib.nullcontext():
+            parts = {}
+            if held_points:
+                evaluate = _point_values if detached else body_part_states
+                found = call_with(self.scene, self._tensors, evaluate, held_points, t)
+                parts = {id(p): s for p, s in zip(held_points, found)}
+            out = {b: self._ball_state(self.segments[b], t, parts) for b in balls}
+        return {b: BallState(*(x.detach() for x in s)) for b, s in out.items()} if detached else out
 
     @staticmethod
     def _ball_state(segs: list[_Segment], t: Tensor, parts: dict[int, BodyPartState]) -> BallState:
@@ -179,9 +187,7 @@ class Trajectory(Story):
         x0 = torch.stack([s.x0 for s in segs])[index]
         v0 = torch.stack([s.v0 for s in segs])[index]
         a = torch.stack([s.a for s in segs])[index]
-        tau = (t - t0)[..., None]
-        position = x0 + v0 * tau + 0.5 * a * tau * tau
-        velocity = v0 + a * tau
+        position, velocity = ballistic(x0, v0, a, (t - t0)[..., None])
         spin = torch.stack([s.w for s in segs])[index]
         orientation = quat_integrate(torch.stack([s.q0 for s in segs])[index], spin, t - t0)
         for k, s in enumerate(segs):
@@ -221,6 +227,20 @@ class Trajectory(Story):
         for e in self.detected:
             kinds[e.kind] = kinds.get(e.kind, 0) + 1
         return f"Trajectory({len(self.events)} events {kinds}, t_end={self.t_end:g})"
+
+
+def _point_values(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:
+    """:func:`~torchhoi.motion.body_part_states` as detached values, by the chain-only kinematics
+    (one pass per motion)."""
+    out: dict[int, BodyPartState] = {}
+    by_motion: dict[int, list[BodyPart]] = {}
+    for p in points:
+        by_motion.setdefault(id(p.motion), []).append(p)
+    for group in by_motion.values():
+        fields = point_values(group, t.reshape(-1))
+        for k, p in enumerate(group):
+            out[id(p)] = BodyPartState(*(f[:, k].reshape(*t.shape, *f.shape[2:]) for f in fields))
+    return [out[id(p)] for p in points]
 
 
 def _part_states(scene, detected: Sequence[DetectedEvent]):
@@ -281,17 +301,15 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
 
     for name, b in scene.balls.items():
         current[name] = free(name, start, b.position, b.velocity, b.spin, b.orientation)
-    for gname, grasp in scene.grasps.items():
-        if grasp.held_from_start:
-            point = scene.colliders[grasp.collider].points[0]
-            s = point.state(start)
-            arm = s.rotation @ grasp.offset
-            b = scene.balls[grasp.ball]
-            current[grasp.ball] = _Segment("held", start, s.position + arm,
-                                           s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
-                                           g, s.angular_velocity, b.orientation, point, grasp.offset,
-                                           matrix_to_quat(s.rotation))
-            catch_time[gname] = start
+    held = [(gname, grasp) for gname, grasp in scene.grasps.items() if grasp.held_from_start]
+    at_start = body_part_states([scene.colliders[g.collider].points[0] for _, g in held], start)  # one pass
+    for (gname, grasp), s in zip(held, at_start):
+        arm = s.rotation @ grasp.offset
+        current[grasp.ball] = _Segment("held", start, s.position + arm,
+                                       s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
+                                       g, s.angular_velocity, scene.balls[grasp.ball].orientation,
+                                       scene.colliders[grasp.collider].points[0], grasp.offset, matrix_to_quat(s.rotation))
+        catch_time[gname] = start
     for name in scene.balls:
         segments[name] = [current[name]]
 

@@ -67,6 +67,7 @@ class Viewer:
         self.message = ""
         self.playing = False
         self.ball_actors, self.collider_actors, self.bone_meshes, self.trail_meshes = {}, {}, {}, {}
+        self._trajectory = None
         self._build()
         self.refresh()
         self.frame_camera()
@@ -144,7 +145,7 @@ class Viewer:
                                           interaction_event="always")
         self.handles = {}
         for name, ball in self.scene.balls.items():
-            centre = self.trajectory.state(name, torch.tensor(self.time, dtype=D)).position.detach().tolist()
+            centre = self._ball_now(name)
             self.handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_ball(n, c), center=centre,
                                                      radius=ball.radius * 1.6, color="yellow",
                                                      interaction_event="end", test_callback=False)
@@ -161,24 +162,33 @@ class Viewer:
 
     # ------------------------------------------------------------------ state -> geometry
     def refresh(self) -> None:
-        """Show the scene after an edit: the trajectory (the editor's story at the current
-        parameters, replayed: no detection), every trail from one batched evaluation of all
-        balls, contact markers, then the pose at ``time``."""
-        with torch.no_grad():
-            self.trajectory = self.editor.trajectory()
-            self._residuals = self.editor.residuals() if self.editor.constraints else {}
-            start, end = self.scene.start_time, self.editor.t_end
-            n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
-            t = torch.linspace(start, end, n, dtype=D)
-            for name, state in self.trajectory.states(t).items():
-                trail, pts = self.trail_meshes[name], state.position.numpy()
-                if trail.n_points != n:
-                    trail.copy_from(pv.PolyData(pts, lines=np.concatenate([[n], np.arange(n)])))
-                else:
-                    trail.points[:] = pts
-            contacts = [e.after[0].numpy() for e in self.trajectory.events]
+        """Show the scene after an edit: every trail and contact marker from one batched
+        evaluation of the balls' paths (the editor's evaluation at the current parameters: no
+        replay, no detection), then the pose at ``time``."""
+        self._trajectory = None  # made again when something asks for it (pins, contacts)
+        self._residuals = self.editor.residuals() if self.editor.constraints else {}
+        self.story = self.editor.story()
+        start, end = self.scene.start_time, self.editor.t_end
+        n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
+        events = [e for e in self.story.detected if e.kind != "rest"]
+        t = torch.cat([torch.linspace(start, end, n, dtype=D), torch.tensor([e.time for e in events], dtype=D)])
+        paths = {b: x.numpy() for b, x in self.editor.ball_paths(t).items()}
+        for name, trail in self.trail_meshes.items():
+            pts = paths[name][:n]
+            if trail.n_points != n:
+                trail.copy_from(pv.PolyData(pts, lines=np.concatenate([[n], np.arange(n)])))
+            else:
+                trail.points[:] = pts
+        contacts = [paths[e.ball][n + k] for k, e in enumerate(events)]
         self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
         self.set_time(self.time)
+
+    @property
+    def trajectory(self):
+        """The editor's :class:`~torchhoi.sim.Trajectory` now (made on first use after an edit)."""
+        if self._trajectory is None:
+            self._trajectory = self.editor.trajectory()
+        return self._trajectory
 
     def _poses(self, t: Tensor) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
         """Joint and end-site positions per character and collider centres per collider at ``t``:
@@ -199,7 +209,7 @@ class Viewer:
         self.time = float(min(max(t, self.scene.start_time), self.editor.t_end))
         tt = torch.tensor(self.time, dtype=D)
         with torch.no_grad():
-            balls = {name: s.position.numpy() for name, s in self.trajectory.states(tt).items()}
+            balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
             bones, centres = self._poses(tt)
         for name, actor in self.ball_actors.items():
             actor.user_matrix = _translation(balls[name])
@@ -236,7 +246,7 @@ class Viewer:
         name = f"drag:{ball}@{self.time:.4f}"
         target = [float(v) for v in target]
         if name not in self.editor.constraints:
-            current = self.trajectory.state(ball, torch.tensor(self.time, dtype=D)).position.detach().tolist()
+            current = self._ball_now(ball)
             self.editor.add(BallState(name, ball=ball, time=self.time, target=current))
         self.selected = ball
         try:
@@ -275,15 +285,22 @@ class Viewer:
         """Pin the selected ball's position at the current time."""
         if self.selected is None:
             return
-        x = self.trajectory.state(self.selected, torch.tensor(self.time, dtype=D)).position.detach().tolist()
+        x = self._ball_now(self.selected)
         self.editor.add(BallState(f"pin:{self.selected}@{self.time:.4f}", ball=self.selected, time=self.time, target=x))
         self._residuals = self.editor.residuals()
         self._update_panel()
 
+    def _ball_now(self, ball: str) -> list[float]:
+        """``ball``'s position at the current time."""
+        return self.editor.ball_paths(torch.tensor([self.time], dtype=D))[ball][0].tolist()
+
     def _next_contact(self):
-        for e in self.trajectory.events:
-            if e.ball == self.selected and e.kind == "collider" and float(e.time.detach()) >= self.time:
-                same = [f for f in self.trajectory.events if (f.kind, f.ball, f.other) == (e.kind, e.ball, e.other)]
+        """The selected ball's next contact with a body part after the current time, and which
+        occurrence of that (kind, ball, collider) it is."""
+        events = self.story.detected
+        for e in events:
+            if e.ball == self.selected and e.kind == "collider" and e.time >= self.time:
+                same = [f for f in events if (f.kind, f.ball, f.other) == (e.kind, e.ball, e.other)]
                 return e, same.index(e)
         return None, None
 
