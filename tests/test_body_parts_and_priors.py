@@ -86,9 +86,9 @@ def test_jacrev_and_vmap_of_body_parts_over_times_and_parameters(pitch):
 
 
 class TinyDecoder(torch.nn.Module):
-    def __init__(self, n_dofs):
+    def __init__(self, n_dofs, activation=torch.nn.Tanh):
         super().__init__()
-        self.net = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.Tanh(), torch.nn.Linear(16, n_dofs)).double()
+        self.net = torch.nn.Sequential(torch.nn.Linear(3, 16), activation(), torch.nn.Linear(16, n_dofs)).double()
 
     def forward(self, z, t):
         return self.net(torch.cat([z, t[..., None]], dim=-1))
@@ -111,6 +111,62 @@ def test_decoder_motion_is_a_motion_model(pitch):
     assert torch.linalg.eigvalsh(G).min() > 0
     with pytest.raises(ValueError, match="latent must be a vector"):
         DecoderMotion(skel, TinyDecoder(skel.n_dofs), torch.zeros(2, 2, dtype=D), time_range=(0, 1))
+
+
+def _decoder_scene(skel, pose, activation):
+    """A ball dropped onto the right hand of a decoder prior whose latent is the only control."""
+    from torchhoi.sim import Ball, Scene, SphereCollider
+    torch.manual_seed(0)
+    model = DecoderMotion(skel, TinyDecoder(skel.n_dofs, activation), torch.tensor([0.1, -0.2], dtype=D),
+                          time_range=(0, 1.5), locked_pose=pose)
+    # small motions around the captured pose: the decoder's output scaled down, added to it
+    model.decoder.net[2].weight.data.mul_(0.02)
+    model.decoder.net[2].bias.data.copy_(pose)
+    scene = Scene()
+    scene.add_character("prior", model)
+    hand = BodyPart.on(model, "RightHand")
+    scene.add_collider("hand", SphereCollider(hand, 0.05))
+    x = hand.state(torch.tensor(0.4, dtype=D)).position.detach()
+    scene.add_ball("ball", Ball((x + torch.tensor([0.0, 0.1 + 0.5 * 9.81 * 0.4 ** 2, 0.0], dtype=D)).tolist(),
+                                [0.0, 0.0, 0.0], radius=0.05))
+    return scene
+
+
+@pytest.mark.parametrize("activation", [torch.nn.SiLU, torch.nn.Tanh])
+def test_a_decoder_whose_ops_lack_forward_mode_rules_still_edits(pitch, activation):
+    """nn.SiLU has no forward-mode rule for its derivative (silu_backward), which the closed-form
+    path's Jacobian of the DOF rates needs (forward over forward): it falls back to reverse mode
+    with a warning, and its rows are jacrev's through the replay."""
+    from torchhoi.edit import BallState, Editor
+    from torchhoi.sim.linear import linearize
+    import warnings as _warnings
+    skel, clip, _ = pitch
+    scene = _decoder_scene(skel, clip.dofs[0], activation)
+    editor = Editor(scene, 1.2)
+    traj = editor.trajectory()
+    assert [e.kind for e in traj.detected][:1] == ["collider"]
+    x = traj.state("ball", torch.tensor(1.0, dtype=D)).position.detach()
+    drag = BallState("drag", ball="ball", time=1.0, target=(x + torch.tensor([0.01, 0.0, 0.0], dtype=D)).tolist())
+    with _warnings.catch_warnings(record=True) as caught:
+        _warnings.simplefilter("always")
+        _, fast = linearize(scene, traj.detected, 1.2, [drag])
+    reverse = [w for w in caught if "reverse mode" in str(w.message)]
+    assert len(reverse) == (1 if activation is torch.nn.SiLU else 0)
+    from torchhoi._functional import call_with
+    from torchhoi.sim import replay
+
+    def residual(u):  # the oracle: jacrev through the differentiable replay of the same story
+        return call_with(scene, scene.unflatten(u), lambda: drag.residual(replay(scene, traj.detected, 1.2), scene))
+
+    u = scene.flatten()
+    J, C = jacrev(residual)(u), residual(u).detach()
+    torch.testing.assert_close(fast[0][1].reshape(J.shape), J, atol=1e-9 * float(J.abs().max()), rtol=0)
+    torch.testing.assert_close(fast[0][0], C, atol=1e-12, rtol=0)
+    with _warnings.catch_warnings():
+        _warnings.simplefilter("ignore")
+        editor.add(BallState("drag", ball="ball", time=1.0, target=x.tolist()))
+        report = editor.step({"drag": drag.target})
+    assert report.accepted
 
 
 def test_learned_prior_example_runs():

@@ -32,6 +32,8 @@ instead; the two agree to the differences' roundoff (~1e-9 relative).
 """
 from __future__ import annotations
 
+import warnings
+import weakref
 from typing import NamedTuple, Sequence
 
 import torch
@@ -468,7 +470,10 @@ def _entry_map(chains: _Chains, dofs: Tensor) -> Tensor:
 
 
 def _dense_dof_jacobians(motion, names: list[str], times: Tensor) -> tuple[Tensor, Tensor]:
-    """``dh/dp`` and ``dhd/dp`` ``(N, n_dofs, P)`` for the motion's parameters ``names`` (by forward mode)."""
+    """``dh/dp`` and ``dhd/dp`` ``(N, n_dofs, P)`` for the motion's parameters ``names``: by forward
+    mode, or by reverse mode for a motion with an op that has no forward-mode rule for its
+    derivative (``dhd/dp`` is forward over forward: ``nn.SiLU``'s ``silu_backward`` has none), with
+    a warning the first time."""
     params = dict(motion.named_parameters())
     shapes = [params[n].shape for n in names]
     flat = torch.cat([params[n].detach().reshape(-1) for n in names])
@@ -481,4 +486,16 @@ def _dense_dof_jacobians(motion, names: list[str], times: Tensor) -> tuple[Tenso
             offset += size
         return torch.func.functional_call(motion, values, (times,)), call_with(motion, values, motion.velocity, times)
 
-    return torch.func.jacfwd(dofs)(flat)
+    if motion not in _REVERSE_MODE:
+        try:
+            return torch.func.jacfwd(dofs)(flat)
+        except NotImplementedError as exc:  # "Trying to use forward AD with ... that does not support it"
+            _REVERSE_MODE.add(motion)
+            warnings.warn(f"{type(motion).__name__}: {exc} The closed-form edit path takes this motion's "
+                          "parameter Jacobians by reverse mode (torch.func.jacrev) instead: the same rows, "
+                          "slower in the number of DOF outputs.", RuntimeWarning, stacklevel=2)
+    return torch.func.jacrev(dofs)(flat)
+
+
+#: Motions whose parameter Jacobians are taken by reverse mode (forward mode failed on them once).
+_REVERSE_MODE: "weakref.WeakSet" = weakref.WeakSet()
