@@ -5,7 +5,7 @@ from torch.func import jacrev
 
 from torchhoi.rotations import quat_integrate
 from torchhoi.sim import Ball, Plane, Scene, simulate
-from torchhoi.sim.impulse import surface_impulse
+from torchhoi.sim.contact import surface_impulse
 
 D = torch.float64
 

@@ -163,3 +163,22 @@ def test_all_balls_states_take_one_kinematics_pass_and_match_each_ball_alone(mon
                                atol=1e-12, rtol=0)
     with pytest.raises(KeyError, match="no ball"):
         traj.states(t, ["nope"])
+
+
+def test_simulated_event_times_are_the_roots_after_hits_by_moving_parts():
+    """simulate's story comes from the sampled paths refined by Newton steps on exact kinematics:
+    each event's time is its gap's root, so the replay's implicit-function step moves none of
+    them (the search on exact kinematics alone left ~1e-8 s after a kick: its polish kept the
+    foot's velocity from before it), and the story is the exact search's."""
+    from torchhoi.scenes import SCENES
+    from torchhoi.sim import detect_events
+    entry = SCENES["soccer"]
+    scene = entry.build()
+    traj = simulate(scene, entry.horizon)
+    assert traj.detected[0].kind == "collider" and len(traj.detected) >= 5  # a kick, then bounces
+    with torch.no_grad():
+        shifts = [abs(float(e.time) - d.time) for e, d in zip(traj.events, traj.detected)]
+    assert max(shifts) < 1e-12
+    exact = detect_events(scene, entry.horizon)
+    assert [(e.kind, e.ball, e.other) for e in exact] == list(traj.signature)
+    assert max(abs(a.time - b.time) for a, b in zip(exact, traj.detected)) < 1e-7

@@ -6,8 +6,8 @@ may be a control parameter, the paper's contact normals); colliders on body part
 (centre point ``c``, radius ``r_c``) or a capsule (segment ``a b``, radius ``r_c``), their points
 being :class:`~torchhoi.motion.BodyPart` frames, so props (a bat) and body parts are alike.
 
-Signed gaps ``g`` (negative = penetrating) and contact normals (pointing from the surface to
-the ball) are plain torch functions of positions, so they are differentiable in everything.
+Their gaps, contact normals and impulses are :mod:`torchhoi.sim.contact`'s; a collider says
+which core it has (:meth:`SphereCollider.core_point`, :meth:`CapsuleCollider.core_point`).
 """
 from __future__ import annotations
 
@@ -17,9 +17,10 @@ import torch
 from torch import Tensor, nn
 
 from ..motion import BodyPart
+from .contact.arrays import norm
+from .contact.collider import segment_point
 
-__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "plane_gap", "sphere_gap", "capsule_closest",
-           "collider_contact"]
+__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "collider_points"]
 
 D = torch.float64
 
@@ -47,7 +48,7 @@ class Ball(nn.Module):
         lift: Magnus coefficient ``k_m``: ``dv/dt = k_m (spin x v)`` (0: none). With either
             non-zero the ball flies by the ODE of :mod:`torchhoi.sim.flight`.
         friction: Coulomb coefficient at impacts with planes and parts (0: frictionless, spin
-            never changes); see :mod:`torchhoi.sim.impulse`.
+            never changes); see :mod:`torchhoi.sim.contact.surface`.
     """
 
     def __init__(self, position, velocity, *, radius: float = 0.035, mass: float = 0.13, restitution: float = 0.8,
@@ -98,6 +99,9 @@ class Plane(nn.Module):
 class SphereCollider(nn.Module):
     """A sphere of radius ``radius`` centred on a body part (or prop) point ``centre``."""
 
+    #: the core is one point whatever the ball's position (fast paths skip the nearest-point search)
+    point_core = True
+
     def __init__(self, centre: BodyPart, radius: float, *, restitution: float = 1.0) -> None:
         super().__init__()
         if not radius > 0:
@@ -106,10 +110,20 @@ class SphereCollider(nn.Module):
         self.radius = float(radius)
         self.restitution = _parameter(restitution, (), "collider restitution")
 
+    def core_point(self, x, positions, velocities):
+        """The centre and its velocity (nearest to any ``x``); see :mod:`~torchhoi.sim.contact.collider`."""
+        return positions[0], velocities[0]
+
+    def rate_spread(self, velocities):
+        """How much faster than the nearest core point any other one moves: 0 (a point)."""
+        return 0.0
+
 
 class CapsuleCollider(nn.Module):
     """A capsule: points within ``radius`` of the segment between body-part points ``a`` and ``b``
     (a forearm, a shin, a bat)."""
+
+    point_core = False
 
     def __init__(self, a: BodyPart, b: BodyPart, radius: float, *, restitution: float = 1.0) -> None:
         super().__init__()
@@ -121,41 +135,13 @@ class CapsuleCollider(nn.Module):
         self.radius = float(radius)
         self.restitution = _parameter(restitution, (), "collider restitution")
 
+    def core_point(self, x, positions, velocities):
+        """The segment's point nearest ``x`` and its velocity; see :mod:`~torchhoi.sim.contact.collider`."""
+        return segment_point(x, positions[0], positions[1], velocities[0], velocities[1])
 
-# ----------------------------------------------------------------------------------- gaps
-def plane_gap(x: Tensor, radius: float, normal: Tensor, offset: Tensor) -> Tensor:
-    """``n . x - offset - r`` for centres ``x`` ``(..., 3)`` and a unit normal ``(3,)``."""
-    return (x * normal).sum(-1) - offset - radius
-
-
-def sphere_gap(x: Tensor, radius: float, c: Tensor, radius_c: float) -> tuple[Tensor, Tensor]:
-    """Gap ``|x - c| - r - r_c`` and unit normal ``(x - c) / |x - c|`` (from the collider to the ball)."""
-    d = x - c
-    dist = torch.linalg.vector_norm(d, dim=-1)
-    return dist - radius - radius_c, d / dist[..., None]
-
-
-def capsule_closest(x: Tensor, a: Tensor, b: Tensor) -> Tensor:
-    """Parameter ``s`` in [0, 1] of the point ``a + s (b - a)`` closest to ``x`` (all ``(..., 3)``)."""
-    ab = b - a
-    return (((x - a) * ab).sum(-1) / (ab * ab).sum(-1)).clamp(0.0, 1.0)
-
-
-def collider_contact(radius: float, x: Tensor, positions: Sequence[Tensor], velocities: Sequence[Tensor]):
-    """Contact with a sphere (one point) or capsule (two points) collider of ``radius``: the gap
-    ``|x - q| - radius`` from ball centres ``x`` ``(..., 3)`` (the ball's radius not subtracted),
-    the unit normal from the closest core point ``q`` to ``x``, and the velocity of that material
-    point (for a rigid segment, the linear interpolation of its end velocities)."""
-    if len(positions) == 1:
-        q, vq = positions[0], velocities[0]
-    else:
-        a, b = positions
-        s = capsule_closest(x, a, b)[..., None]
-        q = a + s * (b - a)
-        vq = velocities[0] + s * (velocities[1] - velocities[0])
-    d = x - q
-    dist = torch.linalg.vector_norm(d, dim=-1)
-    return dist - radius, d / dist[..., None], vq
+    def rate_spread(self, velocities):
+        """``|v_b - v_a|``: how fast the segment's far points can move relative to the nearest one."""
+        return norm(velocities[1] - velocities[0])
 
 
 def collider_points(colliders: Sequence[nn.Module]) -> list[BodyPart]:

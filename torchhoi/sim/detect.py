@@ -25,10 +25,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .bodies import collider_contact, collider_points
+from .bodies import collider_points
+from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_root,
+                      surface_impulse)
+from .contact.arrays import norm
 from .flight import AirForces, ode_flight
-from .impulse import surface_impulse
-from .paths import PartPaths, cross_np, hermite_np
+from .paths import PartPaths, as_numpy, cross_np, hermite_np
 
 __all__ = ["DetectedEvent", "detect_events", "track_events"]
 
@@ -37,6 +39,7 @@ __all__ = ["DetectedEvent", "detect_events", "track_events"]
 _REFINE_STEP = 1e-7
 _KIND_RANK = {"release": 0, "plane": 1, "collider": 2, "catch": 2, "ball": 3}
 _TIME_TIE = 1e-12
+_INSIDE = 1e-4  # m: a flight this deep inside a collider is a contact that was missed
 
 
 @dataclass(frozen=True)
@@ -169,20 +172,9 @@ def _taylor_plain(frame: tuple, t: float) -> tuple[list[float], list[float]]:
 
 
 def _plane_root(seg: _Segment, n: Tensor, d: float, r: float, t_now: float) -> float | None:
-    A = 0.5 * float(n @ seg.a)
-    B = float(n @ seg.v0)
-    C = float(n @ seg.x0) - d - r
-    tau_now = t_now - seg.t0
-    if abs(A) < 1e-300:
-        roots = [-C / B] if B != 0 else []
-    else:
-        disc = B * B - 4 * A * C
-        if disc < 0:
-            return None
-        q = -0.5 * (B + math.copysign(math.sqrt(disc), B))
-        roots = [q / A] + ([C / q] if q != 0 else [])
-    good = [tau for tau in roots if tau >= tau_now - _TIME_TIE and 2 * A * tau + B < 0]
-    return seg.t0 + min(good) if good else None
+    """:func:`~torchhoi.sim.contact.plane_root` of a closed-form segment (on its NumPy copies)."""
+    _, _, _, x0, v0, a = seg._plain()
+    return plane_root(x0, v0, a, seg.t0, as_numpy(n), d, r, t_now, _TIME_TIE)
 
 
 def _illinois(f, a: float, b: float, fa: float, fb: float, tol: float = 1e-13, iterations: int = 60) -> float:
@@ -208,20 +200,15 @@ def _illinois(f, a: float, b: float, fa: float, fb: float, tol: float = 1e-13, i
     return b  # the side with non-positive gap: the contact has been reached
 
 
-def _gap_and_speed_np(x: np.ndarray, v: np.ndarray, pos: np.ndarray, vel: np.ndarray, reach) -> tuple:
-    """Gaps ``|x - q| - reach`` of ball centres ``x`` ``(N, 3)`` to a collider's core (points
-    ``pos`` ``(N, 1 or 2, 3)``: a sphere's centre or a capsule's segment, ``q`` its point closest
-    to ``x``) and a bound on their rate: the relative speed at ``q``, plus, for a capsule, how
-    fast its ends move apart (the segment's far points can be faster than ``q``)."""
-    if pos.shape[1] == 1:
-        q, vq, spread = pos[:, 0], vel[:, 0], 0.0
-    else:
-        ab = pos[:, 1] - pos[:, 0]
-        s = np.clip(((x - pos[:, 0]) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)[:, None]
-        q = pos[:, 0] + s * ab
-        vq = vel[:, 0] + s * (vel[:, 1] - vel[:, 0])
-        spread = np.linalg.norm(vel[:, 1] - vel[:, 0], axis=-1)
-    return np.linalg.norm(x - q, axis=-1) - reach, np.linalg.norm(v - vq, axis=-1) + spread
+def _gap_and_speed_np(collider, x: np.ndarray, v: np.ndarray, pos: np.ndarray, vel: np.ndarray, reach) -> tuple:
+    """Gaps ``|x - q| - reach`` of ball centres ``x`` ``(N, 3)`` to ``collider``'s core (its points
+    ``pos`` ``(N, k, 3)``, ``q`` the core point nearest ``x``) and a bound on their rate: the
+    relative speed at ``q`` plus the collider's :meth:`rate_spread` (a capsule's far points can be
+    faster than ``q``)."""
+    points = [pos[:, i] for i in range(pos.shape[1])]
+    velocities = [vel[:, i] for i in range(vel.shape[1])]
+    q, vq = collider.core_point(x, points, velocities)
+    return norm(x - q) - reach, norm(v - vq) + collider.rate_spread(velocities)
 
 
 def _crossings(T: np.ndarray, g: np.ndarray, speed: np.ndarray, arm, piece: np.ndarray, starts: np.ndarray):
@@ -231,11 +218,16 @@ def _crossings(T: np.ndarray, g: np.ndarray, speed: np.ndarray, arm, piece: np.n
     ``1.5 speed dt``), counted only once the piece is armed, its gap past ``arm`` (a pair that
     just touched, gap ~0 at the start, or a released ball within its separation, must move
     apart first)."""
-    armed = np.maximum.accumulate(np.where(g > np.maximum(arm, 1e-9), np.arange(T.shape[0]), -1)) >= starts[piece]
+    armed = _armed(g, arm, piece, starts)
     bound = 1.5 * np.maximum(speed[1:], speed[:-1]) * np.diff(T)
     positive = (piece[:-1] == piece[1:]) & armed[:-1] & (g[:-1] > 0)
     hit = positive & (g[1:] <= 0)
     return hit, positive & ~hit & (0.5 * (g[:-1] + g[1:] - bound) <= 0)
+
+
+def _armed(g: np.ndarray, arm, piece: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per sample, whether its piece's gap has exceeded ``arm`` (and 1e-9 m) since the piece began."""
+    return np.maximum.accumulate(np.where(g > np.maximum(arm, 1e-9), np.arange(g.shape[0]), -1)) >= starts[piece]
 
 
 def _clear_intervals(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, levels: int = 8) -> bool:
@@ -338,8 +330,7 @@ class _Detector:
         """Gap, contact normal and contact-point velocity for ball centres ``x`` ``(N, 3)`` and the
         collider's points ``pos``, ``vel`` ``(N, k, 3)``."""
         k = pos.shape[1]
-        return collider_contact(self.colliders[name].radius, x, [pos[:, i] for i in range(k)],
-                                [vel[:, i] for i in range(k)])
+        return collider_contact(self.colliders[name], x, [pos[:, i] for i in range(k)], [vel[:, i] for i in range(k)])
 
     def _scan(self, gap_and_speed, gap_scalar, t0: float, t1: float, arm_gap: float = 0.0,
               armed_at_start: bool = False, depth: int = 0) -> tuple[float | None, bool]:
@@ -390,8 +381,8 @@ class _Detector:
         if limit <= t_now:
             return None
         idx = self.point_index[name]
-        radius = self.colliders[name].radius + seg.radius
-        capsule = len(idx) == 2
+        collider = self.colliders[name]
+        radius = collider.radius + seg.radius
         # Broad phase: no contact is possible if the ball's and the collider's bounds over the
         # window are farther apart than the radii (the collider's from its sampled path, padded
         # by what cubic interpolation can add between samples).
@@ -401,19 +392,14 @@ class _Detector:
             return None
 
         def gap_and_speed(T: np.ndarray):
-            return _gap_and_speed_np(*seg.state_np(T), *self.paths.at_np(T, idx), radius)
+            return _gap_and_speed_np(collider, *seg.state_np(T), *self.paths.at_np(T, idx), radius)
 
         def gap_scalar(t: float) -> float:
             pos, _ = self.paths.at_scalar(t, idx)
-            x, _ = seg.scalar_state(t)
-            q = pos[0]
-            if capsule:
-                a, b = pos
-                ab = [b[c] - a[c] for c in range(3)]
-                s = sum((x[c] - a[c]) * ab[c] for c in range(3)) / sum(ab[c] * ab[c] for c in range(3))
-                s = min(max(s, 0.0), 1.0)
-                q = [a[c] + s * ab[c] for c in range(3)]
-            return math.sqrt(sum((x[c] - q[c]) ** 2 for c in range(3))) - radius
+            x = np.array(seg.scalar_state(t)[0])
+            points = [np.array(p) for p in pos]
+            q, _ = collider.core_point(x, points, points)  # (velocities unused)
+            return float(norm(x - q)) - radius
 
         root = self._scan_chunked(gap_and_speed, gap_scalar, t_now, limit, arm_gap)
         if root is None:
@@ -450,12 +436,11 @@ class _Detector:
         def gap_and_speed(T: np.ndarray):
             xi, vi = si.state_np(T)
             xj, vj = sj.state_np(T)
-            return np.linalg.norm(xi - xj, axis=-1) - reach, np.linalg.norm(vi - vj, axis=-1)
+            return ball_gap(xi, xj, si.radius, sj.radius), norm(vi - vj)
 
         def gap_scalar(t: float) -> float:
-            xi, _ = si.scalar_state(t)
-            xj, _ = sj.scalar_state(t)
-            return math.sqrt(sum((xi[c] - xj[c]) ** 2 for c in range(3))) - reach
+            return float(ball_gap(np.array(si.scalar_state(t)[0]), np.array(sj.scalar_state(t)[0]), si.radius,
+                                  sj.radius))
 
         return self._scan_chunked(gap_and_speed, gap_scalar, t_now, limit)
 
@@ -571,7 +556,7 @@ class _Detector:
             for indices in by_motion.values():
                 values = point_values([self.paths.points[i] for i in indices], torch.cat([T, T - h, T + h]))
                 for f, value in zip(fields, values):
-                    f[:, indices] = value.numpy()
+                    f[:, indices] = as_numpy(value)
         pos, rot, vel, ang = fields
         # every event's rates at once: central differences over +-h, W = [w]_x, A = [alpha]_x + W^2
         v0, vm, vp = vel[:n], vel[n:2 * n], vel[2 * n:]
@@ -620,8 +605,11 @@ class _Detector:
                     if e.kind == "ball":
                         reach = seg.radius + segs[e.other].radius
                     else:
-                        reach = seg.radius + self.colliders[self._collider_of(e.kind, e.other)].radius
-                    sphere = self._refine_plain[k][points_of[k][0]] if len(points_of.get(k, ())) == 1 else None
+                        collider = self.colliders[self._collider_of(e.kind, e.other)]
+                        reach = seg.radius + collider.radius
+                    # a core that is one point (a sphere's centre): plain floats, no nearest-point search
+                    sphere = self._refine_plain[k][points_of[k][0]] if e.kind != "ball" and collider.point_core \
+                        else None
                     for _ in range(newton_steps):  # on plain floats
                         x, v = seg.scalar_state(t)
                         if e.kind == "ball":
@@ -629,7 +617,7 @@ class _Detector:
                         elif sphere is not None:
                             xo, vo = _taylor_plain(sphere, t)
                         else:
-                            xo, vo = (f.tolist() for f in self._taylor_contact(points_of[k], np.array(x), t))
+                            xo, vo = (f.tolist() for f in self._taylor_contact(collider, points_of[k], np.array(x), t))
                         y = [x[0] - xo[0], x[1] - xo[1], x[2] - xo[2]]
                         dist = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
                         g_dot = (y[0] * (v[0] - vo[0]) + y[1] * (v[1] - vo[1]) + y[2] * (v[2] - vo[2])) / dist
@@ -748,19 +736,22 @@ class _Detector:
             vel = self.paths.np_velocities[sample][:, idx]
             pos[ends_of], vel[ends_of] = self.paths.at_np(T_all[ends_of], idx)
             k = sel[piece]
-            g_all, s_all = _gap_and_speed_np(*flights(T_all, k), pos, vel, collider.radius + radii[k])
+            g_all, s_all = _gap_and_speed_np(collider, *flights(T_all, k), pos, vel, collider.radius + radii[k])
             # _clear's rules on all pieces at once, then all the suspect intervals sampled again together
             arm = np.array([self.release_separation if pieces[i][5] == cname else 0.0 for i in sel])[piece]
             hit, suspect = _crossings(T_all, g_all, s_all, arm, piece, offsets)
             last = (np.cumsum(sizes) - 2)[ends]  # the final contacts, in their pieces' last intervals
             hit[last] = suspect[last] = False
-            if hit.any():
+            # a flight inside the collider: a contact the sampled paths missed (a chatter of ever
+            # smaller bounces below their interpolation error, then the part moving into the ball)
+            # (a ball released inside its hand counts once it has left it)
+            if hit.any() or ((g_all < -_INSIDE) & ((arm == 0) | _armed(g_all, arm, piece, offsets))).any():
                 return False
             where = np.flatnonzero(suspect)
 
             def gaps(T, owner, r=collider.radius):  # (M, 9) sample times of the intervals of pieces owner (M,)
                 k, T = np.repeat(owner, T.shape[1]), T.reshape(-1)
-                return _gap_and_speed_np(*flights(T, k), *self.paths.at_np(T, idx), r + radii[k])
+                return _gap_and_speed_np(collider, *flights(T, k), *self.paths.at_np(T, idx), r + radii[k])
 
             if not _clear_intervals(gaps, T_all[where], T_all[where + 1], sel[piece[where]]):
                 return False
@@ -781,13 +772,13 @@ class _Detector:
             lo, hi = max(s0, r0), min(s1, r1)
             ends_here = ea is not None and ea is eb and ea.kind == "ball" and hi in (s1, r1)
 
-            def ball_gap(T, sa=sa, sb=sb):
+            def pair_gap(T, sa=sa, sb=sb):
                 xa, va = sa.state_np(T)
                 xb, vb = sb.state_np(T)
-                return np.linalg.norm(xa - xb, axis=-1) - sa.radius - sb.radius, np.linalg.norm(va - vb, axis=-1)
+                return ball_gap(xa, xb, sa.radius, sb.radius), norm(va - vb)
 
             T = np.concatenate([[lo], grid[(grid > lo) & (grid < hi)], [hi]])
-            if not self._clear(ball_gap, T, 0.0, ends_here):
+            if not self._clear(pair_gap, T, 0.0, ends_here):
                 return False
         return True
 
@@ -886,7 +877,7 @@ class _Detector:
             if kind == "catch":
                 self.used_catches.add(other)
                 state = self._point_state(idx[0], t)
-                offset = state.rotation.T @ (x - state.position)
+                offset = catch_offset(state.position, state.rotation, x)
                 hold = float(self.scene.grasps[other].hold.detach())
                 segs[ball] = _Segment("held", radius, t, x, v, self.g.clone(), grasp=other, release=t + hold,
                                       offset=offset, w=seg.w)
@@ -899,12 +890,10 @@ class _Detector:
             so = segs[other]
             xo, vo = so.state(t)
             bo = self.balls[other]
-            n = (x - xo) / torch.linalg.vector_norm(x - xo)
-            e = e_ball * float(bo.restitution.detach())
-            vn = float(n @ (v - vo))
-            impulse = -(1 + e) * vn / (1 / b.mass + 1 / bo.mass)
-            segs[ball] = self._free(ball, t, x, v + impulse / b.mass * n, seg.w)
-            segs[other] = self._free(other, t, xo, vo - impulse / bo.mass * n, so.w)
+            n = ball_normal(x, xo)
+            v_new, vo_new = ball_impulse(v, vo, n, e_ball * float(bo.restitution.detach()), b.mass, bo.mass)
+            segs[ball] = self._free(ball, t, x, v_new, seg.w)
+            segs[other] = self._free(other, t, xo, vo_new, so.w)
             return False
         raise AssertionError(kind)
 
@@ -923,8 +912,8 @@ class _Detector:
             if idx not in self._refine_frames:
                 return False
             p, R, v, w = self._taylor(idx, t)
-            arm = R @ seg.offset.numpy()
-            segs[ball] = self._free_plain(ball, t, p + arm, v + cross_np(w, arm), w, grasp.collider)
+            x, v = held_state(p, R, v, w, as_numpy(seg.offset))
+            segs[ball] = self._free_plain(ball, t, x, v, w, grasp.collider)
             return True
         x0, v0, a = seg._plain()[3:]
         tau = t - seg.t0
@@ -932,7 +921,7 @@ class _Detector:
         if kind in ("collider", "catch"):
             cname = self._collider_of(kind, other)
             idx = self.point_index[cname]
-            if len(idx) != 1 or idx[0] not in self._refine_frames:
+            if not self.colliders[cname].point_core or idx[0] not in self._refine_frames:
                 return False
             self._points_at.pop((cname, t), None)
             if kind == "catch":
@@ -940,14 +929,13 @@ class _Detector:
                 p, R, _, _ = self._taylor(idx[0], t)
                 hold = float(self.scene.grasps[other].hold.detach())
                 held = _Segment("held", b.radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
-                                grasp=other, release=t + hold, offset=torch.from_numpy(R.T @ (x - p)), w=seg.w)
+                                grasp=other, release=t + hold, offset=torch.from_numpy(catch_offset(p, R, x)), w=seg.w)
                 segs[ball] = held
                 return True
             p, vq = self._taylor_point(idx[0], t)
-            d = x - p
-            n = d / math.sqrt(float(d @ d))
+            _, n, vq = collider_contact(self.colliders[cname], x, [p], [vq])
             e = float(b.restitution.detach()) * float(self.colliders[cname].restitution.detach())
-            v_new = v - (1 + e) * float((v - vq) @ n) * n
+            v_new, _ = surface_impulse(v, None, n, vq, b.radius, e)  # frictionless: the spin is kept
             segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
             return True
         if kind == "ball":
@@ -958,12 +946,11 @@ class _Detector:
             xo0, vo0, ao = so._plain()[3:]
             tau_o = t - so.t0
             xo, vo = xo0 + (vo0 + 0.5 * ao * tau_o) * tau_o, vo0 + ao * tau_o
-            d = x - xo
-            n = d / math.sqrt(float(d @ d))
+            n = ball_normal(x, xo)
             e = float(b.restitution.detach()) * float(bo.restitution.detach())
-            impulse = -(1 + e) * float((v - vo) @ n) / (1 / b.mass + 1 / bo.mass)
-            segs[ball] = self._free_plain(ball, t, x, v + impulse / b.mass * n, seg.w, None)
-            segs[other] = self._free_plain(other, t, xo, vo - impulse / bo.mass * n, so.w, None)
+            v_new, vo_new = ball_impulse(v, vo, n, e, b.mass, bo.mass)
+            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
+            segs[other] = self._free_plain(other, t, xo, vo_new, so.w, None)
             return True
         return False
 
@@ -990,16 +977,11 @@ class _Detector:
         return (p + d * (v + d * (a_half + d * jerk_sixth)), R + d * (WR + d * AR),
                 v + d * (a + (0.5 * d) * jerk), w + d * (alpha + d * alpha_half))
 
-    def _taylor_contact(self, indices: list[int], x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """The collider's core point nearest the ball centre ``x`` and its velocity at ``t`` on
-        the refinement's frames: a sphere's centre, or a capsule's closest segment point (the
-        segment's end velocities interpolated, as :func:`~torchhoi.sim.bodies.collider_contact`)."""
-        if len(indices) == 1:
-            return self._taylor_point(indices[0], t)
-        (a, va), (b, vb) = (self._taylor_point(i, t) for i in indices)
-        ab = b - a
-        s = min(max(float((x - a) @ ab) / float(ab @ ab), 0.0), 1.0)
-        return a + s * ab, va + s * (vb - va)
+    def _taylor_contact(self, collider, indices: list[int], x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``collider``'s core point nearest the ball centre ``x`` and its velocity at ``t`` on
+        the refinement's frames of its points ``indices``."""
+        frames = [self._taylor_point(i, t) for i in indices]
+        return collider.core_point(x, [f[0] for f in frames], [f[1] for f in frames])
 
     def _taylor_point(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_taylor`'s position and velocity only (the Newton steps need no rotation)."""
@@ -1031,9 +1013,7 @@ class _Detector:
             x, v, w = self.paths.held_np(t, index, np.array(offset.tolist()))
             return (torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(w))
         s = self._point_state(index, t)
-        arm = s.rotation @ offset
-        return (s.position + arm, s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
-                s.angular_velocity)
+        return (*held_state(s.position, s.rotation, s.linear_velocity, s.angular_velocity, offset), s.angular_velocity)
 
 
 def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt: float = 1 / 60,
@@ -1084,7 +1064,7 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     tenth catch is found 2.6e-4 s off, past one refinement's reach): such a story is first
     followed as an edit step's is (:func:`track_events`: refinements until the times settle, then
     the story check), and detected exactly only if that fails too."""
-    if not exact and any(len(c.points) != 1 for c in scene.colliders.values()):
+    if not exact and not all(c.point_core for c in scene.colliders.values()):
         # capsules take the exact search: on a fast bat's interpolated path the sampled search meets
         # near misses that the exact one does not, and then runs both (1.12x the baseball drag)
         exact = True
@@ -1092,6 +1072,8 @@ def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: 
     events = detector.run(max_events)
     if not exact:
         refined = detector.refine(events)
+        if refined is not None and not detector.verify(refined):
+            refined = None  # a contact the sampled paths missed: search exactly
         if refined is None and flight == "auto":  # times further off than one refinement follows
             refined = track_events(scene, t_end, events, grid_dt=grid_dt, rest_speed=rest_speed)
         if refined is None:  # a contact of the sampled paths that the exact ones do not make (a

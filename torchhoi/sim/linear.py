@@ -398,7 +398,7 @@ class LinearTrajectory:
                     segs[e.ball].append(_Seg("rest", t_c, dt_c, x, dx, P @ v_new, P @ dv_new, P @ g))
                 else:
                     segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
-            elif e.kind == "collider" and len(scene.colliders[e.other].points) == 2:
+            elif e.kind == "collider" and not scene.colliders[e.other].point_core:
                 t_c, dt_c = self._capsule_impact(e, s, ball, t_star, xs, dxs, vs, dvs, event_jets[id(e)], e_b, de_b,
                                                  segs, g, eye)
             elif e.kind in ("collider", "catch"):

@@ -14,8 +14,19 @@ import torch
 from torch import Tensor
 
 from ..motion import BodyPart, body_part_states
+from .contact.grasp import held_state
 
-__all__ = ["PartPaths", "cross_np", "hermite_np", "skew_np"]
+__all__ = ["PartPaths", "as_numpy", "cross_np", "hermite_np", "skew_np"]
+
+
+def as_numpy(t: Tensor) -> np.ndarray:
+    """A detached float64 tensor's values as an array: a view where it has storage, a copy inside
+    ``torch.func`` transforms (whose wrapped tensors have none: ``.numpy()`` fails on them,
+    ``.tolist()`` does not)."""
+    try:
+        return t.numpy()
+    except RuntimeError:
+        return np.array(t.tolist(), dtype=np.float64)
 
 
 def hermite_np(T: np.ndarray, X: np.ndarray, V: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -84,20 +95,20 @@ class PartPaths:
                 rank = torch.argsort(torch.tensor(order))
                 pos, rot, vel, ang = (torch.cat(f, 1)[:, rank] for f in fields)
             if extra_times is not None:  # frames at other times, from the same kinematics pass
-                self.extra = (extra_times, pos[n:].numpy(), rot[n:].numpy(), vel[n:].numpy(), ang[n:].numpy())
+                self.extra = (extra_times, *(as_numpy(f[n:]) for f in (pos, rot, vel, ang)))
                 pos, rot, vel, ang = pos[:n], rot[:n], vel[:n], ang[:n]
             self.positions, self.velocities = pos, vel
-            self.np_rotations, self.np_angular = rot.numpy(), ang.numpy()
+            self.np_rotations, self.np_angular = as_numpy(rot), as_numpy(ang)
         elif self.points:
             states = body_part_states(self.points, self.times)
             self.positions = torch.stack([s.position for s in states], 1).detach()  # (G, P, 3)
             self.velocities = torch.stack([s.linear_velocity for s in states], 1).detach()
         else:
             self.positions = self.velocities = torch.zeros(n, 0, 3, dtype=torch.float64)
-        if frames:  # outside torch.func transforms (the fast path): NumPy views, no copies to lists
-            self.np_times = self.times.numpy()
-            self.np_positions = self.positions.numpy().reshape(n, -1, 3)
-            self.np_velocities = self.velocities.numpy().reshape(n, -1, 3)
+        if frames:  # NumPy views (copies inside torch.func transforms), no plain-float lists
+            self.np_times = as_numpy(self.times)
+            self.np_positions = as_numpy(self.positions).reshape(n, -1, 3)
+            self.np_velocities = as_numpy(self.velocities).reshape(n, -1, 3)
             self._p = self._v = None  # at_scalar reads the arrays
             return
         # NumPy and plain-float copies for the scans and the scalar root refinement (a tensor op
@@ -206,13 +217,10 @@ class PartPaths:
         (in the part's frame) of point ``index``: exact at the two neighbouring samples, cubic
         Hermite between them (needs ``frames=True``)."""
         i, s = self._bracket(t)
-        xs, vs = [], []
-        for k in (i, i + 1):
-            arm = self.np_rotations[k, index] @ offset
-            w = self.np_angular[k, index]
-            xs.append(self.np_positions[k, index] + arm)
-            vs.append(self.np_velocities[k, index] + cross_np(w, arm))
-        x, v = hermite_np(self.np_times[i:i + 2], np.stack(xs), np.stack(vs), np.array([t]))
+        k = slice(i, i + 2)  # the two samples, each the ball held as the grasp holds it
+        xs, vs = held_state(self.np_positions[k, index], self.np_rotations[k, index], self.np_velocities[k, index],
+                            self.np_angular[k, index], offset)
+        x, v = hermite_np(self.np_times[i:i + 2], xs, vs, np.array([t]))
         return x[0], v[0], (1 - s) * self.np_angular[i, index] + s * self.np_angular[i + 1, index]
 
     def exact(self, t: float, indices: Sequence[int]) -> tuple[Tensor, Tensor]:

@@ -31,10 +31,11 @@ from .._functional import call_with, current_tensors
 from ..motion import BodyPart, BodyPartState, body_part_states
 from ..motion.jets import point_values
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
-from .bodies import collider_contact, collider_points
+from .bodies import collider_points
+from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap,
+                      surface_impulse)
 from .detect import DetectedEvent, detect_events
 from .flight import AirForces, ballistic, ode_flight
-from .impulse import surface_impulse
 
 __all__ = ["simulate", "replay", "Story", "Trajectory", "Event", "BallState"]
 
@@ -208,11 +209,11 @@ class Trajectory(Story):
                 velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)
             elif s.kind == "held":  # rides on the hand: x = p + R o, and turns with it: q = q_hand q_hand(t0)^-1 q0
                 state = parts[id(s.point)]
-                arm = (state.rotation @ s.offset[..., None]).squeeze(-1)
+                x_held, v_held = held_state(state.position, state.rotation, state.linear_velocity,
+                                            state.angular_velocity, s.offset)
                 held = (index == k)[..., None]
-                position = torch.where(held, state.position + arm, position)
-                velocity = torch.where(held, state.linear_velocity + torch.linalg.cross(state.angular_velocity, arm,
-                                                                                         dim=-1), velocity)
+                position = torch.where(held, x_held, position)
+                velocity = torch.where(held, v_held, velocity)
                 q_rel = quat_mul(quat_conjugate(s.point_q0), s.q0)
                 orientation = torch.where(held, quat_mul(matrix_to_quat(state.rotation), q_rel), orientation)
                 spin = torch.where(held, state.angular_velocity, spin)
@@ -304,9 +305,8 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
     held = [(gname, grasp) for gname, grasp in scene.grasps.items() if grasp.held_from_start]
     at_start = body_part_states([scene.colliders[g.collider].points[0] for _, g in held], start)  # one pass
     for (gname, grasp), s in zip(held, at_start):
-        arm = s.rotation @ grasp.offset
-        current[grasp.ball] = _Segment("held", start, s.position + arm,
-                                       s.linear_velocity + torch.linalg.cross(s.angular_velocity, arm, dim=-1),
+        current[grasp.ball] = _Segment("held", start, *held_state(s.position, s.rotation, s.linear_velocity,
+                                                                  s.angular_velocity, grasp.offset),
                                        g, s.angular_velocity, scene.balls[grasp.ball].orientation,
                                        scene.colliders[grasp.collider].points[0], grasp.offset, matrix_to_quat(s.rotation))
         catch_time[gname] = start
@@ -327,9 +327,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             t_r = grasp.release_time if grasp.held_from_start else catch_time[e.other] + grasp.hold
             point = seg.point
             state = _point_at(parts, point, slot_of[id(e)], t_r - t_star)
-            arm = state.rotation @ seg.offset
-            x = state.position + arm
-            v = state.velocity + torch.linalg.cross(state.angular_velocity, arm, dim=-1)
+            x, v = held_state(state.position, state.rotation, state.velocity, state.angular_velocity, seg.offset)
             begin(e.ball, free(e.ball, t_r, x, v, state.angular_velocity, orientation_at(seg, t_r, state.rotation)))
             events.append(Event(t_r, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
             continue
@@ -360,7 +358,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
         if e.kind == "plane":
             plane = scene.planes[e.other]
             n = plane.unit_normal()
-            gap = (n * x_s).sum() - plane.offset - ball.radius
+            gap = plane_gap(x_s, ball.radius, n, plane.offset)
             gap_dot = (n * v_s).sum()
         elif e.kind in ("collider", "catch"):
             cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
@@ -369,7 +367,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             pts = [_point_at(parts, p, slot, torch.zeros((), dtype=torch.float64)) for p in collider.points]
 
             def contact(x: Tensor, pts: list[_PointAt]):
-                gap, n, vq = collider_contact(collider.radius, x, [p.position for p in pts], [p.velocity for p in pts])
+                gap, n, vq = collider_contact(collider, x, [p.position for p in pts], [p.velocity for p in pts])
                 return gap - ball.radius, n, vq
 
             gap, n, vq = contact(x_s, pts)
@@ -377,10 +375,8 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
         elif e.kind == "ball":
             other_seg = current[e.other]
             xo_s, vo_s = at(other_seg, t_star)
-            d = x_s - xo_s
-            dist = torch.linalg.vector_norm(d)
-            gap = dist - ball.radius - scene.balls[e.other].radius
-            gap_dot = ((d / dist) * (v_s - vo_s)).sum()
+            gap, n = ball_gap(x_s, xo_s, ball.radius, scene.balls[e.other].radius), ball_normal(x_s, xo_s)
+            gap_dot = (n * (v_s - vo_s)).sum()
         else:
             raise AssertionError(e.kind)
 
@@ -406,7 +402,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             _, n_c, vq_c = contact(x, pts_c)
             if e.kind == "catch":
                 anchor = pts_c[0]
-                offset = anchor.rotation.transpose(-1, -2) @ (x - anchor.position)
+                offset = catch_offset(anchor.position, anchor.rotation, x)
                 catch_time[e.other] = t_c
                 begin(e.ball, _Segment("held", t_c, x, v, g, anchor.angular_velocity, q_c, collider.points[0], offset,
                                        matrix_to_quat(anchor.rotation)))
@@ -419,11 +415,8 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
         else:
             other = scene.balls[e.other]
             xo, vo = at_contact(other_seg, xo_s, vo_s, t_c)
-            d = x - xo
-            n_b = d / torch.linalg.vector_norm(d)
-            vn = (n_b * (v - vo)).sum()
-            j = -(1 + e_ball * other.restitution) * vn / (1 / ball.mass + 1 / other.mass)
-            v_new, vo_new = v + j / ball.mass * n_b, vo - j / other.mass * n_b
+            n_b = ball_normal(x, xo)
+            v_new, vo_new = ball_impulse(v, vo, n_b, e_ball * other.restitution, ball.mass, other.mass)
             begin(e.ball, free(e.ball, t_c, x, v_new, seg.w, q_c))
             begin(e.other, free(e.other, t_c, xo, vo_new, other_seg.w, orientation_at(other_seg, t_c)))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
@@ -448,6 +441,11 @@ def simulate(scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, res
         ``torch.func.functional_call(scene, params, (t_end,))``) gives exact first derivatives.
     """
     t_end = scene.end_time if t_end is None else float(t_end)
+    # the editor's detection: the story on the sampled part paths, its times refined by Newton
+    # steps on exact kinematics (2-4x faster than the search on exact kinematics, and its times
+    # are the roots to ~1e-15 s where that search's polish leaves ~1e-8 s after moving parts);
+    # it takes the exact search itself where the sampled one cannot be trusted
+    exact = flight != "auto" or any(b.has_air_forces for b in scene.balls.values())
     detected = detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
-                             flight=flight)
+                             flight=flight, exact=exact)
     return replay(scene, detected, t_end, flight=flight)

@@ -1,4 +1,4 @@
-"""Impulses at impacts: restitution in the moving surface's frame and optional Coulomb friction.
+"""The impulse against a plane or a moving collider: restitution in the moving surface's frame, Coulomb friction.
 
 Symbols (per unit ball mass): ball velocity ``v``, spin ``w``, radius ``r``; unit normal ``n``
 from the surface to the ball; velocity of the touched surface point ``v_s``; restitution ``e``;
@@ -18,28 +18,28 @@ so a bouncing ball picks up (or loses) spin and, bounce by bounce, approaches ro
 """
 from __future__ import annotations
 
-import torch
-from torch import Tensor
+from .arrays import cross, minimum, where
 
-__all__ = ["surface_impulse"]
+__all__ = ["SOLID_SPHERE", "surface_impulse"]
 
 SOLID_SPHERE = 2.5  # m r^2 / I
 
 
-def surface_impulse(v: Tensor, w: Tensor, n: Tensor, v_surface: Tensor, radius: float, restitution: Tensor | float,
-                    friction: float = 0.0, k: float = SOLID_SPHERE) -> tuple[Tensor, Tensor]:
-    """Post-impact ``(v, w)``; see the module docstring. Differentiable (the min switches
-    between sliding and sticking; a contact point at rest gets no tangential impulse)."""
+def surface_impulse(v, w, n, v_surface, radius: float, restitution, friction: float = 0.0, k: float = SOLID_SPHERE):
+    """Post-impact ``(v, w)`` for velocities and spins ``(..., 3)``, unit normals ``n`` (surface to
+    ball) and surface-point velocities ``v_surface``; see the module docstring. Tensors
+    (differentiable: the min switches between sliding and sticking; a contact point at rest gets
+    no tangential impulse) or NumPy arrays."""
     rel = v - v_surface
-    j_n = -(1 + restitution) * (rel * n).sum(-1, keepdim=True)
+    j_n = -(1 + restitution) * (rel * n).sum(-1)[..., None]
     v_new = v + j_n * n
     if friction == 0.0:
         return v_new, w
-    u = rel + torch.linalg.cross(w, -radius * n, dim=-1)
-    u_t = u - (u * n).sum(-1, keepdim=True) * n
-    speed_sq = (u_t * u_t).sum(-1, keepdim=True)
+    u = rel + cross(w, -radius * n)
+    u_t = u - (u * n).sum(-1)[..., None] * n
+    speed_sq = (u_t * u_t).sum(-1)[..., None]
     moving = speed_sq > 1e-24
-    speed = torch.sqrt(torch.where(moving, speed_sq, torch.ones_like(speed_sq)))
-    t_hat = torch.where(moving, -u_t / speed, torch.zeros_like(u_t))
-    j_t = torch.where(moving, torch.minimum(friction * j_n, speed / (1 + k)), torch.zeros_like(speed))
-    return v_new + j_t * t_hat, w - (k / radius) * j_t * torch.linalg.cross(n, t_hat, dim=-1)
+    speed = where(moving, speed_sq, 1.0 + 0.0 * speed_sq) ** 0.5
+    t_hat = where(moving, -u_t / speed, 0.0 * u_t)
+    j_t = where(moving, minimum(friction * j_n, speed / (1 + k)), 0.0 * speed)
+    return v_new + j_t * t_hat, w - (k / radius) * j_t * cross(n, t_hat)

@@ -1,0 +1,29 @@
+"""Every interaction's physics, each written once: the one place detection, the replay and the
+closed-form edit path take it from.
+
+======================  ==========================================================================
+module                  definitions
+======================  ==========================================================================
+:mod:`.arrays`          the few operations that differ between tensors and NumPy arrays
+:mod:`.plane`           the gap to a plane and its first approaching root along a ballistic flight
+:mod:`.collider`        a collider's core point nearest the ball (sphere: its centre; capsule: the
+                        closest point of its segment), the gap, the normal, that point's velocity
+:mod:`.surface`         the impulse against a plane or a moving collider (restitution, Coulomb friction)
+:mod:`.ball_pair`       the gap between two balls and their impulse
+:mod:`.grasp`           the catch (offset in the hand's frame) and the held state (riding on the hand)
+======================  ==========================================================================
+
+Each is plain arithmetic over its inputs (with :mod:`.arrays` where tensors and NumPy differ), so
+the same code runs on torch tensors (differentiable, under ``torch.func`` transforms) and on
+NumPy arrays (detection's sampled scans), and is tested against ``torch.func`` and closed forms
+(``tests/test_contact.py``). The closed-form edit path (:mod:`torchhoi.sim.linear`) still carries
+hand-derived derivatives of these maps; its rows are tested against ``jacrev`` through the replay.
+"""
+from .ball_pair import ball_gap, ball_impulse, ball_normal
+from .collider import capsule_closest, collider_contact, core_point
+from .grasp import catch_offset, held_state
+from .plane import plane_gap, plane_root
+from .surface import SOLID_SPHERE, surface_impulse
+
+__all__ = ["SOLID_SPHERE", "ball_gap", "ball_impulse", "ball_normal", "capsule_closest", "catch_offset", "collider_contact",
+           "core_point", "held_state", "plane_gap", "plane_root", "surface_impulse"]
