@@ -101,6 +101,8 @@ class SphereCollider(nn.Module):
 
     #: the core is one point whatever the ball's position (fast paths skip the nearest-point search)
     point_core = True
+    #: how far the core reaches beyond its points' bounding box (broad phases pad by it)
+    core_pad = 0.0
 
     def __init__(self, centre: BodyPart, radius: float, *, restitution: float = 1.0) -> None:
         super().__init__()
@@ -118,12 +120,17 @@ class SphereCollider(nn.Module):
         """How much faster than the nearest core point any other one moves: 0 (a point)."""
         return 0.0
 
+    def wireframe(self, positions):
+        """What a viewer draws: vertices (spheres of :attr:`radius` there) and edges between them."""
+        return [positions[0]], []
+
 
 class CapsuleCollider(nn.Module):
     """A capsule: points within ``radius`` of the segment between body-part points ``a`` and ``b``
     (a forearm, a shin, a bat)."""
 
     point_core = False
+    core_pad = 0.0  # the segment lies inside its ends' bounding box
 
     def __init__(self, a: BodyPart, b: BodyPart, radius: float, *, restitution: float = 1.0) -> None:
         super().__init__()
@@ -142,6 +149,10 @@ class CapsuleCollider(nn.Module):
     def rate_spread(self, velocities):
         """``|v_b - v_a|``: how fast the segment's far points can move relative to the nearest one."""
         return norm(velocities[1] - velocities[0])
+
+    def wireframe(self, positions):
+        """Both ends and the shaft between them."""
+        return list(positions), [(0, 1)]
 
 
 def collider_points(colliders: Sequence[nn.Module]) -> list[BodyPart]:

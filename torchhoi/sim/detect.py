@@ -383,12 +383,13 @@ class _Detector:
         idx = self.point_index[name]
         collider = self.colliders[name]
         radius = collider.radius + seg.radius
+        reach = radius + collider.core_pad
         # Broad phase: no contact is possible if the ball's and the collider's bounds over the
         # window are farther apart than the radii (the collider's from its sampled path, padded
         # by what cubic interpolation can add between samples).
         lo_b, hi_b = seg.box(t_now, limit)
         lo_c, hi_c = self.paths.box(t_now, limit, idx)
-        if np.any(lo_b - hi_c > radius) or np.any(lo_c - hi_b > radius):
+        if np.any(lo_b - hi_c > reach) or np.any(lo_c - hi_b > reach):
             return None
 
         def gap_and_speed(T: np.ndarray):
@@ -700,7 +701,7 @@ class _Detector:
         for cname, collider in self.colliders.items() if pieces else ():
             idx = self.point_index[cname]
             lows, highs = self.paths.boxes(starts, stops, idx)
-            reach_of = (collider.radius + radii)[:, None]
+            reach_of = (collider.radius + collider.core_pad + radii)[:, None]
             near = np.array([self.scene.collides(q[0], cname) for q in pieces]) & \
                 ~((lo_b - highs > reach_of).any(1) | (lows - hi_b > reach_of).any(1))
             sel = np.flatnonzero(near)

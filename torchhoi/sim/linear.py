@@ -39,6 +39,7 @@ from torch import Tensor
 
 from ..motion import BodyPart
 from ..motion.jets import PointJets, point_jets, point_values
+from .contact import collider_contact, surface_impulse
 from .detect import DetectedEvent
 from .flight import ballistic
 
@@ -399,8 +400,8 @@ class LinearTrajectory:
                 else:
                     segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
             elif e.kind == "collider" and not scene.colliders[e.other].point_core:
-                t_c, dt_c = self._capsule_impact(e, s, ball, t_star, xs, dxs, vs, dvs, event_jets[id(e)], e_b, de_b,
-                                                 segs, g, eye)
+                t_c, dt_c = self._collider_impact(e, s, ball, t_star, xs, dxs, vs, dvs, event_jets[id(e)], e_b,
+                                                  de_b, segs, g)
             elif e.kind in ("collider", "catch"):
                 p, R, vp, wp, acc, ang, dp, dth, dvp, dwp = event_jets[id(e)]
                 cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
@@ -451,39 +452,51 @@ class LinearTrajectory:
         self._stacked: dict[str, tuple] = {}
         self._times: list[float] | None = None
 
-    def _capsule_impact(self, e, s, ball, t_star, xs, dxs, vs, dvs, jets, e_b, de_b, segs, g, eye):
-        """An impact on a capsule (segment ``a b`` of two part points, radius ``r_c``): the
-        closest core point ``q = a + s_q (b - a)``, ``s_q`` clamped to [0, 1]; the gap's
-        derivative needs no ``ds_q`` (``n`` is normal to the segment where ``s_q`` is free), the
-        normal and contact-point velocity after the impact do."""
-        (pa, _, va, _, acc_a, _, dpa, _, dva, _), (pb, _, vb, _, acc_b, _, dpb, _, dvb, _) = jets
+    def _collider_impact(self, e, s, ball, t_star, xs, dxs, vs, dvs, jets, e_b, de_b, segs, g):
+        """An impact on a collider whose core is not one point (a capsule's segment): its event
+        time and post-impact velocity from the collider's own definitions
+        (:func:`~torchhoi.sim.contact.collider_contact`, :func:`~torchhoi.sim.contact.surface_impulse`),
+        their local Jacobians by ``torch.func.jacrev`` chained with the states' Jacobians::
+
+            dt_c = -(g_x . dx + sum_i g_p_i . dp_i) / g_dot,        (g_dot detached)
+            dv+ = F_x dx + F_v dv + sum_i (F_p_i dp_i + F_v_i dv_i) + F_e de
+
+        at the points' states extended to ``t_c`` (first order, as the sphere's)."""
         collider = self.scene.colliders[e.other]
-        ab = pb - pa
-        sq = ((xs - pa) @ ab / (ab @ ab)).clamp(0.0, 1.0)
-        delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, pa + sq * ab,
-                                                         dpa + sq * (dpb - dpa), va + sq * (vb - va),
-                                                         collider.radius + ball.radius)
-        dt = dt_c[None, :]
-        a, b = pa + va * delta, pb + vb * delta
-        da, db = dpa + va[:, None] * dt, dpb + vb[:, None] * dt
-        va_c, vb_c = va + acc_a * delta, vb + acc_b * delta
-        dva_c, dvb_c = dva + acc_a[:, None] * dt, dvb + acc_b[:, None] * dt
-        ab, dab = b - a, db - da
-        L2 = ab @ ab
-        raw = (x - a) @ ab / L2
-        if 0.0 < float(raw) < 1.0:
-            sq = raw
-            dsq = ((dx - da).T @ ab + dab.T @ (x - a)) / L2 - raw * (2.0 * (dab.T @ ab)) / L2
-        else:
-            sq = raw.clamp(0.0, 1.0)
-            dsq = torch.zeros_like(dt_c)
-        y = x - (a + sq * ab)
-        dy = dx - (da + sq * dab + torch.outer(ab, dsq))
-        vq = va_c + sq * (vb_c - va_c)
-        dvq = dva_c + sq * (dvb_c - dva_c) + torch.outer(vb_c - va_c, dsq)
+        k = len(jets)
+        P, V = [j[0] for j in jets], [j[2] for j in jets]
+
+        def gap(x, *points):
+            return collider_contact(collider, x, points, V)[0] - ball.radius
+
+        def impulse(x, v, eps, *pv):
+            _, n, vq = collider_contact(collider, x, pv[:k], pv[k:])
+            return surface_impulse(v, None, n, vq, ball.radius, eps)[0]
+
+        with torch.inference_mode(False):  # the closed-form pass runs in inference mode; torch.func needs autograd
+            xs_, P_ = xs.clone(), [p.clone() for p in P]
+            g_value = gap(xs_, *P_)
+            jac = torch.func.jacrev(gap, argnums=tuple(range(k + 1)))(xs_, *P_)
+            _, n, vq = collider_contact(collider, xs_, P_, V)
+            g_dot = float(n @ (vs - vq))
+        dg = jac[0] @ dxs + sum(jac[1 + i] @ jets[i][6] for i in range(k))
+        delta = -float(g_value) / g_dot
+        t_c, dt_c = t_star + delta, -dg / g_dot
+        x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
+        # the points at t_c (first order in delta, whose value is ~0) and their Jacobians
+        P_c = [torch.add(j[0], j[2], alpha=delta) for j in jets]
+        dP_c = [torch.addr(j[6], j[2], dt_c) for j in jets]
+        V_c = [torch.add(j[2], j[4], alpha=delta) for j in jets]
+        dV_c = [torch.addr(j[8], j[4], dt_c) for j in jets]
         e_c, de_c = self.param(f"colliders.{e.other}.restitution")
-        v_new, dv_new = self._bounce(v, dv, vq, dvq, y, dy, e_b * e_c, e_c * de_b + e_b * de_c, eye)
-        segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+        eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
+        with torch.inference_mode(False):
+            args = [t.clone() for t in (x, v, torch.as_tensor(eps, dtype=D), *P_c, *V_c)]
+            v_new = impulse(*args)
+            F = torch.func.jacrev(impulse, argnums=tuple(range(len(args))))(*args)
+        dv_new = F[0] @ dx + F[1] @ dv + F[2][:, None] * d_eps[None, :] + \
+            sum(F[3 + i] @ dP_c[i] + F[3 + k + i] @ dV_c[i] for i in range(k))
+        segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new.detach(), dv_new, g))
         return t_c, dt_c
 
     # ------------------------------------------------------------------ queries

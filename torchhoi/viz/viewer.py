@@ -24,7 +24,6 @@ import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text r
 from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
 from ..edit import BallState, Collision, EditError, Editor, PartState  # noqa: E402
-from ..sim import CapsuleCollider  # noqa: E402
 
 __all__ = ["Viewer"]
 
@@ -87,12 +86,13 @@ class Viewer:
             trail = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
             self.trail_meshes[name] = trail
             p.add_mesh(trail, color=colour, line_width=2, name=f"trail:{name}")
-        for name, collider in self.scene.colliders.items():
+        for name, collider in self.scene.colliders.items():  # each as its wireframe says
+            vertices, edges = collider.wireframe([np.zeros(3)] * len(collider.points))
             actors = [p.add_mesh(pv.Sphere(radius=collider.radius, theta_resolution=16, phi_resolution=12),
                                  color="steelblue", opacity=0.6, name=f"collider:{name}:{k}")
-                      for k in range(len(collider.points))]
-            if isinstance(collider, CapsuleCollider):
-                shaft = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
+                      for k in range(len(vertices))] if collider.radius > 0 else []
+            if edges:
+                shaft = pv.PolyData(np.zeros((len(vertices), 3)), lines=np.array([x for i, j in edges for x in (2, i, j)]))
                 p.add_mesh(shaft, color="steelblue", line_width=6, name=f"collider:{name}:shaft")
                 self.bone_meshes[f"shaft:{name}"] = shaft
             self.collider_actors[name] = actors
@@ -214,10 +214,11 @@ class Viewer:
         for name, actor in self.ball_actors.items():
             actor.user_matrix = _translation(balls[name])
         for name, points in centres.items():
-            for actor, c in zip(self.collider_actors[name], points):
+            vertices = np.array(self.scene.colliders[name].wireframe(list(points))[0])
+            for actor, c in zip(self.collider_actors[name], vertices):
                 actor.user_matrix = _translation(c)
             if f"shaft:{name}" in self.bone_meshes:
-                self.bone_meshes[f"shaft:{name}"].points[:] = points
+                self.bone_meshes[f"shaft:{name}"].points[:] = vertices
         for name, pts in bones.items():
             self.bone_meshes[f"character:{name}"].points[:] = pts
         if hasattr(self, "handles"):

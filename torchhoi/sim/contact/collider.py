@@ -9,8 +9,18 @@ the collider to the ball), gap rate ``n . (v - v_q)``; the impulse is :mod:`.sur
 ``v_s = v_q``. A bound on the gap rate over an interval (for scans that must not tunnel) is
 ``|v - v_q|`` plus, for a capsule, how fast its ends move apart, ``|v_b - v_a|``.
 
-Which core a collider has is the collider's own: its ``core_point`` and ``rate_spread`` methods
-(:class:`~torchhoi.sim.SphereCollider`, :class:`~torchhoi.sim.CapsuleCollider`) call these.
+Which core a collider has is the collider's own. A collider (:class:`~torchhoi.sim.SphereCollider`,
+:class:`~torchhoi.sim.CapsuleCollider`) is an ``nn.Module`` with ``points`` (body-part frames on
+one motion), ``radius`` and a ``restitution`` parameter, and says
+
+* ``core_point(x, positions, velocities)``: the core point nearest ``x`` and its velocity (these
+  functions; tensors or NumPy arrays, batched over leading axes);
+* ``rate_spread(velocities)``: how much faster than that point any other core point moves;
+* ``point_core``: whether the core is one point whatever ``x`` (fast paths use it);
+* ``core_pad``: how far the core reaches beyond its points' bounding box (broad phases);
+* ``wireframe(positions)``: vertices and edges for a viewer.
+
+Everything else (detection, the replay, the closed-form rows, the viewer) goes through these.
 """
 from __future__ import annotations
 
