@@ -1,21 +1,18 @@
 """Simulation: balls, planes and body-part colliders as one differentiable function S(t, u)."""
-from .bodies import Ball, CapsuleCollider, Plane, SphereCollider
+from . import bodies
+from .bodies import *  # noqa: F401,F403  (Ball, Plane and the colliders: bodies.__all__)
 from .detect import DetectedEvent, detect_events
 from .fit import FlightFit, fit_flights, flight_windows
 from .scene import Grasp, Scene
 from .simulate import BallState, Event, Story, Trajectory, replay, simulate
 
-__all__ = [
-    "Ball",
+__all__ = [*bodies.__all__,
     "BallState",
-    "CapsuleCollider",
     "DetectedEvent",
     "Event",
     "FlightFit",
     "Grasp",
-    "Plane",
     "Scene",
-    "SphereCollider",
     "Story",
     "Trajectory",
     "detect_events",

@@ -20,7 +20,7 @@ from ..motion import BodyPart
 from .contact.arrays import norm
 from .contact.collider import segment_point
 
-__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "collider_points"]
+__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider"]
 
 D = torch.float64
 

@@ -136,6 +136,8 @@ class LinearTrajectory:
         for e in detected:
             if (e.kind == "rest" or e.rests) and e.other in moving:
                 raise Unsupported(f"a ball rests on plane {e.other!r}, whose geometry is a control")
+            if e.kind == "catch" and not scene.colliders[scene.grasps[e.other].collider].point_core:
+                raise Unsupported(f"grasp {e.other!r} catches with a collider whose core is not one point")
         self._params = _ParameterLookup(scene)
         self._param_cache: dict[str, tuple[Tensor, Tensor]] = {}
         self._zero_u = torch.zeros(self.n_u, dtype=D)
