@@ -3,8 +3,8 @@
 Symbols: ball centre ``x``, radius ``r``, velocity ``v``, spin ``w`` (world frame), orientation
 ``q`` (w, x, y, z); plane ``n . p = d`` with unit normal ``n`` (stored unnormalised: the normal
 may be a control parameter, the paper's contact normals); colliders on body parts: a sphere
-(centre point ``c``, radius ``r_c``) or a capsule (segment ``a b``, radius ``r_c``), their points
-being :class:`~torchhoi.motion.BodyPart` frames, so props (a bat) and body parts are alike.
+(centre point ``c``, radius ``r_c``), a capsule (segment ``a b``, radius ``r_c``) or an oriented
+box (centre and face-centre points), their points being :class:`~torchhoi.motion.BodyPart` frames, so props (a bat) and body parts are alike.
 
 Their gaps, contact normals and impulses are :mod:`torchhoi.sim.contact`'s; a collider says
 which core it has (:meth:`SphereCollider.core_point`, :meth:`CapsuleCollider.core_point`).
@@ -18,9 +18,9 @@ from torch import Tensor, nn
 
 from ..motion import BodyPart
 from .contact.arrays import norm
-from .contact.collider import segment_point
+from .contact.collider import box_point, segment_point
 
-__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider"]
+__all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "BoxCollider"]
 
 D = torch.float64
 
@@ -153,6 +153,47 @@ class CapsuleCollider(nn.Module):
     def wireframe(self, positions):
         """Both ends and the shaft between them."""
         return list(positions), [(0, 1)]
+
+
+class BoxCollider(nn.Module):
+    """An oriented box (a paddle, a table top, a bat's barrel) fixed to a body-part or prop frame
+    ``centre``: its centre there, its edges along the frame's axes, half extents ``(3,)`` (m),
+    its surface rounded by ``radius`` (0: sharp edges). Its points are the centre and the three
+    face centres ``centre + h_i e_i`` (rigidly attached, so one motion moves them all)."""
+
+    point_core = False
+
+    def __init__(self, centre: BodyPart, half_extents, *, radius: float = 0.0, restitution: float = 1.0) -> None:
+        super().__init__()
+        h = torch.as_tensor(half_extents, dtype=D)
+        if h.shape != (3,) or not bool((h > 0).all()):
+            raise ValueError(f"half_extents must be three positive lengths, got {h.tolist()}")
+        if not radius >= 0:
+            raise ValueError(f"box radius must be >= 0, got {radius!r}")
+        self.half_extents = tuple(h.tolist())
+        self.points = [centre] + [centre.attach(torch.eye(3, dtype=D)[i] * h[i], name=f"{centre.name}+face{i}")
+                                  for i in range(3)]
+        self.radius = float(radius)
+        self.restitution = _parameter(restitution, (), "collider restitution")
+        self.core_pad = float(h.sum())  # the corners lie this far from the points' bounding box at most
+
+    def core_point(self, x, positions, velocities):
+        """The box's point nearest ``x`` and its velocity; see :mod:`~torchhoi.sim.contact.collider`."""
+        return box_point(x, positions[0], positions[1:], velocities[0], velocities[1:])
+
+    def rate_spread(self, velocities):
+        """``sum_i |v_i - v_c|``: how fast any box point can move relative to the nearest one."""
+        return sum(norm(v - velocities[0]) for v in velocities[1:])
+
+    def wireframe(self, positions):
+        """The eight corners and the twelve edges."""
+        c = positions[0]
+        u = [p - c for p in positions[1:]]
+        signs = [(i, j, k) for i in (-1, 1) for j in (-1, 1) for k in (-1, 1)]
+        corners = [c + i * u[0] + j * u[1] + k * u[2] for i, j, k in signs]
+        edges = [(a, b) for a in range(8) for b in range(a + 1, 8)
+                 if sum(x != y for x, y in zip(signs[a], signs[b])) == 1]
+        return corners, edges
 
 
 def collider_points(colliders: Sequence[nn.Module]) -> list[BodyPart]:
