@@ -507,3 +507,32 @@ def test_ball_paths_before_and_after_a_step_are_the_simulated_positions(monkeypa
     for b in scene.balls:
         torch.testing.assert_close(after[b], oracle.state(b, t).position.detach(), atol=1e-9, rtol=0)
     assert float((editor.ball_paths([0.6])["b0"][0] - x)[1]) == pytest.approx(0.01, abs=1e-4)  # one linearised step
+
+
+def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mismatch():
+    import numpy as np
+    from sim_scenes import paddle_scene
+    from torchhoi.sim import SphereCollider
+    scene = paddle_scene()
+    editor = Editor(scene, 1.0, check_rows=True)
+    x = editor.ball_paths([0.9])["ball"][0]
+    editor.add(BallState("drag", ball="ball", time=0.9, target=x.tolist()))
+    assert editor.step({"drag": (x + torch.tensor([0.0, 0.005, 0.0], dtype=D)).tolist()}).accepted
+
+    class Raised(SphereCollider):
+        """A user's collider whose core sits 1 cm above its point, but who left point_core on:
+        the closed-form path takes the point itself, the replay the user's core."""
+
+        def core_point(self, x, positions, velocities):  # on tensors and NumPy arrays, as the protocol asks
+            p = positions[0]
+            lift = torch.tensor([0.0, 0.01, 0.0], dtype=D) if isinstance(p, torch.Tensor) else np.array([0.0, 0.01, 0.0])
+            return p + lift, velocities[0]
+
+    paddle = scene.colliders["paddle"]
+    scene.colliders["paddle"] = Raised(paddle.points[0], paddle.radius, restitution=float(paddle.restitution.detach()))
+    editor = Editor(scene, 1.0, check_rows=True)
+    editor.constraints["drag"] = BallState("drag", ball="ball", time=0.9, target=x.tolist())
+    before = scene.flatten()
+    with pytest.raises(EditError, match="differ from jacrev.*drag"):
+        editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
+    assert torch.equal(scene.flatten(), before)

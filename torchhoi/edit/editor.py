@@ -103,12 +103,17 @@ class Editor:
             to first order, refined and verified; intervals where a gap could dip between samples
             are sampled again, so the grid sets the cost, not the accuracy: 1/60 s steps take
             0.82-1.0x the 1/120 s ones, with the same stories).
+        check_rows: compare every closed-form set of rows with ``torch.func.jacrev`` through the
+            differentiable replay of the same story (slow: for users who add their own
+            interactions or constraints); a mismatch is an :class:`EditError` naming the
+            constraints, and the step changes nothing.
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
     """
 
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
-                 fast_grid_dt: float = 1 / 120, track_grid_dt: float = 1 / 60, **simulate_options) -> None:
+                 fast_grid_dt: float = 1 / 120, track_grid_dt: float = 1 / 60, check_rows: bool = False,
+                 **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
@@ -120,6 +125,7 @@ class Editor:
         self.corrections = int(corrections)
         self.fast_grid_dt = float(fast_grid_dt)
         self.track_grid_dt = float(track_grid_dt)
+        self.check_rows = bool(check_rows)
         self._fast_cache: list = []
         self.constraints: dict[str, Constraint] = {}
         self._history = _History([self._snapshot()], ["start"], 0)
@@ -245,6 +251,8 @@ class Editor:
         """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the trajectory."""
         fast = self._fast_rows(u, constraints)
         if fast is not None:
+            if self.check_rows:
+                self._check_rows(u, constraints, fast)
             return fast
         box = {}
 
@@ -261,6 +269,31 @@ class Editor:
 
         J, C = torch.func.jacrev(f, has_aux=True)(u)
         return J, C, box["sizes"], box["signature"]
+
+    def _check_rows(self, u: Tensor, constraints: list[Constraint], fast, rtol: float = 1e-6) -> None:
+        """Raise :class:`EditError` where the closed-form rows ``fast`` differ from ``jacrev``
+        through the replay of their story by more than ``rtol`` of the rows' largest entry."""
+        J, C, sizes, story = fast
+        detected = list(story.detected)
+
+        def f(x: Tensor):
+            _, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints, detected))
+            flat = torch.cat(values) if values else x[:0]
+            return flat, flat.detach()
+
+        J_ref, C_ref = torch.func.jacrev(f, has_aux=True)(u)
+        scale = max(float(J_ref.abs().max()), 1e-300) if J_ref.numel() else 1.0
+        bad, offset = [], 0
+        for c, k in zip(constraints, sizes):
+            rows = slice(offset, offset + k)
+            offset += k
+            diff = float((J[rows] - J_ref[rows]).abs().max()) / scale if k else 0.0
+            miss = float((C[rows] - C_ref[rows]).abs().max()) if k else 0.0
+            if not (diff <= rtol and miss <= 1e-9):
+                bad.append(f"{c.name} (rows {diff:.2e} of the largest, values {miss:.2e})")
+        if bad:
+            raise EditError("closed-form rows differ from jacrev through the replay: " + ", ".join(bad)
+                            + "; nothing was changed")
 
     def _fast_rows(self, u: Tensor, constraints: list[Constraint], missing_ok: bool = False,
                    same_as: tuple | None = None):
