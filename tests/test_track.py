@@ -206,7 +206,8 @@ def test_vectorised_broad_phase_bounds_equal_the_per_window_ones():
     past either end of the grid, parabola vertices inside and outside)."""
     import numpy as np
 
-    from torchhoi.sim.detect import _Detector, _flight_boxes
+    from torchhoi.sim.detect import _Detector
+    from torchhoi.sim.detect.segments import _flight_boxes
     scene = _caught_scene()
     detected = detect_events(scene, T_END)
     detector = _Detector(scene, T_END, 1 / 60, 0.02, "auto", exact=False)
@@ -238,7 +239,8 @@ def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
     deeper levels; each interval alone and all of them together."""
     import numpy as np
 
-    from torchhoi.sim.detect import _clear_intervals, _crossings, _Detector
+    from torchhoi.sim.detect import _Detector
+    from torchhoi.sim.detect.scans import _clear_intervals, _crossings
     rng = np.random.default_rng(1)
     M = 200
     centre = rng.uniform(0.0, 1.0, M)

@@ -1,0 +1,210 @@
+"""A story found on sampled paths, refined: every event's time moved to its exact root by Newton
+steps on the parts' exact frames (Taylor-extended), the story replayed on plain values."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from ..contact import ball_impulse, ball_normal, catch_offset, collider_contact, held_state, surface_impulse
+from ..paths import as_numpy
+from .events import _REFINE_STEP, DetectedEvent
+from .segments import _Segment, _plane_root, _skew_rows, _taylor_plain
+
+
+class _Refinement:
+    """The detector's refinement (a mixin of :class:`~torchhoi.sim.detect.detector._Detector`)."""
+
+    def refine(self, events: list[DetectedEvent], newton_steps: int = 3, max_shift: float = 1e-4
+               ) -> list[DetectedEvent] | None:
+        """Exact times for a story found on sampled paths (``exact=False``): the parts' exact
+        frames at all detected part-event times come from one batched kinematics call (and
+        their accelerations from central differences); the story is then replayed on plain
+        values with every event moved by Newton steps on its exact gap, the parts extended to
+        the new times by Taylor expansion (their times moved by ~1e-7 s). Returns None if an
+        event does not converge (the caller keeps the sampled times)."""
+        from ...motion.jets import point_values
+        h = _REFINE_STEP
+        part = [(k, e) for k, e in enumerate(events) if e.kind in ("collider", "catch", "release")]
+        points_of = {k: self.point_index[self._collider_of(e.kind, e.other)] for k, e in part}  # 1 or 2
+        T = torch.tensor([e.time for _, e in part], dtype=torch.float64)
+        n = len(part)
+        extra = self.paths.extra
+        if extra is not None and extra[0].shape[0] == 3 * n and torch.equal(extra[0][:n], T):
+            fields = extra[1:]  # rows: the part events (then -h, +h), columns: every point
+        else:
+            fields = [np.zeros((3 * n, len(self.paths.points), *shape)) for shape in ((3,), (3, 3), (3,), (3,))]
+            by_motion: dict[int, list[int]] = {}
+            for i in sorted({i for ids in points_of.values() for i in ids}):
+                by_motion.setdefault(id(self.paths.points[i].motion), []).append(i)
+            for indices in by_motion.values():
+                values = point_values([self.paths.points[i] for i in indices], torch.cat([T, T - h, T + h]))
+                for f, value in zip(fields, values):
+                    f[:, indices] = as_numpy(value)
+        pos, rot, vel, ang = fields
+        # every event's rates at once: central differences over +-h, W = [w]_x, A = [alpha]_x + W^2
+        v0, vm, vp = vel[:n], vel[n:2 * n], vel[2 * n:]
+        w0, wm, wp = ang[:n], ang[n:2 * n], ang[2 * n:]
+        acc, jerk = (vp - vm) / (2 * h), (vp - 2 * v0 + vm) / (h * h)
+        alpha, alpha_dot = (wp - wm) / (2 * h), (wp - 2 * w0 + wm) / (h * h)
+        W, Al = _skew_rows(w0), _skew_rows(alpha)
+        R0 = rot[:n]
+        WR, AR = W @ R0, 0.5 * ((Al + W @ W) @ R0)  # dR/dt and half d2R/dt2 at the frames' times
+        acc_half, jerk_sixth, alpha_half = 0.5 * acc, jerk / 6, 0.5 * alpha_dot
+        # plain floats for the Newton steps on spheres (a NumPy op per 3-vector costs ~10x)
+        plain = (pos[:n].tolist(), v0.tolist(), acc.tolist(), jerk.tolist())
+        frames: dict[int, dict[int, tuple]] = {}  # event -> {point index: exact frame and rates}
+        self._refine_plain: dict[int, dict[int, tuple]] = {}
+        for j, (k, e) in enumerate(part):
+            frames[k] = {c: (e.time, pos[j, c], R0[j, c], v0[j, c], w0[j, c], acc[j, c], alpha[j, c], jerk[j, c],
+                             acc_half[j, c], jerk_sixth[j, c], alpha_half[j, c], WR[j, c], AR[j, c])
+                         for c in points_of[k]}
+            self._refine_plain[k] = {c: (e.time, *(f[j][c] for f in plain)) for c in points_of[k]}
+        segs = self._start()
+        # balls that start at rest must be the story's (rest events come first, at the start)
+        initial = self._initial_contacts(segs)
+        if [(e.ball, e.other) for e in initial] != [(e.ball, e.other) for e in events if e.kind == "rest"]:
+            return None
+        # per ball: (start time, segment, the event that began it) for verify()
+        self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
+        out = []
+        try:
+            for k, e in enumerate(events):
+                if e.kind == "rest":
+                    out.append(e)
+                    continue
+                if k in frames:
+                    self._refine_frames = frames[k]
+                seg = segs[e.ball]
+                t = e.time
+                if e.kind == "release":
+                    t = seg.release
+                elif e.kind == "plane":
+                    n, d, _ = self.planes[e.other]
+                    # the first approaching root of the flight (the prediction may be past it)
+                    t = _plane_root(seg, n, d, seg.radius, max(seg.t0, e.time - max_shift))
+                    if t is None:
+                        return None
+                else:
+                    if e.kind == "ball":
+                        reach = seg.radius + segs[e.other].radius
+                    else:
+                        collider = self.colliders[self._collider_of(e.kind, e.other)]
+                        reach = seg.radius + collider.radius
+                    # a core that is one point (a sphere's centre): plain floats, no nearest-point search
+                    sphere = self._refine_plain[k][points_of[k][0]] if e.kind != "ball" and collider.point_core \
+                        else None
+                    for _ in range(newton_steps):  # on plain floats
+                        x, v = seg.scalar_state(t)
+                        if e.kind == "ball":
+                            xo, vo = segs[e.other].scalar_state(t)
+                        elif sphere is not None:
+                            xo, vo = _taylor_plain(sphere, t)
+                        else:
+                            xo, vo = (f.tolist() for f in self._taylor_contact(collider, points_of[k], np.array(x), t))
+                        y = [x[0] - xo[0], x[1] - xo[1], x[2] - xo[2]]
+                        dist = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+                        g_dot = (y[0] * (v[0] - vo[0]) + y[1] * (v[1] - vo[1]) + y[2] * (v[2] - vo[2])) / dist
+                        if not g_dot < 0:
+                            return None
+                        t = t - (dist - reach) / g_dot
+                if not abs(t - e.time) < max_shift:
+                    return None
+                if not self._apply_plain(segs, e.kind, e.ball, e.other, t) and \
+                        self._apply(segs, e.kind, e.ball, e.other, t) != e.rests:
+                    return None  # a bounce that now comes to rest, or a rest that now bounces
+                out.append(e.at(t))
+                for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
+                    self.timeline[b].append((t, segs[b], out[-1]))
+        finally:
+            self._refine_frames = None
+        return out
+
+    def _apply_plain(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool:
+        """:meth:`_apply` in NumPy on the refinement's Taylor frames, for the events the fast path
+        follows (releases, catches and impacts on spheres, ball pairs; frictionless, no air
+        forces): the same equations without a tensor op per 3-vector. False (nothing done) for
+        anything else, which :meth:`_apply` then handles."""
+        b = self.balls[ball]
+        seg = segs[ball]
+        if b.friction != 0.0 or ball in self.ode_balls or self._refine_frames is None or kind == "plane":
+            return False
+        if kind == "release":
+            grasp = self.scene.grasps[other]
+            idx = self.point_index[grasp.collider][0]
+            if idx not in self._refine_frames:
+                return False
+            p, R, v, w = self._taylor(idx, t)
+            x, v = held_state(p, R, v, w, as_numpy(seg.offset))
+            segs[ball] = self._free_plain(ball, t, x, v, w, grasp.collider)
+            return True
+        x0, v0, a = seg._plain()[3:]
+        tau = t - seg.t0
+        x, v = x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau
+        if kind in ("collider", "catch"):
+            cname = self._collider_of(kind, other)
+            idx = self.point_index[cname]
+            if not self.colliders[cname].point_core or idx[0] not in self._refine_frames:
+                return False
+            self._points_at.pop((cname, t), None)
+            if kind == "catch":
+                self.used_catches.add(other)
+                p, R, _, _ = self._taylor(idx[0], t)
+                hold = float(self.scene.grasps[other].hold.detach())
+                held = _Segment("held", b.radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
+                                grasp=other, release=t + hold, offset=torch.from_numpy(catch_offset(p, R, x)), w=seg.w)
+                segs[ball] = held
+                return True
+            p, vq = self._taylor_point(idx[0], t)
+            _, n, vq = collider_contact(self.colliders[cname], x, [p], [vq])
+            e = float(b.restitution.detach()) * float(self.colliders[cname].restitution.detach())
+            v_new, _ = surface_impulse(v, None, n, vq, b.radius, e)  # frictionless: the spin is kept
+            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
+            return True
+        if kind == "ball":
+            so = segs[other]
+            bo = self.balls[other]
+            if bo.friction != 0.0 or other in self.ode_balls:
+                return False
+            xo0, vo0, ao = so._plain()[3:]
+            tau_o = t - so.t0
+            xo, vo = xo0 + (vo0 + 0.5 * ao * tau_o) * tau_o, vo0 + ao * tau_o
+            n = ball_normal(x, xo)
+            e = float(b.restitution.detach()) * float(bo.restitution.detach())
+            v_new, vo_new = ball_impulse(v, vo, n, e, b.mass, bo.mass)
+            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
+            segs[other] = self._free_plain(other, t, xo, vo_new, so.w, None)
+            return True
+        return False
+
+    def _free_plain(self, ball: str, t: float, x: np.ndarray, v: np.ndarray, w, released_from: str | None
+                    ) -> _Segment:
+        """A ballistic flight from NumPy values (its plain copies filled in); spin ``w`` a tensor,
+        an array or None."""
+        a = self._g_plain
+        if isinstance(w, np.ndarray):
+            w = torch.from_numpy(w)
+        return _Segment("free", self.balls[ball].radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
+                        released_from=released_from, w=w, _floats=(x.tolist(), v.tolist(), a.tolist(), x, v, a))
+
+    def _taylor(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The exact frame of point ``index`` at the event being refined, extended to ``t`` by
+        Taylor expansion (third order in position, second in rotation and rates: a throwing hand's
+        jerk is ~1e4 m/s^3 and ``t`` may be ~1e-7 s away)."""
+        t0, p, R, v, w, a, alpha, jerk, a_half, jerk_sixth, alpha_half, WR, AR = self._refine_frames[index]
+        d = t - t0
+        return (p + d * (v + d * (a_half + d * jerk_sixth)), R + d * (WR + d * AR),
+                v + d * (a + (0.5 * d) * jerk), w + d * (alpha + d * alpha_half))
+
+    def _taylor_contact(self, collider, indices: list[int], x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``collider``'s core point nearest the ball centre ``x`` and its velocity at ``t`` on
+        the refinement's frames of its points ``indices``."""
+        frames = [self._taylor_point(i, t) for i in indices]
+        return collider.core_point(x, [f[0] for f in frames], [f[1] for f in frames])
+
+    def _taylor_point(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_taylor`'s position and velocity only (the Newton steps need no rotation)."""
+        t0, p, _, v, _, a, _, jerk, *_ = self._refine_frames[index]
+        d = t - t0
+        return p + d * (v + d * (0.5 * a + d * (jerk / 6))), v + d * (a + (0.5 * d) * jerk)
