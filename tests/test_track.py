@@ -88,7 +88,7 @@ def _refined_both_ways(scene, t_end, monkeypatch):
     out = []
     for plain in (True, False):
         if not plain:
-            monkeypatch.setattr(_Detector, "_apply_plain", lambda self, *a: False)
+            monkeypatch.setattr(_Detector, "_apply_plain", lambda self, *a: None)
         detector = _Detector(scene, t_end, 1 / 60, 0.02, exact=False, frame_times=part_times)
         # the predicted story a step would bring: every time 2e-5 s off
         refined = detector.refine([replace(e, time=e.time + 2e-5) for e in events], max_shift=5e-3)
@@ -103,14 +103,15 @@ def _segment_values(timeline):
 
 
 def test_the_refinements_numpy_replay_is_the_tensor_replay(monkeypatch):
-    """Catches and releases (juggling), impacts on moving spheres (paddles) and a ball pair."""
+    """Catches and releases (juggling), impacts on moving spheres (paddles), a ball pair, and
+    bounces on a floor down to rest."""
     from torchhoi.scenes import three_paddles
     from torchhoi.sim import Ball, Scene
     pair = Scene(gravity=(0.0, 0.0, 0.0))
     pair.add_ball("a", Ball([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], radius=0.1, mass=1.0, restitution=0.9))
     pair.add_ball("b", Ball([1.0, 0.05, 0.0], [-0.5, 0.0, 0.0], radius=0.1, mass=2.0, restitution=0.8))
     for scene, t_end, kinds in ((_caught_scene(), T_END, {"catch", "release"}), (three_paddles(1.6), 1.6, {"collider"}),
-                                (pair, 1.5, {"ball"})):
+                                (pair, 1.5, {"ball"}), (_resting_scene(), 3.0, {"plane", "rest"})):
         events, ((fast, fast_line), (slow, slow_line)) = _refined_both_ways(scene, t_end, monkeypatch)
         monkeypatch.undo()
         assert kinds <= {e.kind for e in events}

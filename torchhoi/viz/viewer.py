@@ -171,7 +171,10 @@ class Viewer:
         start, end = self.scene.start_time, self.editor.t_end
         n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
         events = [e for e in self.story.detected if e.kind != "rest"]
-        t = torch.cat([torch.linspace(start, end, n, dtype=D), torch.tensor([e.time for e in events], dtype=D)])
+        self.time = float(min(max(self.time, start), end))
+        # the trails, the contacts and the balls now, in one evaluation
+        t = torch.cat([torch.linspace(start, end, n, dtype=D), torch.tensor([e.time for e in events] + [self.time],
+                                                                            dtype=D)])
         paths = {b: x.numpy() for b, x in self.editor.ball_paths(t).items()}
         for name, trail in self.trail_meshes.items():
             pts = paths[name][:n]
@@ -181,7 +184,7 @@ class Viewer:
                 trail.points[:] = pts
         contacts = [paths[e.ball][n + k] for k, e in enumerate(events)]
         self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
-        self.set_time(self.time)
+        self.set_time(self.time, {b: x[-1] for b, x in paths.items()})
 
     @property
     def trajectory(self):
@@ -204,12 +207,14 @@ class Viewer:
                     centres[cname] = frames.points(joints, offsets)[0].numpy()
         return bones, centres
 
-    def set_time(self, t: float) -> None:
-        """Show the scene at time ``t`` (the slider calls this)."""
+    def set_time(self, t: float, balls: dict[str, np.ndarray] | None = None) -> None:
+        """Show the scene at time ``t`` (the slider calls this); ``balls``: their positions then,
+        where the caller has them already."""
         self.time = float(min(max(t, self.scene.start_time), self.editor.t_end))
         tt = torch.tensor(self.time, dtype=D)
         with torch.no_grad():
-            balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
+            if balls is None:
+                balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
             bones, centres = self._poses(tt)
         for name, actor in self.ball_actors.items():
             actor.user_matrix = _translation(balls[name])

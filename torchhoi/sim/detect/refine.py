@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from ..contact import ball_impulse, ball_normal, catch_offset, collider_contact, held_state, surface_impulse
+from ..flight import ballistic
 from ..paths import as_numpy
 from .events import _REFINE_STEP, DetectedEvent
 from .segments import _Segment, _plane_root, _skew_rows, _taylor_plain
@@ -71,8 +72,8 @@ class _Refinement:
         out = []
         try:
             for k, e in enumerate(events):
-                if e.kind == "rest":
-                    out.append(e)
+                if e.kind == "rest":  # at rest from the start
+                    out.append(e.at(self.scene.start_time))
                     continue
                 if k in frames:
                     self._refine_frames = frames[k]
@@ -111,8 +112,10 @@ class _Refinement:
                         t = t - (dist - reach) / g_dot
                 if not abs(t - e.time) < max_shift:
                     return None
-                if not self._apply_plain(segs, e.kind, e.ball, e.other, t) and \
-                        self._apply(segs, e.kind, e.ball, e.other, t) != e.rests:
+                rests = self._apply_plain(segs, e.kind, e.ball, e.other, t)
+                if rests is None:
+                    rests = self._apply(segs, e.kind, e.ball, e.other, t)
+                if rests != e.rests:
                     return None  # a bounce that now comes to rest, or a rest that now bounces
                 out.append(e.at(t))
                 for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
@@ -121,32 +124,48 @@ class _Refinement:
             self._refine_frames = None
         return out
 
-    def _apply_plain(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool:
-        """:meth:`_apply` in NumPy on the refinement's Taylor frames, for the events the fast path
-        follows (releases, catches and impacts on spheres, ball pairs; frictionless, no air
-        forces): the same equations without a tensor op per 3-vector. False (nothing done) for
-        anything else, which :meth:`_apply` then handles."""
+    def _apply_plain(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool | None:
+        """:meth:`_apply` in NumPy (the refinement's Taylor frames for the parts), for the events
+        the fast path follows (bounces on planes, releases, catches and impacts on spheres, ball
+        pairs; frictionless, no air forces): the same definitions without a tensor op per
+        3-vector. Whether the ball now rests, or None (nothing done) for anything else, which
+        :meth:`_apply` then handles."""
         b = self.balls[ball]
         seg = segs[ball]
-        if b.friction != 0.0 or ball in self.ode_balls or self._refine_frames is None or kind == "plane":
+        if b.friction != 0.0 or ball in self.ode_balls:
+            return None
+        if kind == "plane":
+            x0, v0, a = seg._plain()[3:]
+            x, v = ballistic(x0, v0, a, t - seg.t0)
+            n, _d, e_plane = self.planes[other]
+            n = as_numpy(n)
+            e = float(b.restitution.detach()) * e_plane
+            v_new, _ = surface_impulse(v, None, n, 0.0 * v, b.radius, e)
+            gn = float(n @ self._g_plain)
+            if gn < 0 and -e * float(n @ v) <= self.rest_speed:  # too slow to leave: at rest, sliding
+                segs[ball] = _Segment("rest", b.radius, t, torch.from_numpy(x), torch.from_numpy(v_new - (n @ v_new) * n),
+                                      torch.from_numpy(self._g_plain - gn * n), rest_plane=other, w=seg.w)
+                return True
+            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
             return False
+        if self._refine_frames is None:
+            return None
         if kind == "release":
             grasp = self.scene.grasps[other]
             idx = self.point_index[grasp.collider][0]
             if idx not in self._refine_frames:
-                return False
+                return None
             p, R, v, w = self._taylor(idx, t)
             x, v = held_state(p, R, v, w, as_numpy(seg.offset))
             segs[ball] = self._free_plain(ball, t, x, v, w, grasp.collider)
-            return True
+            return False
         x0, v0, a = seg._plain()[3:]
-        tau = t - seg.t0
-        x, v = x0 + (v0 + 0.5 * a * tau) * tau, v0 + a * tau
+        x, v = ballistic(x0, v0, a, t - seg.t0)
         if kind in ("collider", "catch"):
             cname = self._collider_of(kind, other)
             idx = self.point_index[cname]
             if not self.colliders[cname].point_core or idx[0] not in self._refine_frames:
-                return False
+                return None
             self._points_at.pop((cname, t), None)
             if kind == "catch":
                 self.used_catches.add(other)
@@ -155,28 +174,27 @@ class _Refinement:
                 held = _Segment("held", b.radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
                                 grasp=other, release=t + hold, offset=torch.from_numpy(catch_offset(p, R, x)), w=seg.w)
                 segs[ball] = held
-                return True
+                return False
             p, vq = self._taylor_point(idx[0], t)
             _, n, vq = collider_contact(self.colliders[cname], x, [p], [vq])
             e = float(b.restitution.detach()) * float(self.colliders[cname].restitution.detach())
             v_new, _ = surface_impulse(v, None, n, vq, b.radius, e)  # frictionless: the spin is kept
             segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
-            return True
+            return False
         if kind == "ball":
             so = segs[other]
             bo = self.balls[other]
             if bo.friction != 0.0 or other in self.ode_balls:
-                return False
+                return None
             xo0, vo0, ao = so._plain()[3:]
-            tau_o = t - so.t0
-            xo, vo = xo0 + (vo0 + 0.5 * ao * tau_o) * tau_o, vo0 + ao * tau_o
+            xo, vo = ballistic(xo0, vo0, ao, t - so.t0)
             n = ball_normal(x, xo)
             e = float(b.restitution.detach()) * float(bo.restitution.detach())
             v_new, vo_new = ball_impulse(v, vo, n, e, b.mass, bo.mass)
             segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
             segs[other] = self._free_plain(other, t, xo, vo_new, so.w, None)
-            return True
-        return False
+            return False
+        return None
 
     def _free_plain(self, ball: str, t: float, x: np.ndarray, v: np.ndarray, w, released_from: str | None
                     ) -> _Segment:
