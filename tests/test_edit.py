@@ -456,7 +456,7 @@ def test_a_trial_in_another_story_takes_no_rows(monkeypatch):
 
 def test_the_trajectory_after_a_step_is_its_story_replayed_without_detection(monkeypatch):
     from torchhoi.scenes import SCENES
-    import torchhoi.edit.editor as editor_module
+    import torchhoi.edit.evaluation as editor_module
     from torchhoi.sim import simulate
     entry = SCENES["juggling"]
     scene = entry.build()
@@ -483,7 +483,7 @@ def test_the_trajectory_after_a_step_is_its_story_replayed_without_detection(mon
 def test_ball_paths_before_and_after_a_step_are_the_simulated_positions(monkeypatch):
     from torchhoi.scenes import SCENES
     from torchhoi.sim import simulate
-    import torchhoi.edit.editor as editor_module
+    import torchhoi.edit.evaluation as editor_module
     entry = SCENES["juggling"]
     scene = entry.build()
     editor = Editor(scene, entry.horizon)

@@ -21,53 +21,17 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
-from .._functional import call_with
-from ..sim import detect_events, replay, simulate
-from ..sim.detect import track_events
-from ..sim.simulate import Story, Trajectory
+from ..sim.simulate import Trajectory
 from .constraints import Constraint
+from .evaluation import _Evaluation
 from .kkt import solve_kkt
+from .report import EditError, StepReport
 
 __all__ = ["Editor", "EditError", "StepReport"]
-
-
-class EditError(ValueError):
-    """An edit that cannot be taken (bad target, conflicting constraints); nothing was changed."""
-
-
-@dataclass(frozen=True)
-class StepReport:
-    """What one step did: ``accepted``; the step length ``eps``; the signature ``changed`` on some
-    try (and was then avoided or refused); ``residuals`` (max ``|C|`` per constraint after the step);
-    ``milliseconds`` the whole step took; ``reason`` when refused."""
-
-    accepted: bool
-    eps: float
-    tries: int
-    residuals: dict[str, float]
-    milliseconds: float
-    n_rows: int
-    reason: str = ""
-    signature_changed: bool = False
-
-
-class _FastEntry(NamedTuple):
-    """A closed-form evaluation kept for reuse: at ``u`` in ``key`` (context, structure and
-    horizon, constraint names) with ``targets``; ``result`` = ``(J, C, sizes, story)``; the
-    event-time Jacobian ``dT`` (to predict the story at a nearby point) and the evaluated
-    ``lin`` (to re-run the constraints on it)."""
-
-    u: Tensor
-    key: tuple
-    targets: tuple
-    result: tuple
-    dT: Tensor
-    lin: object
 
 
 @dataclass
@@ -77,7 +41,7 @@ class _History:
     position: int = 0
 
 
-class Editor:
+class Editor(_Evaluation):
     """Edit a :class:`~torchhoi.sim.Scene` through constraints.
 
     Args:
@@ -109,7 +73,6 @@ class Editor:
             constraints, and the step changes nothing.
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
     """
-
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
                  fast_grid_dt: float = 1 / 120, track_grid_dt: float = 1 / 60, check_rows: bool = False,
@@ -157,278 +120,6 @@ class Editor:
         """Max ``|C|`` of every constraint now (for inequalities, the worst violation, 0 if satisfied)."""
         _, values = self._evaluate(self.scene.flatten(), list(self.constraints.values()), split=True)
         return values
-
-    def trajectory(self):
-        """The scene's trajectory now (:class:`~torchhoi.sim.Trajectory`). The story that the last
-        step found at the current parameters is replayed (no detection: a viewer's refresh after
-        a drag costs one replay); otherwise the scene is simulated."""
-        u = self.scene.flatten()
-        detected = self._story_now(u)
-        if detected is None:
-            traj = simulate(self.scene, self.t_end, **self.simulate_options)
-            self._remember(u, traj.detected)
-            return traj
-        return replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
-
-    def _remember(self, u: Tensor, detected) -> None:
-        """Keep the events detected at ``u`` (the last few), for the replays that follow."""
-        key = (u.detach().clone(), self._context(), (self.scene.structure(), self.t_end))
-        self._recent = ([(key, detected)] + getattr(self, "_recent", []))[:4]
-
-    def story(self) -> Story:
-        """The contact story now (:class:`~torchhoi.sim.Story`: the detected events in time order),
-        as the last step found it at the current parameters, else simulated."""
-        detected = self._story_now(self.scene.flatten())
-        return Story(self.scene.balls, detected, self.t_end) if detected is not None else self.trajectory()
-
-    def ball_paths(self, times) -> dict[str, Tensor]:
-        """Every ball's positions ``(T, 3)`` now at ``times`` ``(T,)``, detached (a display's samples):
-        from the closed-form evaluation that the last step made at the current parameters where
-        there is one (no replay, no detection), else from :meth:`trajectory`."""
-        times = torch.as_tensor(times, dtype=torch.float64).reshape(-1)
-        entry = self._entry_now(self.scene.flatten())
-        with torch.no_grad():
-            if entry is not None:
-                return entry.lin.positions(times)
-            u = self.scene.flatten()
-            shown = getattr(self, "_shown", None)  # the last trajectory made for a display, if still current
-            if shown is None or not torch.equal(shown[0], u) or not torch.equal(shown[1], self._context()) \
-                    or shown[2] != (self.scene.structure(), self.t_end):
-                shown = (u, self._context(), (self.scene.structure(), self.t_end), self.trajectory())
-                self._shown = shown
-            return {b: s.position for b, s in shown[3].states(times, detached=True).items()}
-
-    def _entry_now(self, u: Tensor):
-        """The closed-form evaluation kept at ``u`` in the current context, if any."""
-        key = (self._context(), (self.scene.structure(), self.t_end))
-        return next((e for e in self._fast_cache if torch.equal(e.u, u) and e.key[1] == key[1]
-                     and torch.equal(e.key[0], key[0])), None)
-
-    def _story_now(self, u: Tensor):
-        """The events detected at ``u`` in the current context by either path, if kept, in time
-        order (a tracked story keeps each ball's order; independent balls' events may have
-        passed each other)."""
-        entry = self._entry_now(u)
-        if entry is not None:
-            return sorted(entry.result[3].detected, key=lambda e: e.time)
-        return self._cached_events(u)
-
-    # ------------------------------------------------------------------ evaluation
-    def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False, missing_ok: bool = False,
-                  same_as: tuple | None = None):
-        """Simulate at ``u`` and evaluate ``constraints`` (with ``missing_ok``, a constraint whose
-        event is gone from the story evaluates to NaN instead of raising: that trial is refused).
-        ``same_as=(story, tail)``: on the closed-form path, a story that differs from it is
-        returned without values (``None``): a refused trial needs no rows."""
-        fast = self._fast_rows(u, constraints, missing_ok, same_as=same_as)
-        if fast is not None:
-            J, flat, sizes, story = fast
-            if flat is None:
-                return story, None
-            return story, (self._split(flat, constraints, sizes) if split else flat)
-        params = self.scene.unflatten(u)
-
-        def value(c: Constraint, traj) -> Tensor:
-            try:
-                return c.residual(traj, self.scene).reshape(-1)
-            except LookupError:
-                if not missing_ok:
-                    raise
-                return torch.full((1,), math.nan, dtype=torch.float64)
-
-        def run():
-            traj = simulate(self.scene, self.t_end, **self.simulate_options)
-            return traj, [value(c, traj) for c in constraints]
-
-        traj, values = call_with(self.scene, params, run)
-        self._remember(u, traj.detected)
-        flat = torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
-        if split:
-            return traj, self._split(flat, constraints, [v.numel() for v in values])
-        return traj, flat
-
-    def _rows(self, u: Tensor, constraints: list[Constraint]):
-        """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the trajectory."""
-        fast = self._fast_rows(u, constraints)
-        if fast is not None:
-            if self.check_rows:
-                self._check_rows(u, constraints, fast)
-            return fast
-        box = {}
-
-        # The events at u were usually just detected (the previous step's trial ends where this
-        # step starts): then only the differentiable replay runs under jacrev, no detection.
-        detected = self._cached_events(u)
-
-        def f(x: Tensor):
-            traj, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints, detected))
-            box["signature"] = traj
-            box["sizes"] = [v.numel() for v in values]
-            flat = torch.cat(values) if values else x[:0]
-            return flat, flat.detach()
-
-        J, C = torch.func.jacrev(f, has_aux=True)(u)
-        return J, C, box["sizes"], box["signature"]
-
-    def _check_rows(self, u: Tensor, constraints: list[Constraint], fast, rtol: float = 1e-6) -> None:
-        """Raise :class:`EditError` where the closed-form rows ``fast`` differ from ``jacrev``
-        through the replay of their story by more than ``rtol`` of the rows' largest entry."""
-        J, C, sizes, story = fast
-        detected = list(story.detected)
-
-        def f(x: Tensor):
-            _, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints, detected))
-            flat = torch.cat(values) if values else x[:0]
-            return flat, flat.detach()
-
-        J_ref, C_ref = torch.func.jacrev(f, has_aux=True)(u)
-        scale = max(float(J_ref.abs().max()), 1e-300) if J_ref.numel() else 1.0
-        bad, offset = [], 0
-        for c, k in zip(constraints, sizes):
-            rows = slice(offset, offset + k)
-            offset += k
-            diff = float((J[rows] - J_ref[rows]).abs().max()) / scale if k else 0.0
-            miss = float((C[rows] - C_ref[rows]).abs().max()) if k else 0.0
-            if not (diff <= rtol and miss <= 1e-9):
-                bad.append(f"{c.name} (rows {diff:.2e} of the largest, values {miss:.2e})")
-        if bad:
-            raise EditError("closed-form rows differ from jacrev through the replay: " + ", ".join(bad)
-                            + "; nothing was changed")
-
-    def _fast_rows(self, u: Tensor, constraints: list[Constraint], missing_ok: bool = False,
-                   same_as: tuple | None = None):
-        """``(J, C, sizes, story)`` by the closed-form path, or None where it does not apply
-        (``fast=False``, or an unsupported scene or constraint with ``fast=None``). Results are
-        kept for the last few ``u`` (a step's trial point is the next step's start). With
-        ``same_as=(story, tail)``, a detected story that is not that one (``Story.same_story``)
-        comes back alone, ``(None, None, None, story)``, before any rows are taken."""
-        if self.fast is False or self.simulate_options.get("flight", "auto") != "auto":
-            return None
-        from ..sim.linear import Unsupported, linearize, rows_on
-        targets = tuple(tuple(getattr(c, "target", ())) for c in constraints)
-        key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints))
-        def same(k: tuple) -> bool:  # the same context and structure (values of u aside)
-            return k[1] == key[1] and torch.equal(k[0], key[0])
-
-        for entry in self._fast_cache:
-            if torch.equal(entry.u, u) and entry.key[2] == key[2] and same(entry.key):
-                if entry.targets == targets:
-                    return entry.result
-                if not torch.isnan(entry.result[1]).any():  # a drag moved targets: same trajectory, new C
-                    J, C, sizes, story = entry.result
-                    shifted = self._shifted(C, sizes, constraints, entry.targets, targets)
-                    if shifted is None:
-                        with torch.inference_mode():
-                            values = [r[0] for r in rows_on(entry.lin, constraints)]
-                        shifted = torch.cat(values)
-                    moved = entry._replace(targets=targets, result=(J, shifted, sizes, story))
-                    self._fast_cache = [moved] + [e for e in self._fast_cache if e is not entry]
-                    return moved.result
-        options = {k: v for k, v in self.simulate_options.items() if k in ("rest_speed",)}
-        # The story at u is usually the one at the last point evaluated (the step's start):
-        # predicted by that point's event-time Jacobian, refined and verified (track_events);
-        # detected afresh when it may have changed.
-        previous = next((e for e in self._fast_cache if same(e.key)), None)
-
-        def run():
-            detected = None
-            if previous is not None and previous.result[3].detected:
-                shift = (previous.dT @ (u - previous.u)).tolist()
-                predicted = [e.at(e.time + d) for e, d in zip(previous.result[3].detected, shift)]
-                # one refinement: linearize() below moves every event to its root by a Newton step
-                # on exact kinematics (and passes again if that step was not negligible)
-                detected = track_events(self.scene, self.t_end, predicted, grid_dt=self.track_grid_dt,
-                                        refinements=1, **options)
-            if detected is None:
-                detected = detect_events(self.scene, self.t_end, grid_dt=self.fast_grid_dt, exact=False,
-                                         max_events=self.simulate_options.get("max_events", 10_000), **options)
-            if same_as is not None:
-                found = Story(self.scene.balls, detected, self.t_end)
-                if not same_as[0].same_story(found, tail=same_as[1]):
-                    return found, None, None, None  # a refused trial: no kinematics, no rows
-            lin, rows = linearize(self.scene, detected, self.t_end, constraints, missing_ok=missing_ok)
-            dT = torch.stack([dt for _, _, dt in lin.events]) if lin.events else torch.zeros(0, u.numel(),
-                                                                                           dtype=torch.float64)
-            return Story(self.scene.balls, lin.refined(), self.t_end), rows, dT, lin
-
-        # The closed-form path reads the scene's parameters themselves (it takes no autograd
-        # transform): put u in place for the evaluation and always restore what was there.
-        saved = self.scene.flatten()
-        swap = not torch.equal(saved, u)  # a step's start point is the scene itself
-        try:
-            if swap:
-                self._apply(u)
-            # inference mode: no autograd bookkeeping (view tracking, version counters) on the
-            # ~2500 small ops of this path (0.92-0.96x the step, side by side); J and C are
-            # concatenated below, outside it, as ordinary tensors
-            with torch.inference_mode():
-                story, rows, dT, lin = run()
-        except Unsupported:
-            if self.fast:
-                raise
-            return None
-        finally:
-            if swap:
-                self._apply(saved)
-        if rows is None:
-            return None, None, None, story
-        n = u.numel()
-        C = torch.cat([r[0] for r in rows]) if rows else torch.zeros(0, dtype=torch.float64)
-        J = torch.cat([r[1].reshape(-1, n) for r in rows]) if rows else torch.zeros(0, n, dtype=torch.float64)
-        result = (J, C, [r[0].numel() for r in rows], story)
-        self._fast_cache = ([_FastEntry(u.detach().clone(), key, targets, result, dT, lin)] + self._fast_cache)[:4]
-        return result
-
-    @staticmethod
-    def _shifted(C: Tensor, sizes: list[int], constraints, old: tuple, new: tuple) -> Tensor | None:
-        """``C`` after the targets went from ``old`` to ``new``, where every changed constraint's
-        residual is its value minus its target (else None: evaluate them again)."""
-        parts, offset = [], 0
-        for c, k, a, b in zip(constraints, sizes, old, new):
-            value = C[offset: offset + k]
-            offset += k
-            if a != b:
-                if not c.residual_is_value_minus_target or len(a) != k or len(b) != k:
-                    return None
-                value = value + torch.tensor(a, dtype=C.dtype) - torch.tensor(b, dtype=C.dtype)
-            parts.append(value)
-        return torch.cat(parts) if parts else C
-
-    def _cached_events(self, u: Tensor):
-        """The event sequence detected at ``u`` in the same context, if one of the last few is."""
-        context, structure = self._context(), (self.scene.structure(), self.t_end)
-        return next((d for (v, c, s), d in getattr(self, "_recent", [])
-                     if s == structure and torch.equal(v, u) and torch.equal(c, context)), None)
-
-    def _context(self) -> Tensor:
-        """The values besides u that detection depends on: frozen parameters and float buffers
-        (a cached event sequence is reused only if these, the scene's structure and the horizon
-        are unchanged too)."""
-        names = self.scene.control_names()  # also refreshes the scene's layout cache
-        cached = getattr(self, "_context_tensors", None)
-        if cached is None or cached[0] is not self.scene.__dict__.get("_layout"):
-            controls = set(names)
-            tensors = [p for n, p in self.scene.named_parameters() if n not in controls]
-            tensors += [b for _, b in self.scene.named_buffers() if b.is_floating_point()]
-            cached = (self.scene.__dict__.get("_layout"), tensors)
-            self._context_tensors = cached
-        # tensors change in place (a parameter's copy_, a buffer's fill): their version counters
-        # say whether the concatenation from last time still holds
-        versions = tuple(t._version for t in cached[1])
-        last = getattr(self, "_context_value", None)
-        if last is not None and last[0] is cached[1] and last[1] == versions:
-            return last[2]
-        parts = [t.detach().reshape(-1).to(torch.float64) for t in cached[1]]
-        value = torch.cat(parts) if parts else torch.zeros(0, dtype=torch.float64)
-        self._context_value = (cached[1], versions, value)
-        return value
-
-    def _run(self, constraints, detected=None):
-        if detected is None:
-            traj = simulate(self.scene, self.t_end, **self.simulate_options)
-        else:
-            traj = replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
-        return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
 
     @staticmethod
     def _required(story: tuple, constraints) -> list[str]:
@@ -580,22 +271,6 @@ class Editor:
                 break
             u1, values, residuals = u2, new_values, new_residuals
         return u1, residuals
-
-    @staticmethod
-    def _split(values: Tensor, constraints: list[Constraint], sizes: list[int]) -> dict[str, float]:
-        out, offset = {}, 0
-        plain = values.tolist()
-        for c, k in zip(constraints, sizes):
-            v = plain[offset: offset + k]
-            offset += k
-            # NaN (an event gone from the story) stays NaN, as the tensor max gave it
-            if any(x != x for x in v):
-                out[c.name] = math.nan
-            elif not k:
-                out[c.name] = 0.0
-            else:
-                out[c.name] = max(max(v), 0.0) if c.inequality else max(abs(x) for x in v)
-        return out
 
     def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
