@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
-from ..sim.simulate import Trajectory
+from ..sim.trajectory import Trajectory
 from .constraints import Constraint
 from .evaluation import _Evaluation
 from .kkt import solve_kkt

@@ -13,7 +13,7 @@ from torch import Tensor
 from .._functional import call_with
 from ..sim import detect_events, replay, simulate
 from ..sim.detect import track_events
-from ..sim.simulate import Story
+from ..sim.trajectory import Story
 from .constraints import Constraint
 from .report import EditError
 

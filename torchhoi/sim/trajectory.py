@@ -1,0 +1,228 @@
+"""The simulated scene as data: :class:`Story` (an event sequence per ball, what edits compare),
+:class:`Trajectory` (the events with their differentiable states, and every ball's state at any
+time), :class:`Event` and :class:`BallState`.
+
+A ball's trajectory is a list of segments: ``free`` (ballistic, or an ODE flight with air forces),
+``rest`` (sliding on a plane) or ``held`` (riding on a hand: ``x = p + R o``, turning with it);
+a state query gathers each time's segment and evaluates every held segment's part in one
+forward-kinematics pass per motion (:meth:`Trajectory.states`).
+"""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+from typing import NamedTuple, Sequence
+
+import torch
+from torch import Tensor
+
+from .._functional import call_with, current_tensors
+from ..motion import BodyPart, BodyPartState, body_part_states
+from ..motion.jets import point_values
+from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
+from .contact import held_state
+from .detect import DetectedEvent
+from .flight import AirForces, ballistic, ode_flight
+
+__all__ = ["BallState", "Event", "Story", "Trajectory"]
+
+
+class BallState(NamedTuple):
+    """``position``, ``velocity`` ``(..., 3)``, ``orientation`` ``(..., 4)`` (w, x, y, z), ``spin`` ``(..., 3)``."""
+
+    position: Tensor
+    velocity: Tensor
+    orientation: Tensor
+    spin: Tensor
+
+
+class _Segment(NamedTuple):
+    kind: str  # "free" | "rest" | "held"
+    t0: Tensor
+    x0: Tensor
+    v0: Tensor
+    a: Tensor
+    w: Tensor  # spin (world frame), constant over the segment
+    q0: Tensor  # orientation (w, x, y, z) at the segment's start
+    point: BodyPart | None = None
+    offset: Tensor | None = None
+    point_q0: Tensor | None = None  # the holding part's orientation at the segment's start
+    forces: AirForces | None = None  # an ODE flight (air forces) instead of the closed form
+
+
+@dataclass(frozen=True, eq=False)
+class Event:
+    """An event of the differentiable trajectory: ``time`` is a tensor (value = the detected time,
+    gradient = the implicit-function derivative); ``before`` / ``after`` are the ball's
+    ``(position, velocity)``; ``other_after`` the other ball's for ball-ball impacts."""
+
+    time: Tensor
+    kind: str
+    ball: str
+    other: str
+    before: tuple[Tensor, Tensor]
+    after: tuple[Tensor, Tensor]
+    rests: bool = False
+    simultaneous: bool = False
+    other_after: tuple[Tensor, Tensor] | None = None
+
+
+class Story:
+    """An event sequence up to a horizon, per ball: what edits compare before and after a step
+    (:class:`Trajectory` is one; the fast edit path builds these from detection alone)."""
+
+    def __init__(self, balls, detected: list[DetectedEvent], t_end: float) -> None:
+        self.balls = list(balls)
+        self.detected = detected
+        self.t_end = t_end
+
+    @property
+    def signature(self) -> tuple[tuple[str, str, str], ...]:
+        """The contact sequence ``((kind, ball, other), ...)``: edits compare it before and after."""
+        return tuple((e.kind, e.ball, e.other) for e in self.detected)
+
+    @property
+    def story(self) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
+        """Each ball's own event sequence ``((ball, ((kind, other), ...)), ...)``: the signature up
+        to the interleaving of independent balls' events (a ball-ball impact is in both). Two
+        trajectories with the same story differ by a smooth change of ``u``; the editor compares it."""
+        return self.story_until(float("inf"))
+
+    def story_until(self, t: float) -> tuple[tuple[str, tuple[tuple[str, str], ...]], ...]:
+        """:attr:`story` of the events before time ``t``."""
+        return tuple((b, tuple((k, o) for k, o, _ in seq)) for b, seq in self.timed_story(t).items())
+
+    def timed_story(self, t: float = float("inf")) -> dict[str, list[tuple[str, str, float]]]:
+        """Per ball, its events ``(kind, other, time)`` before ``t``."""
+        per_ball: dict[str, list[tuple[str, str, float]]] = {b: [] for b in self.balls}
+        for e in (e for e in self.detected if e.time < t):
+            per_ball[e.ball].append((e.kind, e.other, e.time))
+            if e.kind == "ball":
+                per_ball[e.other].append(("ball", e.ball, e.time))
+        return per_ball
+
+    def same_story(self, other: "Story", *, tail: float = 0.0) -> bool:
+        """Whether ``other`` tells the same story: per ball the same events in the same order,
+        except events within ``tail`` seconds of the horizon, which may come and go."""
+        cut = self.t_end - tail
+        mine, theirs = self.timed_story(), other.timed_story()
+        for ball in mine:
+            a, b = mine[ball], theirs.get(ball, [])
+            n = min(len(a), len(b))
+            if [x[:2] for x in a[:n]] != [x[:2] for x in b[:n]]:
+                return False
+            if any(x[2] < cut for x in a[n:] + b[n:]):
+                return False
+        return set(mine) == set(theirs)
+
+
+class Trajectory(Story):
+    """The simulated scene: events in time order and the state of every ball at any time."""
+
+    def __init__(self, scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
+                 t_end: float) -> None:
+        super().__init__(segments, detected, t_end)
+        self.scene = scene
+        # The parameters the trajectory was computed with (inside torch.func.functional_call: the
+        # swapped ones), for what is evaluated lazily: held balls ride on the motion at query time.
+        self._tensors = current_tensors(scene)
+        self.events = events
+        self.segments = segments
+
+    def contact_times(self) -> Tensor:
+        """``(E,)`` differentiable event times."""
+        if not self.events:
+            return torch.zeros(0, dtype=torch.float64)
+        return torch.stack([e.time for e in self.events])
+
+    def state(self, ball: str, t: Tensor) -> BallState:
+        """The ball's state at times ``t`` (any shape), differentiable in ``t`` and the parameters."""
+        return self.states(t, [ball])[ball]
+
+    def states(self, t: Tensor, balls: Sequence[str] | None = None, *, detached: bool = False
+               ) -> dict[str, BallState]:
+        """``{ball: state at times t}`` for ``balls`` (default all): the held segments' parts
+        evaluated together, one forward-kinematics pass per motion for every ball and segment
+        (a viewer's trails and a loss over all balls cost one kinematics call, not one per
+        segment). ``detached=True``: values only (no graph; a display), the parts by the
+        chain-only kinematics of event detection
+        (:func:`~torchhoi.motion.jets.point_values`)."""
+        balls = list(self.segments) if balls is None else list(balls)
+        for ball in balls:
+            if ball not in self.segments:
+                raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
+        t = torch.as_tensor(t, dtype=torch.float64)
+        held_points = list({id(s.point): s.point for b in balls for s in self.segments[b] if s.kind == "held"}.values())
+        with torch.no_grad() if detached else contextlib.nullcontext():
+            parts = {}
+            if held_points:
+                evaluate = _point_values if detached else body_part_states
+                found = call_with(self.scene, self._tensors, evaluate, held_points, t)
+                parts = {id(p): s for p, s in zip(held_points, found)}
+            out = {b: self._ball_state(self.segments[b], t, parts) for b in balls}
+        return {b: BallState(*(x.detach() for x in s)) for b, s in out.items()} if detached else out
+
+    @staticmethod
+    def _ball_state(segs: list[_Segment], t: Tensor, parts: dict[int, BodyPartState]) -> BallState:
+        """One ball's state at ``t`` from its segments; ``parts``: its holding parts' states at ``t``."""
+        starts = torch.stack([s.t0.detach() for s in segs])
+        # segment index by comparisons (vmap-safe): the last segment starting at or before t
+        index = ((t.detach()[..., None] >= starts).sum(-1) - 1).clamp(0, len(segs) - 1)
+        t0 = torch.stack([s.t0 for s in segs])[index]
+        x0 = torch.stack([s.x0 for s in segs])[index]
+        v0 = torch.stack([s.v0 for s in segs])[index]
+        a = torch.stack([s.a for s in segs])[index]
+        position, velocity = ballistic(x0, v0, a, (t - t0)[..., None])
+        spin = torch.stack([s.w for s in segs])[index]
+        orientation = quat_integrate(torch.stack([s.q0 for s in segs])[index], spin, t - t0)
+        for k, s in enumerate(segs):
+            if s.forces is not None:  # ODE flight: integrate to the query times in this segment
+                inside = (index == k).reshape(-1)
+                if not bool(inside.any()):
+                    continue
+                flat = t.reshape(-1)
+                chosen = torch.nonzero(inside).flatten()
+                order = torch.argsort(flat.detach()[chosen])
+                xs, vs = ode_flight(s.forces, s.x0, s.v0, s.t0, flat[chosen][order])
+                rank = torch.empty_like(order)
+                rank[order] = torch.arange(order.numel())
+                full_x = torch.zeros(flat.shape[0], 3, dtype=torch.float64).index_put((chosen,), xs[rank])
+                full_v = torch.zeros(flat.shape[0], 3, dtype=torch.float64).index_put((chosen,), vs[rank])
+                mask = inside.reshape(*t.shape, 1)
+                position = torch.where(mask, full_x.reshape(*t.shape, 3), position)
+                velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)
+            elif s.kind == "held":  # rides on the hand: x = p + R o, and turns with it: q = q_hand q_hand(t0)^-1 q0
+                state = parts[id(s.point)]
+                x_held, v_held = held_state(state.position, state.rotation, state.linear_velocity,
+                                            state.angular_velocity, s.offset)
+                held = (index == k)[..., None]
+                position = torch.where(held, x_held, position)
+                velocity = torch.where(held, v_held, velocity)
+                q_rel = quat_mul(quat_conjugate(s.point_q0), s.q0)
+                orientation = torch.where(held, quat_mul(matrix_to_quat(state.rotation), q_rel), orientation)
+                spin = torch.where(held, state.angular_velocity, spin)
+        return BallState(position, velocity, orientation, spin)
+
+    def positions(self, t: Tensor) -> Tensor:
+        """``(..., B, 3)`` positions of all balls (scene order) at times ``t``."""
+        return torch.stack([s.position for s in self.states(t).values()], dim=-2)
+
+    def __repr__(self) -> str:
+        kinds: dict[str, int] = {}
+        for e in self.detected:
+            kinds[e.kind] = kinds.get(e.kind, 0) + 1
+        return f"Trajectory({len(self.events)} events {kinds}, t_end={self.t_end:g})"
+
+
+def _point_values(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:
+    """:func:`~torchhoi.motion.body_part_states` as detached values, by the chain-only kinematics
+    (one pass per motion)."""
+    out: dict[int, BodyPartState] = {}
+    by_motion: dict[int, list[BodyPart]] = {}
+    for p in points:
+        by_motion.setdefault(id(p.motion), []).append(p)
+    for group in by_motion.values():
+        fields = point_values(group, t.reshape(-1))
+        for k, p in enumerate(group):
+            out[id(p)] = BodyPartState(*(f[:, k].reshape(*t.shape, *f.shape[2:]) for f in fields))
+    return [out[id(p)] for p in points]
