@@ -189,3 +189,18 @@ def test_a_ball_starting_on_the_ground_rests_and_one_starting_inside_is_refused(
     inside.add_plane("ground", Plane())
     with pytest.raises(ValueError, match="starts 0.05 m inside plane 'ground'"):
         simulate(inside, 1.0)
+
+
+def test_event_kinds_are_an_enum_that_reads_and_writes_as_strings():
+    import json
+    from torchhoi.sim import DetectedEvent, EventKind
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 1.0, 0.0], [0.0, 0.0, 0.0], radius=0.1))
+    s.add_plane("floor", Plane())
+    kinds = [e.kind for e in simulate(s, 1.0).detected]
+    assert kinds and all(k is EventKind.PLANE for k in kinds)
+    e = DetectedEvent(0.5, "plane", "b", "floor")  # a story written as strings (a session file)
+    assert e.kind is EventKind.PLANE and e.kind == "plane" and e.at(0.6).kind is EventKind.PLANE
+    assert f"{e.kind}" == str(e.kind) == "plane" and json.dumps(e.kind) == '"plane"'
+    with pytest.raises(ValueError, match="unknown event kind 'bounce'; kinds: release, plane"):
+        DetectedEvent(0.5, "bounce", "b", "floor")

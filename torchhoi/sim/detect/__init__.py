@@ -19,9 +19,9 @@ other) and reported as ``simultaneous``.
 from __future__ import annotations
 
 from .detector import _Detector
-from .events import DetectedEvent
+from .events import DetectedEvent, EventKind
 
-__all__ = ["DetectedEvent", "detect_events", "track_events"]
+__all__ = ["DetectedEvent", "EventKind", "detect_events", "track_events"]
 
 
 def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt: float = 1 / 60,
@@ -39,7 +39,7 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
     as :func:`~torchhoi.sim.linear.linearize` does with exact kinematics, at no extra cost."""
     if any(e.time > t_end for e in predicted) or any(b.has_air_forces for b in scene.balls.values()):
         return None  # ODE flights: not followed here (before any kinematics is sampled)
-    part_times = [e.time for e in predicted if e.kind in ("collider", "catch", "release")]
+    part_times = [e.time for e in predicted if e.kind in (EventKind.COLLIDER, EventKind.CATCH, EventKind.RELEASE)]
     detector = _Detector(scene, t_end, grid_dt, rest_speed, "auto", exact=False, frame_times=part_times)
     events = list(predicted)
     for k in range(refinements):  # each pass evaluates the parts where the previous one ended

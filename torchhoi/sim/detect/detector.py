@@ -12,7 +12,7 @@ from ..bodies import collider_points
 from ..contact import ball_impulse, ball_normal, catch_offset, collider_contact, held_state, surface_impulse
 from ..flight import AirForces, ode_flight
 from ..paths import PartPaths
-from .events import _REFINE_STEP, DetectedEvent
+from .events import EventKind, _REFINE_STEP, DetectedEvent
 from .refine import _Refinement
 from .search import _Search
 from .segments import _Segment
@@ -118,7 +118,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                 if gap <= 1e-9 and gn < 0 and vn <= self.rest_speed:
                     segs[name] = _Segment("rest", seg.radius, t0, seg.x0, seg.v0 - vn * n, self.g - gn * n,
                                           rest_plane=pname, w=seg.w)
-                    events.append(DetectedEvent(t0, "rest", name, pname, True))
+                    events.append(DetectedEvent(t0, EventKind.REST, name, pname, True))
                     break
             for cname in self.colliders:
                 if not self.scene.collides(name, cname):
@@ -134,7 +134,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                        count: int = 50, gap: float = 1e-3) -> None:
         """A ball coming to rest on a moving part bounces ever faster (Zeno); planes have a rest
         state, moving parts do not, so say so instead of running into ``max_events``."""
-        if kind != "collider" or len(events) < count:
+        if kind != EventKind.COLLIDER or len(events) < count:
             return
         recent = events[-count:]
         if all(e.kind == kind and e.ball == ball and e.other == other for e in recent) and \
@@ -148,14 +148,14 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         b = self.balls[ball]
         e_ball = float(b.restitution.detach())
         radius = b.radius
-        if kind == "release":
+        if kind == EventKind.RELEASE:
             grasp = self.scene.grasps[other]
             idx = self.point_index[grasp.collider][0]
             x, v, w = self._held_state(idx, seg.offset, t)
             segs[ball] = self._free(ball, t, x, v, w, released_from=grasp.collider)
             return False
         x, v = seg.state(t)
-        if kind == "plane":
+        if kind == EventKind.PLANE:
             n, _d, e_plane = self.planes[other]
             e = e_ball * e_plane
             vn = float(n @ v)
@@ -168,13 +168,13 @@ class _Detector(_Search, _Refinement, _StoryCheck):
             else:
                 segs[ball] = self._free(ball, t, x, v_new, w_new)
             return rests
-        if kind in ("collider", "catch"):
+        if kind in (EventKind.COLLIDER, EventKind.CATCH):
             cname = self._collider_of(kind, other)
             idx = self.point_index[cname]
             pos, vel = self._points_at.pop((cname, t), None) or self._part_positions(t, idx)
             _, n, vq = self._collider_gap(cname, x[None], pos[None], vel[None])
             n, vq = n[0], vq[0]
-            if kind == "catch":
+            if kind == EventKind.CATCH:
                 self.used_catches.add(other)
                 state = self._point_state(idx[0], t)
                 offset = catch_offset(state.position, state.rotation, x)
@@ -186,7 +186,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                 v_new, w_new = surface_impulse(v, seg.w, n, vq, radius, e, b.friction)
                 segs[ball] = self._free(ball, t, x, v_new, w_new)
             return False
-        if kind == "ball":
+        if kind == EventKind.BALL:
             so = segs[other]
             xo, vo = so.state(t)
             bo = self.balls[other]
@@ -199,7 +199,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
 
     def _collider_of(self, kind: str, other: str) -> str:
         """The collider of a ``collider`` event (``other``) or a catch or release (its grasp's)."""
-        return other if kind == "collider" else self._grasp_collider[other]
+        return other if kind == EventKind.COLLIDER else self._grasp_collider[other]
 
     def _part_positions(self, t: float, indices: list[int]) -> tuple[Tensor, Tensor]:
         if self._refine_frames is not None:

@@ -1,30 +1,58 @@
-"""The detected story's records: :class:`DetectedEvent` and the rules that order events."""
+"""The detected story's records: :class:`EventKind`, :class:`DetectedEvent` and the rules that
+order events."""
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
-__all__ = ["DetectedEvent"]
+__all__ = ["DetectedEvent", "EventKind"]
+
+
+class EventKind(str, enum.Enum):
+    """What an event is. A ``str`` enum: ``EventKind.PLANE == "plane"``, and it prints, formats
+    and serialises as its value, so stories written as strings (sessions, CSV) read back alike."""
+
+    RELEASE = "release"    #: a grasp lets its ball go (``other``: the grasp)
+    PLANE = "plane"        #: a bounce off a plane (``other``: the plane)
+    COLLIDER = "collider"  #: an impact on a collider riding on a body part or prop
+    CATCH = "catch"        #: a grasp catches its ball at a contact with its collider (``other``: the grasp)
+    BALL = "ball"          #: two balls meet (``other``: the second ball)
+    REST = "rest"          #: a ball starts at rest on a plane (``other``: the plane)
+
+    def __str__(self) -> str:
+        return self.value
+
 
 # Differences for refine()'s Taylor expansions on a small step: releases sit on spline knots, where
 # the jerk jumps; a 1e-5 s central difference there is 1e-2 m/s^2 off, a 1e-7 s one 1e-4 (roundoff 1e-8).
 _REFINE_STEP = 1e-7
-_KIND_RANK = {"release": 0, "plane": 1, "collider": 2, "catch": 2, "ball": 3}
+#: the order of events at the same time (then ball, then other)
+_KIND_RANK = {EventKind.RELEASE: 0, EventKind.PLANE: 1, EventKind.COLLIDER: 2, EventKind.CATCH: 2, EventKind.BALL: 3}
 _TIME_TIE = 1e-12
 _INSIDE = 1e-4  # m: a flight this deep inside a collider is a contact that was missed
 
 
 @dataclass(frozen=True)
 class DetectedEvent:
-    """One event of pass 1: ``kind`` is ``plane``, ``collider``, ``ball``, ``catch``, ``release``
-    or ``rest`` (a ball that starts at rest on a plane); ``other`` names the plane, collider,
-    other ball, or (catch/release) the grasp."""
+    """One event of pass 1: its ``time`` (s), ``kind`` (:class:`EventKind`; a string naming one is
+    taken), ``ball``, and ``other``: the plane, collider, other ball, or (catch, release) the
+    grasp; ``rests``: a bounce after which the ball rests on the plane; ``simultaneous``: tied in
+    time with a neighbour."""
 
     time: float
-    kind: str
+    kind: EventKind
     ball: str
     other: str
     rests: bool = False
     simultaneous: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind.__class__ is not EventKind:
+            try:
+                object.__setattr__(self, "kind", EventKind(self.kind))
+            except ValueError:
+                raise ValueError(f"unknown event kind {self.kind!r}; kinds: "
+                                 f"{', '.join(k.value for k in EventKind)}") from None
 
     def at(self, time: float) -> "DetectedEvent":
         """The same event at another ``time`` (``dataclasses.replace`` costs ~2x: a story's

@@ -10,7 +10,7 @@ import torch
 from ..contact import ball_impulse, ball_normal, catch_offset, collider_contact, held_state, surface_impulse
 from ..flight import ballistic
 from ..paths import as_numpy
-from .events import _REFINE_STEP, DetectedEvent
+from .events import EventKind, _REFINE_STEP, DetectedEvent
 from .segments import _Segment, _plane_root, _skew_rows, _taylor_plain
 
 
@@ -27,7 +27,7 @@ class _Refinement:
         event does not converge (the caller keeps the sampled times)."""
         from ...motion.jets import point_values
         h = _REFINE_STEP
-        part = [(k, e) for k, e in enumerate(events) if e.kind in ("collider", "catch", "release")]
+        part = [(k, e) for k, e in enumerate(events) if e.kind in (EventKind.COLLIDER, EventKind.CATCH, EventKind.RELEASE)]
         points_of = {k: self.point_index[self._collider_of(e.kind, e.other)] for k, e in part}  # 1 or 2
         T = torch.tensor([e.time for _, e in part], dtype=torch.float64)
         n = len(part)
@@ -65,40 +65,40 @@ class _Refinement:
         segs = self._start()
         # balls that start at rest must be the story's (rest events come first, at the start)
         initial = self._initial_contacts(segs)
-        if [(e.ball, e.other) for e in initial] != [(e.ball, e.other) for e in events if e.kind == "rest"]:
+        if [(e.ball, e.other) for e in initial] != [(e.ball, e.other) for e in events if e.kind == EventKind.REST]:
             return None
         # per ball: (start time, segment, the event that began it) for verify()
         self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
         out = []
         try:
             for k, e in enumerate(events):
-                if e.kind == "rest":  # at rest from the start
+                if e.kind == EventKind.REST:  # at rest from the start
                     out.append(e.at(self.scene.start_time))
                     continue
                 if k in frames:
                     self._refine_frames = frames[k]
                 seg = segs[e.ball]
                 t = e.time
-                if e.kind == "release":
+                if e.kind == EventKind.RELEASE:
                     t = seg.release
-                elif e.kind == "plane":
+                elif e.kind == EventKind.PLANE:
                     n, d, _ = self.planes[e.other]
                     # the first approaching root of the flight (the prediction may be past it)
                     t = _plane_root(seg, n, d, seg.radius, max(seg.t0, e.time - max_shift))
                     if t is None:
                         return None
                 else:
-                    if e.kind == "ball":
+                    if e.kind == EventKind.BALL:
                         reach = seg.radius + segs[e.other].radius
                     else:
                         collider = self.colliders[self._collider_of(e.kind, e.other)]
                         reach = seg.radius + collider.radius
                     # a core that is one point (a sphere's centre): plain floats, no nearest-point search
-                    sphere = self._refine_plain[k][points_of[k][0]] if e.kind != "ball" and collider.point_core \
+                    sphere = self._refine_plain[k][points_of[k][0]] if e.kind != EventKind.BALL and collider.point_core \
                         else None
                     for _ in range(newton_steps):  # on plain floats
                         x, v = seg.scalar_state(t)
-                        if e.kind == "ball":
+                        if e.kind == EventKind.BALL:
                             xo, vo = segs[e.other].scalar_state(t)
                         elif sphere is not None:
                             xo, vo = _taylor_plain(sphere, t)
@@ -118,7 +118,7 @@ class _Refinement:
                 if rests != e.rests:
                     return None  # a bounce that now comes to rest, or a rest that now bounces
                 out.append(e.at(t))
-                for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
+                for b in (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,):
                     self.timeline[b].append((t, segs[b], out[-1]))
         finally:
             self._refine_frames = None
@@ -134,7 +134,7 @@ class _Refinement:
         seg = segs[ball]
         if b.friction != 0.0 or ball in self.ode_balls:
             return None
-        if kind == "plane":
+        if kind == EventKind.PLANE:
             x0, v0, a = seg._plain()[3:]
             x, v = ballistic(x0, v0, a, t - seg.t0)
             n, _d, e_plane = self.planes[other]
@@ -150,7 +150,7 @@ class _Refinement:
             return False
         if self._refine_frames is None:
             return None
-        if kind == "release":
+        if kind == EventKind.RELEASE:
             grasp = self.scene.grasps[other]
             idx = self.point_index[grasp.collider][0]
             if idx not in self._refine_frames:
@@ -161,13 +161,13 @@ class _Refinement:
             return False
         x0, v0, a = seg._plain()[3:]
         x, v = ballistic(x0, v0, a, t - seg.t0)
-        if kind in ("collider", "catch"):
+        if kind in (EventKind.COLLIDER, EventKind.CATCH):
             cname = self._collider_of(kind, other)
             idx = self.point_index[cname]
             if not self.colliders[cname].point_core or idx[0] not in self._refine_frames:
                 return None
             self._points_at.pop((cname, t), None)
-            if kind == "catch":
+            if kind == EventKind.CATCH:
                 self.used_catches.add(other)
                 p, R, _, _ = self._taylor(idx[0], t)
                 hold = float(self.scene.grasps[other].hold.detach())
@@ -181,7 +181,7 @@ class _Refinement:
             v_new, _ = surface_impulse(v, None, n, vq, b.radius, e)  # frictionless: the spin is kept
             segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
             return False
-        if kind == "ball":
+        if kind == EventKind.BALL:
             so = segs[other]
             bo = self.balls[other]
             if bo.friction != 0.0 or other in self.ode_balls:

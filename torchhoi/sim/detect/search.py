@@ -10,7 +10,7 @@ from torch import Tensor
 
 from ..contact import ball_gap
 from ..contact.arrays import norm
-from .events import _KIND_RANK, _TIME_TIE, DetectedEvent
+from .events import EventKind, _KIND_RANK, _TIME_TIE, DetectedEvent
 from .scans import _gap_and_speed_np, _illinois
 from .segments import _Segment, _plane_root
 
@@ -165,11 +165,11 @@ class _Search:
             for i, name in enumerate(self.ball_names):
                 seg = segs[name]
                 if seg.kind == "held":
-                    cand = (seg.release, _KIND_RANK["release"], i, seg.grasp, "release")
+                    cand = (seg.release, _KIND_RANK[EventKind.RELEASE], i, seg.grasp, EventKind.RELEASE)
                     best = cand if best is None or cand < best else best
                     continue
                 for pname, (n, d, _e) in self.planes.items():
-                    if not scene.collides(name, pname) or (seg.kind == "rest" and seg.rest_plane == pname):
+                    if not scene.collides(name, pname) or (seg.kind == EventKind.REST and seg.rest_plane == pname):
                         continue
                     key = (name, "plane", pname)
                     if key not in roots:
@@ -177,7 +177,7 @@ class _Search:
                             _plane_root(seg, n, d, seg.radius, t_now)
                     t = roots[key]
                     if t is not None:
-                        cand = (t, _KIND_RANK["plane"], i, pname, "plane")
+                        cand = (t, _KIND_RANK[EventKind.PLANE], i, pname, EventKind.PLANE)
                         best = cand if best is None or cand < best else best
                 for cname in self.colliders:
                     if not scene.collides(name, cname):
@@ -191,8 +191,8 @@ class _Search:
                         grasp = next((g for g in self.catches.get((name, cname), [])
                                       if g not in self.used_catches and t >= scene.grasps[g].catch_after), None)
                         catching = grasp is not None
-                        cand = (t, _KIND_RANK["catch" if catching else "collider"], i, grasp if catching else cname,
-                                "catch" if catching else "collider")
+                        cand = (t, _KIND_RANK[EventKind.CATCH if catching else EventKind.COLLIDER], i, grasp if catching else cname,
+                                EventKind.CATCH if catching else EventKind.COLLIDER)
                         best = cand if best is None or cand < best else best
                 for j in range(i + 1, len(self.ball_names)):
                     other = self.ball_names[j]
@@ -203,7 +203,7 @@ class _Search:
                         roots[key] = self._ball_root(seg, segs[other], t_now, self.t_end)
                     t = roots[key]
                     if t is not None:
-                        cand = (t, _KIND_RANK["ball"], i, other, "ball")
+                        cand = (t, _KIND_RANK[EventKind.BALL], i, other, EventKind.BALL)
                         best = cand if best is None or cand < best else best
             if best is None or best[0] > self.t_end:
                 return events
@@ -219,4 +219,4 @@ class _Search:
             rests = self._apply(segs, kind, ball, other, t)
             events.append(DetectedEvent(t, kind, ball, other, rests, simultaneous))
             t_now = t
-            changed = {ball, other} if kind == "ball" else {ball}
+            changed = {ball, other} if kind == EventKind.BALL else {ball}

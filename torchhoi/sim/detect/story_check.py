@@ -6,7 +6,7 @@ import numpy as np
 
 from ..contact import ball_gap
 from ..contact.arrays import norm
-from .events import _INSIDE, DetectedEvent
+from .events import EventKind, _INSIDE, DetectedEvent
 from .scans import _armed, _clear_intervals, _crossings, _gap_and_speed_np
 from .segments import _flight_boxes, _plane_root
 
@@ -26,10 +26,10 @@ class _StoryCheck:
         like a flight, against everything but its plane."""
         pending = {key: list(names) for key, names in self.catches.items()}
         for e in events:  # catches in grasp order, impacts only where no catch was pending
-            if e.kind in ("catch", "collider"):
+            if e.kind in (EventKind.CATCH, EventKind.COLLIDER):
                 queue = pending.get((e.ball, self._collider_of(e.kind, e.other)), [])
                 due = next((g for g in queue if e.time >= self.scene.grasps[g].catch_after), None)
-                if e.kind == "catch":
+                if e.kind == EventKind.CATCH:
                     if due != e.other:
                         return False
                     queue.remove(due)
@@ -57,7 +57,7 @@ class _StoryCheck:
                 if not self.scene.collides(ball, pname) or seg.rest_plane == pname:
                     continue
                 root = _plane_root(seg, n, d, seg.radius, t0 + 1e-9)
-                ends_here = end is not None and end.kind == "plane" and end.other == pname
+                ends_here = end is not None and end.kind == EventKind.PLANE and end.other == pname
                 if root is not None and root < t1 - 1e-9 and not (ends_here and abs(root - t1) < 1e-9):
                     return False
         # colliders: every piece's samples against each collider in one interpolation
@@ -88,10 +88,10 @@ class _StoryCheck:
                 return False
 
             def touches(e) -> bool:  # the event is a contact with this collider
-                return e is not None and e.kind in ("collider", "catch", "release") and \
+                return e is not None and e.kind in (EventKind.COLLIDER, EventKind.CATCH, EventKind.RELEASE) and \
                     self._collider_of(e.kind, e.other) == cname
 
-            ends = np.array([touches(pieces[i][4]) and pieces[i][4].kind != "release" for i in sel])
+            ends = np.array([touches(pieces[i][4]) and pieces[i][4].kind != EventKind.RELEASE for i in sel])
             begun = np.array([touches(begins[i]) for i in sel])
             # no samples within a quarter interval of a contact with this collider at either end
             # of a piece: the gap is ~0 there, and the interval next to such a sample looks like a
@@ -148,7 +148,7 @@ class _StoryCheck:
             if b == a or not self.scene.collides(a, b):
                 continue
             lo, hi = max(s0, r0), min(s1, r1)
-            ends_here = ea is not None and ea is eb and ea.kind == "ball" and hi in (s1, r1)
+            ends_here = ea is not None and ea is eb and ea.kind == EventKind.BALL and hi in (s1, r1)
 
             def pair_gap(T, sa=sa, sb=sb):
                 xa, va = sa.state_np(T)
