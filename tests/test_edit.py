@@ -536,3 +536,27 @@ def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mism
     with pytest.raises(EditError, match="differ from jacrev.*drag"):
         editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
     assert torch.equal(scene.flatten(), before)
+
+
+def test_rows_values_and_the_history_record_are_public():
+    ed = Editor(bouncing(), 1.5)
+    x = state_at(ed, "b", 1.0)
+    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    rows = ed.rows()
+    assert rows.closed_form and rows.J.shape == (3, ed.scene.flatten().numel()) and rows.sizes == [3]
+    torch.testing.assert_close(rows.C, ed.values(), atol=1e-12, rtol=0)
+    slow = Editor(ed.scene, 1.5, fast=False)
+    slow.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ref = slow.rows()
+    assert not ref.closed_form
+    torch.testing.assert_close(rows.J, ref.J, atol=1e-9 * float(ref.J.abs().max()), rtol=0)
+    ed.step({"grab": (x + 0.01).tolist()})
+    record = ed.history_record()
+    other = Editor(ed.scene, 1.5)
+    u_now = ed.scene.flatten()
+    other.restore_history(record)
+    assert other.history == ed.history and other.history_position == 1
+    torch.testing.assert_close(ed.scene.flatten(), u_now)
+    other.undo()
+    with pytest.raises(EditError, match="is not one"):
+        other.restore_history({**record, "position": 5})

@@ -105,7 +105,7 @@ def _fast_parts(editor: Editor, repeats: int) -> dict:
                "track_ms": _median_ms(lambda: track_events(scene, t_end, detected, grid_dt=editor.track_grid_dt,
                                                            refinements=1), repeats),
                "rows_ms": _median_ms(lambda: linearize(scene, detected, t_end, constraints), repeats)}
-    J, C, sizes, _ = editor._rows(scene.flatten(), constraints)
+    J, C, sizes, _, _ = editor.rows()
     # the rows a step solves: the equalities and the violated inequalities (the active set)
     active = torch.cat([(C[o: o + k] > 0) if c.inequality else torch.ones(k, dtype=torch.bool)
                         for c, k, o in zip(constraints, sizes, [sum(sizes[:i]) for i in range(len(sizes))])])
@@ -117,15 +117,14 @@ def _fast_parts(editor: Editor, repeats: int) -> dict:
 def _fd_rows(editor: Editor, columns: list[int], eps: float) -> tuple[torch.Tensor, float]:
     """Central-difference columns of the constraints (values by the same fast simulation) and the
     seconds it took."""
-    constraints = list(editor.constraints.values())
     u = editor.scene.flatten()
     cols = []
     t0 = time.perf_counter()
     for j in columns:
         e = torch.zeros_like(u)
         e[j] = eps
-        plus = editor._fast_rows(u + e, constraints, missing_ok=True)[1]
-        minus = editor._fast_rows(u - e, constraints, missing_ok=True)[1]
+        plus = editor.values(u + e, missing_ok=True)
+        minus = editor.values(u - e, missing_ok=True)
         cols.append((plus - minus) / (2 * eps))
     return torch.stack(cols, -1), time.perf_counter() - t0
 
@@ -142,11 +141,13 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
     u = scene.flatten()
     constraints = list(editor.constraints.values())
     from torchhoi.sim.linear import Unsupported
+    editor.fast = True  # the closed-form path or its reason why not
     try:
-        fast = editor._fast_rows(u, constraints) is not None
-        reason = ""
+        fast, reason = editor.rows(u).closed_form, ""
     except Unsupported as exc:
         fast, reason = False, str(exc)
+    finally:
+        editor.fast = None
     if not fast:
         return _bench_jacrev_only(editor, drag, session_s, repeats, fd_columns or 48, fd_eps, reason)
     # the step's median over 3x repeats drag steps (after 2 warm-up ones): a step is ~10 ms and
@@ -158,7 +159,7 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
     u = scene.flatten()
     n_u = u.numel()
     constraints = list(editor.constraints.values())  # the drag may have been dropped
-    J, C, _, story = editor._rows(u, constraints)
+    J, C, _, story, _ = editor.rows(u)
     row = {"n_controls": n_u, "n_contacts": sum(_contacts(story.detected).values()),
            "contacts": _contacts(story.detected), "n_constraints": len(constraints), "n_rows": int(J.shape[0]),
            "session_s": round(session_s, 2), "fast_path": True, "step_ms_median": round(statistics.median(steps), 2),
@@ -192,7 +193,7 @@ def _bench_jacrev_only(editor: Editor, drag, session_s: float, repeats: int, fd_
     u = editor.scene.flatten()
     n_u = u.numel()
     constraints = list(editor.constraints.values())
-    J, C, _, story = editor._rows(u, constraints)
+    J, C, _, story, _ = editor.rows(u)
     rng = random.Random(0)
     cols = sorted(rng.sample(range(n_u), min(fd_columns, n_u)))
     t0 = time.perf_counter()
@@ -201,8 +202,7 @@ def _bench_jacrev_only(editor: Editor, drag, session_s: float, repeats: int, fd_
         for j in cols:
             e = torch.zeros_like(u)
             e[j] = fd_eps
-            fd.append((editor._evaluate(u + e, constraints, missing_ok=True)[1]
-                       - editor._evaluate(u - e, constraints, missing_ok=True)[1]) / (2 * fd_eps))
+            fd.append((editor.values(u + e, missing_ok=True) - editor.values(u - e, missing_ok=True)) / (2 * fd_eps))
     seconds = time.perf_counter() - t0
     step = statistics.median(r.milliseconds for r in reports[1:])
     fd_ms = seconds * 1e3 * n_u / len(cols)
@@ -261,7 +261,7 @@ def _world_step(repeats: int, **size) -> dict:
     # a held drag converges until u stops changing, and then a step is a cache hit (a 1.2 ms
     # "step" set the knot sweep's slope to 1.5 in one run): steps that moved u are timed
     timed = [r.milliseconds for r, m in zip(reports[1:], moved[1:]) if m] or [r.milliseconds for r in reports[1:]]
-    story = editor._rows(scene.flatten(), list(editor.constraints.values()))[3]
+    story = editor.rows().story
     return {**size, "n_controls": scene.flatten().numel(), "n_contacts": sum(_contacts(story.detected).values()),
             "step_ms": round(statistics.median(timed), 2), "steps_timed": len(timed)}
 

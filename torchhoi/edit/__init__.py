@@ -1,6 +1,7 @@
 """Editing: constraints, the KKT step, drags, drift-free updates, undo/redo, sessions, export."""
 from .constraints import BallOnPart, BallState, Clearance, Collision, Constraint, FootPlant, PartState, from_spec
 from .editor import EditError, Editor, StepReport
+from .evaluation import Rows
 from .kkt import KKTSolution, solve_kkt
 from .session import (SessionError, export_balls_csv, export_bvh, export_events_csv, export_npz, load_session,
                       save_session)
@@ -16,6 +17,7 @@ __all__ = [
     "FootPlant",
     "KKTSolution",
     "PartState",
+    "Rows",
     "SessionError",
     "StepReport",
     "export_balls_csv",

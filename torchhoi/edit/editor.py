@@ -332,6 +332,25 @@ class Editor(_Evaluation):
     def history_position(self) -> int:
         return self._history.position
 
+    def history_record(self) -> dict:
+        """The history as plain data (a session file's): ``states`` (control name -> value, copies),
+        ``labels``, ``position``, and ``u`` now."""
+        h = self._history
+        return {"states": [{k: v.clone() for k, v in s.items()} for s in h.states], "labels": list(h.labels),
+                "position": h.position, "u": self.scene.flatten()}
+
+    def restore_history(self, record: dict) -> None:
+        """Take over a :meth:`history_record` (of an editor on a scene with the same controls):
+        its states, labels and position, and its ``u`` put into the scene."""
+        states, labels, position = list(record["states"]), list(record["labels"]), int(record["position"])
+        if len(states) != len(labels) or not 0 <= position < len(states):
+            raise EditError(f"a history of {len(states)} states and {len(labels)} labels at position {position} "
+                            "is not one")
+        u = torch.as_tensor(record["u"], dtype=torch.float64)
+        self.scene.unflatten(u)  # the layout must match: raises otherwise, before anything changes
+        self._history = _History([dict(s) for s in states], labels, position)
+        self._apply(u)
+
     def undo(self, steps: int = 1) -> None:
         if steps > self._history.position:
             raise EditError(f"cannot undo {steps} steps: only {self._history.position} in the history")

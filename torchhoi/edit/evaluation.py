@@ -13,7 +13,7 @@ from torch import Tensor
 from .._functional import call_with
 from ..sim import detect_events, replay, simulate
 from ..sim.detect import track_events
-from ..sim.trajectory import Story
+from ..sim.trajectory import Story, Trajectory
 from .constraints import Constraint
 from .report import EditError
 
@@ -32,9 +32,36 @@ class _FastEntry(NamedTuple):
     lin: object
 
 
+class Rows(NamedTuple):
+    """The constraints' residuals ``C`` ``(m,)`` and rows ``J = dC/du`` ``(m, n_u)`` at a point, the
+    number of rows of each constraint (``sizes``, in the editor's order), the ``story`` they were
+    taken on, and whether the closed-form path took them (``closed_form``; else ``jacrev``
+    through the replay)."""
+
+    J: Tensor
+    C: Tensor
+    sizes: list
+    story: Story
+    closed_form: bool
+
+
 class _Evaluation:
     """The evaluation half of :class:`~torchhoi.edit.Editor` (a mixin: it reads the editor's
     ``scene``, ``t_end``, options and caches)."""
+
+    def rows(self, u: Tensor | None = None) -> Rows:
+        """Every constraint's residuals and rows at ``u`` (default: the scene's parameters now): the
+        linearisation a step solves with, for a script that wants it (a learned prior's
+        training loss on constraint residuals, a custom solver)."""
+        u = self.scene.flatten() if u is None else torch.as_tensor(u, dtype=torch.float64)
+        J, C, sizes, story = self._rows(u, list(self.constraints.values()))
+        return Rows(J, C, list(sizes), story, not isinstance(story, Trajectory))
+
+    def values(self, u: Tensor | None = None, *, missing_ok: bool = False) -> Tensor:
+        """Every constraint's residuals at ``u`` (default: now), flat, in the editor's order; with
+        ``missing_ok`` a constraint whose event left the story reads NaN instead of raising."""
+        u = self.scene.flatten() if u is None else torch.as_tensor(u, dtype=torch.float64)
+        return self._evaluate(u, list(self.constraints.values()), missing_ok=missing_ok)[1]
 
     def trajectory(self):
         """The scene's trajectory now (:class:`~torchhoi.sim.Trajectory`). The story that the last

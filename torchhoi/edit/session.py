@@ -48,16 +48,16 @@ def _atomic_write(path: Path, write) -> None:
 
 def save_session(editor: Editor, path: str | os.PathLike) -> None:
     """Write the editor's state (see the module docstring)."""
-    h = editor._history
+    h = editor.history_record()
     payload = {
         "format": FORMAT,
         "version": VERSION,
         "control_names": editor.scene.control_names(),
-        "u": editor.scene.flatten(),
+        "u": h["u"],
         "constraints": [c.spec() for c in editor.constraints.values()],
-        "history": [{k: v.clone() for k, v in s.items()} for s in h.states],
-        "labels": list(h.labels),
-        "position": h.position,
+        "history": h["states"],
+        "labels": h["labels"],
+        "position": h["position"],
         "t_end": editor.t_end,
     }
     _atomic_write(Path(path), lambda tmp: torch.save(payload, tmp))
@@ -78,10 +78,8 @@ def load_session(path: str | os.PathLike, scene, **editor_options) -> Editor:
     if payload["control_names"] != scene.control_names():
         raise SessionError(f"{path}: the session was made for a scene with other control parameters")
     editor = Editor(scene, payload["t_end"], **editor_options)
-    editor._history.states = [dict(s) for s in payload["history"]]
-    editor._history.labels = list(payload["labels"])
-    editor._history.position = int(payload["position"])
-    editor._apply(payload["u"])
+    editor.restore_history({"states": payload["history"], "labels": payload["labels"], "position": payload["position"],
+                            "u": payload["u"]})
     for spec in payload["constraints"]:
         editor.constraints[spec["name"]] = from_spec(spec)
     return editor
