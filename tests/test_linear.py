@@ -285,3 +285,21 @@ def test_display_positions_of_the_closed_form_story_are_the_replays():
             torch.testing.assert_close(shown[b], traj.state(b, t).position, atol=1e-12, rtol=0)
     held = {s.kind for segs in lin.segments.values() for s in segs}
     assert held == {"free", "held"}
+
+
+def test_rows_through_ball_pair_impacts_match_jacrev():
+    """Two balls meeting twice over a floor (the impulse's local Jacobians by jacrev on
+    contact.ball_pair's definitions, chained), against jacrev through the replay."""
+    from torchhoi.sim import Ball, Plane, Scene
+    scene = Scene()
+    scene.add_ball("a", Ball([0.0, 1.0, 0.0], [1.0, 1.0, 0.02], radius=0.1, mass=0.2, restitution=0.9))
+    scene.add_ball("b", Ball([1.0, 1.05, 0.0], [-1.0, 1.0, 0.0], radius=0.12, mass=0.5, restitution=0.7))
+    scene.add_plane("floor", Plane())
+    detected = detect_events(scene, 1.2)
+    assert sum(e.kind == "ball" for e in detected) >= 1 and any(e.kind == "plane" for e in detected)
+    constraints = [BallState(f"at_{b}", ball=b, time=1.1, target=[0.0, 0.0, 0.0]) for b in ("a", "b")]
+    constraints.append(BallState("v", ball="b", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
+    C0, J0 = _jacrev_rows(scene, detected, 1.2, constraints)
+    C1, J1 = _fast_rows(scene, detected, 1.2, constraints)
+    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
+    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()

@@ -9,6 +9,17 @@ from torch import Tensor
 from .records import _Seg, _skew
 
 
+def _local_jacobians(fn, args: tuple) -> tuple[Tensor, tuple[Tensor, ...]]:
+    """``fn(*args)`` and its Jacobians in each argument by ``torch.func.jacrev`` (an interaction's
+    definition at one event: a few inputs, a few outputs), detached. The closed-form pass runs in
+    inference mode, where torch.func cannot record: the arguments are taken out of it first."""
+    with torch.inference_mode(False):
+        args = tuple(a.clone() for a in args)
+        value = fn(*args)
+        jac = torch.func.jacrev(fn, argnums=tuple(range(len(args))))(*args)
+    return value.detach(), tuple(j.detach() for j in jac)
+
+
 class _EventAlgebra:
     """Values and Jacobians of one event's pieces (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
 

@@ -9,9 +9,9 @@ from torch import Tensor
 
 from ...motion import BodyPart
 from ...motion.jets import PointJets, point_jets
-from ..contact import collider_contact, surface_impulse
+from ..contact import ball_impulse, ball_normal, collider_contact, surface_impulse
 from ..detect import DetectedEvent
-from .algebra import _EventAlgebra
+from .algebra import _EventAlgebra, _local_jacobians
 from .queries import _Queries
 from .records import D, Unsupported, _ParameterLookup, _Seg, _skew, control_columns
 
@@ -249,22 +249,16 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                 delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, xo, dxo, vo,
                                                                  ball.radius + other.radius)
                 xo, dxo, vo, dvo = self._later(so, xo, dxo, vo, dvo, delta, dt_c)
-                y, dy = x - xo, dx - dxo
-                dist = torch.linalg.vector_norm(y)
-                n = y / dist
-                dn = (eye - torch.outer(n, n)) @ dy / dist
                 e_o, de_o = self.param(f"balls.{e.other}.restitution")
                 eps, d_eps = e_b * e_o, e_o * de_b + e_b * de_o
-                rel, d_rel = v - vo, dv - dvo
-                vn = n @ rel
-                d_vn = n @ d_rel + rel @ dn
-                k = 1.0 / (1.0 / ball.mass + 1.0 / other.mass)
-                j = -(1 + eps) * vn * k
-                dj = -(d_eps * vn + (1 + eps) * d_vn) * k
-                segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v + j / ball.mass * n,
-                                         dv + (torch.outer(n, dj) + j * dn) / ball.mass, g))
-                segs[e.other].append(_Seg("free", t_c, dt_c, xo, dxo, vo - j / other.mass * n,
-                                          dvo - (torch.outer(n, dj) + j * dn) / other.mass, g))
+
+                def pair(x, xo, v, vo, eps, ma=ball.mass, mb=other.mass):  # contact.ball_pair's definitions
+                    return torch.cat(ball_impulse(v, vo, ball_normal(x, xo), eps, ma, mb))
+
+                out, (Jx, Jxo, Jv, Jvo, Je) = _local_jacobians(pair, (x, xo, v, vo, torch.as_tensor(eps, dtype=D)))
+                d_out = Jx @ dx + Jxo @ dxo + Jv @ dv + Jvo @ dvo + Je[:, None] * d_eps[None, :]
+                segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, out[:3], d_out[:3], g))
+                segs[e.other].append(_Seg("free", t_c, dt_c, xo, dxo, out[3:], d_out[3:], g))
             else:
                 raise AssertionError(e.kind)
             self.events.append((e, t_c, dt_c))
@@ -293,12 +287,9 @@ class LinearTrajectory(_EventAlgebra, _Queries):
             _, n, vq = collider_contact(collider, x, pv[:k], pv[k:])
             return surface_impulse(v, None, n, vq, ball.radius, eps)[0]
 
-        with torch.inference_mode(False):  # the closed-form pass runs in inference mode; torch.func needs autograd
-            xs_, P_ = xs.clone(), [p.clone() for p in P]
-            g_value = gap(xs_, *P_)
-            jac = torch.func.jacrev(gap, argnums=tuple(range(k + 1)))(xs_, *P_)
-            _, n, vq = collider_contact(collider, xs_, P_, V)
-            g_dot = float(n @ (vs - vq))
+        g_value, jac = _local_jacobians(gap, (xs, *P))
+        _, n, vq = collider_contact(collider, xs, P, V)
+        g_dot = float(n @ (vs - vq))
         dg = jac[0] @ dxs + sum(jac[1 + i] @ jets[i][6] for i in range(k))
         delta = -float(g_value) / g_dot
         t_c, dt_c = t_star + delta, -dg / g_dot
@@ -310,11 +301,8 @@ class LinearTrajectory(_EventAlgebra, _Queries):
         dV_c = [torch.addr(j[8], j[4], dt_c) for j in jets]
         e_c, de_c = self.param(f"colliders.{e.other}.restitution")
         eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
-        with torch.inference_mode(False):
-            args = [t.clone() for t in (x, v, torch.as_tensor(eps, dtype=D), *P_c, *V_c)]
-            v_new = impulse(*args)
-            F = torch.func.jacrev(impulse, argnums=tuple(range(len(args))))(*args)
+        v_new, F = _local_jacobians(impulse, (x, v, torch.as_tensor(eps, dtype=D), *P_c, *V_c))
         dv_new = F[0] @ dx + F[1] @ dv + F[2][:, None] * d_eps[None, :] + \
             sum(F[3 + i] @ dP_c[i] + F[3 + k + i] @ dV_c[i] for i in range(k))
-        segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new.detach(), dv_new, g))
+        segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
         return t_c, dt_c
