@@ -62,7 +62,7 @@ class PartPaths:
     """Positions and velocities of ``points`` on a grid of spacing ``dt`` over ``[start, end]``.
 
     With ``frames=True`` the points' rotations and angular velocities are sampled too (chain-only
-    kinematics, :func:`~torchhoi.motion.jets.point_values`), so that held balls and catch offsets
+    kinematics, :func:`~torchhoi.motion.chains.point_values`), so that held balls and catch offsets
     can be interpolated (:meth:`frame_np`, :meth:`held_np`) instead of evaluated exactly: the
     fast path's detection, whose event times the differentiable pass then refines by its Newton
     step on exact values.
@@ -78,7 +78,7 @@ class PartPaths:
         self.np_rotations = self.np_angular = None
         self.extra = None  # (times, positions, rotations, velocities, angular velocities) at extra_times
         if self.points and frames:
-            from ..motion.jets import point_values
+            from ..motion.chains import point_values
             by_motion: dict[int, list[int]] = {}
             for i, p in enumerate(self.points):
                 by_motion.setdefault(id(p.motion), []).append(i)

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from .._functional import call_with, current_tensors
 from ..motion import BodyPart, BodyPartState, body_part_states
-from ..motion.jets import point_values
+from ..motion.chains import point_values
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
 from .contact import held_state
 from .detect import DetectedEvent
@@ -146,7 +146,7 @@ class Trajectory(Story):
         (a viewer's trails and a loss over all balls cost one kinematics call, not one per
         segment). ``detached=True``: values only (no graph; a display), the parts by the
         chain-only kinematics of event detection
-        (:func:`~torchhoi.motion.jets.point_values`)."""
+        (:func:`~torchhoi.motion.chains.point_values`)."""
         balls = list(self.segments) if balls is None else list(balls)
         for ball in balls:
             if ball not in self.segments:

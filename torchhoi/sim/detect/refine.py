@@ -25,7 +25,7 @@ class _Refinement:
         values with every event moved by Newton steps on its exact gap, the parts extended to
         the new times by Taylor expansion (their times moved by ~1e-7 s). Returns None if an
         event does not converge (the caller keeps the sampled times)."""
-        from ...motion.jets import point_values
+        from ...motion.chains import point_values
         h = _REFINE_STEP
         part = [(k, e) for k, e in enumerate(events) if e.kind in (EventKind.COLLIDER, EventKind.CATCH, EventKind.RELEASE)]
         points_of = {k: self.point_index[self._collider_of(e.kind, e.other)] for k, e in part}  # 1 or 2

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from ...motion import BodyPart
-from ...motion.jets import point_values
+from ...motion.chains import point_values
 from ..detect import DetectedEvent
 from ..flight import ballistic
 from .records import D, StateJet, _PLACEHOLDERS, _Seg
