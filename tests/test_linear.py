@@ -36,6 +36,15 @@ def _jacrev_rows(scene, detected, t_end, constraints):
     return f(u).detach(), jacrev(f)(u)
 
 
+def _rows_agree(scene, detected, t_end, constraints):
+    """Assert that the closed-form values and rows are jacrev's through the replay; return jacrev's."""
+    C0, J0 = _jacrev_rows(scene, detected, t_end, constraints)
+    C1, J1 = _fast_rows(scene, detected, t_end, constraints)
+    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
+    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+    return C0, J0
+
+
 def _fast_rows(scene, detected, t_end, constraints, **options):
     _, rows = linearize(scene, detected, t_end, constraints, **options)
     return torch.cat([r[0] for r in rows]), torch.cat([r[1].reshape(-1, scene.flatten().numel()) for r in rows])
@@ -150,10 +159,7 @@ def test_rows_match_jacrev_on_the_paddles():
     constraints.append(BallState("speed", ball="ball0", time=0.9, quantity="velocity", axes="xy", target=[0.0, 0.0]))
     joint = scene.characters[character].skeleton.joint_names[-1]
     constraints.append(PartState("part", character=character, joint=joint, time=0.7, target=[0.0, 0.0, 0.0]))
-    C0, J0 = _jacrev_rows(scene, detected, 1.6, constraints)
-    C1, J1 = _fast_rows(scene, detected, 1.6, constraints)
-    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+    C0, J0 = _rows_agree(scene, detected, 1.6, constraints)
 
 
 def _caught_juggling():
@@ -180,10 +186,7 @@ def test_clearance_rows_through_a_catch_match_jacrev():
                    Clearance("other_first", ball="b1", other="b0", start=0.85, end=1.25, distance=0.2, samples=7),
                    Clearance("hand", ball="b0", other="juggler:RightHand", start=0.7, end=1.3, distance=0.05,
                              samples=9)]
-    C0, J0 = _jacrev_rows(scene, detected, 1.35, constraints)
-    C1, J1 = _fast_rows(scene, detected, 1.35, constraints)
-    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+    C0, J0 = _rows_agree(scene, detected, 1.35, constraints)
 
 
 def test_rows_match_jacrev_through_a_catch_and_a_release():
@@ -198,10 +201,7 @@ def test_rows_match_jacrev_through_a_catch_and_a_release():
                    BallState("thrown", ball="b0", time=1.3, target=[0.0, 1.0, 0.0], quantity="velocity"),
                    BallOnPart("arrive", ball="b1", character="juggler", joint="RightHand", time=1.2),
                    Clearance("apart", ball="b1", other="b2", start=1.15, end=1.3, distance=0.2, samples=5)]
-    C0, J0 = _jacrev_rows(scene, detected, 1.35, constraints)
-    C1, J1 = _fast_rows(scene, detected, 1.35, constraints)
-    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+    C0, J0 = _rows_agree(scene, detected, 1.35, constraints)
     # detection on sampled paths (no exact kinematics) finds the same story; the refinement
     # passes bring the rows back to those at the exact roots
     rough = detect_events(scene, 1.35, exact=False, grid_dt=1 / 60)
@@ -248,10 +248,7 @@ def test_rows_match_jacrev_on_a_moving_capsule():
     assert {e.ball for e in detected if e.other == "bar"} == {"high", "end"}
     constraints = [BallState(f"at_{b}", ball=b, time=1.15, target=[0.0, 0.0, 0.0]) for b in ("high", "end")]
     constraints.append(BallState("v", ball="high", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
-    C0, J0 = _jacrev_rows(scene, detected, 1.2, constraints)
-    C1, J1 = _fast_rows(scene, detected, 1.2, constraints)
-    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+    C0, J0 = _rows_agree(scene, detected, 1.2, constraints)
 
 
 def test_rows_match_jacrev_through_bounces_on_an_editable_plane():
@@ -265,10 +262,7 @@ def test_rows_match_jacrev_through_bounces_on_an_editable_plane():
     assert any(n.startswith("planes.ground.") for n in scene.control_names())
     constraints = [BallState("at", ball="b", time=1.45, target=[0.0, 0.0, 0.0]),
                    BallState("v", ball="b", time=1.2, quantity="velocity", target=[0.0, 0.0, 0.0])]
-    C0, J0 = _jacrev_rows(scene, detected, 1.5, constraints)
-    C1, J1 = _fast_rows(scene, detected, 1.5, constraints)
-    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+    C0, J0 = _rows_agree(scene, detected, 1.5, constraints)
 
 
 def test_display_positions_of_the_closed_form_story_are_the_replays():
@@ -299,7 +293,4 @@ def test_rows_through_ball_pair_impacts_match_jacrev():
     assert sum(e.kind == "ball" for e in detected) >= 1 and any(e.kind == "plane" for e in detected)
     constraints = [BallState(f"at_{b}", ball=b, time=1.1, target=[0.0, 0.0, 0.0]) for b in ("a", "b")]
     constraints.append(BallState("v", ball="b", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
-    C0, J0 = _jacrev_rows(scene, detected, 1.2, constraints)
-    C1, J1 = _fast_rows(scene, detected, 1.2, constraints)
-    assert torch.allclose(C1, C0, atol=1e-12, rtol=0)
-    assert (J1 - J0).abs().max() <= ROWS_RTOL * J0.abs().max()
+    C0, J0 = _rows_agree(scene, detected, 1.2, constraints)
