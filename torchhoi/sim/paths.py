@@ -16,7 +16,7 @@ from torch import Tensor
 from ..motion import BodyPart, body_part_states
 from .contact.grasp import held_state
 
-__all__ = ["PartPaths", "as_numpy", "cross_np", "hermite_np", "skew_np"]
+__all__ = ["PartPaths", "as_numpy", "hermite_np", "skew_np"]
 
 
 def as_numpy(t: Tensor) -> np.ndarray:
@@ -46,11 +46,6 @@ def _hermite(p0, p1, v0, v1, s, h):
     pos = (2 * s3 - 3 * s2 + 1) * p0 + (s3 - 2 * s2 + s) * m0 + (3 * s2 - 2 * s3) * p1 + (s3 - s2) * m1
     vel = ((6 * s2 - 6 * s) * (p0 - p1) + (3 * s2 - 4 * s + 1) * m0 + (3 * s2 - 2 * s) * m1) / h
     return pos, vel
-
-
-def cross_np(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a x b`` of two 3-vectors (``np.cross`` costs ~10x more on a single pair)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def skew_np(w: np.ndarray) -> np.ndarray:

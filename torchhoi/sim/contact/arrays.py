@@ -12,10 +12,12 @@ __all__ = ["cross", "where", "minimum", "norm"]
 
 
 def cross(a, b):
-    """``a x b`` over the last axis."""
+    """``a x b`` over the last axis (NumPy: by components, ``np.cross`` costs ~10x on one pair)."""
     if isinstance(a, torch.Tensor):
         return torch.linalg.cross(a, b, dim=-1)
-    return np.cross(a, b)
+    a0, a1, a2, b0, b1, b2 = a[..., 0], a[..., 1], a[..., 2], b[..., 0], b[..., 1], b[..., 2]
+    parts = [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]
+    return np.array(parts) if np.ndim(a0) == 0 else np.stack(parts, -1)
 
 
 def where(condition, a, b):
