@@ -204,3 +204,15 @@ def test_event_kinds_are_an_enum_that_reads_and_writes_as_strings():
     assert f"{e.kind}" == str(e.kind) == "plane" and json.dumps(e.kind) == '"plane"'
     with pytest.raises(ValueError, match="unknown event kind 'bounce'; kinds: release, plane"):
         DetectedEvent(0.5, "bounce", "b", "floor")
+
+
+def test_a_pickled_scene_leaves_its_cached_layout_behind():
+    import pickle
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 1.0, 0.0], [0.0, 0.0, 0.0], radius=0.1))
+    s.add_plane("floor", Plane())
+    u = s.flatten()  # makes the layout cache
+    assert s.__dict__["_layout"] is not None
+    copy = pickle.loads(pickle.dumps(s))
+    assert copy.__dict__["_layout"] is None
+    assert torch.equal(copy.flatten(), u) and copy.control_names() == s.control_names()

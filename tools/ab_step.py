@@ -53,7 +53,6 @@ def _scene_bytes(name: str) -> bytes:
     editor = Editor(scene, horizon)
     script(editor)
     drag = _add_drag(editor)
-    scene._changed()  # no cached layout: the two versions cache different things
     return pickle.dumps((scene, editor.t_end, list(editor.constraints.values()), drag))
 
 

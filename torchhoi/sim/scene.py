@@ -77,6 +77,13 @@ class Scene(nn.Module):
         """Forget the cached layout of u (a part, a grasp or a frozen group was added or removed)."""
         self.__dict__["_layout"] = None
 
+    def __getstate__(self) -> dict:
+        """Pickled without the cached layout of u (derived; versions of torchhoi cache different
+        things): it is made again on first use."""
+        state = self.__dict__.copy()
+        state["_layout"] = None
+        return state
+
     def _check_name(self, name: str) -> None:
         self._changed()
         if not name or "." in name:
