@@ -9,9 +9,9 @@ from typing import NamedTuple, Sequence
 import torch
 from torch import Tensor
 
-from .body_part import BodyPart
+from .body_part import BodyPart, BodyPartState
 
-__all__ = ["point_values", "set_compiled", "compiled_sizes"]
+__all__ = ["part_values", "point_values", "set_compiled", "compiled_sizes"]
 
 
 class _Chains(NamedTuple):
@@ -308,3 +308,17 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
     with torch.no_grad():
         h, hd = motion.dofs_and_rates(times, chains.dofs)  # the chains' columns (~40 of ~100 on a body)
         return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
+
+
+def part_values(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:
+    """:func:`~torchhoi.motion.body_part_states` as detached values (fields ``(*t.shape, ...)``),
+    for points on any motions: one chain-only :func:`point_values` pass per motion."""
+    out: dict[int, BodyPartState] = {}
+    by_motion: dict[int, list[BodyPart]] = {}
+    for p in points:
+        by_motion.setdefault(id(p.motion), []).append(p)
+    for group in by_motion.values():
+        fields = point_values(group, t.reshape(-1))
+        for k, p in enumerate(group):
+            out[id(p)] = BodyPartState(*(f[:, k].reshape(*t.shape, *f.shape[2:]) for f in fields))
+    return [out[id(p)] for p in points]

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from .._functional import call_with, current_tensors
 from ..motion import BodyPart, BodyPartState, body_part_states
-from ..motion.chains import point_values
+from ..motion.chains import part_values
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
 from .contact import held_state
 from .detect import DetectedEvent
@@ -146,7 +146,7 @@ class Trajectory(Story):
         (a viewer's trails and a loss over all balls cost one kinematics call, not one per
         segment). ``detached=True``: values only (no graph; a display), the parts by the
         chain-only kinematics of event detection
-        (:func:`~torchhoi.motion.chains.point_values`)."""
+        (:func:`~torchhoi.motion.chains.part_values`)."""
         balls = list(self.segments) if balls is None else list(balls)
         for ball in balls:
             if ball not in self.segments:
@@ -156,7 +156,7 @@ class Trajectory(Story):
         with torch.no_grad() if detached else contextlib.nullcontext():
             parts = {}
             if held_points:
-                evaluate = _point_values if detached else body_part_states
+                evaluate = part_values if detached else body_part_states
                 found = call_with(self.scene, self._tensors, evaluate, held_points, t)
                 parts = {id(p): s for p, s in zip(held_points, found)}
             out = {b: self._ball_state(self.segments[b], t, parts) for b in balls}
@@ -212,17 +212,3 @@ class Trajectory(Story):
         for e in self.detected:
             kinds[e.kind] = kinds.get(e.kind, 0) + 1
         return f"Trajectory({len(self.events)} events {kinds}, t_end={self.t_end:g})"
-
-
-def _point_values(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:
-    """:func:`~torchhoi.motion.body_part_states` as detached values, by the chain-only kinematics
-    (one pass per motion)."""
-    out: dict[int, BodyPartState] = {}
-    by_motion: dict[int, list[BodyPart]] = {}
-    for p in points:
-        by_motion.setdefault(id(p.motion), []).append(p)
-    for group in by_motion.values():
-        fields = point_values(group, t.reshape(-1))
-        for k, p in enumerate(group):
-            out[id(p)] = BodyPartState(*(f[:, k].reshape(*t.shape, *f.shape[2:]) for f in fields))
-    return [out[id(p)] for p in points]

@@ -20,10 +20,11 @@ NumPy arrays (detection's sampled scans), and is tested against ``torch.func`` a
 hand-derived derivatives of these maps; its rows are tested against ``jacrev`` through the replay.
 """
 from .ball_pair import ball_gap, ball_impulse, ball_normal
-from .collider import capsule_closest, collider_contact, core_point
-from .grasp import catch_offset, held_state
+from .collider import box_point, capsule_closest, collider_contact, segment_point
+from .grasp import catch_offset, held_position, held_state
 from .plane import plane_gap, plane_root
 from .surface import SOLID_SPHERE, surface_impulse
 
-__all__ = ["SOLID_SPHERE", "ball_gap", "ball_impulse", "ball_normal", "capsule_closest", "catch_offset", "collider_contact",
-           "core_point", "held_state", "plane_gap", "plane_root", "surface_impulse"]
+__all__ = ["SOLID_SPHERE", "ball_gap", "ball_impulse", "ball_normal", "box_point", "capsule_closest", "catch_offset",
+           "collider_contact", "held_position", "held_state", "plane_gap", "plane_root", "segment_point",
+           "surface_impulse"]

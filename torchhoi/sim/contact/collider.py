@@ -6,14 +6,15 @@ The collider's core point nearest the ball centre ``x`` is ``q`` (sphere: ``c``;
 ``q = a + s (b - a)`` with ``s = clip((x - a) . (b - a) / |b - a|^2, 0, 1)``; box:
 ``q = c + sum_i s_i u_i`` with ``s_i = clip((x - c) . u_i / |u_i|^2, -1, 1)``) and that material
 point moves at ``v_q`` (its points' velocities interpolated with the same weights: exact for a
-rigid body, whose velocity field is affine in position). Gap ``g = |x - q| - r_c - r``, normal ``n = (x - q) / |x - q|`` (from
-the collider to the ball), gap rate ``n . (v - v_q)``; the impulse is :mod:`.surface`'s with
+rigid body, whose velocity field is affine in position). Gap ``g = |x - q| - r_c - r``, normal
+``n = (x - q) / |x - q|`` (from the collider to the ball), gap rate ``n . (v - v_q)``; the impulse is :mod:`.surface`'s with
 ``v_s = v_q``. A bound on the gap rate over an interval (for scans that must not tunnel) is
 ``|v - v_q|`` plus, for a capsule, how fast its ends move apart, ``|v_b - v_a|``.
 
-Which core a collider has is the collider's own. A collider (:class:`~torchhoi.sim.SphereCollider`,
-:class:`~torchhoi.sim.CapsuleCollider`, :class:`~torchhoi.sim.BoxCollider`) is an ``nn.Module`` with ``points`` (body-part frames on
-one motion), ``radius`` and a ``restitution`` parameter, and says
+Which core a collider has is the collider's own. A collider
+(:class:`~torchhoi.sim.SphereCollider`, :class:`~torchhoi.sim.CapsuleCollider`,
+:class:`~torchhoi.sim.BoxCollider`) is an ``nn.Module`` with ``points`` (body-part frames on one
+motion), ``radius`` and a ``restitution`` parameter, and says
 
 * ``core_point(x, positions, velocities)``: the core point nearest ``x`` and its velocity (these
   functions; tensors or NumPy arrays, batched over leading axes);
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 from .arrays import norm
 
-__all__ = ["box_point", "capsule_closest", "segment_point", "collider_contact", "core_point"]
+__all__ = ["box_point", "capsule_closest", "segment_point", "collider_contact"]
 
 
 def capsule_closest(x, a, b):
@@ -53,12 +54,6 @@ def box_point(x, c, axis_points, vc, axis_velocities):
         s = (((x - c) * u).sum(-1) / (u * u).sum(-1)).clip(-1.0, 1.0)[..., None]
         q, vq = q + s * u, vq + s * (vp - vc)
     return q, vq
-
-
-def core_point(collider, x, positions, velocities):
-    """``collider``'s core point nearest ``x`` and its velocity, from its points' ``positions`` and
-    ``velocities`` (sequences, one ``(..., 3)`` per point of ``collider.points``)."""
-    return collider.core_point(x, positions, velocities)
 
 
 def collider_contact(collider, x, positions, velocities):

@@ -13,12 +13,17 @@ from __future__ import annotations
 
 from .arrays import cross
 
-__all__ = ["catch_offset", "held_state"]
+__all__ = ["catch_offset", "held_position", "held_state"]
 
 
 def catch_offset(p, R, x):
     """``R^T (x - p)``: the ball centre ``x`` ``(..., 3)`` in the hand's frame ``(p, R)``."""
     return (R.swapaxes(-1, -2) @ (x - p)[..., None])[..., 0]
+
+
+def held_position(p, R, offset):
+    """``p + R o``: where a ball held at ``offset`` by a hand at ``(p, R)`` is."""
+    return p + (R @ offset[..., None])[..., 0]
 
 
 def held_state(p, R, v, w, offset):

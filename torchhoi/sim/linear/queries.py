@@ -8,7 +8,8 @@ import torch
 from torch import Tensor
 
 from ...motion import BodyPart
-from ...motion.chains import point_values
+from ...motion.chains import part_values
+from ..contact import held_position
 from ..detect import DetectedEvent
 from ..flight import ballistic
 from .records import D, StateJet, _PLACEHOLDERS, _Seg
@@ -145,13 +146,7 @@ class _Queries:
         times = torch.as_tensor(times, dtype=D).reshape(-1)
         held = list({id(s.point): s.point for segs in self.segments.values() for s in segs
                      if s.kind == "held"}.values())
-        frames: dict[int, tuple[Tensor, Tensor]] = {}
-        by_motion: dict[int, list[BodyPart]] = {}
-        for p in held:
-            by_motion.setdefault(id(p.motion), []).append(p)
-        for group in by_motion.values():
-            pos, rot, _, _ = point_values(group, times)
-            frames.update({id(p): (pos[:, k], rot[:, k]) for k, p in enumerate(group)})
+        frames = {id(p): state for p, state in zip(held, part_values(held, times))}
         out = {}
         for ball, segs in self.segments.items():
             starts = torch.stack([s.t0 for s in segs])
@@ -160,8 +155,8 @@ class _Queries:
             x, _ = ballistic(x0, v0, a, (times - starts[index])[:, None])
             for k, s in enumerate(segs):
                 if s.kind == "held":
-                    p, R = frames[id(s.point)]
-                    x = torch.where((index == k)[:, None], p + (R @ s.offset[:, None]).squeeze(-1), x)
+                    part = frames[id(s.point)]
+                    x = torch.where((index == k)[:, None], held_position(part.position, part.rotation, s.offset), x)
             out[ball] = x
         return out
 
