@@ -75,10 +75,19 @@ class _Evaluation:
             return traj
         return replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
 
+    def _here(self) -> tuple:
+        """What a kept evaluation is keyed by besides ``u``: the values detection depends on
+        (:meth:`_context`) and the scene's structure with the horizon."""
+        return self._context(), (self.scene.structure(), self.t_end)
+
+    @staticmethod
+    def _same_here(key: tuple, here: tuple) -> bool:
+        """Whether ``key`` (its first two entries) was made :meth:`_here` as it is now."""
+        return key[1] == here[1] and torch.equal(key[0], here[0])
+
     def _remember(self, u: Tensor, detected) -> None:
         """Keep the events detected at ``u`` (the last few), for the replays that follow."""
-        key = (u.detach().clone(), self._context(), (self.scene.structure(), self.t_end))
-        self._recent = ([(key, detected)] + getattr(self, "_recent", []))[:4]
+        self._recent = ([((u.detach().clone(), *self._here()), detected)] + getattr(self, "_recent", []))[:4]
 
     def story(self) -> Story:
         """The contact story now (:class:`~torchhoi.sim.Story`: the detected events in time order),
@@ -91,23 +100,20 @@ class _Evaluation:
         from the closed-form evaluation that the last step made at the current parameters where
         there is one (no replay, no detection), else from :meth:`trajectory`."""
         times = torch.as_tensor(times, dtype=torch.float64).reshape(-1)
-        entry = self._entry_now(self.scene.flatten())
+        u, here = self.scene.flatten(), self._here()
+        entry = self._entry_now(u, here)
         with torch.no_grad():
             if entry is not None:
                 return entry.lin.positions(times)
-            u = self.scene.flatten()
-            shown = getattr(self, "_shown", None)  # the last trajectory made for a display, if still current
-            if shown is None or not torch.equal(shown[0], u) or not torch.equal(shown[1], self._context()) \
-                    or shown[2] != (self.scene.structure(), self.t_end):
-                shown = (u, self._context(), (self.scene.structure(), self.t_end), self.trajectory())
-                self._shown = shown
-            return {b: s.position for b, s in shown[3].states(times, detached=True).items()}
+            shown = getattr(self, "_shown", None)  # (here, u, trajectory): the last one made for a display
+            if shown is None or not torch.equal(shown[1], u) or not self._same_here(shown[0], here):
+                shown = self._shown = (here, u, self.trajectory())
+            return {b: s.position for b, s in shown[2].states(times, detached=True).items()}
 
-    def _entry_now(self, u: Tensor):
+    def _entry_now(self, u: Tensor, here: tuple | None = None):
         """The closed-form evaluation kept at ``u`` in the current context, if any."""
-        key = (self._context(), (self.scene.structure(), self.t_end))
-        return next((e for e in self._fast_cache if torch.equal(e.u, u) and e.key[1] == key[1]
-                     and torch.equal(e.key[0], key[0])), None)
+        here = self._here() if here is None else here
+        return next((e for e in self._fast_cache if torch.equal(e.u, u) and self._same_here(e.key, here)), None)
 
     def _story_now(self, u: Tensor):
         """The events detected at ``u`` in the current context by either path, if kept, in time
@@ -210,12 +216,9 @@ class _Evaluation:
             return None
         from ..sim.linear import Unsupported, linearize, rows_on
         targets = tuple(tuple(getattr(c, "target", ())) for c in constraints)
-        key = (self._context(), (self.scene.structure(), self.t_end), tuple(c.name for c in constraints))
-        def same(k: tuple) -> bool:  # the same context and structure (values of u aside)
-            return k[1] == key[1] and torch.equal(k[0], key[0])
-
+        key = (*self._here(), tuple(c.name for c in constraints))
         for entry in self._fast_cache:
-            if torch.equal(entry.u, u) and entry.key[2] == key[2] and same(entry.key):
+            if torch.equal(entry.u, u) and entry.key[2] == key[2] and self._same_here(entry.key, key):
                 if entry.targets == targets:
                     return entry.result
                 if not torch.isnan(entry.result[1]).any():  # a drag moved targets: same trajectory, new C
@@ -232,7 +235,7 @@ class _Evaluation:
         # The story at u is usually the one at the last point evaluated (the step's start):
         # predicted by that point's event-time Jacobian, refined and verified (track_events);
         # detected afresh when it may have changed.
-        previous = next((e for e in self._fast_cache if same(e.key)), None)
+        previous = next((e for e in self._fast_cache if self._same_here(e.key, key)), None)
 
         def run():
             detected = None
@@ -300,9 +303,9 @@ class _Evaluation:
 
     def _cached_events(self, u: Tensor):
         """The event sequence detected at ``u`` in the same context, if one of the last few is."""
-        context, structure = self._context(), (self.scene.structure(), self.t_end)
-        return next((d for (v, c, s), d in getattr(self, "_recent", [])
-                     if s == structure and torch.equal(v, u) and torch.equal(c, context)), None)
+        here = self._here()
+        return next((d for (v, *kept), d in getattr(self, "_recent", [])
+                     if torch.equal(v, u) and self._same_here(kept, here)), None)
 
     def _context(self) -> Tensor:
         """The values besides u that detection depends on: frozen parameters and float buffers
