@@ -71,6 +71,16 @@ class Constraint:
         """``(kind, ball, other, occurrence)`` that must stay in the story, if any."""
         return None
 
+    def times_read(self) -> list[float]:
+        """The times (s) the constraint evaluates the scene at (the editor checks them against
+        its horizon): its ``time`` (where set), ``times``, or ``start`` and ``end``."""
+        out = []
+        for name in ("time", "start", "end"):
+            value = getattr(self, name, None)
+            if value is not None:
+                out.append(float(value))
+        return out + [float(t) for t in getattr(self, "times", None) or []]
+
     def spec(self) -> dict:
         return {"type": type(self).__name__, **asdict(self)}
 

@@ -99,6 +99,12 @@ class Editor(_Evaluation):
         """Add a constraint (its name must be new); it must be evaluable on the current story."""
         if constraint.name in self.constraints:
             raise EditError(f"a constraint named {constraint.name!r} already exists")
+        start = self.scene.start_time
+        outside = [t for t in constraint.times_read() if not start <= t <= self.t_end]
+        if outside:
+            raise EditError(f"constraint {constraint.name!r} reads the scene at t = "
+                            f"{', '.join(f'{t:g}' for t in outside)} s, outside the editor's horizon "
+                            f"[{start:g}, {self.t_end:g}] s")
         try:
             _, values = self._evaluate(self.scene.flatten(), [constraint])
         except (LookupError, KeyError, ValueError) as exc:
@@ -145,7 +151,10 @@ class Editor(_Evaluation):
         for name, target in (drags or {}).items():
             if name not in self.constraints:
                 raise EditError(f"no constraint {name!r} to drag; constraints: {', '.join(self.constraints) or 'none'}")
-            t = torch.as_tensor(target, dtype=torch.float64).reshape(-1)
+            try:
+                t = torch.as_tensor(target, dtype=torch.float64).reshape(-1)
+            except (TypeError, ValueError, RuntimeError):
+                raise EditError(f"drag target for {name!r} must be numbers, got {target!r}") from None
             if not torch.isfinite(t).all():
                 raise EditError(f"drag target for {name!r} is not finite: {t.tolist()}")
             c = self.constraints[name]
@@ -198,6 +207,19 @@ class Editor(_Evaluation):
             ineq_rows += [c.inequality] * k
             owners += [c.name] * k
             offset += k
+        # the restitutions' bounds 0 <= e <= 1 as inequality rows (+-e_i . u <= bound) that join
+        # the active set like any other when a step would cross them
+        bounds = self.scene.restitution_columns()
+        if bounds:
+            rows = torch.zeros(2 * len(bounds), u0.numel(), dtype=torch.float64)
+            for k, (i, name) in enumerate(bounds):
+                rows[2 * k, i], rows[2 * k + 1, i] = 1.0, -1.0
+                owners += [f"{name} <= 1", f"{name} >= 0"]
+            C_bounds = rows @ u0 - torch.tensor([1.0, 0.0] * len(bounds), dtype=torch.float64)
+            J, C = torch.cat([J, rows]), torch.cat([C, C_bounds])
+            b_rows += (-C_bounds).tolist()
+            keep_rows += [False] * (2 * len(bounds))
+            ineq_rows += [True] * (2 * len(bounds))
         b = torch.tensor(b_rows, dtype=torch.float64)
         keep = torch.tensor(keep_rows, dtype=torch.bool)
         inequality = torch.tensor(ineq_rows, dtype=torch.bool)
@@ -225,13 +247,18 @@ class Editor(_Evaluation):
             keep[last_added] = True
         if not torch.isfinite(sol.du).all():
             raise EditError("the step is not finite; nothing was changed")
-        eps, changed = 1.0, False
+        eps, changed, refusal = 1.0, False, None
         # u0's rows came from the closed-form path (its story is a plain Story, not a Trajectory):
         # a trial whose detected story differs is refused before its rows are taken
         same_as = None if isinstance(signature, Trajectory) else (signature, self.story_guard)
         for tries in range(1, self.max_halvings + 2):
             u1 = u0 + eps * sol.du
-            traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as)
+            try:
+                traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as)
+            except ValueError as exc:  # the simulator refuses the trial's scene (a ball starts
+                refusal = str(exc)     # inside a plane, a restitution above 1): a shorter step
+                eps *= 0.5
+                continue
             if values is not None:
                 residuals = self._split(values, constraints, sizes)
                 if signature.same_story(traj, tail=self.story_guard):
@@ -239,6 +266,9 @@ class Editor(_Evaluation):
             changed = True
             eps *= 0.5
         else:
+            if refusal is not None and not changed:
+                return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
+                                  int(keep.sum()), f"every step length makes a scene the simulator refuses: {refusal}")
             self.signature_changes_rejected += 1
             return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                               int(keep.sum()), "every step length changes the contact sequence: the edit needs a "
@@ -255,16 +285,23 @@ class Editor(_Evaluation):
         """Chord corrections after a step: the step's rows ``J`` with the preserved constraints'
         new residuals as targets (dragged rows asked to stay), so that each accepted step leaves
         the preserved constraints at ~1e-11 instead of the O(|du|^2) a single Gauss-Newton step
-        leaves. Each try costs one simulation; a try that changes the story is dropped."""
+        leaves (held restitution bounds stay where they are). Each try costs one simulation; a try
+        that changes the story is dropped."""
         preserved = [c for c in constraints if c.name not in dragged]
         idx = torch.nonzero(keep).flatten()
         hold = torch.tensor([o in dragged for o in owners], dtype=torch.bool)
         for _ in range(self.corrections):
             if not preserved or max(residuals[c.name] for c in preserved) <= tol or not torch.isfinite(values).all():
                 break
-            sol = solve_kkt(J[idx], torch.where(hold, torch.zeros_like(values), -values)[idx], D)
+            targets = torch.where(hold[:values.numel()], torch.zeros_like(values), -values)
+            # rows past the constraints' are held bounds (exact on their boundary): they stay
+            targets = torch.cat([targets, targets.new_zeros(J.shape[0] - values.numel())])
+            sol = solve_kkt(J[idx], targets[idx], D)
             u2 = u1 + sol.du
-            traj, new_values = self._evaluate(u2, constraints, missing_ok=True)
+            try:
+                traj, new_values = self._evaluate(u2, constraints, missing_ok=True)
+            except ValueError:  # the correction leaves a scene the simulator refuses: keep u1
+                break
             new_residuals = self._split(new_values, constraints, sizes)
             worse = max(new_residuals[c.name] for c in preserved) >= max(residuals[c.name] for c in preserved)
             if not signature.same_story(traj, tail=self.story_guard) or worse:
@@ -352,14 +389,24 @@ class Editor(_Evaluation):
         self._apply(u)
 
     def undo(self, steps: int = 1) -> None:
+        """Go back ``steps`` accepted steps (``EditError``, nothing changed, if there are fewer)."""
+        _check_steps(steps)
         if steps > self._history.position:
             raise EditError(f"cannot undo {steps} steps: only {self._history.position} in the history")
         self._history.position -= steps
         self._apply_values(self._history.states[self._history.position])
 
     def redo(self, steps: int = 1) -> None:
+        """Go forward ``steps`` undone steps (``EditError``, nothing changed, if there are fewer)."""
+        _check_steps(steps)
         h = self._history
         if h.position + steps >= len(h.states):
             raise EditError(f"cannot redo {steps} steps: only {len(h.states) - 1 - h.position} undone")
         h.position += steps
         self._apply_values(h.states[h.position])
+
+
+def _check_steps(steps) -> None:
+    """``undo``/``redo`` take a whole number of steps, at least 0."""
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+        raise EditError(f"steps must be a whole number >= 0, got {steps!r}")

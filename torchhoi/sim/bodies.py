@@ -34,6 +34,15 @@ def _parameter(value, shape: tuple[int, ...], what: str) -> nn.Parameter:
     return nn.Parameter(t)
 
 
+def _restitution(value, what: str) -> nn.Parameter:
+    """A coefficient of restitution: a parameter in ``[0, 1]`` (above 1 a bounce gains energy)."""
+    e = _parameter(value, (), what)
+    value = float(e.detach())
+    if not 0.0 <= value <= 1.0:
+        raise ValueError(f"{what} must be in [0, 1], got {value!r}")
+    return e
+
+
 class Ball(nn.Module):
     """A rigid ball; its initial state and restitution are parameters (part of the control u).
 
@@ -67,7 +76,7 @@ class Ball(nn.Module):
         self.position = _parameter(position, (3,), "ball position")
         self.velocity = _parameter(velocity, (3,), "ball velocity")
         self.spin = _parameter(spin, (3,), "ball spin")
-        self.restitution = _parameter(restitution, (), "ball restitution")
+        self.restitution = _restitution(restitution, "ball restitution")
         q = torch.as_tensor(orientation, dtype=D)
         self.register_buffer("orientation", q / q.norm())
 
@@ -90,7 +99,7 @@ class Plane(nn.Module):
         if float(self.normal.detach().norm()) < 1e-12:
             raise ValueError("plane normal must not be zero")
         self.offset = _parameter(offset, (), "plane offset")
-        self.restitution = _parameter(restitution, (), "plane restitution")
+        self.restitution = _restitution(restitution, "plane restitution")
 
     def unit_normal(self) -> Tensor:
         return self.normal / torch.linalg.vector_norm(self.normal)
@@ -110,7 +119,7 @@ class SphereCollider(nn.Module):
             raise ValueError(f"collider radius must be positive, got {radius!r}")
         self.points: list[BodyPart] = [centre]
         self.radius = float(radius)
-        self.restitution = _parameter(restitution, (), "collider restitution")
+        self.restitution = _restitution(restitution, "collider restitution")
 
     def core_point(self, x, positions, velocities):
         """The centre and its velocity (nearest to any ``x``); see :mod:`~torchhoi.sim.contact.collider`."""
@@ -140,7 +149,7 @@ class CapsuleCollider(nn.Module):
             raise ValueError("both capsule end points must ride on the same motion")
         self.points = [a, b]
         self.radius = float(radius)
-        self.restitution = _parameter(restitution, (), "collider restitution")
+        self.restitution = _restitution(restitution, "collider restitution")
 
     def core_point(self, x, positions, velocities):
         """The segment's point nearest ``x`` and its velocity; see :mod:`~torchhoi.sim.contact.collider`."""
@@ -174,7 +183,7 @@ class BoxCollider(nn.Module):
         self.points = [centre] + [centre.attach(torch.eye(3, dtype=D)[i] * h[i], name=f"{centre.name}+face{i}")
                                   for i in range(3)]
         self.radius = float(radius)
-        self.restitution = _parameter(restitution, (), "collider restitution")
+        self.restitution = _restitution(restitution, "collider restitution")
         self.core_pad = float(h.sum())  # the corners lie this far from the points' bounding box at most
 
     def core_point(self, x, positions, velocities):

@@ -248,6 +248,20 @@ class Scene(nn.Module):
             derived["metric"] = torch.cat(weights) if weights else torch.zeros(0, dtype=torch.float64)
         return derived["metric"].clone()
 
+    def restitution_columns(self) -> list[tuple[int, str]]:
+        """``(index in u, name)`` of every editable coefficient of restitution: the controls
+        with bounds (``0 <= e <= 1``; above 1 a bounce gains energy), which the editor holds."""
+        names = self.control_names()
+        derived = self.__dict__["_layout"][3]
+        if "restitution" not in derived:
+            out, offset = [], 0
+            for n, size in zip(names, self.__dict__["_layout"][1]):
+                if n.endswith(".restitution"):
+                    out.append((offset, n))
+                offset += size
+            derived["restitution"] = out
+        return list(derived["restitution"])
+
     def forward(self, t_end: float | None = None, **options):
         """Simulate to ``t_end`` (default :attr:`end_time`); see :func:`torchhoi.sim.simulate`."""
         from .simulate import simulate

@@ -29,7 +29,7 @@ from ..motion import BodyPart, body_part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_points
 from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap,
-                      surface_impulse)
+                      rest_projection, surface_impulse)
 from .detect import DetectedEvent, detect_events
 from .flight import AirForces, ode_flight
 from .trajectory import BallState, Event, Story, Trajectory, _Segment
@@ -113,6 +113,17 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
         current[ball] = seg
         segments[ball].append(seg)
 
+    def settle(ball: str, rest_on: tuple[str, ...], t0: Tensor, x: Tensor, v: Tensor, w: Tensor, q0: Tensor) -> Tensor:
+        """Begin the ball's segment after its velocity changed to ``v``: resting on the planes
+        ``rest_on`` (velocity and gravity projected onto them, contact.rest) or free; returns the
+        velocity it begins with."""
+        if not rest_on:
+            begin(ball, free(ball, t0, x, v, w, q0))
+            return v
+        P = rest_projection([scene.planes[p].unit_normal() for p in rest_on])
+        begin(ball, _Segment("rest", t0, x, P @ v, P @ g, w, q0))
+        return P @ v
+
     events: list[Event] = []
     for e in detected:
         seg = current[e.ball]
@@ -143,11 +154,8 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             acc = s.forces(t_star, (x_s, v_s))[1].detach()
             return x_s + v_s.detach() * delta, v_s + acc * delta
 
-        if e.kind == "rest":  # starts at rest on a plane: no impact, no Newton step
-            plane = scene.planes[e.other]
-            n = plane.unit_normal()
-            v_rest = seg.v0 - (n * seg.v0).sum() * n
-            begin(e.ball, _Segment("rest", seg.t0, seg.x0, v_rest, g - (n * g).sum() * n, seg.w, seg.q0))
+        if e.kind == "rest":  # starts at rest on planes: no impact, no Newton step
+            v_rest = settle(e.ball, e.rest_on, seg.t0, seg.x0, seg.v0, seg.w, seg.q0)
             events.append(Event(seg.t0, e.kind, e.ball, e.other, (seg.x0, seg.v0), (seg.x0, v_rest), True))
             continue
         x_s, v_s = at(seg, t_star)
@@ -184,13 +192,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             plane = scene.planes[e.other]
             v_new, w_new = surface_impulse(v, seg.w, n, torch.zeros_like(v), ball.radius,
                                            e_ball * plane.restitution, ball.friction)
-            if e.rests:
-                gn = (n * g).sum()
-                v_rest = v_new - (n * v_new).sum() * n
-                begin(e.ball, _Segment("rest", t_c, x, v_rest, g - gn * n, w_new, q_c))
-                v_new = v_rest
-            else:
-                begin(e.ball, free(e.ball, t_c, x, v_new, w_new, q_c))
+            v_new = settle(e.ball, e.rest_on, t_c, x, v_new, w_new, q_c)
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), e.rests, e.simultaneous))
         elif e.kind in ("collider", "catch"):
             delta = t_c - t_star
@@ -206,15 +208,15 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             else:
                 v_new, w_new = surface_impulse(v, seg.w, n_c, vq_c, ball.radius, e_ball * collider.restitution,
                                                ball.friction)
-                begin(e.ball, free(e.ball, t_c, x, v_new, w_new, q_c))
-                events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous))
+                v_new = settle(e.ball, e.rest_on, t_c, x, v_new, w_new, q_c)
+                events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), e.rests, e.simultaneous))
         else:
             other = scene.balls[e.other]
             xo, vo = at_contact(other_seg, xo_s, vo_s, t_c)
             n_b = ball_normal(x, xo)
             v_new, vo_new = ball_impulse(v, vo, n_b, e_ball * other.restitution, ball.mass, other.mass)
-            begin(e.ball, free(e.ball, t_c, x, v_new, seg.w, q_c))
-            begin(e.other, free(e.other, t_c, xo, vo_new, other_seg.w, orientation_at(other_seg, t_c)))
+            v_new = settle(e.ball, e.rest_on, t_c, x, v_new, seg.w, q_c)
+            vo_new = settle(e.other, e.other_rest_on, t_c, xo, vo_new, other_seg.w, orientation_at(other_seg, t_c))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
                                 other_after=(xo, vo_new)))
     return Trajectory(scene, events, segments, list(detected), t_end)
@@ -226,9 +228,10 @@ def simulate(scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, res
 
     Args:
         grid_dt: spacing (s) of the sampled body-part paths that event detection scans.
-        rest_speed: a bounce off a floor-like plane (gravity pushing into it) leaving slower than
-            this (m/s) puts the ball at rest on it (it then slides with gravity's tangential
-            part and generates no further bounces there).
+        rest_speed: a ball touching floor-like planes (gravity pushing into them) that leaves
+            them slower than this (m/s) after any event (a bounce, a hit, another ball) rests on
+            them: it slides with gravity's tangential part and generates no further bounces
+            there (:mod:`torchhoi.sim.contact.rest`).
         max_events: give up (``RuntimeError``) beyond this many events.
         flight: ``"auto"`` (closed-form ballistic flight, the ODE of :mod:`torchhoi.sim.flight`
             for balls with drag or lift) or ``"ode"`` (every ball by the ODE; autograd only).

@@ -11,6 +11,7 @@ module                  definitions
 :mod:`.surface`         the impulse against a plane or a moving collider (restitution, Coulomb friction)
 :mod:`.ball_pair`       the gap between two balls and their impulse
 :mod:`.grasp`           the catch (offset in the hand's frame) and the held state (riding on the hand)
+:mod:`.rest`            resting contact: on which touched planes a ball rests, and its projection
 ======================  ==========================================================================
 
 Each is plain arithmetic over its inputs (with :mod:`.arrays` where tensors and NumPy differ), so
@@ -23,8 +24,10 @@ from .ball_pair import ball_gap, ball_impulse, ball_normal
 from .collider import box_point, capsule_closest, collider_contact, segment_point
 from .grasp import catch_offset, held_position, held_state
 from .plane import plane_gap, plane_root
+from .rest import rest_projection, resting_planes
 from .surface import SOLID_SPHERE, surface_impulse
 
 __all__ = ["SOLID_SPHERE", "ball_gap", "ball_impulse", "ball_normal", "box_point", "capsule_closest", "catch_offset",
-           "collider_contact", "held_position", "held_state", "plane_gap", "plane_root", "segment_point",
+           "collider_contact", "held_position", "held_state", "plane_gap", "plane_root", "rest_projection",
+           "resting_planes", "segment_point",
            "surface_impulse"]

@@ -2,6 +2,7 @@
 part paths, and what an event does to a ball's segment (impulses, catches, releases, rests)."""
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -9,7 +10,9 @@ import torch
 from torch import Tensor
 
 from ..bodies import collider_points
-from ..contact import ball_impulse, ball_normal, catch_offset, collider_contact, held_state, surface_impulse
+from ..contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, rest_projection,
+                       resting_planes, surface_impulse)
+from ..contact.rest import TOUCH
 from ..flight import AirForces, ode_flight
 from ..paths import PartPaths
 from .events import EventKind, _REFINE_STEP, DetectedEvent
@@ -17,6 +20,28 @@ from .refine import _Refinement
 from .search import _Search
 from .segments import _Segment
 from .story_check import _StoryCheck
+
+
+_SLACK = 1e-6  # what edits may leave a restitution at 1 (or 0) with: the rows do not bound it
+
+
+def check_scene(scene, t_end: float) -> None:
+    """Refuse what would simulate to nonsense, saying what: a horizon that is not a finite time
+    at or after the start, non-finite ball states, restitutions outside ``[0, 1]`` (parameters
+    may have been changed since construction: by an optimiser, an edit, a loaded file)."""
+    if not isinstance(t_end, (int, float)) or not math.isfinite(t_end):
+        raise ValueError(f"t_end must be a finite time in seconds, got {t_end!r}")
+    if t_end < scene.start_time:
+        raise ValueError(f"t_end = {t_end:g} s is before the scene's start time {scene.start_time:g} s")
+    for kind, bodies in (("ball", scene.balls), ("plane", scene.planes), ("collider", scene.colliders)):
+        for name, body in bodies.items():
+            for pname, p in body.named_parameters(recurse=False):
+                values = p.detach().tolist()
+                flat = values if isinstance(values, list) else [values]
+                if not all(math.isfinite(x) for x in flat):
+                    raise ValueError(f"{kind} {name!r}: {pname} is not finite ({values})")
+                if pname == "restitution" and not -_SLACK <= values <= 1.0 + _SLACK:
+                    raise ValueError(f"{kind} {name!r}: restitution must be in [0, 1], got {values!r}")
 
 
 class _Detector(_Search, _Refinement, _StoryCheck):
@@ -27,6 +52,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                  exact: bool = True, frame_times: list[float] | None = None) -> None:
         if flight not in ("auto", "ode"):
             raise ValueError(f"flight must be 'auto' or 'ode', got {flight!r}")
+        check_scene(scene, t_end)
         self.scene = scene
         self.t_end = t_end
         self.rest_speed = rest_speed
@@ -37,6 +63,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         self.ode_balls = {n for n, b in self.balls.items() if flight == "ode" or b.has_air_forces}
         self.planes = {n: (p.unit_normal().detach(), float(p.offset.detach()), float(p.restitution.detach()))
                        for n, p in scene.planes.items()}
+        self._planes_np = {n: (np.array(v[0].tolist()), v[1]) for n, v in self.planes.items()}
         self.colliders = dict(scene.colliders)
         # each grasp's collider, read per event by refine() and verify() (a module look-up each)
         self._grasp_collider = {name: g.collider for name, g in scene.grasps.items()}
@@ -112,14 +139,12 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                 if not self.scene.collides(name, pname):
                     continue
                 gap = float(n @ seg.x0) - d - seg.radius
-                if gap < -1e-9:
+                if gap < -TOUCH:
                     raise ValueError(f"ball {name!r} starts {-gap:.4g} m inside plane {pname!r}")
-                vn, gn = float(n @ seg.v0), float(n @ self.g)
-                if gap <= 1e-9 and gn < 0 and vn <= self.rest_speed:
-                    segs[name] = _Segment("rest", seg.radius, t0, seg.x0, seg.v0 - vn * n, self.g - gn * n,
-                                          rest_plane=pname, w=seg.w)
-                    events.append(DetectedEvent(t0, EventKind.REST, name, pname, True))
-                    break
+            rest_on = self._rest_on(name, seg.x0, seg.v0)
+            if rest_on:
+                segs[name] = self._settle(name, t0, seg.x0, seg.v0, seg.w)[0]
+                events.append(DetectedEvent(t0, EventKind.REST, name, rest_on[0], rest_on))
             for cname in self.colliders:
                 if not self.scene.collides(name, cname):
                     continue
@@ -128,6 +153,15 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                 if float(g[0]) - seg.radius < -1e-9:
                     raise ValueError(f"ball {name!r} starts {seg.radius - float(g[0]):.4g} m inside collider "
                                      f"{cname!r}; move it out, or hold it with a Grasp")
+        free = [n for n in self.ball_names if segs[n].kind != "held"]
+        for i, a in enumerate(free):
+            for b in free[i + 1:]:
+                if not self.scene.collides(a, b):
+                    continue
+                gap = float(ball_gap(segs[a].x0, segs[b].x0, segs[a].radius, segs[b].radius))
+                if gap < -TOUCH:
+                    raise ValueError(f"balls {a!r} and {b!r} start overlapping by {-gap:.4g} m; move them apart "
+                                     "(touching is fine: they collide if they approach)")
         return events
 
     def _check_chatter(self, events: list[DetectedEvent], kind: str, ball: str, other: str, t: float,
@@ -143,7 +177,9 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                                f"({count} contacts in {1000 * (t - recent[0].time):.1f} ms): resting on a moving "
                                "part is not modelled; add a Grasp to carry it, or raise the restitution")
 
-    def _apply(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool:
+    def _apply(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float
+               ) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """What the event does to the balls' segments; the planes each then rests on (ball, other)."""
         seg = segs[ball]
         b = self.balls[ball]
         e_ball = float(b.restitution.detach())
@@ -153,21 +189,14 @@ class _Detector(_Search, _Refinement, _StoryCheck):
             idx = self.point_index[grasp.collider][0]
             x, v, w = self._held_state(idx, seg.offset, t)
             segs[ball] = self._free(ball, t, x, v, w, released_from=grasp.collider)
-            return False
+            return (), ()
         x, v = seg.state(t)
         if kind == EventKind.PLANE:
             n, _d, e_plane = self.planes[other]
-            e = e_ball * e_plane
-            vn = float(n @ v)
-            v_new, w_new = surface_impulse(v, seg.w, n, torch.zeros(3, dtype=torch.float64), radius, e, b.friction)
-            gn = float(n @ self.g)
-            rests = gn < 0 and -e * vn <= self.rest_speed
-            if rests:
-                segs[ball] = _Segment("rest", radius, t, x, v_new - float(n @ v_new) * n, self.g - gn * n,
-                                      rest_plane=other, w=w_new)
-            else:
-                segs[ball] = self._free(ball, t, x, v_new, w_new)
-            return rests
+            v_new, w_new = surface_impulse(v, seg.w, n, torch.zeros(3, dtype=torch.float64), radius, e_ball * e_plane,
+                                           b.friction)
+            segs[ball], rest_on = self._settle(ball, t, x, v_new, w_new, hit=other)
+            return rest_on, ()
         if kind in (EventKind.COLLIDER, EventKind.CATCH):
             cname = self._collider_of(kind, other)
             idx = self.point_index[cname]
@@ -184,18 +213,47 @@ class _Detector(_Search, _Refinement, _StoryCheck):
             else:
                 e = e_ball * float(self.colliders[cname].restitution.detach())
                 v_new, w_new = surface_impulse(v, seg.w, n, vq, radius, e, b.friction)
-                segs[ball] = self._free(ball, t, x, v_new, w_new)
-            return False
+                segs[ball], rest_on = self._settle(ball, t, x, v_new, w_new)
+                return rest_on, ()
+            return (), ()
         if kind == EventKind.BALL:
             so = segs[other]
             xo, vo = so.state(t)
             bo = self.balls[other]
             n = ball_normal(x, xo)
             v_new, vo_new = ball_impulse(v, vo, n, e_ball * float(bo.restitution.detach()), b.mass, bo.mass)
-            segs[ball] = self._free(ball, t, x, v_new, seg.w)
-            segs[other] = self._free(other, t, xo, vo_new, so.w)
-            return False
+            segs[ball], rest_on = self._settle(ball, t, x, v_new, seg.w)
+            segs[other], other_rest_on = self._settle(other, t, xo, vo_new, so.w)
+            return rest_on, other_rest_on
         raise AssertionError(kind)
+
+    def _rest_on(self, ball: str, x, v, hit: str | None = None) -> tuple[str, ...]:
+        """The planes a ball at ``x`` with velocity ``v`` rests on (see :meth:`_settle`)."""
+        radius = self.balls[ball].radius
+        xn = x if isinstance(x, np.ndarray) else np.array(x.tolist())
+        touching = [(p, n) for p, (n, d) in self._planes_np.items()
+                    if p == hit or (self.scene.collides(ball, p) and abs(n @ xn - d - radius) <= TOUCH)]
+        return resting_planes(v, self._g_plain, touching, self.rest_speed) if touching else ()
+
+    def _settle(self, ball: str, t: float, x, v, w, hit: str | None = None) -> tuple[_Segment, tuple[str, ...]]:
+        """The ball's segment from ``(t, x)`` with its new velocity ``v`` and spin ``w`` (tensors
+        or NumPy arrays): at rest on the touched planes it cannot leave
+        (:func:`~torchhoi.sim.contact.resting_planes`; ``hit``: a plane it just bounced off,
+        touched by construction), else a free flight; and the planes it rests on."""
+        radius = self.balls[ball].radius
+        rest_on = self._rest_on(ball, x, v, hit)
+        if not rest_on:
+            if isinstance(x, np.ndarray):
+                return self._free_plain(ball, t, x, v, w, None), ()
+            return self._free(ball, t, x, v, w), ()
+        if isinstance(x, np.ndarray):
+            P = rest_projection([self._planes_np[p][0] for p in rest_on])
+            x, v, a = torch.from_numpy(x), torch.from_numpy(P @ v), torch.from_numpy(P @ self._g_plain)
+            w = torch.from_numpy(w) if isinstance(w, np.ndarray) else w
+        else:
+            P = rest_projection([self.planes[p][0] for p in rest_on])
+            v, a = P @ v, P @ self.g
+        return _Segment("rest", radius, t, x, v, a, rest_planes=rest_on, w=w), rest_on
 
     def _collider_of(self, kind: str, other: str) -> str:
         """The collider of a ``collider`` event (``other``) or a catch or release (its grasp's)."""

@@ -17,7 +17,7 @@ class EventKind(str, enum.Enum):
     COLLIDER = "collider"  #: an impact on a collider riding on a body part or prop
     CATCH = "catch"        #: a grasp catches its ball at a contact with its collider (``other``: the grasp)
     BALL = "ball"          #: two balls meet (``other``: the second ball)
-    REST = "rest"          #: a ball starts at rest on a plane (``other``: the plane)
+    REST = "rest"          #: a ball starts at rest on planes (``other``: the first, ``rest_on``: all)
 
     def __str__(self) -> str:
         return self.value
@@ -36,15 +36,18 @@ _INSIDE = 1e-4  # m: a flight this deep inside a collider is a contact that was 
 class DetectedEvent:
     """One event of pass 1: its ``time`` (s), ``kind`` (:class:`EventKind`; a string naming one is
     taken), ``ball``, and ``other``: the plane, collider, other ball, or (catch, release) the
-    grasp; ``rests``: a bounce after which the ball rests on the plane; ``simultaneous``: tied in
-    time with a neighbour."""
+    grasp; ``rest_on``: the planes the ball rests on after the event (:mod:`~torchhoi.sim.contact.rest`;
+    ``True`` is taken for ``(other,)``: a bounce that comes to rest on its plane),
+    ``other_rest_on`` the same for the second ball of a ball-ball impact; ``simultaneous``: tied
+    in time with a neighbour."""
 
     time: float
     kind: EventKind
     ball: str
     other: str
-    rests: bool = False
+    rest_on: tuple[str, ...] = ()
     simultaneous: bool = False
+    other_rest_on: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.kind.__class__ is not EventKind:
@@ -53,8 +56,18 @@ class DetectedEvent:
             except ValueError:
                 raise ValueError(f"unknown event kind {self.kind!r}; kinds: "
                                  f"{', '.join(k.value for k in EventKind)}") from None
+        if self.rest_on.__class__ is not tuple:
+            object.__setattr__(self, "rest_on", (self.other,) if self.rest_on is True else tuple(self.rest_on or ()))
+        if self.other_rest_on.__class__ is not tuple:
+            object.__setattr__(self, "other_rest_on", tuple(self.other_rest_on or ()))
+
+    @property
+    def rests(self) -> bool:
+        """Whether the ball rests on a plane after the event."""
+        return bool(self.rest_on)
 
     def at(self, time: float) -> "DetectedEvent":
         """The same event at another ``time`` (``dataclasses.replace`` costs ~2x: a story's
         events are moved every edit step)."""
-        return DetectedEvent(time, self.kind, self.ball, self.other, self.rests, self.simultaneous)
+        return DetectedEvent(time, self.kind, self.ball, self.other, self.rest_on, self.simultaneous,
+                             self.other_rest_on)

@@ -65,7 +65,7 @@ class _Refinement:
         segs = self._start()
         # balls that start at rest must be the story's (rest events come first, at the start)
         initial = self._initial_contacts(segs)
-        if [(e.ball, e.other) for e in initial] != [(e.ball, e.other) for e in events if e.kind == EventKind.REST]:
+        if [(e.ball, e.rest_on) for e in initial] != [(e.ball, e.rest_on) for e in events if e.kind == EventKind.REST]:
             return None
         # per ball: (start time, segment, the event that began it) for verify()
         self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
@@ -115,7 +115,7 @@ class _Refinement:
                 rests = self._apply_plain(segs, e.kind, e.ball, e.other, t)
                 if rests is None:
                     rests = self._apply(segs, e.kind, e.ball, e.other, t)
-                if rests != e.rests:
+                if rests != (e.rest_on, e.other_rest_on):
                     return None  # a bounce that now comes to rest, or a rest that now bounces
                 out.append(e.at(t))
                 for b in (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,):
@@ -124,11 +124,12 @@ class _Refinement:
             self._refine_frames = None
         return out
 
-    def _apply_plain(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float) -> bool | None:
+    def _apply_plain(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float
+                     ) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
         """:meth:`_apply` in NumPy (the refinement's Taylor frames for the parts), for the events
         the fast path follows (bounces on planes, releases, catches and impacts on spheres, ball
         pairs; frictionless, no air forces): the same definitions without a tensor op per
-        3-vector. Whether the ball now rests, or None (nothing done) for anything else, which
+        3-vector. The planes the balls then rest on (as :meth:`_apply`), or None (nothing done) for anything else, which
         :meth:`_apply` then handles."""
         b = self.balls[ball]
         seg = segs[ball]
@@ -141,13 +142,8 @@ class _Refinement:
             n = as_numpy(n)
             e = float(b.restitution.detach()) * e_plane
             v_new, _ = surface_impulse(v, None, n, 0.0 * v, b.radius, e)
-            gn = float(n @ self._g_plain)
-            if gn < 0 and -e * float(n @ v) <= self.rest_speed:  # too slow to leave: at rest, sliding
-                segs[ball] = _Segment("rest", b.radius, t, torch.from_numpy(x), torch.from_numpy(v_new - (n @ v_new) * n),
-                                      torch.from_numpy(self._g_plain - gn * n), rest_plane=other, w=seg.w)
-                return True
-            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
-            return False
+            segs[ball], rest_on = self._settle(ball, t, x, v_new, seg.w, hit=other)
+            return rest_on, ()
         if self._refine_frames is None:
             return None
         if kind == EventKind.RELEASE:
@@ -158,7 +154,7 @@ class _Refinement:
             p, R, v, w = self._taylor(idx, t)
             x, v = held_state(p, R, v, w, as_numpy(seg.offset))
             segs[ball] = self._free_plain(ball, t, x, v, w, grasp.collider)
-            return False
+            return (), ()
         x0, v0, a = seg._plain()[3:]
         x, v = ballistic(x0, v0, a, t - seg.t0)
         if kind in (EventKind.COLLIDER, EventKind.CATCH):
@@ -174,13 +170,13 @@ class _Refinement:
                 held = _Segment("held", b.radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
                                 grasp=other, release=t + hold, offset=torch.from_numpy(catch_offset(p, R, x)), w=seg.w)
                 segs[ball] = held
-                return False
+                return (), ()
             p, vq = self._taylor_point(idx[0], t)
             _, n, vq = collider_contact(self.colliders[cname], x, [p], [vq])
             e = float(b.restitution.detach()) * float(self.colliders[cname].restitution.detach())
             v_new, _ = surface_impulse(v, None, n, vq, b.radius, e)  # frictionless: the spin is kept
-            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
-            return False
+            segs[ball], rest_on = self._settle(ball, t, x, v_new, seg.w)
+            return rest_on, ()
         if kind == EventKind.BALL:
             so = segs[other]
             bo = self.balls[other]
@@ -191,9 +187,9 @@ class _Refinement:
             n = ball_normal(x, xo)
             e = float(b.restitution.detach()) * float(bo.restitution.detach())
             v_new, vo_new = ball_impulse(v, vo, n, e, b.mass, bo.mass)
-            segs[ball] = self._free_plain(ball, t, x, v_new, seg.w, None)
-            segs[other] = self._free_plain(other, t, xo, vo_new, so.w, None)
-            return False
+            segs[ball], rest_on = self._settle(ball, t, x, v_new, seg.w)
+            segs[other], other_rest_on = self._settle(other, t, xo, vo_new, so.w)
+            return rest_on, other_rest_on
         return None
 
     def _free_plain(self, ball: str, t: float, x: np.ndarray, v: np.ndarray, w, released_from: str | None

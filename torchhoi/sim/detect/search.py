@@ -8,8 +8,9 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..contact import ball_gap
+from ..contact import ball_gap, ball_normal, collider_contact
 from ..contact.arrays import norm
+from ..contact.rest import TOUCH
 from .events import EventKind, _KIND_RANK, _TIME_TIE, DetectedEvent
 from .scans import _gap_and_speed_np, _illinois
 from .segments import _Segment, _plane_root
@@ -94,6 +95,14 @@ class _Search:
         if np.any(lo_b - hi_c > reach) or np.any(lo_c - hi_b > reach):
             return None
 
+        if arm_gap == 0.0:  # (a ball just let go by this collider must move off it first)
+            x, v = (np.array(f) for f in seg.scalar_state(t_now))
+            pos, vel = (np.array(f) for f in self.paths.at_scalar(t_now, idx))
+            with np.errstate(invalid="ignore", divide="ignore"):  # (a centre on the core: NaN, no contact)
+                gap, n, vq = collider_contact(collider, x, list(pos), list(vel))
+                if _approaching_contact(gap - seg.radius, n @ (v - vq)):
+                    return t_now  # touching and pressing in: an impact now (not only crossings from outside)
+
         def gap_and_speed(T: np.ndarray):
             return _gap_and_speed_np(collider, *seg.state_np(T), *self.paths.at_np(T, idx), radius)
 
@@ -136,6 +145,10 @@ class _Search:
         if np.any(lo_i - hi_j > reach) or np.any(lo_j - hi_i > reach):
             return None
 
+        (xi, vi), (xj, vj) = ((np.array(f) for f in s.scalar_state(t_now)) for s in (si, sj))
+        if _approaching_contact(ball_gap(xi, xj, si.radius, sj.radius), ball_normal(xi, xj) @ (vi - vj)):
+            return t_now  # touching and approaching: an impact now
+
         def gap_and_speed(T: np.ndarray):
             xi, vi = si.state_np(T)
             xj, vj = sj.state_np(T)
@@ -169,7 +182,7 @@ class _Search:
                     best = cand if best is None or cand < best else best
                     continue
                 for pname, (n, d, _e) in self.planes.items():
-                    if not scene.collides(name, pname) or (seg.kind == EventKind.REST and seg.rest_plane == pname):
+                    if not scene.collides(name, pname) or pname in seg.rest_planes:
                         continue
                     key = (name, "plane", pname)
                     if key not in roots:
@@ -216,7 +229,13 @@ class _Search:
             if simultaneous:
                 events[-1] = replace(events[-1], simultaneous=True)
             self._check_chatter(events, kind, ball, other, t)
-            rests = self._apply(segs, kind, ball, other, t)
-            events.append(DetectedEvent(t, kind, ball, other, rests, simultaneous))
+            rest_on, other_rest_on = self._apply(segs, kind, ball, other, t)
+            events.append(DetectedEvent(t, kind, ball, other, rest_on, simultaneous, other_rest_on))
             t_now = t
             changed = {ball, other} if kind == EventKind.BALL else {ball}
+
+
+def _approaching_contact(gap: float, rate: float) -> bool:
+    """A pair touching (``|gap| <= TOUCH``) whose gap shrinks: a contact at this instant, which
+    the scans (crossings from a positive gap) cannot see. A pair that just bounced separates."""
+    return abs(gap) <= TOUCH and rate < -1e-9

@@ -23,7 +23,7 @@ class _Segment:
     x0: Tensor
     v0: Tensor
     a: Tensor
-    rest_plane: str | None = None
+    rest_planes: tuple[str, ...] = ()  # a resting ball's planes
     grasp: str | None = None
     release: float = math.inf
     offset: Tensor | None = field(default=None, repr=False)

@@ -54,7 +54,7 @@ class _StoryCheck:
             boxes = []
         for ball, t0, t1, seg, end, released in pieces:
             for pname, (n, d, _e) in self.planes.items():
-                if not self.scene.collides(ball, pname) or seg.rest_plane == pname:
+                if not self.scene.collides(ball, pname) or pname in seg.rest_planes:
                     continue
                 root = _plane_root(seg, n, d, seg.radius, t0 + 1e-9)
                 ends_here = end is not None and end.kind == EventKind.PLANE and end.other == pname

@@ -9,7 +9,7 @@ from torch import Tensor
 
 from ...motion import BodyPart
 from ...motion.jets import PointJets, point_jets
-from ..contact import ball_impulse, ball_normal, collider_contact, surface_impulse
+from ..contact import ball_impulse, ball_normal, collider_contact, rest_projection, surface_impulse
 from ..detect import DetectedEvent
 from .algebra import _EventAlgebra, _local_jacobians
 from .queries import _Queries
@@ -35,8 +35,8 @@ class LinearTrajectory(_EventAlgebra, _Queries):
         moving = {name for name in scene.planes
                   if any(c.startswith(f"planes.{name}.") and not c.endswith("restitution") for c in self.columns)}
         for e in detected:
-            if (e.kind == "rest" or e.rests) and e.other in moving:
-                raise Unsupported(f"a ball rests on plane {e.other!r}, whose geometry is a control")
+            for plane in set(e.rest_on + e.other_rest_on) & moving:
+                raise Unsupported(f"a ball rests on plane {plane!r}, whose geometry is a control")
             if e.kind == "catch" and not scene.colliders[scene.grasps[e.other].collider].point_core:
                 raise Unsupported(f"grasp {e.other!r} catches with a collider whose core is not one point")
         self._params = _ParameterLookup(scene)
@@ -93,8 +93,8 @@ class LinearTrajectory(_EventAlgebra, _Queries):
             elif e.kind == "catch":
                 plan[e.ball].append((e.time, "held", self._event_point(e)))
             elif e.kind == "ball":
-                plan[e.ball].append((e.time, "free", None))
-                plan[e.other].append((e.time, "free", None))
+                plan[e.ball].append((e.time, "rest" if e.rests else "free", None))
+                plan[e.other].append((e.time, "rest" if e.other_rest_on else "free", None))
             elif e.kind == "rest":
                 plan[e.ball][-1] = (plan[e.ball][-1][0], "rest", None)
             else:
@@ -193,8 +193,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                 self.events.append((e, t_r, dt_r))
                 continue
             if e.kind == "rest":
-                n = scene.planes[e.other].unit_normal().detach()
-                P = eye - torch.outer(n, n)
+                P = self._rest_projection(e.rest_on)
                 segs[e.ball][-1] = s._replace(kind="rest", v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
                 self.events.append((e, s.t0, s.dt0))
                 continue
@@ -214,11 +213,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                 e_p, de_p = self.param(f"planes.{e.other}.restitution")
                 eps, d_eps = e_b * e_p, e_p * de_b + e_b * de_p
                 v_new, dv_new = self._reflect(v, dv, v, dv, n, dn, eps, d_eps)  # the plane is at rest
-                if e.rests:
-                    P = eye - torch.outer(n, n)
-                    segs[e.ball].append(_Seg("rest", t_c, dt_c, x, dx, P @ v_new, P @ dv_new, P @ g))
-                else:
-                    segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+                segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, v_new, dv_new, g))
             elif e.kind == "collider" and not scene.colliders[e.other].point_core:
                 t_c, dt_c = self._collider_impact(e, s, ball, t_star, xs, dxs, vs, dvs, event_jets[id(e)], e_b,
                                                   de_b, segs, g)
@@ -241,7 +236,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                     e_c, de_c = self.param(f"colliders.{cname}.restitution")
                     v_new, dv_new = self._bounce(v, dv, vp + acc * delta, torch.addr(dvp, acc, dt_c), y, dy,
                                                  e_b * e_c, e_c * de_b + e_b * de_c, eye)
-                    segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+                    segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, v_new, dv_new, g))
             elif e.kind == "ball":
                 so = segs[e.other][-1]
                 other = scene.balls[e.other]
@@ -257,8 +252,8 @@ class LinearTrajectory(_EventAlgebra, _Queries):
 
                 out, (Jx, Jxo, Jv, Jvo, Je) = _local_jacobians(pair, (x, xo, v, vo, torch.as_tensor(eps, dtype=D)))
                 d_out = Jx @ dx + Jxo @ dxo + Jv @ dv + Jvo @ dvo + Je[:, None] * d_eps[None, :]
-                segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, out[:3], d_out[:3], g))
-                segs[e.other].append(_Seg("free", t_c, dt_c, xo, dxo, out[3:], d_out[3:], g))
+                segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, out[:3], d_out[:3], g))
+                segs[e.other].append(self._after(e.other_rest_on, t_c, dt_c, xo, dxo, out[3:], d_out[3:], g))
             else:
                 raise AssertionError(e.kind)
             self.events.append((e, t_c, dt_c))
@@ -304,5 +299,18 @@ class LinearTrajectory(_EventAlgebra, _Queries):
         v_new, F = _local_jacobians(impulse, (x, v, torch.as_tensor(eps, dtype=D), *P_c, *V_c))
         dv_new = F[0] @ dx + F[1] @ dv + F[2][:, None] * d_eps[None, :] + \
             sum(F[3 + i] @ dP_c[i] + F[3 + k + i] @ dV_c[i] for i in range(k))
-        segs[e.ball].append(_Seg("free", t_c, dt_c, x, dx, v_new, dv_new, g))
+        segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, v_new, dv_new, g))
         return t_c, dt_c
+
+    def _rest_projection(self, planes: tuple[str, ...]) -> Tensor:
+        """:func:`~torchhoi.sim.contact.rest_projection` of fixed ``planes`` (detached: their
+        geometry is no control, checked in ``__init__``)."""
+        return rest_projection([self.scene.planes[p].unit_normal().detach() for p in planes])
+
+    def _after(self, rest_on: tuple[str, ...], t_c, dt_c, x, dx, v, dv, g) -> "_Seg":
+        """The segment a ball begins at an event: resting on the planes ``rest_on`` (velocity, its
+        Jacobian and gravity projected onto them) or free."""
+        if not rest_on:
+            return _Seg("free", t_c, dt_c, x, dx, v, dv, g)
+        P = self._rest_projection(rest_on)
+        return _Seg("rest", t_c, dt_c, x, dx, P @ v, P @ dv, P @ g)
