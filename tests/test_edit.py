@@ -230,7 +230,7 @@ def test_session_round_trip_and_corrupt_files(tmp_path):
         load_session(path, bouncing())
     future = {"format": "torchhoi.session", "version": 99}
     torch.save(future, path)
-    with pytest.raises(SessionError, match="newer"):
+    with pytest.raises(SessionError, match="version 99 is not one this torchhoi reads"):
         load_session(path, bouncing())
     torch.save({"format": "something else"}, path)
     with pytest.raises(SessionError, match="not a torchhoi session"):
