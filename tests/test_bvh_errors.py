@@ -45,8 +45,12 @@ CASES = {
                             line_of("MOTION")),
     "missing Frame Time": (edited("Frame Time: .5\n", ""), "expected 'Frame Time:', found '0'",
                            line_of("Frame Time")),
-    "bad frame time": (edited("Frame Time: .5", "Frame Time: 0"), "frame time must be positive",
+    "bad frame time": (edited("Frame Time: .5", "Frame Time: 0"), "frame time must be between 1e-06 and 3600 s",
                        line_of("Frame Time")),
+    "denormal frame time": (edited("Frame Time: .5", "Frame Time: 1e-320"), "found 1e-320", line_of("Frame Time")),
+    "frame time of days": (edited("Frame Time: .5", "Frame Time: 1e6"), "frame time must be between",
+                           line_of("Frame Time")),
+    "float frame count": (edited("Frames:\t3", "Frames:\t1e30"), "found '1e30'", line_of("Frames")),
     "missing Frames": (edited("Frames:\t3\n", ""), "expected 'Frames:', found 'Frame'", line_of("Frames")),
     "non-integer frame count": (edited("Frames:\t3", "Frames:\tthree"), "frame count", line_of("Frames")),
     "too many rows": (TINY + "0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0\n", "more motion rows than 'Frames: 3'",
@@ -99,6 +103,53 @@ def test_read_bvh_names_the_path_and_rejects_binary(tmp_path):
         torchhoi.read_bvh(p)
     with pytest.raises(FileNotFoundError):
         torchhoi.read_bvh(tmp_path / "missing.bvh")
+
+
+def test_a_frame_count_without_channels_is_refused_not_allocated():
+    text = ("HIERARCHY\nROOT a\n{\nOFFSET 0 0 0\nCHANNELS 0\nEnd Site\n{\nOFFSET 0 1 0\n}\n}\nMOTION\n"
+            "Frames: 200000000\nFrame Time: 0.01\n")  # 70 bytes that announced 200 million frames
+    with pytest.raises(torchhoi.BVHError, match="'Frames: 200000000' but the hierarchy has no channels") as info:
+        torchhoi.parse_bvh(text)
+    assert info.value.line == 12
+    _, clip = torchhoi.parse_bvh(text.replace("200000000", "1"))  # one static frame is a pose
+    assert clip.dofs.shape == (1, 0)
+
+
+def test_values_that_overflow_once_scaled_are_refused_with_their_line():
+    with pytest.raises(torchhoi.BVHError, match="value '1e307' in motion row 2 times scale 100 is out of range") as info:
+        torchhoi.parse_bvh(edited("1 2 3 90", "1 2 1e307 90"), scale=100.0)
+    assert info.value.line == line_of("1 2 3 90")
+    with pytest.raises(torchhoi.BVHError, match=r"offset \(0.0, 1e\+307, 0.0\) times scale 100") as info:
+        torchhoi.parse_bvh(edited("OFFSET 0 1 0", "OFFSET 0 1e307 0"), scale=100.0)
+    assert info.value.line == line_of("OFFSET 0 1 0")
+    with pytest.raises(torchhoi.BVHError, match="end site offset") as info:
+        torchhoi.parse_bvh(edited("OFFSET .5 0 0", "OFFSET 1e307 0 0"), scale=100.0)
+    assert info.value.line == line_of("OFFSET .5 0 0")
+    torchhoi.parse_bvh(edited("1 2 3 90", "1 2 1e307 90"))  # unscaled it is a (large) finite value
+
+
+def test_a_deep_chain_is_set_up_in_linear_time():
+    import time
+
+    def chain(n):
+        lines = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0", "CHANNELS 1 Zrotation"]
+        for i in range(1, n):
+            lines += [f"JOINT j{i}", "{", "OFFSET 0 1 0", "CHANNELS 1 Zrotation"]
+        lines += ["End Site", "{", "OFFSET 0 1 0", "}"] + ["}"] * n + ["MOTION", "Frames: 1", "Frame Time: 0.01",
+                                                                     " ".join(["0"] * n)]
+        return "\n".join(lines)
+
+    def seconds(n):
+        text = chain(n)
+        began = time.perf_counter()
+        skeleton, _ = torchhoi.parse_bvh(text)
+        assert skeleton.n_joints == n
+        return time.perf_counter() - began
+
+    seconds(500)  # warm
+    small, large = min(seconds(1000) for _ in range(2)), min(seconds(8000) for _ in range(2))
+    # 8x the joints: ~8x the time when linear (64x when quadratic, as the level grouping was)
+    assert large / small < 24, (small, large)
 
 
 def test_deep_nesting_is_an_error_not_a_crash():

@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .bvh_writer import format_bvh, write_bvh
 from .skeleton import CHANNEL_NAMES, Skeleton
 
 __all__ = ["BVHError", "Clip", "CMU_UNIT", "CENTIMETRE", "INCH", "read_bvh", "parse_bvh",
@@ -42,6 +42,8 @@ INCH = 0.0254
 # Characters a motion value may contain; rejects what Python's float() would also accept
 # ("1_000", "nan", "inf", "infinity") but no BVH writer produces.
 _NOT_NUMERIC = re.compile(r"[^0-9eE+\-.\s]")
+#: the frame times (s) a clip may have: 1 MHz to one frame an hour (beyond: a corrupt header)
+_FRAME_TIME = (1e-6, 3600.0)
 _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
 # A channel whose range over frames 1.. stays below these (file units) is locked by default.
 _CONSTANT_DEGREES = 1e-4
@@ -184,8 +186,13 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
     site_offsets: list[tuple[float, float, float]] = []
     name_lines: dict[str, int] = {}
 
+    last_offset_line = [0]
+    offset_lines: list[int] = []  # the line of each joint's and each end site's OFFSET
+    site_lines: list[int] = []
+
     def offset() -> tuple[float, float, float]:
         tokens.expect("OFFSET")
+        last_offset_line[0] = tokens.pending_line  # (the line of its values)
         return (tokens.number("OFFSET x"), tokens.number("OFFSET y"), tokens.number("OFFSET z"))
 
     def open_joint(keyword: str, parent: int) -> int:
@@ -223,6 +230,7 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
         names.append(name)
         parents.append(parent)
         offsets.append(off)
+        offset_lines.append(last_offset_line[0])
         channels.append(ch)
         return len(names) - 1
 
@@ -248,6 +256,7 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
             tokens.expect("Site")
             tokens.expect("{")
             site_offsets.append(offset())
+            site_lines.append(last_offset_line[0])
             site_parents.append(stack[-1])
             tokens.expect("}")
         elif tok == "}":
@@ -272,6 +281,10 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
         raise tokens.error(f"expected 'Frames:', found {tok!r}")
     if n_frames < 0:
         raise tokens.error(f"the frame count must not be negative, found {n_frames}")
+    frames_line = tokens.pending_line
+    if n_frames > 1 and not any(channels):
+        raise BVHError(f"'Frames: {n_frames}' but the hierarchy has no channels: its motion rows are empty, so "
+                       "it holds at most one (static) frame", frames_line, source)
     tok = tokens.next("'Frame Time:'")
     if tok.lower() != "frame":
         raise tokens.error(f"expected 'Frame Time:', found {tok!r}")
@@ -282,8 +295,9 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
         frame_time = _parse_number(tok[5:], "the frame time", tokens.pending_line, source)
     else:
         raise tokens.error(f"expected 'Frame Time:', found 'Frame {tok}'")
-    if not frame_time > 0:
-        raise tokens.error(f"the frame time must be positive, found {frame_time!r}")
+    if not _FRAME_TIME[0] <= frame_time <= _FRAME_TIME[1]:
+        raise tokens.error(f"the frame time must be between {_FRAME_TIME[0]:g} and {_FRAME_TIME[1]:g} s, "
+                           f"found {frame_time!r}")
     if tokens.pending:
         raise tokens.error(f"unexpected {tokens.pending[0]!r} after the frame time; motion rows start on the next line")
 
@@ -321,9 +335,20 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
         raise BVHError(f"value {values[k]!r} in motion row {k // n_channels + 1} is out of range",
                        row_lines[k // n_channels], source)
 
+    for what, values_of, line_of in (("offset", offsets, offset_lines), ("end site offset", site_offsets, site_lines)):
+        with np.errstate(over="ignore"):
+            scaled = np.asarray(values_of, dtype=np.float64).reshape(-1, 3) * scale
+        bad = np.flatnonzero(~np.isfinite(scaled).all(1))
+        if bad.size:
+            raise BVHError(f"{what} {values_of[int(bad[0])]} times scale {scale:g} is out of range",
+                           line_of[int(bad[0])], source)
     skeleton = _build_skeleton(names, parents, offsets, channels, site_parents, site_offsets, data, scale)
     dofs = torch.from_numpy(data).clone()
     dofs = torch.where(skeleton.is_rotation_dof, torch.deg2rad(dofs), dofs * scale)
+    if not torch.isfinite(dofs).all():
+        k = int(torch.nonzero(~torch.isfinite(dofs.reshape(-1)))[0])
+        raise BVHError(f"value {values[k]!r} in motion row {k // n_channels + 1} times scale {scale:g} is out of "
+                       "range", row_lines[k // n_channels], source)
     if drop_first_frame:
         dofs = dofs[1:]
     return skeleton, Clip(dofs, float(frame_time))
@@ -383,74 +408,3 @@ def read_bvh(path: str | os.PathLike, scale: float = 1.0, *, drop_first_frame: b
         line = raw[: exc.start].count(b"\n") + 1
         raise BVHError(f"not UTF-8 text (byte 0x{raw[exc.start]:02x})", line, str(path)) from None
     return parse_bvh(text, scale=scale, drop_first_frame=drop_first_frame, source=str(path))
-
-
-# ---------------------------------------------------------------------------------- writing
-def _fmt(x: float) -> str:
-    # repr is the shortest text that reads back to the same float64: lossless round trips.
-    return repr(float(x))
-
-
-def format_bvh(skeleton: Skeleton, clip: Clip, *, scale: float | None = None) -> str:
-    """BVH text for ``skeleton`` and ``clip``; see :func:`write_bvh`."""
-    scale = skeleton.source_scale if scale is None else float(scale)
-    if not (math.isfinite(scale) and scale > 0):
-        raise ValueError(f"scale must be a positive finite number, got {scale!r}")
-    if clip.dofs.dim() != 2 or clip.dofs.shape[-1] != skeleton.n_dofs:
-        raise ValueError(f"clip.dofs must have shape (frames, {skeleton.n_dofs}), got {tuple(clip.dofs.shape)}")
-    offsets = (skeleton.offsets.detach().cpu().double() / scale).tolist()
-    site_offsets = (skeleton.end_site_offsets.detach().cpu().double() / scale).tolist()
-    site_parents = skeleton.end_site_parents.tolist()
-    parents = skeleton.parents.tolist()
-    children: dict[int, list[int]] = {j: [] for j in range(-1, skeleton.n_joints)}
-    for j, p in enumerate(parents):
-        children[p].append(j)
-
-    sites_of: dict[int, list[int]] = {j: [] for j in range(skeleton.n_joints)}
-    for s, p in enumerate(site_parents):
-        sites_of[p].append(s)
-
-    out = ["HIERARCHY"]
-    # Depth-first with an explicit stack (no recursion limit); ("close", depth) entries emit "}".
-    stack: list[tuple[str, int, int]] = [("open", r, 0) for r in reversed(children[-1])]
-    while stack:
-        action, j, depth = stack.pop()
-        pad = "\t" * depth
-        if action == "close":
-            out.append(f"{pad}}}")
-            continue
-        out.append(f"{pad}{'ROOT' if parents[j] < 0 else 'JOINT'} {skeleton.joint_names[j]}")
-        out.append(f"{pad}{{")
-        out.append(f"{pad}\tOFFSET {' '.join(_fmt(v) for v in offsets[j])}")
-        ch = skeleton.channels[j]
-        out.append(f"{pad}\tCHANNELS {len(ch)}{''.join(' ' + c for c in ch)}")
-        for s in sites_of[j]:
-            out.extend([f"{pad}\tEnd Site", f"{pad}\t{{",
-                        f"{pad}\t\tOFFSET {' '.join(_fmt(v) for v in site_offsets[s])}", f"{pad}\t}}"])
-        stack.append(("close", j, depth))
-        stack.extend(("open", c, depth + 1) for c in reversed(children[j]))
-    dofs = clip.dofs.detach().cpu().double()
-    file_values = torch.where(skeleton.is_rotation_dof.cpu(), torch.rad2deg(dofs), dofs / scale)
-    out += ["MOTION", f"Frames: {clip.n_frames}", f"Frame Time: {_fmt(clip.frame_time)}"]
-    out += [" ".join(map(_fmt, row)) for row in file_values.tolist()]
-    return "\n".join(out) + "\n"
-
-
-def write_bvh(path: str | os.PathLike, skeleton: Skeleton, clip: Clip, *, scale: float | None = None) -> None:
-    """Write ``skeleton`` and ``clip`` as a BVH file, atomically (temporary file, then rename).
-
-    Args:
-        scale: library units per file unit, as in :func:`read_bvh`; default: the scale the
-            skeleton was read with (``skeleton.source_scale``), so read -> write -> read
-            reproduces the file's values. Values are written with full float64 precision.
-    """
-    text = format_bvh(skeleton, clip, scale=scale)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

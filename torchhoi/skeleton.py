@@ -178,12 +178,14 @@ class Skeleton(nn.Module):
         for p in parents:
             depth.append(0 if p < 0 else depth[p] + 1)
         self._n_levels = max(depth) + 1
-        level_order = sorted(range(J), key=lambda j: (depth[j], j))
+        by_level: list[list[int]] = [[] for _ in range(self._n_levels)]  # (one pass: linear in J)
+        for j in range(J):
+            by_level[depth[j]].append(j)
+        level_order = [j for members in by_level for j in members]
         position_in_level: dict[int, int] = {}
         self._level_bounds: list[tuple[int, int]] = []
         start = 0
-        for d in range(self._n_levels):
-            members = [j for j in level_order if depth[j] == d]
+        for d, members in enumerate(by_level):
             for k, j in enumerate(members):
                 position_in_level[j] = k
             self._level_bounds.append((start, start + len(members)))
