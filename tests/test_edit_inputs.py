@@ -87,5 +87,5 @@ def test_edits_keep_every_restitution_within_its_bounds():
         assert ed.step().accepted
     assert max(ed.residuals().values()) < 1e-9
     for name, i in columns.items():
-        assert -1e-12 <= s.flatten()[i].item() <= 1 + 1e-12, name
-    assert s.planes["ground"].restitution.item() == pytest.approx(1.0, abs=1e-12)
+        assert -1e-10 <= s.flatten()[i].item() <= 1 + 1e-10, name  # (held to the editor's hold_tol)
+    assert s.planes["ground"].restitution.item() == pytest.approx(1.0, abs=1e-10)

@@ -57,9 +57,12 @@ class Editor(_Evaluation):
             ``torch.func.jacrev`` through the replay. ``None`` (default): whenever the scene and
             every constraint are supported, else the jacrev path. Both give the same rows (to
             ~1e-9 relative) and the same story.
-        corrections: chord corrections after each step (each costs one simulation); 0 leaves
-            preserved constraints at the ``O(|du|^2)`` a Gauss-Newton step leaves (re-satisfied by
-            the next step).
+        corrections: the most Newton corrections after each step (each costs one evaluation; they
+            stop once the preserved constraints hold to ~1e-11); 0 leaves preserved constraints at
+            the ``O(|du|^2)`` a Gauss-Newton step leaves (re-satisfied by the next step).
+        hold_tol: with corrections, an accepted step leaves every preserved constraint within this
+            (max ``|C|``); a step length the corrections cannot bring there is halved, and a step
+            no length of which can is refused.
         fast_grid_dt: spacing of the sampled body-part paths on which the closed-form path
             detects a story afresh (its times are then refined on exact kinematics; a coarser grid
             meets more near misses that send detection to the exact search: soccer's at 1/60 s).
@@ -74,9 +77,9 @@ class Editor(_Evaluation):
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
     """
     def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
-                 max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 2,
+                 max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 4,
                  fast_grid_dt: float = 1 / 120, track_grid_dt: float = 1 / 60, check_rows: bool = False,
-                 **simulate_options) -> None:
+                 hold_tol: float = 1e-10, **simulate_options) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
@@ -86,6 +89,7 @@ class Editor(_Evaluation):
         self.simulate_options = simulate_options
         self.fast = fast
         self.corrections = int(corrections)
+        self.hold_tol = float(hold_tol)
         self.fast_grid_dt = float(fast_grid_dt)
         self.track_grid_dt = float(track_grid_dt)
         self.check_rows = bool(check_rows)
@@ -142,10 +146,15 @@ class Editor(_Evaluation):
         return missing
 
     # ------------------------------------------------------------------ steps
-    def step(self, drags: dict[str, object] | None = None, *, label: str = "step") -> StepReport:
+    def step(self, drags: dict[str, object] | None = None, *, label: str = "step", reach: bool = False) -> StepReport:
         """One edit step. ``drags`` gives constraints new targets (a drag: the constraint then
         moves toward it by at most ``max_drag`` per step); every other constraint is re-satisfied
-        (its residual is the step's target, so nothing drifts). A refused step changes nothing."""
+        (its residual is the step's target, so nothing drifts). A refused step changes nothing.
+
+        ``reach=True`` (authoring: constraints placed metres from where the scene is): the linear
+        step still approaches each target by at most ``max_drag``, and its corrections then go
+        on towards the targets themselves (a Newton solve from there, every point checked against
+        the story), instead of holding each constraint where the linear step meant it."""
         began = time.perf_counter()
         new_targets = {}
         for name, target in (drags or {}).items():
@@ -166,7 +175,7 @@ class Editor(_Evaluation):
         try:
             for n, t in new_targets.items():
                 self.constraints[n].target = t
-            report = self._step(label, began, set(new_targets))
+            report = self._step(label, began, set(new_targets), reach)
         except BaseException:
             for n, t in old_targets.items():
                 self.constraints[n].target = t
@@ -176,7 +185,7 @@ class Editor(_Evaluation):
                 self.constraints[n].target = t
         return report
 
-    def _step(self, label: str, began: float, dragged: set[str]) -> StepReport:
+    def _step(self, label: str, began: float, dragged: set[str], reach: bool = False) -> StepReport:
         constraints = list(self.constraints.values())
         u0 = self.scene.flatten()
         if constraints:
@@ -189,7 +198,7 @@ class Editor(_Evaluation):
             raise EditError(f"constraints {missing} refer to events missing from the current story")
         D = self.scene.metric()
         # the targets row by row in plain floats (a few tensor ops per constraint cost more)
-        b_rows, keep_rows, owners, ineq_rows = [], [], [], []
+        b_rows, keep_rows, owners, ineq_rows, bounded = [], [], [], [], []
         offset = 0
         values = C.tolist()
         for c, k in zip(constraints, sizes):
@@ -202,6 +211,7 @@ class Editor(_Evaluation):
                 norm = math.hypot(*want)
                 if norm > self.max_drag:  # a drag: approach the target a bounded amount per step
                     want = [x * (self.max_drag / norm) for x in want]
+                    bounded += range(len(b_rows), len(b_rows) + k)
             b_rows += want
             keep_rows += [not c.inequality] * k  # inequality rows join the active set below
             ineq_rows += [c.inequality] * k
@@ -247,7 +257,7 @@ class Editor(_Evaluation):
             keep[last_added] = True
         if not torch.isfinite(sol.du).all():
             raise EditError("the step is not finite; nothing was changed")
-        eps, changed, refusal = 1.0, False, None
+        eps, changed, refusal, drifting = 1.0, False, None, None
         # u0's rows came from the closed-form path (its story is a plain Story, not a Trajectory):
         # a trial whose detected story differs is refused before its rows are taken
         same_as = None if isinstance(signature, Trajectory) else (signature, self.story_guard)
@@ -262,10 +272,28 @@ class Editor(_Evaluation):
             if values is not None:
                 residuals = self._split(values, constraints, sizes)
                 if signature.same_story(traj, tail=self.story_guard):
-                    break
+                    if not (self.drift_free and self.corrections):
+                        break
+                    goal = C + eps * b
+                    if reach and bounded:  # (authoring) the bounded rows' corrections aim at their targets
+                        goal[bounded] = 0.0
+                    u1, values, held = self._correct(u0, u1, values, J, C, keep, goal, constraints, signature, D)
+                    if reach:  # a reach is accepted wherever its corrections stopped
+                        residuals = self._split(values, constraints, sizes)
+                        break
+                    residuals = self._split(values, constraints, sizes)
+                    if held <= self.hold_tol:
+                        break
+                    drifting = held  # the corrections cannot hold the rows at this length: shorter
+                    eps *= 0.5
+                    continue
             changed = True
             eps *= 0.5
         else:
+            if drifting is not None and not changed and refusal is None:
+                return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
+                                  int(keep.sum()), f"at every step length the constraints stay {drifting:.2g} off "
+                                  f"where the step means them (more than {self.hold_tol:g}); nothing was changed")
             if refusal is not None and not changed:
                 return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                                   int(keep.sum()), f"every step length makes a scene the simulator refuses: {refusal}")
@@ -273,41 +301,48 @@ class Editor(_Evaluation):
             return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                               int(keep.sum()), "every step length changes the contact sequence: the edit needs a "
                               "different story", True)
-        if self.drift_free and self.corrections:
-            u1, residuals = self._correct(u1, values, residuals, J, keep, owners, sizes, constraints, dragged,
-                                          signature, D)
         self._push(u1, label)
         return StepReport(True, eps, tries, residuals, (time.perf_counter() - began) * 1e3, int(keep.sum()),
                           signature_changed=changed)
 
-    def _correct(self, u1, values, residuals, J, keep, owners, sizes, constraints, dragged, signature, D, *,
-                 tol: float = 1e-11):
-        """Chord corrections after a step: the step's rows ``J`` with the preserved constraints'
-        new residuals as targets (dragged rows asked to stay), so that each accepted step leaves
-        the preserved constraints at ~1e-11 instead of the O(|du|^2) a single Gauss-Newton step
-        leaves (held restitution bounds stay where they are). Each try costs one simulation; a try
-        that changes the story is dropped."""
-        preserved = [c for c in constraints if c.name not in dragged]
+    def _correct(self, u0, u1, values, J, C, keep, goal, constraints, signature, D, *, tol: float = 1e-11):
+        """Newton corrections after a step: every kept row is brought to the value the linear step
+        meant for it, ``goal = C(u0) + eps b`` (a preserved constraint: ~0; a drag: its bounded
+        progress; an active inequality or a held restitution bound: its boundary), so that each
+        accepted step leaves them at ~1e-11 instead of the O(|du|^2) one Gauss-Newton step leaves.
+        The rows are taken afresh at each corrected point where the closed-form path serves
+        (quadratic convergence; the next step starts from rows already made), else the step's are
+        reused (chords). Each try costs one evaluation; a try that changes the story, makes a scene
+        the simulator refuses or does not get closer is dropped. Returns ``u``, the constraints'
+        values there and the largest miss of a kept row."""
+        n_c = values.numel()
         idx = torch.nonzero(keep).flatten()
-        hold = torch.tensor([o in dragged for o in owners], dtype=torch.bool)
+
+        def miss(u, values):  # rows past the constraints' are the bounds: linear in u
+            now = torch.cat([values, C[n_c:] + J[n_c:] @ (u - u0)])
+            return (goal - now)[idx]
+
+        off = miss(u1, values)
         for _ in range(self.corrections):
-            if not preserved or max(residuals[c.name] for c in preserved) <= tol or not torch.isfinite(values).all():
+            if not bool(off.numel()) or float(off.abs().max()) <= tol:
                 break
-            targets = torch.where(hold[:values.numel()], torch.zeros_like(values), -values)
-            # rows past the constraints' are held bounds (exact on their boundary): they stay
-            targets = torch.cat([targets, targets.new_zeros(J.shape[0] - values.numel())])
-            sol = solve_kkt(J[idx], targets[idx], D)
-            u2 = u1 + sol.du
+            u2 = u1 + solve_kkt(J[idx], off, D).du
             try:
-                traj, new_values = self._evaluate(u2, constraints, missing_ok=True)
+                fast = self._fast_rows(u2, constraints, True)
+                if fast is not None and fast[1] is not None:
+                    J_new, new_values, _, traj = fast
+                    J_new = torch.cat([J_new, J[J_new.shape[0]:]])  # (and the bound rows, constant)
+                else:
+                    (traj, new_values), J_new = self._evaluate(u2, constraints, missing_ok=True), J
             except ValueError:  # the correction leaves a scene the simulator refuses: keep u1
                 break
-            new_residuals = self._split(new_values, constraints, sizes)
-            worse = max(new_residuals[c.name] for c in preserved) >= max(residuals[c.name] for c in preserved)
-            if not signature.same_story(traj, tail=self.story_guard) or worse:
+            if not torch.isfinite(new_values).all() or not signature.same_story(traj, tail=self.story_guard):
                 break
-            u1, values, residuals = u2, new_values, new_residuals
-        return u1, residuals
+            new_off = miss(u2, new_values)
+            if float(new_off.abs().max()) >= float(off.abs().max()):
+                break
+            u1, values, off, J = u2, new_values, new_off, J_new
+        return u1, values, float(off.abs().max()) if off.numel() else 0.0
 
     def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
