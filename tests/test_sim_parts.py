@@ -6,7 +6,7 @@ from torch.func import jacrev
 
 from sim_scenes import bat_scene, catching_scene, paddle_scene, rig
 from torchhoi.motion import BodyPart
-from torchhoi.sim import Ball, CapsuleCollider, Grasp, Scene, SphereCollider, simulate
+from torchhoi.sim import Ball, CapsuleCollider, Grasp, Scene, SphereCollider, replay, simulate
 
 D = torch.float64
 
@@ -168,8 +168,8 @@ def test_all_balls_states_take_one_kinematics_pass_and_match_each_ball_alone(mon
 def test_simulated_event_times_are_the_roots_after_hits_by_moving_parts():
     """simulate's story comes from the sampled paths refined by Newton steps on exact kinematics:
     each event's time is its gap's root, so the replay's implicit-function step moves none of
-    them (the search on exact kinematics alone left ~1e-8 s after a kick: its polish kept the
-    foot's velocity from before it), and the story is the exact search's."""
+    them, and the story and times are the exact search's (whose polish once kept the foot's
+    velocity from before it, leaving later bounces ~1e-8 s off; issue 18 item 3)."""
     from torchhoi.scenes import SCENES
     from torchhoi.sim import detect_events
     entry = SCENES["soccer"]
@@ -181,4 +181,7 @@ def test_simulated_event_times_are_the_roots_after_hits_by_moving_parts():
     assert max(shifts) < 1e-12
     exact = detect_events(scene, entry.horizon)
     assert [(e.kind, e.ball, e.other) for e in exact] == list(traj.signature)
-    assert max(abs(a.time - b.time) for a, b in zip(exact, traj.detected)) < 1e-7
+    assert max(abs(a.time - b.time) for a, b in zip(exact, traj.detected)) < 1e-12
+    with torch.no_grad():  # and the replay of the exact search's story moves none of its times
+        replayed = replay(scene, exact, entry.horizon)
+        assert max(abs(float(e.time) - d.time) for e, d in zip(replayed.events, exact)) < 1e-12

@@ -119,9 +119,11 @@ class _Search:
         return self._polish(seg, name, root, t_now, limit)
 
     def _polish(self, seg: _Segment, name: str, t: float, lo: float, hi: float) -> float:
-        """One exact Newton step on the gap (forward kinematics at the root of the interpolated
-        paths, whose error is O(dt^4): one step leaves ~1e-15). The collider's points at the
-        polished time (first order from the evaluation) are kept for the impulse."""
+        """Exact Newton steps on the gap (forward kinematics at the root of the interpolated
+        paths, whose error is O(dt^4): one step leaves ~1e-15 s). The collider's
+        points at the polished time (their exact states there: a kicking foot accelerates at
+        ~170 m/s^2, so the velocity from before the step would move later bounces by ~1e-8 s)
+        are kept for the impulse."""
         if not self.exact:
             return t  # the differentiable pass takes the exact Newton step
         idx = self.point_index[name]
@@ -131,10 +133,11 @@ class _Search:
         g = float(g[0]) - seg.radius
         g_dot = float((n[0] * (v[0] - vq[0])).sum())
         t_new = t - g / g_dot if g_dot < 0 else t
-        if not lo <= t_new <= hi:
-            t_new = t
-        self._points_at[(name, t_new)] = (pos + vel * (t_new - t), vel)
-        return t_new
+        if lo <= t_new <= hi and t_new != t:
+            t = t_new
+            pos, vel = self.paths.exact(t, idx)
+        self._points_at[(name, t)] = (pos, vel)
+        return t
 
     def _ball_root(self, si: _Segment, sj: _Segment, t_now: float, limit: float) -> float | None:
         if limit <= t_now:
