@@ -201,3 +201,14 @@ def test_bad_restitution_and_non_finite_states_are_refused():
 def test_bad_horizons_are_refused(t_end, message):
     with pytest.raises(ValueError, match=message):
         simulate(_drop(), t_end)
+
+
+def test_a_ball_settling_on_another_is_refused_not_sunk_through_it():
+    # dropped on a ball that rests on the floor: the impacts at one instant run out of speed and
+    # the falling ball then sank through the other (8 cm) without an event
+    s = Scene()
+    s.add_plane("floor", Plane())
+    s.add_ball("top", Ball([0.0, 1.0625, 0.0], [2.0, 0.0, 0.0], radius=0.0625, restitution=0.5))
+    s.add_ball("bottom", Ball([0.0, 0.04, 0.0], [2.0, 0.0, 0.0], radius=0.04))
+    with pytest.raises(RuntimeError, match="ball 'top' comes to rest on ball 'bottom' near t = "):
+        simulate(s, 1.5)

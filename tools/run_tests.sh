@@ -1,9 +1,14 @@
 #!/usr/bin/env bash
-# Set up .venv with the test extras and run the default test suite (slow tests excluded).
+# Set up .venv with the test extras and run the default test suite (slow tests excluded), then the
+# slow property-based module when no arguments are given.
 # Extra arguments go to pytest. A run that collects no tests fails (pytest exit code 5).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install_system_deps.sh
 bash tools/setup_env.sh test
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
-exec .venv/bin/python -m pytest -m "not slow" "$@"
+.venv/bin/python -m pytest -m "not slow" "$@"
+# and the long property-based run (random scenes, edits and sessions: ~500 examples, ~4 min)
+if [ "$#" -eq 0 ]; then
+    exec .venv/bin/python -m pytest -m slow tests/test_properties.py
+fi

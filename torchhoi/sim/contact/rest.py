@@ -6,8 +6,10 @@ ball, a release) ends in the same decision over every plane the ball touches (ga
 
     rests on n_i   iff   n_i . g < 0   and   |n_i . v+| <= v_rest        (v+: after the impulse)
 
-then drops a plane that gravity, slid along the others, lifts the ball off (``n_i . (P g) > 0``
-with ``P`` the others' projection). A touching plane the ball moves into faster than ``v_rest``
+and, with ``P`` the projection of the planes chosen so far, on a further touched plane that the
+projected motion presses into slowly (``|n . P v+| <= v_rest`` and ``n . P v+ < 0`` or
+``n . P g < 0``: a wedge's overhanging side); then drops a plane that gravity, slid along the
+others, lifts the ball off (``n_i . (P g) > 0`` with ``P`` the others' projection). A touching plane the ball moves into faster than ``v_rest``
 is not a rest: the ball's flight meets it at once (its bounce is the next event). While resting
 on the planes ``N`` the ball's velocity and acceleration are projected onto their common tangent
 space, ``v = P v+``, ``a = P g``, with::
@@ -51,17 +53,35 @@ def rest_projection(normals):
 
 def resting_planes(v, gravity, touching: list[tuple[str, object]], rest_speed: float) -> tuple[str, ...]:
     """Which of the ``touching`` planes ``[(name, unit normal), ...]`` a ball with velocity ``v``
-    (after its impulse) rests on, under ``gravity`` (all 3-vectors, detached: NumPy or tensors)."""
+    (after its impulse) rests on, under ``gravity`` (all 3-vectors, detached: NumPy or tensors).
+
+    Planes join while the motion projected onto those already chosen (``P v``, ``P g``) moves into
+    them slowly (``|n . P v| <= v_rest``) and approaches them (``n . P v < 0`` or ``n . P g < 0``):
+    a floor first, then an overhanging wall that sliding along the floor would press into (a
+    wedge: the ball settles in its crease instead of bouncing between the two at one instant
+    forever). A plane leaves again where the motion along the others moves off it."""
     v, g = np.asarray(_plain(v)), np.asarray(_plain(gravity))
     normals = {name: np.asarray(_plain(n)) for name, n in touching}
     on: list[str] = []
-    for name, n in normals.items():
-        if n @ g < 0 and abs(n @ v) <= rest_speed and all(abs(n @ normals[o]) < 1 - 1e-9 for o in on):
-            on.append(name)
+    eye = np.eye(3)
+    grew = True
+    while grew:
+        grew = False
+        P = rest_projection([normals[o] for o in on]) if on else eye
+        for name, n in normals.items():
+            if name in on or any(abs(n @ normals[o]) >= 1 - 1e-9 for o in on):
+                continue
+            vn, gn = n @ (P @ v), n @ (P @ g)
+            if abs(vn) <= rest_speed and (gn < 0 or vn < 0):
+                on.append(name)
+                grew = True
+                break
     for name in list(on):
         others = [normals[o] for o in on if o != name]
-        if others and normals[name] @ (rest_projection(others) @ g) > 1e-12:
-            on.remove(name)  # sliding along the others lifts it off this one
+        if others:
+            P = rest_projection(others)
+            if normals[name] @ (P @ g) > 1e-12 and normals[name] @ (P @ v) >= 0:
+                on.remove(name)  # sliding along the others lifts it off this one
     return tuple(on)
 
 

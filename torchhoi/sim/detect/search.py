@@ -139,7 +139,8 @@ class _Search:
         self._points_at[(name, t)] = (pos, vel)
         return t
 
-    def _ball_root(self, si: _Segment, sj: _Segment, t_now: float, limit: float) -> float | None:
+    def _ball_root(self, si: _Segment, sj: _Segment, t_now: float, limit: float,
+                   names: tuple[str, str] = ("a ball", "another")) -> float | None:
         if limit <= t_now:
             return None
         reach = si.radius + sj.radius
@@ -149,17 +150,39 @@ class _Search:
             return None
 
         (xi, vi), (xj, vj) = ((np.array(f) for f in s.scalar_state(t_now)) for s in (si, sj))
-        if _approaching_contact(ball_gap(xi, xj, si.radius, sj.radius), ball_normal(xi, xj) @ (vi - vj)):
+        gap = ball_gap(xi, xj, si.radius, sj.radius)
+        with np.errstate(invalid="ignore", divide="ignore"):  # (one centre on the other: no normal)
+            n = ball_normal(xi, xj)
+        rate = n @ (vi - vj)
+        if _approaching_contact(gap, rate):
             return t_now  # touching and approaching: an impact now
+
+        def gap_scalar(t: float) -> float:
+            return float(ball_gap(np.array(si.scalar_state(t)[0]), np.array(sj.scalar_state(t)[0]), si.radius,
+                                  sj.radius))
+
+        closed = si.ode is None and sj.ode is None
+        a_n = float(n @ (si._plain()[5] - sj._plain()[5])) if closed else 0.0
+        pressed = abs(gap) <= TOUCH and a_n < -1e-9  # touching, their accelerations pulling them together
+        if pressed and rate > 0:
+            # just bounced apart, back within ~2 rate / |a_n|: maybe sooner than the next grid time
+            # (a ball bouncing on a resting one ever lower), where the scan has no positive sample
+            tau = 2 * rate / -a_n
+            lo, hi = t_now + 0.5 * tau, min(limit, t_now + 2 * tau)
+            if tau < 4 * self.paths.dt and lo < hi:
+                g_lo, g_hi = gap_scalar(lo), gap_scalar(hi)
+                if g_lo > 0 >= g_hi:
+                    return _illinois(gap_scalar, lo, hi, g_lo, g_hi)
+        if pressed and abs(rate) <= 1e-6:
+            raise RuntimeError(f"ball {names[0]!r} comes to rest on ball {names[1]!r} near t = {t_now:.6f} s "
+                               "(their impacts ran out of speed while their accelerations press them "
+                               "together): resting on a ball is not modelled; raise their restitution, or "
+                               "exclude the pair (Scene.exclude_pair)")
 
         def gap_and_speed(T: np.ndarray):
             xi, vi = si.state_np(T)
             xj, vj = sj.state_np(T)
             return ball_gap(xi, xj, si.radius, sj.radius), norm(vi - vj)
-
-        def gap_scalar(t: float) -> float:
-            return float(ball_gap(np.array(si.scalar_state(t)[0]), np.array(sj.scalar_state(t)[0]), si.radius,
-                                  sj.radius))
 
         return self._scan_chunked(gap_and_speed, gap_scalar, t_now, limit)
 
@@ -216,7 +239,7 @@ class _Search:
                         continue
                     key = (name, "ball", other)
                     if key not in roots:
-                        roots[key] = self._ball_root(seg, segs[other], t_now, self.t_end)
+                        roots[key] = self._ball_root(seg, segs[other], t_now, self.t_end, (name, other))
                     t = roots[key]
                     if t is not None:
                         cand = (t, _KIND_RANK[EventKind.BALL], i, other, EventKind.BALL)
