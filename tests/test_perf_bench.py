@@ -30,6 +30,26 @@ def test_scaling_rows_and_slopes():
     assert perf_bench._slope(rows, "x") == pytest.approx(1.5)
 
 
+def test_simulate_scaling_rows_count_balls_events_and_time(monkeypatch):
+    from torchhoi.scenes import worlds
+    real = worlds.ball_box
+    monkeypatch.setattr(worlds, "ball_box", lambda balls: real(balls // 8))  # (2, 4, 8 balls: seconds)
+    rows, growth = perf_bench.bench_scaling_simulate(quick=True)
+    assert [r["balls"] for r in rows] == [16, 32, 64]
+    assert all(r["events"] > 0 and r["ms"] > 0 for r in rows)
+    assert rows[-1]["events"] > rows[0]["events"]  # more balls, more events
+    assert set(growth) == {"simulate_vs_balls", "simulate_vs_events"}
+
+
+def test_a_ball_box_has_its_balls_clear_of_each_other_and_the_walls():
+    from torchhoi.scenes.worlds import ball_box
+    from torchhoi.sim import simulate
+    scene = ball_box(9, seed=3)
+    assert len(scene.balls) == 9 and len(scene.planes) == 5
+    traj = simulate(scene, 0.5)  # (a ball inside a wall or another would be refused)
+    assert any(e.kind == "plane" for e in traj.detected)
+
+
 def test_batched_throughput_rows():
     rows = perf_bench.bench_batched([1, 8], "cpu")
     assert [r["batch"] for r in rows] == [1, 8] and all(r["scenes_per_s"] > 0 for r in rows)

@@ -9,7 +9,7 @@ import torch
 from torch.func import jacrev
 
 from torchhoi.motion import BodyPart
-from torchhoi.sim import Ball, Plane, Scene, SphereCollider, replay, simulate
+from torchhoi.sim import Ball, Plane, Scene, SimulationError, SphereCollider, replay, simulate
 from torchhoi.sim.contact import rest_projection, resting_planes
 
 from sim_scenes import rig
@@ -210,5 +210,5 @@ def test_a_ball_settling_on_another_is_refused_not_sunk_through_it():
     s.add_plane("floor", Plane())
     s.add_ball("top", Ball([0.0, 1.0625, 0.0], [2.0, 0.0, 0.0], radius=0.0625, restitution=0.5))
     s.add_ball("bottom", Ball([0.0, 0.04, 0.0], [2.0, 0.0, 0.0], radius=0.04))
-    with pytest.raises(RuntimeError, match="ball 'top' comes to rest on ball 'bottom' near t = "):
+    with pytest.raises(SimulationError, match="ball 'top' comes to rest on ball 'bottom' near t = "):
         simulate(s, 1.5)

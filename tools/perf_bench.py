@@ -300,6 +300,24 @@ def bench_scaling(repeats: int, quick: bool) -> tuple[list[dict], dict]:
     return rows, growth
 
 
+def bench_scaling_simulate(quick: bool) -> tuple[list[dict], dict]:
+    """``simulate`` of :func:`~torchhoi.scenes.worlds.ball_box` (balls in an open box that grows with
+    them, 2 s) against the number of balls: its cost per event should not grow with the balls
+    (the ball-pair search is windowed and vectorised), so the cost grows as the events do."""
+    from torchhoi.scenes.worlds import ball_box
+    from torchhoi.sim import simulate
+    rows = []
+    for balls in ((16, 32, 64) if quick else (16, 32, 64, 128, 256)):
+        scene = ball_box(balls)
+        began = time.perf_counter()
+        traj = simulate(scene, 2.0)
+        rows.append({"balls": balls, "events": len(traj.detected), "ms": round((time.perf_counter() - began) * 1e3, 1)})
+    growth = {"simulate_vs_balls": {"observed": round(_slope(rows, "balls", "ms"), 2),
+                                    "expected": "~1 (events grow with the balls; <= 1.3 asked)"},
+              "simulate_vs_events": {"observed": round(_slope(rows, "events", "ms"), 2), "expected": "~1"}}
+    return rows, growth
+
+
 def _resident_mib() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * resource.getpagesize() / 2 ** 20
@@ -413,6 +431,8 @@ def bench_perf(*, repeats: int = 5, quick: bool = False, compiled: bool = True, 
         return result
     # medians of `repeats` steps a world (two were noisy: one slow step set a row)
     result["scaling"], result["growth"] = bench_scaling(repeats, quick)
+    result["scaling_simulate"], growth = bench_scaling_simulate(quick)
+    result["growth"].update(growth)
     sizes = [1, 4, 16, 64, 256] if quick else [1, 4, 16, 64, 256, 1024, 4096]
     result["batched"] = bench_batched(sizes, "cpu")
     if torch.cuda.is_available():

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import Tensor
 
+from ..sim.detect import SimulationError
 from ..sim.trajectory import Trajectory
 from .constraints import Constraint
 from .evaluation import _Evaluation
@@ -265,8 +266,8 @@ class Editor(_Evaluation):
             u1 = u0 + eps * sol.du
             try:
                 traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as)
-            except ValueError as exc:  # the simulator refuses the trial's scene (a ball starts
-                refusal = str(exc)     # inside a plane, a restitution above 1): a shorter step
+            except (ValueError, SimulationError) as exc:  # the simulator refuses the trial's scene (a
+                refusal = str(exc)  # ball starts inside a plane, settles on another): a shorter step
                 eps *= 0.5
                 continue
             if values is not None:
@@ -334,7 +335,7 @@ class Editor(_Evaluation):
                     J_new = torch.cat([J_new, J[J_new.shape[0]:]])  # (and the bound rows, constant)
                 else:
                     (traj, new_values), J_new = self._evaluate(u2, constraints, missing_ok=True), J
-            except ValueError:  # the correction leaves a scene the simulator refuses: keep u1
+            except (ValueError, SimulationError):  # the correction leaves a scene the simulator refuses
                 break
             if not torch.isfinite(new_values).all() or not signature.same_story(traj, tail=self.story_guard):
                 break

@@ -20,7 +20,7 @@ from ..motion import BodyPart, SplineMotion
 from ..skeleton import Skeleton
 from ..sim import Ball, Plane, Scene, SphereCollider
 
-__all__ = ["paddle_world"]
+__all__ = ["ball_box", "paddle_world"]
 
 
 def paddle_world(balls: int = 3, *, duration: float = 3.0, characters: int = 1, knot_spacing: int = 12,
@@ -59,4 +59,30 @@ def paddle_world(balls: int = 3, *, duration: float = 3.0, characters: int = 1, 
                                                 3.0 * c + dz], [0.0, 0.0, 0.0], radius=0.05, restitution=0.97))
             ball += 1
     scene.add_plane("ground", Plane())
+    return scene
+
+
+def ball_box(balls: int = 16, *, size: float = None, radius: float = 0.05, seed: int = 0) -> Scene:
+    """``balls`` balls thrown about in an open box (a floor and four walls, restitution 0.9; balls
+    0.7): the load scene of the detection-scaling rows. The box's side grows with the square
+    root of ``balls`` (0.5 m per square root of a ball: 2 m at 16 balls), so the density and
+    each ball's events per second stay about the same as the count grows; drop heights stack
+    the balls apart, velocities up to 2 m/s in each axis, drawn from ``seed``."""
+    if balls < 1 or not radius > 0:
+        raise ValueError(f"need at least one ball and a positive radius, got {balls}, {radius}")
+    half = (size if size is not None else 0.5 * math.sqrt(balls)) / 2
+    g = torch.Generator().manual_seed(int(seed))
+    scene = Scene()
+    for name, normal in (("floor", (0.0, 1.0, 0.0)), ("x0", (1.0, 0.0, 0.0)), ("x1", (-1.0, 0.0, 0.0)),
+                         ("z0", (0.0, 0.0, 1.0)), ("z1", (0.0, 0.0, -1.0))):
+        scene.add_plane(name, Plane(normal, 0.0 if name == "floor" else -half, restitution=0.9))
+    side = math.ceil(math.sqrt(balls))
+    spacing = 2 * (half - radius) / side
+    for i in range(balls):
+        row, col = divmod(i, side)
+        x = -half + radius + spacing * (col + 0.5)
+        z = -half + radius + spacing * (row % side + 0.5)
+        y = radius + 0.2 + 0.3 * (row // side) + 0.8 * float(torch.rand((), generator=g, dtype=torch.float64))
+        v = (2 * torch.rand(3, generator=g, dtype=torch.float64) - 1) * 2.0
+        scene.add_ball(f"b{i}", Ball([x, y, z], v.tolist(), radius=radius, restitution=0.7))
     return scene

@@ -1,7 +1,7 @@
 """Simulation: balls, planes and body-part colliders as one differentiable function S(t, u)."""
 from . import bodies
 from .bodies import *  # noqa: F401,F403  (Ball, Plane and the colliders: bodies.__all__)
-from .detect import DetectedEvent, EventKind, detect_events
+from .detect import DetectedEvent, EventKind, SimulationError, detect_events
 from .fit import FlightFit, fit_flights, flight_windows
 from .scene import Grasp, Scene
 from .simulate import BallState, Event, Story, Trajectory, replay, simulate
@@ -14,6 +14,7 @@ __all__ = [*bodies.__all__,
     "FlightFit",
     "Grasp",
     "Scene",
+    "SimulationError",
     "Story",
     "Trajectory",
     "detect_events",

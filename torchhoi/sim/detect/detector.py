@@ -15,7 +15,7 @@ from ..contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collid
 from ..contact.rest import TOUCH
 from ..flight import AirForces, ode_flight
 from ..paths import PartPaths
-from .events import EventKind, _REFINE_STEP, DetectedEvent
+from .events import EventKind, _REFINE_STEP, DetectedEvent, SimulationError
 from .refine import _Refinement
 from .search import _Search
 from .segments import _Segment
@@ -59,6 +59,13 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         self.g = scene.gravity.detach()
         self._g_plain = np.array(self.g.tolist())
         self.ball_names = list(scene.balls)
+        self._index = {n: i for i, n in enumerate(self.ball_names)}
+        # which ball pairs collide (not excluded), as a matrix for the vectorised pair search
+        self._pairs_collide = np.array([[scene.collides(a, b) for b in self.ball_names] for a in self.ball_names],
+                                       dtype=bool).reshape(len(self.ball_names), len(self.ball_names))
+        #: s of the ball-pair search's window (see :meth:`_Search.run`)
+        self.pair_window = 0.05
+        self._radii = np.array([scene.balls[n].radius for n in self.ball_names])
         self.balls = {n: scene.balls[n] for n in self.ball_names}
         self.ode_balls = {n for n, b in self.balls.items() if flight == "ode" or b.has_air_forces}
         self.planes = {n: (p.unit_normal().detach(), float(p.offset.detach()), float(p.restitution.detach()))
@@ -173,7 +180,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         recent = events[-count:]
         if all(e.kind == kind and e.ball == ball and e.other == other for e in recent) and \
                 t - recent[0].time < count * gap:
-            raise RuntimeError(f"ball {ball!r} is coming to rest on collider {other!r} near t = {t:.4f} s "
+            raise SimulationError(f"ball {ball!r} is coming to rest on collider {other!r} near t = {t:.4f} s "
                                f"({count} contacts in {1000 * (t - recent[0].time):.1f} ms): resting on a moving "
                                "part is not modelled; add a Grasp to carry it, or raise the restitution")
 

@@ -5,7 +5,14 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-__all__ = ["DetectedEvent", "EventKind"]
+__all__ = ["DetectedEvent", "EventKind", "SimulationError"]
+
+
+class SimulationError(RuntimeError):
+    """The scene's motion is one the simulator does not model, said with where and why: a ball
+    coming to rest on a moving part or on another ball (impacts ever faster: Zeno), or more
+    events than ``max_events``. (Input that cannot be simulated at all, such as a ball starting
+    inside a plane, is a ``ValueError``.) The editor takes a trial step that ends here as refused."""
 
 
 class EventKind(str, enum.Enum):

@@ -2,6 +2,7 @@
 samples), collider and ball roots by scans on the part paths' grid, refined and polished."""
 from __future__ import annotations
 
+import heapq
 from dataclasses import replace
 
 import numpy as np
@@ -11,9 +12,9 @@ from torch import Tensor
 from ..contact import ball_gap, ball_normal, collider_contact
 from ..contact.arrays import norm
 from ..contact.rest import TOUCH
-from .events import EventKind, _KIND_RANK, _TIME_TIE, DetectedEvent
+from .events import EventKind, _KIND_RANK, _TIME_TIE, DetectedEvent, SimulationError
 from .scans import _gap_and_speed_np, _illinois
-from .segments import _Segment, _plane_root
+from .segments import _Segment, _flight_boxes, _plane_root
 
 
 class _Search:
@@ -174,7 +175,7 @@ class _Search:
                 if g_lo > 0 >= g_hi:
                     return _illinois(gap_scalar, lo, hi, g_lo, g_hi)
         if pressed and abs(rate) <= 1e-6:
-            raise RuntimeError(f"ball {names[0]!r} comes to rest on ball {names[1]!r} near t = {t_now:.6f} s "
+            raise SimulationError(f"ball {names[0]!r} comes to rest on ball {names[1]!r} near t = {t_now:.6f} s "
                                "(their impacts ran out of speed while their accelerations press them "
                                "together): resting on a ball is not modelled; raise their restitution, or "
                                "exclude the pair (Scene.exclude_pair)")
@@ -189,68 +190,55 @@ class _Search:
     # ---------------------------------------------------------------- the event loop
 
     def run(self, max_events: int) -> list[DetectedEvent]:
-        scene = self.scene
+        """The story from the start: repeatedly the earliest candidate event, applied.
+
+        Candidates live in a heap (stale entries skipped by version): a ball's plane, collider
+        and release candidates over the whole remaining horizon, searched again when its segment
+        changes; ball pairs over a window of :attr:`pair_window` seconds (their swept bounds over
+        a short window are small, so a vectorised overlap test leaves few pairs to scan), searched
+        for every pair when the window moves on and for a changed ball's pairs at its events."""
         segs = self._start()
         events: list[DetectedEvent] = self._initial_contacts(segs)
-        t_now = scene.start_time
-        # First roots per pair over the whole remaining horizon, kept while neither ball's segment
-        # changes: an event touches one or two balls, so only their pairs are searched again.
-        roots: dict[tuple[str, str, str], float | None] = {}
-        changed = set(self.ball_names)
+        names = self.ball_names
+        t_now = self.scene.start_time
+        heap: list[tuple] = []
+        version: dict[tuple, int] = {}
+        keys_of: dict[str, set] = {n: set() for n in names}
+        window_end = min(self.t_end, t_now + self.pair_window)
+
+        def put(key: tuple, cand: tuple | None, *balls: str) -> None:
+            version[key] = version.get(key, 0) + 1
+            for b in balls:
+                keys_of[b].add(key)
+            if cand is not None:
+                heapq.heappush(heap, (*cand, key, version[key]))
+
+        def forget(ball: str) -> None:
+            for key in keys_of[ball]:
+                version[key] = version.get(key, 0) + 1
+            keys_of[ball] = set()
+
+        for name in names:
+            self._search_ball(name, segs, t_now, put)
+        self._window_bounds(set(names), segs, t_now, window_end)
+        self._search_pairs(set(names), segs, t_now, window_end, put)
         while True:
-            for key in [k for k in roots if k[0] in changed or (k[1] == "ball" and k[2] in changed)]:
-                del roots[key]
-            best = None
-            for i, name in enumerate(self.ball_names):
-                seg = segs[name]
-                if seg.kind == "held":
-                    cand = (seg.release, _KIND_RANK[EventKind.RELEASE], i, seg.grasp, EventKind.RELEASE)
-                    best = cand if best is None or cand < best else best
-                    continue
-                for pname, (n, d, _e) in self.planes.items():
-                    if not scene.collides(name, pname) or pname in seg.rest_planes:
-                        continue
-                    key = (name, "plane", pname)
-                    if key not in roots:
-                        roots[key] = self._sampled_plane_root(seg, n, d, t_now) if seg.ode is not None else \
-                            _plane_root(seg, n, d, seg.radius, t_now)
-                    t = roots[key]
-                    if t is not None:
-                        cand = (t, _KIND_RANK[EventKind.PLANE], i, pname, EventKind.PLANE)
-                        best = cand if best is None or cand < best else best
-                for cname in self.colliders:
-                    if not scene.collides(name, cname):
-                        continue
-                    key = (name, "collider", cname)
-                    if key not in roots:
-                        arm = self.release_separation if seg.released_from == cname else 0.0
-                        roots[key] = self._collider_root(seg, cname, t_now, self.t_end, arm)
-                    t = roots[key]
-                    if t is not None:
-                        grasp = next((g for g in self.catches.get((name, cname), [])
-                                      if g not in self.used_catches and t >= scene.grasps[g].catch_after), None)
-                        catching = grasp is not None
-                        cand = (t, _KIND_RANK[EventKind.CATCH if catching else EventKind.COLLIDER], i, grasp if catching else cname,
-                                EventKind.CATCH if catching else EventKind.COLLIDER)
-                        best = cand if best is None or cand < best else best
-                for j in range(i + 1, len(self.ball_names)):
-                    other = self.ball_names[j]
-                    if segs[other].kind == "held" or not scene.collides(name, other):
-                        continue
-                    key = (name, "ball", other)
-                    if key not in roots:
-                        roots[key] = self._ball_root(seg, segs[other], t_now, self.t_end, (name, other))
-                    t = roots[key]
-                    if t is not None:
-                        cand = (t, _KIND_RANK[EventKind.BALL], i, other, EventKind.BALL)
-                        best = cand if best is None or cand < best else best
-            if best is None or best[0] > self.t_end:
+            while heap and heap[0][-1] != version[heap[0][-2]]:
+                heapq.heappop(heap)  # stale: its ball's segment changed since
+            if (not heap or heap[0][0] > window_end) and window_end < self.t_end:
+                start, window_end = window_end, min(self.t_end, window_end + self.pair_window)
+                for key in [k for k in version if k[1] == "ball"]:
+                    version[key] += 1
+                self._window_bounds(set(names), segs, start, window_end)
+                self._search_pairs(set(names), segs, start, window_end, put)
+                continue
+            if not heap or heap[0][0] > self.t_end:
                 return events
             if len(events) >= max_events:
-                raise RuntimeError(f"more than {max_events} events before t = {self.t_end:g} s (last at "
+                raise SimulationError(f"more than {max_events} events before t = {self.t_end:g} s (last at "
                                    f"{events[-1].time:.6g} s, {events[-1].kind} {events[-1].ball}/{events[-1].other})")
-            t, _rank, i, other, kind = best
-            ball = self.ball_names[i]
+            t, _rank, i, other, kind, _key, _version = heapq.heappop(heap)
+            ball = names[i]
             simultaneous = bool(events) and abs(events[-1].time - t) <= _TIME_TIE
             if simultaneous:
                 events[-1] = replace(events[-1], simultaneous=True)
@@ -259,6 +247,93 @@ class _Search:
             events.append(DetectedEvent(t, kind, ball, other, rest_on, simultaneous, other_rest_on))
             t_now = t
             changed = {ball, other} if kind == EventKind.BALL else {ball}
+            for b in changed:
+                forget(b)
+                self._search_ball(b, segs, t_now, put)
+            self._window_bounds(changed, segs, t_now, window_end)
+            self._search_pairs(changed, segs, t_now, window_end, put)
+
+    def _search_ball(self, name: str, segs: dict[str, _Segment], t_now: float, put) -> None:
+        """A ball's next release, plane and collider candidates from ``t_now`` (to the horizon)."""
+        scene = self.scene
+        i = self._index[name]
+        seg = segs[name]
+        if seg.kind == "held":
+            put((name, "release", seg.grasp), (seg.release, _KIND_RANK[EventKind.RELEASE], i, seg.grasp,
+                                               EventKind.RELEASE), name)
+            return
+        for pname, (n, d, _e) in self.planes.items():
+            if not scene.collides(name, pname) or pname in seg.rest_planes:
+                continue
+            t = self._sampled_plane_root(seg, n, d, t_now) if seg.ode is not None else \
+                _plane_root(seg, n, d, seg.radius, t_now)
+            put((name, "plane", pname), None if t is None else (t, _KIND_RANK[EventKind.PLANE], i, pname,
+                                                                EventKind.PLANE), name)
+        for cname in self.colliders:
+            if not scene.collides(name, cname):
+                continue
+            arm = self.release_separation if seg.released_from == cname else 0.0
+            t = self._collider_root(seg, cname, t_now, self.t_end, arm)
+            cand = None
+            if t is not None:
+                grasp = next((g for g in self.catches.get((name, cname), [])
+                              if g not in self.used_catches and t >= scene.grasps[g].catch_after), None)
+                kind = EventKind.CATCH if grasp is not None else EventKind.COLLIDER
+                cand = (t, _KIND_RANK[kind], i, grasp if grasp is not None else cname, kind)
+            put((name, "collider", cname), cand, name)
+
+    def _window_bounds(self, balls: set[str], segs: dict[str, _Segment], t0: float, t1: float) -> None:
+        """Keep the bounds of ``balls``' centres over ``[t0, t1]`` (rows of ``self._bounds``; a
+        held ball's are empty): taken for all at each window's start, for a ball again at its
+        events. A ball's bounds from the window's start contain those of the rest of it, so the
+        others' need not be taken again."""
+        names = self.ball_names
+        if not hasattr(self, "_bounds") or len(balls) == len(names):
+            self._bounds = (np.full((len(names), 3), np.inf), np.full((len(names), 3), -np.inf))
+        rows = [self._index[n] for n in balls if segs[n].kind != "held"]
+        lo, hi = self._bounds
+        lo[[self._index[n] for n in balls]], hi[[self._index[n] for n in balls]] = np.inf, -np.inf
+        if rows and t1 > t0:
+            lo[rows], hi[rows] = self._window_boxes([segs[names[k]] for k in rows], t0, t1)
+
+    def _search_pairs(self, balls: set[str], segs: dict[str, _Segment], t0: float, t1: float, put) -> None:
+        """Ball-pair candidates in ``[t0, t1]`` for every pair with a ball in ``balls``: one
+        vectorised test of the kept bounds (:meth:`_window_bounds`), then the scan for the pairs
+        whose bounds come within their radii."""
+        names = self.ball_names
+        if not t1 > t0:
+            return
+        lo, hi = self._bounds
+        radii = self._radii
+        for a_name in balls:
+            a = self._index[a_name]
+            if segs[a_name].kind == "held":
+                continue
+            reach = (radii + radii[a])[:, None]
+            near = ~((lo - hi[a] > reach) | (lo[a] - hi > reach)).any(1) & self._pairs_collide[a]
+            near[a] = False
+            for b in np.flatnonzero(near).tolist():
+                if names[b] in balls and b < a:
+                    continue  # (a pair of two changed balls: searched once)
+                i, j = min(a, b), max(a, b)
+                t = self._ball_root(segs[names[i]], segs[names[j]], t0, t1, (names[i], names[j]))
+                put((names[i], "ball", names[j]), None if t is None else (t, _KIND_RANK[EventKind.BALL], i,
+                                                                          names[j], EventKind.BALL),
+                    names[i], names[j])
+
+    @staticmethod
+    def _window_boxes(segs: list[_Segment], t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds ``(N, 3)`` of the segments' centres over ``[t0, t1]``: closed forms vectorised,
+        ODE flights one by one."""
+        lo, hi = np.empty((len(segs), 3)), np.empty((len(segs), 3))
+        closed = [k for k, seg in enumerate(segs) if seg.ode is None]
+        if closed:
+            lo[closed], hi[closed] = _flight_boxes([segs[k] for k in closed], np.full(len(closed), t0),
+                                                   np.full(len(closed), t1))
+        for k, seg in enumerate(segs):
+            if seg.ode is not None:
+                lo[k], hi[k] = seg.box(t0, t1)
+        return lo, hi
 
 
 def _approaching_contact(gap: float, rate: float) -> bool:
