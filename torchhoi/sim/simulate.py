@@ -30,7 +30,7 @@ from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
 from .bodies import collider_points
 from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap,
                       rest_projection, surface_impulse)
-from .detect import DetectedEvent, detect_events
+from .detect import DetectedEvent, SegmentKind, detect_events
 from .flight import AirForces, ode_flight
 from .trajectory import BallState, Event, Story, Trajectory, _Segment
 
@@ -88,11 +88,11 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
     def free(ball: str, t0: Tensor, x: Tensor, v: Tensor, w: Tensor, q0: Tensor) -> _Segment:
         b = scene.balls[ball]
         forces = AirForces(g, b.drag, b.lift, w) if flight == "ode" or b.has_air_forces else None
-        return _Segment("free", t0, x, v, g, w, q0, forces=forces)
+        return _Segment(SegmentKind.FREE, t0, x, v, g, w, q0, forces=forces)
 
     def orientation_at(seg: _Segment, t: Tensor, hand_rotation: Tensor | None = None) -> Tensor:
         """The ball's orientation at ``t`` within ``seg`` (held: turning with the hand)."""
-        if seg.kind == "held":
+        if seg.kind == SegmentKind.HELD:
             return quat_mul(matrix_to_quat(hand_rotation), quat_mul(quat_conjugate(seg.point_q0), seg.q0))
         return quat_integrate(seg.q0, seg.w, t - seg.t0)
 
@@ -101,7 +101,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
     held = [(gname, grasp) for gname, grasp in scene.grasps.items() if grasp.held_from_start]
     at_start = body_part_states([scene.colliders[g.collider].points[0] for _, g in held], start)  # one pass
     for (gname, grasp), s in zip(held, at_start):
-        current[grasp.ball] = _Segment("held", start, *held_state(s.position, s.rotation, s.linear_velocity,
+        current[grasp.ball] = _Segment(SegmentKind.HELD, start, *held_state(s.position, s.rotation, s.linear_velocity,
                                                                   s.angular_velocity, grasp.offset),
                                        g, s.angular_velocity, scene.balls[grasp.ball].orientation,
                                        scene.colliders[grasp.collider].points[0], grasp.offset, matrix_to_quat(s.rotation))
@@ -121,7 +121,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             begin(ball, free(ball, t0, x, v, w, q0))
             return v
         P = rest_projection([scene.planes[p].unit_normal() for p in rest_on])
-        begin(ball, _Segment("rest", t0, x, P @ v, P @ g, w, q0))
+        begin(ball, _Segment(SegmentKind.REST, t0, x, P @ v, P @ g, w, q0))
         return P @ v
 
     events: list[Event] = []
@@ -187,7 +187,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
         t_c = t_star - gap / gap_dot.detach()  # the implicit-function Newton step
         x, v = at_contact(seg, x_s, v_s, t_c)
         e_ball = ball.restitution
-        q_c = orientation_at(seg, t_c) if seg.kind != "held" else None
+        q_c = orientation_at(seg, t_c) if seg.kind != SegmentKind.HELD else None
         if e.kind == "plane":
             plane = scene.planes[e.other]
             v_new, w_new = surface_impulse(v, seg.w, n, torch.zeros_like(v), ball.radius,
@@ -202,7 +202,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
                 anchor = pts_c[0]
                 offset = catch_offset(anchor.position, anchor.rotation, x)
                 catch_time[e.other] = t_c
-                begin(e.ball, _Segment("held", t_c, x, v, g, anchor.angular_velocity, q_c, collider.points[0], offset,
+                begin(e.ball, _Segment(SegmentKind.HELD, t_c, x, v, g, anchor.angular_velocity, q_c, collider.points[0], offset,
                                        matrix_to_quat(anchor.rotation)))
                 events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
             else:

@@ -21,7 +21,7 @@ from ..motion import BodyPart, BodyPartState, body_part_states
 from ..motion.chains import part_values
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
 from .contact import held_state
-from .detect import DetectedEvent
+from .detect import DetectedEvent, SegmentKind
 from .flight import AirForces, ballistic, ode_flight
 
 __all__ = ["BallState", "Event", "Story", "Trajectory"]
@@ -37,7 +37,7 @@ class BallState(NamedTuple):
 
 
 class _Segment(NamedTuple):
-    kind: str  # "free" | "rest" | "held"
+    kind: SegmentKind
     t0: Tensor
     x0: Tensor
     v0: Tensor
@@ -152,7 +152,7 @@ class Trajectory(Story):
             if ball not in self.segments:
                 raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
         t = torch.as_tensor(t, dtype=torch.float64)
-        held_points = list({id(s.point): s.point for b in balls for s in self.segments[b] if s.kind == "held"}.values())
+        held_points = list({id(s.point): s.point for b in balls for s in self.segments[b] if s.kind == SegmentKind.HELD}.values())
         with torch.no_grad() if detached else contextlib.nullcontext():
             parts = {}
             if held_points:
@@ -191,7 +191,7 @@ class Trajectory(Story):
                 mask = inside.reshape(*t.shape, 1)
                 position = torch.where(mask, full_x.reshape(*t.shape, 3), position)
                 velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)
-            elif s.kind == "held":  # rides on the hand: x = p + R o, and turns with it: q = q_hand q_hand(t0)^-1 q0
+            elif s.kind == SegmentKind.HELD:  # rides on the hand: x = p + R o, and turns with it: q = q_hand q_hand(t0)^-1 q0
                 state = parts[id(s.point)]
                 x_held, v_held = held_state(state.position, state.rotation, state.linear_velocity,
                                             state.angular_velocity, s.offset)

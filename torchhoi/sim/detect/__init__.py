@@ -19,9 +19,9 @@ other) and reported as ``simultaneous``.
 from __future__ import annotations
 
 from .detector import _Detector
-from .events import DetectedEvent, EventKind, SimulationError
+from .events import DetectedEvent, EventKind, SegmentKind, SimulationError
 
-__all__ = ["DetectedEvent", "EventKind", "SimulationError", "detect_events", "track_events"]
+__all__ = ["DetectedEvent", "EventKind", "SegmentKind", "SimulationError", "detect_events", "track_events"]
 
 
 def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt: float = 1 / 60,

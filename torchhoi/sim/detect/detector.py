@@ -15,7 +15,7 @@ from ..contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collid
 from ..contact.rest import TOUCH
 from ..flight import AirForces, ode_flight
 from ..paths import PartPaths
-from .events import EventKind, _REFINE_STEP, DetectedEvent, SimulationError
+from .events import EventKind, _REFINE_STEP, DetectedEvent, SegmentKind, SimulationError
 from .refine import _Refinement
 from .search import _Search
 from .segments import _Segment
@@ -103,7 +103,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         """A free flight from ``(t, x, v)`` with spin ``w``: ballistic, or sampled from the ODE over
         the rest of the horizon (at the grid times) for balls with air forces."""
         b = self.balls[ball]
-        seg = _Segment("free", b.radius, t, x, v, self.g.clone(), w=w, **kw)
+        seg = _Segment(SegmentKind.FREE, b.radius, t, x, v, self.g.clone(), w=w, **kw)
         if ball in self.ode_balls:
             forces = AirForces(self.g, b.drag, b.lift, w)
             grid = self.paths.times
@@ -129,7 +129,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         for gname, grasp in scene.grasps.items():
             if grasp.held_from_start:
                 seg = segs[grasp.ball]
-                segs[grasp.ball] = replace(seg, kind="held", grasp=gname, release=float(grasp.release_time.detach()),
+                segs[grasp.ball] = replace(seg, kind=SegmentKind.HELD, grasp=gname, release=float(grasp.release_time.detach()),
                                            offset=grasp.offset.detach())
         return segs
 
@@ -140,7 +140,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         events = []
         t0 = self.scene.start_time
         for name, seg in segs.items():
-            if seg.kind != "free":
+            if seg.kind != SegmentKind.FREE:
                 continue
             for pname, (n, d, _e) in self.planes.items():
                 if not self.scene.collides(name, pname):
@@ -160,7 +160,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                 if float(g[0]) - seg.radius < -1e-9:
                     raise ValueError(f"ball {name!r} starts {seg.radius - float(g[0]):.4g} m inside collider "
                                      f"{cname!r}; move it out, or hold it with a Grasp")
-        free = [n for n in self.ball_names if segs[n].kind != "held"]
+        free = [n for n in self.ball_names if segs[n].kind != SegmentKind.HELD]
         for i, a in enumerate(free):
             for b in free[i + 1:]:
                 if not self.scene.collides(a, b):
@@ -215,7 +215,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                 state = self._point_state(idx[0], t)
                 offset = catch_offset(state.position, state.rotation, x)
                 hold = float(self.scene.grasps[other].hold.detach())
-                segs[ball] = _Segment("held", radius, t, x, v, self.g.clone(), grasp=other, release=t + hold,
+                segs[ball] = _Segment(SegmentKind.HELD, radius, t, x, v, self.g.clone(), grasp=other, release=t + hold,
                                       offset=offset, w=seg.w)
             else:
                 e = e_ball * float(self.colliders[cname].restitution.detach())
@@ -260,7 +260,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         else:
             P = rest_projection([self.planes[p][0] for p in rest_on])
             v, a = P @ v, P @ self.g
-        return _Segment("rest", radius, t, x, v, a, rest_planes=rest_on, w=w), rest_on
+        return _Segment(SegmentKind.REST, radius, t, x, v, a, rest_planes=rest_on, w=w), rest_on
 
     def _collider_of(self, kind: str, other: str) -> str:
         """The collider of a ``collider`` event (``other``) or a catch or release (its grasp's)."""

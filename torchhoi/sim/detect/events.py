@@ -5,7 +5,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-__all__ = ["DetectedEvent", "EventKind", "SimulationError"]
+__all__ = ["DetectedEvent", "EventKind", "SegmentKind", "SimulationError"]
 
 
 class SimulationError(RuntimeError):
@@ -25,6 +25,17 @@ class EventKind(str, enum.Enum):
     CATCH = "catch"        #: a grasp catches its ball at a contact with its collider (``other``: the grasp)
     BALL = "ball"          #: two balls meet (``other``: the second ball)
     REST = "rest"          #: a ball starts at rest on planes (``other``: the first, ``rest_on``: all)
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class SegmentKind(str, enum.Enum):
+    """What a ball does between two of its events (a ``str`` enum, as :class:`EventKind`)."""
+
+    FREE = "free"  #: in flight: ballistic, or an ODE flight with air forces
+    REST = "rest"  #: resting on planes, sliding along them (:mod:`~torchhoi.sim.contact.rest`)
+    HELD = "held"  #: riding on a grasping body part
 
     def __str__(self) -> str:
         return self.value

@@ -10,7 +10,7 @@ import torch
 from ..contact import ball_impulse, ball_normal, catch_offset, collider_contact, held_state, surface_impulse
 from ..flight import ballistic
 from ..paths import as_numpy
-from .events import EventKind, _REFINE_STEP, DetectedEvent
+from .events import EventKind, _REFINE_STEP, DetectedEvent, SegmentKind
 from .segments import _Segment, _plane_root, _skew_rows, _taylor_plain
 
 
@@ -167,7 +167,7 @@ class _Refinement:
                 self.used_catches.add(other)
                 p, R, _, _ = self._taylor(idx[0], t)
                 hold = float(self.scene.grasps[other].hold.detach())
-                held = _Segment("held", b.radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
+                held = _Segment(SegmentKind.HELD, b.radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
                                 grasp=other, release=t + hold, offset=torch.from_numpy(catch_offset(p, R, x)), w=seg.w)
                 segs[ball] = held
                 return (), ()
@@ -199,7 +199,7 @@ class _Refinement:
         a = self._g_plain
         if isinstance(w, np.ndarray):
             w = torch.from_numpy(w)
-        return _Segment("free", self.balls[ball].radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
+        return _Segment(SegmentKind.FREE, self.balls[ball].radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
                         released_from=released_from, w=w, _floats=(x.tolist(), v.tolist(), a.tolist(), x, v, a))
 
     def _taylor(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -12,7 +12,7 @@ from torch import Tensor
 from ..contact import ball_gap, ball_normal, collider_contact
 from ..contact.arrays import norm
 from ..contact.rest import TOUCH
-from .events import EventKind, _KIND_RANK, _TIME_TIE, DetectedEvent, SimulationError
+from .events import EventKind, _KIND_RANK, _TIME_TIE, DetectedEvent, SegmentKind, SimulationError
 from .scans import _gap_and_speed_np, _illinois
 from .segments import _Segment, _flight_boxes, _plane_root
 
@@ -258,7 +258,7 @@ class _Search:
         scene = self.scene
         i = self._index[name]
         seg = segs[name]
-        if seg.kind == "held":
+        if seg.kind == SegmentKind.HELD:
             put((name, "release", seg.grasp), (seg.release, _KIND_RANK[EventKind.RELEASE], i, seg.grasp,
                                                EventKind.RELEASE), name)
             return
@@ -290,7 +290,7 @@ class _Search:
         names = self.ball_names
         if not hasattr(self, "_bounds") or len(balls) == len(names):
             self._bounds = (np.full((len(names), 3), np.inf), np.full((len(names), 3), -np.inf))
-        rows = [self._index[n] for n in balls if segs[n].kind != "held"]
+        rows = [self._index[n] for n in balls if segs[n].kind != SegmentKind.HELD]
         lo, hi = self._bounds
         lo[[self._index[n] for n in balls]], hi[[self._index[n] for n in balls]] = np.inf, -np.inf
         if rows and t1 > t0:
@@ -307,7 +307,7 @@ class _Search:
         radii = self._radii
         for a_name in balls:
             a = self._index[a_name]
-            if segs[a_name].kind == "held":
+            if segs[a_name].kind == SegmentKind.HELD:
                 continue
             reach = (radii + radii[a])[:, None]
             near = ~((lo - hi[a] > reach) | (lo[a] - hi > reach)).any(1) & self._pairs_collide[a]

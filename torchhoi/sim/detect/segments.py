@@ -12,12 +12,12 @@ from torch import Tensor
 from ..contact import plane_root
 from ..flight import ode_flight
 from ..paths import as_numpy, hermite_np
-from .events import _TIME_TIE
+from .events import _TIME_TIE, SegmentKind
 
 
 @dataclass
 class _Segment:
-    kind: str
+    kind: SegmentKind
     radius: float
     t0: float
     x0: Tensor

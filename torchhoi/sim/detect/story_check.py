@@ -6,7 +6,7 @@ import numpy as np
 
 from ..contact import ball_gap
 from ..contact.arrays import norm
-from .events import EventKind, _INSIDE, DetectedEvent
+from .events import EventKind, _INSIDE, DetectedEvent, SegmentKind
 from .scans import _armed, _clear_intervals, _crossings, _gap_and_speed_np
 from .segments import _flight_boxes, _plane_root
 
@@ -41,7 +41,7 @@ class _StoryCheck:
         for ball, line in self.timeline.items():
             for k, (t0, seg, begin) in enumerate(line):
                 t1, end = (line[k + 1][0], line[k + 1][2]) if k + 1 < len(line) else (self.t_end, None)
-                if seg.kind in ("free", "rest") and t1 > t0:
+                if seg.kind in (SegmentKind.FREE, SegmentKind.REST) and t1 > t0:
                     pieces.append((ball, t0, t1, seg, end, seg.released_from))
                     begins.append(begin)
         # each flight's bounds, for the broad phases

@@ -10,7 +10,7 @@ from torch import Tensor
 from ...motion import BodyPart
 from ...motion.chains import part_values
 from ..contact import held_position
-from ..detect import DetectedEvent
+from ..detect import DetectedEvent, SegmentKind
 from ..flight import ballistic
 from .records import D, StateJet, _PLACEHOLDERS, _Seg
 
@@ -34,12 +34,12 @@ class _Queries:
         if self.recording:
             for t in times:
                 k = self._segment_index(ball, t)
-                if self._plan[ball][k][1] == "held":
+                if self._plan[ball][k][1] == SegmentKind.HELD:
                     self._request(self._plan[ball][k][2], t)
             return self._placeholder(len(times))
         segs = self.segments[ball]
         index = [self._segment_index(ball, t) for t in times]
-        if all(segs[k].kind != "held" for k in index):  # all in flight: one gather, one evaluation
+        if all(segs[k].kind != SegmentKind.HELD for k in index):  # all in flight: one gather, one evaluation
             return self._flights(ball, index, times)
         T = len(times)
         x = torch.zeros(T, 3, dtype=D)
@@ -60,13 +60,13 @@ class _Queries:
         segment, the part's states at its held rows or None)``, the held rows' jets taken in
         request order (as the recording pass asked for them)."""
         segs = self.segments[ball]
-        held = [i for i, k in enumerate(index) if segs[k].kind == "held"]
+        held = [i for i, k in enumerate(index) if segs[k].kind == SegmentKind.HELD]
         jets = self._take(len(held)) if held else None
         groups = []
         for k in sorted(set(index)):
             rows = [i for i in range(len(index)) if index[i] == k]
             part = None
-            if segs[k].kind == "held":
+            if segs[k].kind == SegmentKind.HELD:
                 pick = torch.tensor([held.index(i) for i in rows], dtype=torch.long)
                 part = self._at_request(tuple(f[pick] for f in jets))
             groups.append((rows, segs[k], part))
@@ -145,7 +145,7 @@ class _Queries:
         (``x = p + R o``) from one chain-only kinematics pass per motion."""
         times = torch.as_tensor(times, dtype=D).reshape(-1)
         held = list({id(s.point): s.point for segs in self.segments.values() for s in segs
-                     if s.kind == "held"}.values())
+                     if s.kind == SegmentKind.HELD}.values())
         frames = {id(p): state for p, state in zip(held, part_values(held, times))}
         out = {}
         for ball, segs in self.segments.items():
@@ -154,7 +154,7 @@ class _Queries:
             x0, v0, a = (torch.stack([getattr(s, f) for s in segs])[index] for f in ("x0", "v0", "a"))
             x, _ = ballistic(x0, v0, a, (times - starts[index])[:, None])
             for k, s in enumerate(segs):
-                if s.kind == "held":
+                if s.kind == SegmentKind.HELD:
                     part = frames[id(s.point)]
                     x = torch.where((index == k)[:, None], held_position(part.position, part.rotation, s.offset), x)
             out[ball] = x

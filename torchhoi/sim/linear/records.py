@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from ...motion import BodyPart
+from ..detect import SegmentKind
 
 __all__ = ["StateJet", "Unsupported", "control_columns"]
 
@@ -34,7 +35,7 @@ def control_columns(scene) -> tuple[dict[str, slice], int]:
 
 
 class _Seg(NamedTuple):
-    kind: str  # free | rest | held
+    kind: SegmentKind
     t0: Tensor
     dt0: Tensor
     x0: Tensor

@@ -10,7 +10,7 @@ from torch import Tensor
 from ...motion import BodyPart
 from ...motion.jets import PointJets, point_jets
 from ..contact import ball_impulse, ball_normal, collider_contact, rest_projection, surface_impulse
-from ..detect import DetectedEvent
+from ..detect import DetectedEvent, SegmentKind
 from .algebra import _EventAlgebra, _local_jacobians
 from .queries import _Queries
 from .records import D, Unsupported, _ParameterLookup, _Seg, _skew, control_columns
@@ -83,22 +83,22 @@ class LinearTrajectory(_EventAlgebra, _Queries):
 
     def _segment_plan(self) -> dict[str, list[tuple[float, str, BodyPart | None]]]:
         scene = self.scene
-        plan = {b: [(scene.start_time, "free", None)] for b in scene.balls}
+        plan = {b: [(scene.start_time, SegmentKind.FREE, None)] for b in scene.balls}
         for g in scene.grasps.values():
             if g.held_from_start:
-                plan[g.ball] = [(scene.start_time, "held", scene.colliders[g.collider].points[0])]
+                plan[g.ball] = [(scene.start_time, SegmentKind.HELD, scene.colliders[g.collider].points[0])]
         for e in self.detected:
             if e.kind == "release":
-                plan[e.ball].append((e.time, "free", None))
+                plan[e.ball].append((e.time, SegmentKind.FREE, None))
             elif e.kind == "catch":
-                plan[e.ball].append((e.time, "held", self._event_point(e)))
+                plan[e.ball].append((e.time, SegmentKind.HELD, self._event_point(e)))
             elif e.kind == "ball":
-                plan[e.ball].append((e.time, "rest" if e.rests else "free", None))
-                plan[e.other].append((e.time, "rest" if e.other_rest_on else "free", None))
+                plan[e.ball].append((e.time, SegmentKind.REST if e.rests else SegmentKind.FREE, None))
+                plan[e.other].append((e.time, SegmentKind.REST if e.other_rest_on else SegmentKind.FREE, None))
             elif e.kind == "rest":
-                plan[e.ball][-1] = (plan[e.ball][-1][0], "rest", None)
+                plan[e.ball][-1] = (plan[e.ball][-1][0], SegmentKind.REST, None)
             else:
-                plan[e.ball].append((e.time, "rest" if e.rests else "free", None))
+                plan[e.ball].append((e.time, SegmentKind.REST if e.rests else SegmentKind.FREE, None))
         return plan
 
     def evaluate(self) -> None:
@@ -154,7 +154,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
         for name in scene.balls:
             x0, dx0 = self.param(f"balls.{name}.position")
             v0, dv0 = self.param(f"balls.{name}.velocity")
-            segs[name] = [_Seg("free", start, zero_u, x0, dx0, v0, dv0, g)]
+            segs[name] = [_Seg(SegmentKind.FREE, start, zero_u, x0, dx0, v0, dv0, g)]
         catch_time: dict[str, tuple[Tensor, Tensor]] = {}
         event_jets = {}
         part_events = [e for e in self.detected if e.kind in ("collider", "catch", "release")]
@@ -169,7 +169,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
             if grasp.held_from_start:
                 jet = tuple(f[0] for f in self._take(1))
                 o, do = self.param(f"grasps.{gname}.offset")
-                s = _Seg("held", start, zero_u, jet[0], jet[6], jet[2], jet[8], g,
+                s = _Seg(SegmentKind.HELD, start, zero_u, jet[0], jet[6], jet[2], jet[8], g,
                          scene.colliders[grasp.collider].points[0], o, do)
                 x, dx, v, dv = self._held(s, self._at_request(jet))
                 segs[grasp.ball] = [s._replace(x0=x, dx0=dx, v0=v, dv0=dv)]
@@ -189,12 +189,12 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                     hold, d_hold = self.param(f"grasps.{e.other}.hold")
                     t_r, dt_r = t_c + hold, dt_c + d_hold
                 x, dx, v, dv = self._held(s, self._part_at(event_jets[id(e)], float(t_r - t_star), dt_r))
-                segs[e.ball].append(_Seg("free", t_r, dt_r, x, dx, v, dv, g))
+                segs[e.ball].append(_Seg(SegmentKind.FREE, t_r, dt_r, x, dx, v, dv, g))
                 self.events.append((e, t_r, dt_r))
                 continue
             if e.kind == "rest":
                 P = self._rest_projection(e.rest_on)
-                segs[e.ball][-1] = s._replace(kind="rest", v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
+                segs[e.ball][-1] = s._replace(kind=SegmentKind.REST, v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
                 self.events.append((e, s.t0, s.dt0))
                 continue
             xs, dxs, vs, dvs = self._flight(s, t_star, None)
@@ -231,7 +231,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                     o = RcT @ y
                     do = RcT @ (dy + _skew(y) @ torch.addr(dth, wp, dt_c))
                     catch_time[e.other] = (t_c, dt_c)
-                    segs[e.ball].append(_Seg("held", t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
+                    segs[e.ball].append(_Seg(SegmentKind.HELD, t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
                 else:
                     e_c, de_c = self.param(f"colliders.{cname}.restitution")
                     v_new, dv_new = self._bounce(v, dv, vp + acc * delta, torch.addr(dvp, acc, dt_c), y, dy,
@@ -311,6 +311,6 @@ class LinearTrajectory(_EventAlgebra, _Queries):
         """The segment a ball begins at an event: resting on the planes ``rest_on`` (velocity, its
         Jacobian and gravity projected onto them) or free."""
         if not rest_on:
-            return _Seg("free", t_c, dt_c, x, dx, v, dv, g)
+            return _Seg(SegmentKind.FREE, t_c, dt_c, x, dx, v, dv, g)
         P = self._rest_projection(rest_on)
-        return _Seg("rest", t_c, dt_c, x, dx, P @ v, P @ dv, P @ g)
+        return _Seg(SegmentKind.REST, t_c, dt_c, x, dx, P @ v, P @ dv, P @ g)
