@@ -11,7 +11,10 @@ Inside the library, angles are radians and lengths are file units times ``scale`
 (:data:`CMU_UNIT` for the CMU/cgspeed MotionBuilder files, :data:`CENTIMETRE` for the DAZ ones).
 Text quirks that real files have are accepted: CRLF/LF/CR line endings mixed in one file, tabs,
 numbers such as ``.0083333``, ``-1.5e-14`` and ``-0.0``, trailing spaces, blank lines. Anything
-malformed raises :class:`BVHError` (a ``ValueError``) naming the line and what was expected.
+malformed raises :class:`BVHError` (a ``ValueError``) naming the line and what was expected: the
+``Frames:`` count is checked against the rows present (a hierarchy without channels holds at most
+one frame), the frame time must lie in 1e-6..3600 s, and values or offsets that overflow once
+multiplied by ``scale`` are refused with their line. Setup is linear in the number of joints.
 """
 from __future__ import annotations
 
