@@ -75,3 +75,43 @@ def test_jacobian_through_an_ode_flight_with_drag_matches_central_differences():
     with torch.no_grad():
         fd = torch.stack([(final(u + eps * e) - final(u - eps * e)) / (2 * eps) for e in torch.eye(u.numel(), dtype=D)], -1)
     torch.testing.assert_close(J, fd, atol=1e-6 * fd.abs().max(), rtol=0)
+
+
+def test_a_flight_that_only_planes_meet_is_integrated_once_to_its_contact(monkeypatch):
+    """Detection integrates each such flight once, by torchdiffeq.odeint_event with the planes' gap
+    functions (it sampled every flight to the horizon, and integrated again for each event's state);
+    its times are the replay's, and the first bounce is a high-accuracy reference's."""
+    import torchdiffeq
+
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 1.0, 0.0], [3.0, 2.0, 0.5], radius=0.11, drag=0.02, lift=0.01, spin=(0.0, 0.0, 10.0)))
+    s.add_plane("floor", Plane())
+    s.add_plane("wall", Plane([-1.0, 0.0, 0.0], -2.5))
+    calls = {"event": 0, "odeint": 0}
+    event, odeint = torchdiffeq.odeint_event, torchdiffeq.odeint
+
+    def counted(name, f):
+        def call(*args, **kwargs):
+            calls[name] += 1
+            return f(*args, **kwargs)
+        return call
+
+    monkeypatch.setattr(torchdiffeq, "odeint_event", counted("event", event))
+    monkeypatch.setattr(torchdiffeq, "odeint", counted("odeint", odeint))
+    traj = simulate(s, 2.0)
+    kinds = [(e.kind, e.other) for e in traj.detected]
+    assert kinds == [("plane", "floor"), ("plane", "wall"), ("plane", "floor"), ("plane", "floor")]
+    assert calls["event"] == len(kinds) + 1  # one per flight (the last ends at the horizon)
+    assert calls["odeint"] == len(kinds)  # the replay: each event's differentiable state
+    with torch.no_grad():
+        assert max(abs(float(e.time) - d.time) for e, d in zip(traj.events, traj.detected)) < 1e-12
+    monkeypatch.undo()
+    # a high-accuracy reference for the first bounce: dopri8 at rtol 1e-13 on the same equations
+    from torchhoi.sim.flight import AirForces
+    ball = s.balls["b"]
+    forces = AirForces(s.gravity, ball.drag, ball.lift, ball.spin.detach())
+    t, y = torchdiffeq.odeint_event(forces, torch.cat([ball.position, ball.velocity]).detach(),
+                                    torch.tensor(0.0, dtype=D), event_fn=lambda t, y: y[1] - ball.radius,
+                                    rtol=1e-13, atol=1e-15, method="dopri8")
+    assert traj.detected[0].time == pytest.approx(float(t), abs=1e-9)
+    torch.testing.assert_close(traj.events[0].before[0].detach(), y[-1, :3], atol=1e-9, rtol=0)

@@ -151,7 +151,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             if s.forces is None:
                 return at(s, t_c)
             delta = t_c - t_star
-            acc = s.forces(t_star, (x_s, v_s))[1].detach()
+            acc = s.forces.acceleration(v_s).detach()
             return x_s + v_s.detach() * delta, v_s + acc * delta
 
         if e.kind == "rest":  # starts at rest on planes: no impact, no Newton step

@@ -10,10 +10,10 @@ import torch
 from torch import Tensor
 
 from ..bodies import collider_points
-from ..contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, rest_projection,
+from ..contact import (ball_gap, ball_impulse, ball_normal, plane_gap, catch_offset, collider_contact, held_state, rest_projection,
                        resting_planes, surface_impulse)
 from ..contact.rest import TOUCH
-from ..flight import AirForces, ode_flight
+from ..flight import AirForces, ode_event, ode_flight
 from ..paths import PartPaths
 from .events import EventKind, _REFINE_STEP, DetectedEvent, SegmentKind, SimulationError
 from .refine import _Refinement
@@ -106,11 +106,38 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         seg = _Segment(SegmentKind.FREE, b.radius, t, x, v, self.g.clone(), w=w, **kw)
         if ball in self.ode_balls:
             forces = AirForces(self.g, b.drag, b.lift, w)
+            if self._meets_planes_only(ball):
+                return self._ode_to_plane(seg, ball, forces)
             grid = self.paths.times
             times = torch.cat([grid[grid > t], torch.tensor([max(self.t_end, t) + self.paths.dt], dtype=torch.float64)])
             X, V = ode_flight(forces, x, v, t, times)
             T = np.concatenate([[t], np.array(times.tolist())])
             seg.ode = (forces, T, np.array([x.tolist()] + X.tolist()), np.array([v.tolist()] + V.tolist()))
+        return seg
+
+    def _meets_planes_only(self, ball: str) -> bool:
+        """Whether nothing but planes can meet ``ball`` (no collider, no other ball collides with it)."""
+        scene = self.scene
+        return not any(scene.collides(ball, c) for c in self.colliders) and \
+            not any(scene.collides(ball, o) for o in self.ball_names if o != ball)
+
+    def _ode_to_plane(self, seg: _Segment, ball: str, forces: AirForces) -> _Segment:
+        """An ODE flight that only planes can end, integrated once to its first contact by
+        :func:`~torchhoi.sim.flight.ode_event` (the planes' gap functions as the event function),
+        the time then moved to the gap's root by a Newton step; kept on the segment as its two
+        samples and its ``plane_event`` ``(t, plane, x, v)``."""
+        b = self.balls[ball]
+        planes = [(p, n, d) for p, (n, d, _e) in self.planes.items() if self.scene.collides(ball, p)]
+        gaps = [lambda x, n=n, d=d: plane_gap(x, b.radius, n, d) for _, n, d in planes]
+        t_e, x_e, v_e, k = ode_event(forces, seg.x0, seg.v0, seg.t0, max(self.t_end, seg.t0) + self.paths.dt, gaps)
+        if k is not None:
+            _, n, d = planes[k]
+            tau = -float(plane_gap(x_e, b.radius, n, d)) / float(n @ v_e)  # ~ -1e-9 / |g_dot|
+            a = forces.acceleration(v_e)
+            t_e, x_e, v_e = t_e + tau, x_e + (v_e + 0.5 * a * tau) * tau, v_e + a * tau
+            seg.plane_event = (t_e, planes[k][0], x_e, v_e)
+        seg.ode = (forces, np.array([seg.t0, t_e]), np.array([seg.x0.tolist(), x_e.tolist()]),
+                   np.array([seg.v0.tolist(), v_e.tolist()]))
         return seg
 
     def _collider_gap(self, name: str, x: Tensor, pos: Tensor, vel: Tensor):

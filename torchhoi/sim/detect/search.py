@@ -265,8 +265,12 @@ class _Search:
         for pname, (n, d, _e) in self.planes.items():
             if not scene.collides(name, pname) or pname in seg.rest_planes:
                 continue
-            t = self._sampled_plane_root(seg, n, d, t_now) if seg.ode is not None else \
-                _plane_root(seg, n, d, seg.radius, t_now)
+            if seg.plane_event is not None:  # an ODE flight integrated to its contact
+                t = seg.plane_event[0] if seg.plane_event[1] == pname and seg.plane_event[0] >= t_now else None
+            elif seg.ode is not None:
+                t = self._sampled_plane_root(seg, n, d, t_now)
+            else:
+                t = _plane_root(seg, n, d, seg.radius, t_now)
             put((name, "plane", pname), None if t is None else (t, _KIND_RANK[EventKind.PLANE], i, pname,
                                                                 EventKind.PLANE), name)
         for cname in self.colliders:

@@ -30,6 +30,7 @@ class _Segment:
     released_from: str | None = None  # the collider that just let go: masked until they separate
     w: Tensor | None = field(default=None, repr=False)  # spin (world frame), constant in flight
     ode: tuple | None = field(default=None, repr=False)  # (forces, sample times, X, V) of an ODE flight
+    plane_event: tuple | None = field(default=None, repr=False)  # an ODE flight's end on a plane: (t, plane, x, v)
     _floats: tuple | None = field(default=None, repr=False)
 
     def _plain(self) -> tuple:
@@ -81,6 +82,8 @@ class _Segment:
                 [v0[c] + a[c] * tau for c in range(3)])
 
     def state(self, t: Tensor | float) -> tuple[Tensor, Tensor]:
+        if self.plane_event is not None and float(t) == self.plane_event[0]:
+            return self.plane_event[2], self.plane_event[3]  # (the flight's end, integrated once)
         if self.ode is not None:
             x, v = ode_flight(self.ode[0], self.x0, self.v0, self.t0, torch.as_tensor(t, dtype=torch.float64).reshape(1))
             return x[0], v[0]
