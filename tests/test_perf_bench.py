@@ -39,6 +39,7 @@ def test_simulate_scaling_rows_count_balls_events_and_time(monkeypatch):
     assert all(r["events"] > 0 and r["ms"] > 0 for r in rows)
     assert rows[-1]["events"] > rows[0]["events"]  # more balls, more events
     assert set(growth) == {"simulate_vs_balls", "simulate_vs_events"}
+    assert rows[0]["edit_step_ms"] > 0 and "edit_step_ms" not in rows[1]  # (quick: the smallest box only)
 
 
 def test_a_ball_box_has_its_balls_clear_of_each_other_and_the_walls():

@@ -312,10 +312,30 @@ def bench_scaling_simulate(quick: bool) -> tuple[list[dict], dict]:
         began = time.perf_counter()
         traj = simulate(scene, 2.0)
         rows.append({"balls": balls, "events": len(traj.detected), "ms": round((time.perf_counter() - began) * 1e3, 1)})
+    for row in rows:  # and the box's edit step (asked: <= 150 ms at 64 balls)
+        if row["balls"] in ((16,) if quick else (16, 64)):
+            row["edit_step_ms"] = _box_edit_step(row["balls"])
     growth = {"simulate_vs_balls": {"observed": round(_slope(rows, "balls", "ms"), 2),
                                     "expected": "~1 (events grow with the balls; <= 1.3 asked)"},
               "simulate_vs_events": {"observed": round(_slope(rows, "events", "ms"), 2), "expected": "~1"}}
     return rows, growth
+
+
+def _box_edit_step(balls: int, steps: int = 3) -> float:
+    """Median ms of an edit step on the box (its planes frozen: the closed-form path does not take
+    rests on editable planes) pinning one ball at 1 s and moving the pin by 1e-7 m a step (a real
+    drag changes a chaotic box's story at any step length)."""
+    from torchhoi.scenes.worlds import ball_box
+    scene = ball_box(balls)
+    scene.freeze(*[g for g in scene.groups() if g.startswith("planes.")])
+    editor = Editor(scene, 2.0)
+    x = editor.trajectory().state("b0", torch.tensor(1.0, dtype=torch.float64)).position.detach()
+    editor.add(BallState("pin", ball="b0", time=1.0, target=x.tolist()))
+    times = []
+    for k in range(steps + 1):
+        report = editor.step({"pin": (x + torch.tensor([0.0, 1e-7 * (k + 1), 0.0], dtype=torch.float64)).tolist()})
+        times.append(report.milliseconds)
+    return round(statistics.median(times[1:]), 1)
 
 
 def _resident_mib() -> float:
