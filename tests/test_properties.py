@@ -6,7 +6,9 @@ part. Invariants (issue 18):
   over chains of more than 50 events may add up beyond it);
 * an editor step keeps its preserved pin to 1e-10, and a session round trip restores the editor.
 
-The default suite tries a bounded number of examples; ``-m slow`` runs many more.
+The default suite tries a bounded number of examples; ``-m slow`` runs many more. Both are
+derandomised (the same examples every run: CI is reproducible); change ``max_examples`` or run
+with ``--hypothesis-seed`` to explore further.
 """
 import copy
 import math
@@ -39,6 +41,7 @@ def scenes(draw, max_balls: int = 4):
     if draw(st.booleans()):
         speed, height = draw(st.floats(0.5, 3.0)), draw(st.floats(0.1, 0.8))
         motion = rig(lambda t: torch.stack([-1.5 + speed * t, height + 0 * t, 0 * t, 0 * t], -1), duration=2.0)
+        s.sweep = (speed, height)  # (for describe: the motion's own parameters are its spline's)
         s.add_character("sweeper", motion)
         s.add_collider("sweep", SphereCollider(BodyPart.on(motion, "arm"), draw(st.floats(0.05, 0.2)),
                                                restitution=draw(st.floats(0.3, 1.0))))
@@ -62,7 +65,7 @@ def _simulated(scene):
         assert "inside" in str(exc) or "overlapping" in str(exc), exc
     except RuntimeError as exc:
         assert any(why in str(exc) for why in ("coming to rest on collider", "comes to rest on ball",
-                                                 "more than 2000 events")), exc
+                                                 "pushed along by collider", "more than 2000 events")), exc
     return None
 
 
@@ -89,6 +92,8 @@ def describe(scene) -> str:
         for name, body in bodies.items():
             values = {k: [round(x, 17) for x in v.detach().reshape(-1).tolist()] for k, v in body.named_parameters()}
             out.append(f"{kind} {name}: {values} {getattr(body, 'radius', '')}")
+    if hasattr(scene, "sweep"):
+        out.append(f"sweep speed, height: {scene.sweep}")
     return "\n".join(out)
 
 
@@ -106,14 +111,14 @@ def _check_scene(scene):
     assert max(shifts, default=0.0) <= 1e-12 * max(1.0, len(shifts) / 50)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=25, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(scenes())
 def test_random_scenes_never_leave_a_ball_inside_anything(scene):
     _check_scene(scene)
 
 
 @pytest.mark.slow
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(max_examples=400, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(scenes(max_balls=8))
 def test_many_random_scenes_never_leave_a_ball_inside_anything(scene):
     _check_scene(scene)
@@ -143,7 +148,7 @@ def _check_edit(scene, pin_time, lift, tmp_path):
     assert again.history == editor.history and again.names() == editor.names()
 
 
-@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+@settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
                                                                 HealthCheck.function_scoped_fixture])
 @given(scenes(max_balls=3), st.floats(0.2, 1.2), st.floats(-0.05, 0.05))
 def test_random_edits_keep_their_pins_and_round_trip_through_sessions(tmp_path, scene, pin_time, lift):
@@ -151,7 +156,7 @@ def test_random_edits_keep_their_pins_and_round_trip_through_sessions(tmp_path, 
 
 
 @pytest.mark.slow
-@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
+@settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much,
                                                                  HealthCheck.function_scoped_fixture])
 @given(scenes(max_balls=4), st.floats(0.2, 1.2), st.floats(-0.05, 0.05))
 def test_many_random_edits_keep_their_pins_and_round_trip_through_sessions(tmp_path, scene, pin_time, lift):

@@ -212,3 +212,17 @@ def test_a_ball_settling_on_another_is_refused_not_sunk_through_it():
     s.add_ball("bottom", Ball([0.0, 0.04, 0.0], [2.0, 0.0, 0.0], radius=0.04))
     with pytest.raises(SimulationError, match="ball 'top' comes to rest on ball 'bottom' near t = "):
         simulate(s, 1.5)
+
+
+def test_a_part_pushing_a_resting_ball_into_the_floor_is_refused_not_replayed_to_noise():
+    # a sphere sweeping along the floor just above a resting ball meets it again and again at one
+    # instant (each impact presses it into the floor, which sends it back): the replay's times
+    # drifted 4e-10 s from detection's after 18 such impacts (found by tests/test_properties.py)
+    motion = rig(lambda t: torch.stack([-1.5 + 2.0 * t, 0.1015625 + 0 * t, 0 * t, 0 * t], -1), duration=2.0)
+    s = Scene()
+    s.add_plane("floor", Plane(restitution=0.5))
+    s.add_character("sweeper", motion)
+    s.add_collider("sweep", SphereCollider(BodyPart.on(motion, "arm"), 0.05078125, restitution=0.5))
+    s.add_ball("b0", Ball([0.0, 0.04, 0.0], [0.0, 0.0, 0.0859375], radius=0.04, restitution=0.5))
+    with pytest.raises(SimulationError, match="ball 'b0' is pushed along by collider 'sweep' at t = 0.7398"):
+        simulate(s, 1.5)

@@ -15,7 +15,7 @@ from ..contact import (ball_gap, ball_impulse, ball_normal, plane_gap, catch_off
 from ..contact.rest import TOUCH
 from ..flight import AirForces, ode_event, ode_flight
 from ..paths import PartPaths
-from .events import EventKind, _REFINE_STEP, DetectedEvent, SegmentKind, SimulationError
+from .events import EventKind, _REFINE_STEP, _TIME_TIE, DetectedEvent, SegmentKind, SimulationError
 from .refine import _Refinement
 from .search import _Search
 from .segments import _Segment
@@ -23,6 +23,9 @@ from .story_check import _StoryCheck
 
 
 _SLACK = 1e-6  # what edits may leave a restitution at 1 (or 0) with: the rows do not bound it
+
+
+_PUSHED = 8  # impacts of one ball and one part at one instant before that is refused (see _check_chatter)
 
 
 def check_scene(scene, t_end: float) -> None:
@@ -201,8 +204,22 @@ class _Detector(_Search, _Refinement, _StoryCheck):
     def _check_chatter(self, events: list[DetectedEvent], kind: str, ball: str, other: str, t: float,
                        count: int = 50, gap: float = 1e-3) -> None:
         """A ball coming to rest on a moving part bounces ever faster (Zeno); planes have a rest
-        state, moving parts do not, so say so instead of running into ``max_events``."""
-        if kind != EventKind.COLLIDER or len(events) < count:
+        state, moving parts do not, so say so instead of running into ``max_events``. A part that
+        pushes a ball (into a floor, say) meets it again and again at one instant: after
+        ``_PUSHED`` such impacts the times, each a Newton step on an ever slower approach, are no
+        longer worth their digits (3x a step): say so too."""
+        if kind != EventKind.COLLIDER:
+            return
+        same_instant = 0
+        for e in reversed(events):
+            if abs(e.time - t) > _TIME_TIE * 10:
+                break
+            same_instant += e.kind == kind and e.ball == ball and e.other == other
+        if same_instant >= _PUSHED:
+            raise SimulationError(f"ball {ball!r} is pushed along by collider {other!r} at t = {t:.6f} s "
+                                  f"({same_instant} impacts at one instant): sustained contact with a moving "
+                                  "part is not modelled; add a Grasp to carry it, or let the part strike it")
+        if len(events) < count:
             return
         recent = events[-count:]
         if all(e.kind == kind and e.ball == ball and e.other == other for e in recent) and \
