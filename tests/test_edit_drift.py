@@ -72,3 +72,28 @@ def test_a_step_whose_corrections_cannot_hold_the_pin_is_shortened(pinned, monke
     assert report.accepted and report.eps == 0.5 and len(calls) == 2
     assert calls[1] == pytest.approx(calls[0] / 2, rel=1e-9)
     assert report.residuals["pin"] <= 1e-10
+
+
+def test_a_step_that_only_drags_takes_no_corrections(monkeypatch):
+    """(A viewer's drag: one constraint, dragged; the next drag aims afresh.) Its step evaluates the
+    scene once past its start; adding a preserved pin brings the corrections back."""
+    scene = paddle_scene()
+    editor = Editor(scene, 2.0)
+    x = editor.trajectory().state("ball", torch.tensor(0.3, dtype=D)).position.detach()
+    editor.add(BallState("drag", ball="ball", time=0.3, target=x.tolist()))
+    calls = []
+    real = Editor._fast_rows
+
+    def counted(self, u, *args, **kwargs):
+        calls.append(u.clone())
+        return real(self, u, *args, **kwargs)
+
+    monkeypatch.setattr(Editor, "_fast_rows", counted)
+    report = editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
+    assert report.accepted and len({tuple(u.tolist()) for u in calls}) == 2  # its start and its trial
+    editor.add(BallState("pin", ball="ball", time=1.6, target=editor.trajectory().state(
+        "ball", torch.tensor(1.6, dtype=D)).position.detach().tolist()))
+    calls.clear()
+    report = editor.step({"drag": (x + torch.tensor([0.0, 0.02, 0.0], dtype=D)).tolist()})
+    assert report.accepted and report.residuals["pin"] <= 1e-10
+    assert len({tuple(u.tolist()) for u in calls}) >= 3  # and at least one correction

@@ -270,7 +270,9 @@ class Editor(_History, _Evaluation):
                     goal = C + eps * b
                     if reach and bounded:  # (authoring) the bounded rows' corrections aim at their targets
                         goal[bounded] = 0.0
-                    u1, values, held = self._correct(u0, u1, values, J, C, keep, goal, constraints, signature, D)
+                    held_rows = torch.tensor([o not in dragged for o in owners], dtype=torch.bool)
+                    u1, values, held = self._correct(u0, u1, values, J, C, keep, goal, held_rows, constraints,
+                                                     signature, D)
                     if reach:  # a reach is accepted wherever its corrections stopped
                         residuals = self._split(values, constraints, sizes)
                         break
@@ -298,26 +300,33 @@ class Editor(_History, _Evaluation):
         return StepReport(True, eps, tries, residuals, (time.perf_counter() - began) * 1e3, int(keep.sum()),
                           signature_changed=changed)
 
-    def _correct(self, u0, u1, values, J, C, keep, goal, constraints, signature, D, *, tol: float = 1e-11):
+    def _correct(self, u0, u1, values, J, C, keep, goal, held_rows, constraints, signature, D, *,
+                 tol: float = 1e-11):
         """Newton corrections after a step: every kept row is brought to the value the linear step
         meant for it, ``goal = C(u0) + eps b`` (a preserved constraint: ~0; a drag: its bounded
         progress; an active inequality or a held restitution bound: its boundary), so that each
-        accepted step leaves them at ~1e-11 instead of the O(|du|^2) one Gauss-Newton step leaves.
+        accepted step leaves the ``held_rows`` (all but the dragged constraints') at ~1e-11 instead
+        of the O(|du|^2) one Gauss-Newton step leaves; a step that drags alone needs none (the
+        next drag step aims afresh: a viewer's drag costs one evaluation).
         The rows are taken afresh at each corrected point where the closed-form path serves
         (quadratic convergence; the next step starts from rows already made), else the step's are
         reused (chords). Each try costs one evaluation; a try that changes the story, makes a scene
         the simulator refuses or does not get closer is dropped. Returns ``u``, the constraints'
-        values there and the largest miss of a kept row."""
+        values there and the largest miss of a held row."""
         n_c = values.numel()
         idx = torch.nonzero(keep).flatten()
+        measured = held_rows[idx]
 
         def miss(u, values):  # rows past the constraints' are the bounds: linear in u
             now = torch.cat([values, C[n_c:] + J[n_c:] @ (u - u0)])
             return (goal - now)[idx]
 
+        def worst(off) -> float:
+            return float(off[measured].abs().max()) if bool(measured.any()) else 0.0
+
         off = miss(u1, values)
         for _ in range(self.corrections):
-            if not bool(off.numel()) or float(off.abs().max()) <= tol:
+            if worst(off) <= tol:
                 break
             u2 = u1 + solve_kkt(J[idx], off, D).du
             try:
@@ -332,10 +341,10 @@ class Editor(_History, _Evaluation):
             if not torch.isfinite(new_values).all() or not signature.same_story(traj, tail=self.story_guard):
                 break
             new_off = miss(u2, new_values)
-            if float(new_off.abs().max()) >= float(off.abs().max()):
+            if worst(new_off) >= worst(off):
                 break
             u1, values, off, J = u2, new_values, new_off, J_new
-        return u1, values, float(off.abs().max()) if off.numel() else 0.0
+        return u1, values, worst(off)
 
     def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
