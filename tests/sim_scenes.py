@@ -66,3 +66,12 @@ def capsule_scene():
     scene.add_ball("high", Ball([0.1, 1.6, 0.02], [0.1, 0.0, 0.0], radius=0.05, restitution=0.9))
     scene.add_ball("end", Ball([0.53, 1.8, 0.1], [0.0, 0.0, 0.0], radius=0.05, restitution=0.9))
     return scene
+
+
+def bouncing_ball():
+    """One ball thrown over the ground (restitution 0.8, the ground's 1): the editor-input and
+    session tests' scene."""
+    s = Scene()
+    s.add_ball("b", Ball([0.0, 1.0, 0.0], [1.0, 2.0, 0.3], radius=0.1, restitution=0.8))
+    s.add_plane("ground", Plane())
+    return s

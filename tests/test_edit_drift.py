@@ -2,8 +2,6 @@
 corrections with fresh rows, or a shorter step), and every step honours ``max_drag``, a bare
 ``step()`` after a far drag included (issue 18 item 5: the pin was 7e-5 m off after a drag of the
 part the ball hit, 1.9e-3 m after the bare step, which moved the far target all the way)."""
-import math
-
 import pytest
 import torch
 

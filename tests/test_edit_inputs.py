@@ -7,21 +7,14 @@ import pytest
 import torch
 
 from torchhoi.edit import BallState, EditError, Editor
-from torchhoi.sim import Ball, Plane, Scene
+from sim_scenes import bouncing_ball
 
 D = torch.float64
 
 
-def bouncing():
-    s = Scene()
-    s.add_ball("b", Ball([0.0, 1.0, 0.0], [1.0, 2.0, 0.3], radius=0.1, restitution=0.8))
-    s.add_plane("ground", Plane())
-    return s
-
-
 @pytest.mark.parametrize("target", [None, "up", [0.1, "x", 0.0], object()])
 def test_a_drag_target_that_is_not_numbers_is_refused(target):
-    ed = Editor(bouncing(), 2.0)
+    ed = Editor(bouncing_ball(), 2.0)
     ed.add(BallState("pin", ball="b", time=0.4, target=[0.4, 1.0, 0.1]))
     u = ed.scene.flatten().clone()
     with pytest.raises(EditError, match="drag target for 'pin' must be numbers"):
@@ -30,7 +23,7 @@ def test_a_drag_target_that_is_not_numbers_is_refused(target):
 
 
 def test_constraint_times_outside_the_horizon_are_refused():
-    ed = Editor(bouncing(), 2.0)
+    ed = Editor(bouncing_ball(), 2.0)
     with pytest.raises(EditError, match=r"t = 2.5 s, outside the editor's horizon \[0, 2\] s"):
         ed.add(BallState("late", ball="b", time=2.5, target=[0.0, 0.0, 0.0]))
     with pytest.raises(EditError, match="t = -0.1 s"):
@@ -41,7 +34,7 @@ def test_constraint_times_outside_the_horizon_are_refused():
 
 @pytest.mark.parametrize("steps", [-1, 1.5, "1", True])
 def test_undo_and_redo_take_whole_non_negative_counts(steps):
-    ed = Editor(bouncing(), 2.0, max_drag=math.inf)
+    ed = Editor(bouncing_ball(), 2.0, max_drag=math.inf)
     ed.add(BallState("pin", ball="b", time=0.4, target=[0.45, 1.0, 0.1]))
     assert ed.step().accepted
     u = ed.scene.flatten().clone()
@@ -56,7 +49,7 @@ def test_undo_and_redo_take_whole_non_negative_counts(steps):
 
 
 def test_a_step_into_a_scene_the_simulator_refuses_is_shortened_or_refused():
-    s = bouncing()
+    s = bouncing_ball()
     ed = Editor(s, 1.0, max_drag=math.inf)
     # pin the ball's start below the ground's reach (centre 0.05 m up, radius 0.1): the full step
     # starts it inside the ground, half of it does not
@@ -74,7 +67,7 @@ def test_a_step_into_a_scene_the_simulator_refuses_is_shortened_or_refused():
 
 
 def test_edits_keep_every_restitution_within_its_bounds():
-    s = bouncing()  # the ground's restitution is 1: an edit that wants livelier bounces must not raise it
+    s = bouncing_ball()  # the ground's restitution is 1: an edit that wants livelier bounces must not raise it
     ed = Editor(s, 1.5, max_drag=math.inf)
     t_bounce = next(e.time for e in ed.trajectory().detected if e.kind == "plane")
     late = t_bounce + 0.3

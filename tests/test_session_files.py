@@ -11,21 +11,14 @@ import pytest
 import torch
 
 from torchhoi.edit import BallState, Collision, Editor, SessionError, load_session, save_session
-from torchhoi.sim import Ball, Plane, Scene
+from sim_scenes import bouncing_ball
 
 D = torch.float64
 
 
-def bouncing():
-    s = Scene()
-    s.add_ball("b", Ball([0.0, 1.0, 0.0], [1.0, 2.0, 0.3], radius=0.1, restitution=0.8))
-    s.add_plane("ground", Plane())
-    return s
-
-
 @pytest.fixture
 def saved(tmp_path):
-    ed = Editor(bouncing(), 1.5)
+    ed = Editor(bouncing_ball(), 1.5)
     x = ed.trajectory().state("b", torch.tensor(1.0, dtype=D)).position.detach()
     ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
     ed.add(Collision("first", ball="b", other="ground", occurrence=0, event_kind="plane"))
@@ -58,12 +51,12 @@ def test_flipped_bytes_never_load_changed_values(saved):
         damaged = bytearray(data)
         damaged[k] ^= 1 << int(torch.randint(0, 8, (1,), generator=gen))
         path.write_bytes(bytes(damaged))
-        scene = bouncing()
+        scene = bouncing_ball()
         try:
             again = load_session(path, scene)
         except SessionError:
             refused += 1
-            assert torch.equal(scene.flatten(), bouncing().flatten())  # nothing written into the scene
+            assert torch.equal(scene.flatten(), bouncing_ball().flatten())  # nothing written into the scene
             continue
         # a flip the container does not read (zip padding): the same session
         assert torch.equal(again.scene.flatten(), ed.scene.flatten()) and again.history == ed.history
@@ -87,22 +80,22 @@ def test_bad_contents_are_refused_before_the_scene_changes(saved, damage, messag
     content = _content(path)
     damage(content)
     _write(path, content)
-    scene = bouncing()
+    scene = bouncing_ball()
     with pytest.raises(SessionError, match=message):
         load_session(path, scene)
-    assert torch.equal(scene.flatten(), bouncing().flatten())
+    assert torch.equal(scene.flatten(), bouncing_ball().flatten())
 
 
 def test_a_version_1_file_still_loads_and_is_validated_alike(saved):
     ed, path = saved
     content = _content(path)
     torch.save({"format": "torchhoi.session", "version": 1, **content}, path)
-    again = load_session(path, bouncing())
+    again = load_session(path, bouncing_ball())
     assert torch.equal(again.scene.flatten(), ed.scene.flatten()) and again.names() == ["grab", "first"]
     content["position"] = -1
     torch.save({"format": "torchhoi.session", "version": 1, **content}, path)
     with pytest.raises(SessionError, match="position -1"):
-        load_session(path, bouncing())
+        load_session(path, bouncing_ball())
 
 
 def test_a_failed_save_leaves_the_old_file_and_no_temporary(saved, monkeypatch):
@@ -132,4 +125,4 @@ def test_temporaries_of_killed_saves_are_removed_by_the_next_save(saved):
     other.write_bytes(b"x")
     save_session(ed, path)
     assert sorted(p.name for p in path.parent.iterdir()) == sorted([".t.pt.1.x.tmp", mine.name, "s.pt"])
-    assert load_session(path, bouncing()).names() == ["grab", "first"]
+    assert load_session(path, bouncing_ball()).names() == ["grab", "first"]

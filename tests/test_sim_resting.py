@@ -9,7 +9,7 @@ import torch
 from torch.func import jacrev
 
 from torchhoi.motion import BodyPart
-from torchhoi.sim import Ball, Plane, Scene, SimulationError, SphereCollider, replay, simulate
+from torchhoi.sim import Ball, Plane, Scene, SimulationError, SphereCollider, simulate
 from torchhoi.sim.contact import rest_projection, resting_planes
 
 from sim_scenes import rig

@@ -251,6 +251,7 @@ class Editor(_History, _Evaluation):
         if not torch.isfinite(sol.du).all():
             raise EditError("the step is not finite; nothing was changed")
         eps, changed, refusal, drifting = 1.0, False, None, None
+        held_rows = torch.tensor([o not in dragged for o in owners], dtype=torch.bool)  # what corrections hold
         # u0's rows came from the closed-form path (its story is a plain Story, not a Trajectory):
         # a trial whose detected story differs is refused before its rows are taken
         same_as = None if isinstance(signature, Trajectory) else (signature, self.story_guard)
@@ -270,14 +271,10 @@ class Editor(_History, _Evaluation):
                     goal = C + eps * b
                     if reach and bounded:  # (authoring) the bounded rows' corrections aim at their targets
                         goal[bounded] = 0.0
-                    held_rows = torch.tensor([o not in dragged for o in owners], dtype=torch.bool)
                     u1, values, held = self._correct(u0, u1, values, J, C, keep, goal, held_rows, constraints,
                                                      signature, D)
-                    if reach:  # a reach is accepted wherever its corrections stopped
-                        residuals = self._split(values, constraints, sizes)
-                        break
                     residuals = self._split(values, constraints, sizes)
-                    if held <= self.hold_tol:
+                    if reach or held <= self.hold_tol:  # (a reach is accepted wherever its corrections stopped)
                         break
                     drifting = held  # the corrections cannot hold the rows at this length: shorter
                     eps *= 0.5

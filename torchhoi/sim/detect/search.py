@@ -220,15 +220,15 @@ class _Search:
 
         for name in names:
             self._search_ball(name, segs, t_now, put)
+        self._bounds = (np.full((len(names), 3), np.inf), np.full((len(names), 3), -np.inf))
         self._window_bounds(set(names), segs, t_now, window_end)
         self._search_pairs(set(names), segs, t_now, window_end, put)
         while True:
             while heap and heap[0][-1] != version[heap[0][-2]]:
                 heapq.heappop(heap)  # stale: its ball's segment changed since
             if (not heap or heap[0][0] > window_end) and window_end < self.t_end:
+                # (no pair candidate is left: their roots lie inside the window that ended)
                 start, window_end = window_end, min(self.t_end, window_end + self.pair_window)
-                for key in [k for k in version if k[1] == "ball"]:
-                    version[key] += 1
                 self._window_bounds(set(names), segs, start, window_end)
                 self._search_pairs(set(names), segs, start, window_end, put)
                 continue
@@ -292,11 +292,10 @@ class _Search:
         events. A ball's bounds from the window's start contain those of the rest of it, so the
         others' need not be taken again."""
         names = self.ball_names
-        if not hasattr(self, "_bounds") or len(balls) == len(names):
-            self._bounds = (np.full((len(names), 3), np.inf), np.full((len(names), 3), -np.inf))
         rows = [self._index[n] for n in balls if segs[n].kind != SegmentKind.HELD]
         lo, hi = self._bounds
-        lo[[self._index[n] for n in balls]], hi[[self._index[n] for n in balls]] = np.inf, -np.inf
+        everyone = [self._index[n] for n in balls]
+        lo[everyone], hi[everyone] = np.inf, -np.inf
         if rows and t1 > t0:
             lo[rows], hi[rows] = self._window_boxes([segs[names[k]] for k in rows], t0, t1)
 
