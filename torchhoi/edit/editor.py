@@ -298,11 +298,11 @@ class Editor(_History, _Evaluation):
                           signature_changed=changed)
 
     def _correct(self, u0, u1, values, J, C, keep, goal, held_rows, constraints, signature, D, *,
-                 tol: float = 1e-11):
+                 tol: float | None = None):
         """Newton corrections after a step: every kept row is brought to the value the linear step
         meant for it, ``goal = C(u0) + eps b`` (a preserved constraint: ~0; a drag: its bounded
         progress; an active inequality or a held restitution bound: its boundary), so that each
-        accepted step leaves the ``held_rows`` (all but the dragged constraints') at ~1e-11 instead
+        accepted step leaves the ``held_rows`` (all but the dragged constraints') within ``hold_tol / 2`` instead
         of the O(|du|^2) one Gauss-Newton step leaves; a step that drags alone needs none (the
         next drag step aims afresh: a viewer's drag costs one evaluation).
         The rows are taken afresh at each corrected point where the closed-form path serves
@@ -310,7 +310,8 @@ class Editor(_History, _Evaluation):
         reused (chords). Each try costs one evaluation; a try that changes the story, makes a scene
         the simulator refuses or does not get closer is dropped. Returns ``u``, the constraints'
         values there and the largest miss of a held row."""
-        n_c = values.numel()
+        tol = 0.5 * self.hold_tol if tol is None else tol  # (a margin below the acceptance bound, no more:
+        n_c = values.numel()  # each correction is one evaluation, and rows re-aim at 0 every step)
         idx = torch.nonzero(keep).flatten()
         measured = held_rows[idx]
 
