@@ -33,7 +33,7 @@ def test_clip_matches_independent_reader_and_forward_kinematics(path: Path):
 
 @pytest.mark.parametrize("path", SHIPPED + [Path(__file__).parent / "data" / "tiny.bvh"], ids=lambda p: p.name)
 def test_round_trip_reproduces_every_channel(path, tmp_path):
-    scale = torchhoi.data.CLIPS.get(path.name, 1.0)
+    scale = torchhoi.data.CLIPS.get(path.name)  # (tiny.bvh: file units, no person's size to check)
     skel, clip = torchhoi.read_bvh(path, scale=scale)
     out = tmp_path / "copy.bvh"
     torchhoi.write_bvh(out, skel, clip)
@@ -122,7 +122,8 @@ def test_text_quirks_are_accepted():
 def test_scale_is_applied_to_lengths_only():
     base = (Path(__file__).parent / "data" / "tiny.bvh").read_text()
     s1, c1 = torchhoi.parse_bvh(base)
-    s2, c2 = torchhoi.parse_bvh(base, scale=0.01)
+    with pytest.warns(torchhoi.UnitsWarning, match="0.03 m tall"):  # (tiny.bvh is no person)
+        s2, c2 = torchhoi.parse_bvh(base, scale=0.01)
     torch.testing.assert_close(s2.offsets, 0.01 * s1.offsets)
     rot = s1.is_rotation_dof
     torch.testing.assert_close(c2.dofs[:, rot], c1.dofs[:, rot])

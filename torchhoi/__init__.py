@@ -11,7 +11,7 @@ The stable surface::
     torchhoi.write_bvh(path, skeleton, clip)
 """
 from . import data, rotations
-from .bvh import CENTIMETRE, CMU_UNIT, INCH, BVHError, Clip, format_bvh, parse_bvh, read_bvh, write_bvh
+from .bvh import CENTIMETRE, CMU_UNIT, INCH, BVHError, Clip, UnitsWarning, format_bvh, parse_bvh, read_bvh, write_bvh
 from .skeleton import JointFrames, Skeleton
 
 __version__ = "0.1.0"

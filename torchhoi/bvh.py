@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from torch import Tensor
 from .bvh_writer import format_bvh, write_bvh
 from .skeleton import CHANNEL_NAMES, Skeleton
 
-__all__ = ["BVHError", "Clip", "CMU_UNIT", "CENTIMETRE", "INCH", "read_bvh", "parse_bvh",
+__all__ = ["BVHError", "Clip", "CMU_UNIT", "CENTIMETRE", "INCH", "UnitsWarning", "read_bvh", "parse_bvh",
            "write_bvh", "format_bvh"]
 
 #: Metres per CMU ASF length unit, the unit of the cgspeed MotionBuilder-friendly CMU BVH files:
@@ -51,6 +52,10 @@ _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
 # A channel whose range over frames 1.. stays below these (file units) is locked by default.
 _CONSTANT_DEGREES = 1e-4
 _CONSTANT_LENGTH = 1e-6
+
+
+class UnitsWarning(UserWarning):
+    """A skeleton whose size after ``scale`` is not a person's (a wrong or missing ``scale``)."""
 
 
 class BVHError(ValueError):
@@ -75,6 +80,8 @@ class Clip:
 
     dofs: Tensor
     frame_time: float
+    #: frame 0 is a converter's synthetic rest pose, not motion (the rule: :func:`read_bvh`)
+    synthetic_first_frame: bool = False
 
     @property
     def n_frames(self) -> int:
@@ -96,7 +103,7 @@ class Clip:
 
     def trimmed(self, start: int = 0, stop: int | None = None) -> "Clip":
         """The frames ``start:stop`` as a new clip."""
-        return Clip(self.dofs[start:stop], self.frame_time)
+        return Clip(self.dofs[start:stop], self.frame_time, self.synthetic_first_frame and start == 0)
 
 
 # ---------------------------------------------------------------------------------- reading
@@ -115,6 +122,8 @@ class _Tokens:
             if self.line >= len(self.lines):
                 return False
             self.pending = self.lines[self.line].split()
+            if self.pending and self.pending[0].startswith("#"):  # a comment line (torchhoi's header notes)
+                self.pending = []
             self.pending_line = self.line + 1
             self.line += 1
         return True
@@ -170,9 +179,11 @@ def _split_lines(text: str) -> list[str]:
     return text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
 
 
-def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
+def parse_bvh(text: str, *, scale: float | None = None, drop_first_frame: bool | str = False,
               source: str = "<string>") -> tuple[Skeleton, Clip]:
     """Parse BVH text; see :func:`read_bvh`. ``source`` names the text in error messages."""
+    check_units = scale is not None
+    scale = 1.0 if scale is None else scale
     if not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be a positive finite number, got {scale!r}")
     lines = _split_lines(text.removeprefix("\ufeff"))
@@ -352,18 +363,68 @@ def parse_bvh(text: str, *, scale: float = 1.0, drop_first_frame: bool = False,
         k = int(torch.nonzero(~torch.isfinite(dofs.reshape(-1)))[0])
         raise BVHError(f"value {values[k]!r} in motion row {k // n_channels + 1} times scale {scale:g} is out of "
                        "range", row_lines[k // n_channels], source)
+    if check_units:
+        _check_height(skeleton, scale, source)
+    synthetic = _synthetic_first_frame(data, skeleton.is_rotation_dof.numpy())
+    if drop_first_frame == "auto":
+        drop_first_frame = synthetic
+    elif not isinstance(drop_first_frame, bool):
+        raise ValueError(f"drop_first_frame must be True, False or 'auto', got {drop_first_frame!r}")
     if drop_first_frame:
-        dofs = dofs[1:]
-    return skeleton, Clip(dofs, float(frame_time))
+        return skeleton, Clip(dofs[1:], float(frame_time))
+    return skeleton, Clip(dofs, float(frame_time), synthetic)
+
+
+#: a frame-0 rotation channel within this of 0 degrees counts as a rest-pose zero
+_REST_ZERO_DEGREES = 1e-4
+#: the share of moving rotation channels that must read 0 in frame 0 for a synthetic rest pose
+_REST_ZERO_SHARE = 0.25
+#: skeleton heights (m) that :func:`read_bvh` accepts without a units warning
+_HEIGHTS = (0.5, 2.5)
+
+
+def _synthetic_first_frame(data: np.ndarray, is_rotation: np.ndarray) -> bool:
+    """Whether frame 0 of the file values ``data (F, C)`` is a converter's synthetic rest pose:
+    with at least 3 frames, at least a quarter of the rotation channels that move over frames 1..
+    read 0 (within 1e-4 degrees) in frame 0. Converters write exact zeros there (cgspeed's T-pose
+    keeps a few tweaked joints: 90% of the moving channels are 0; the DAZ files 53%); a captured
+    frame has a moving channel at exactly 0 by chance only (0 of them in every shipped clip's
+    frames 1 and 2)."""
+    if data.shape[0] < 3 or not is_rotation.any():
+        return False
+    rotations = data[:, is_rotation]
+    moving = np.ptp(rotations[1:], axis=0) > _CONSTANT_DEGREES
+    if not moving.any():
+        return False
+    return float((np.abs(rotations[0, moving]) <= _REST_ZERO_DEGREES).mean()) >= _REST_ZERO_SHARE
+
+
+def _check_height(skeleton: Skeleton, scale: float, source: str) -> None:
+    """Warn (:class:`UnitsWarning`) when the rest pose's extent after ``scale`` (its largest side:
+    a standing figure's height, or its arm span in a T-pose) lies outside 0.5-2.5 m, with the
+    known unit that would make it closest to 1.7 m."""
+    frames = skeleton.forward_kinematics(torch.zeros(skeleton.n_dofs, dtype=torch.float64))
+    points = torch.cat([frames.positions, frames.end_site_positions]).detach()
+    extent = float((points.max(0).values - points.min(0).values).max())
+    if extent == 0.0 or _HEIGHTS[0] <= extent <= _HEIGHTS[1]:
+        return
+    units = (("metres", "1.0", 1.0), ("centimetres", "CENTIMETRE", CENTIMETRE), ("millimetres", "0.001", 0.001),
+             ("inches", "INCH", INCH), ("CMU units", "CMU_UNIT", CMU_UNIT))
+    file_extent = extent / scale
+    name, spelled, best = min(units, key=lambda u: abs(math.log(file_extent * u[2] / 1.7)))
+    hint = (f"if the file is in {name}, pass scale={spelled}" + (f" (= {best:g})" if spelled[0].isalpha() else "")
+            + f": {file_extent * best:.3g} m") if abs(best - scale) > 1e-12 * best else "check the file's units"
+    warnings.warn(f"{source}: the skeleton is {extent:.3g} m tall after scale={scale:g} (expected "
+                  f"{_HEIGHTS[0]:g}-{_HEIGHTS[1]:g} m for a person); {hint}", UnitsWarning, stacklevel=3)
 
 
 def _build_skeleton(names, parents, offsets, channels, site_parents, site_offsets, data: np.ndarray,
                     scale: float) -> Skeleton:
-    # Default editable mask: lock channels that never change after frame 0 (converters put a
-    # synthetic T-pose in frame 0; CMU's unrecorded fingers, collars and wrist twists stay constant).
-    # The DAZ conversions jitter such channels by ~1e-7 degrees, hence the tolerance.
-    motion = data[1:] if data.shape[0] >= 3 else data
+    # Default editable mask: lock channels that never change over the motion's frames (CMU's
+    # unrecorded fingers, collars and wrist twists stay constant); a synthetic rest pose in frame 0
+    # is left out. The DAZ conversions jitter such channels by ~1e-7 degrees, hence the tolerance.
     is_rotation = np.array([c.endswith("rotation") for ch in channels for c in ch], dtype=bool)
+    motion = data[1:] if _synthetic_first_frame(data, is_rotation) else data
     tolerance = np.where(is_rotation, _CONSTANT_DEGREES, _CONSTANT_LENGTH)
     constant = (np.ptp(motion, axis=0) <= tolerance) if motion.shape[0] >= 2 else \
         np.zeros(data.shape[1], dtype=bool)
@@ -381,20 +442,30 @@ def _build_skeleton(names, parents, offsets, channels, site_parents, site_offset
     )
 
 
-def read_bvh(path: str | os.PathLike, scale: float = 1.0, *, drop_first_frame: bool = False) -> tuple[Skeleton, Clip]:
+def read_bvh(path: str | os.PathLike, scale: float | None = None, *,
+             drop_first_frame: bool | str = False) -> tuple[Skeleton, Clip]:
     """Load a BVH file.
 
     Args:
         path: the file.
-        scale: metres (or whatever unit you want) per file length unit; :data:`CMU_UNIT` for
-            CMU/cgspeed MotionBuilder files, :data:`CENTIMETRE` for DAZ files. Default 1 keeps
-            file units.
-        drop_first_frame: drop frame 0 (cgspeed conversions put a synthetic T-pose there). By
-            default every frame of the file is kept.
+        scale: metres per file length unit; :data:`CMU_UNIT` for CMU/cgspeed MotionBuilder
+            files, :data:`CENTIMETRE` for DAZ files. Given, the skeleton's size is checked: a
+            rest pose whose largest side is outside 0.5-2.5 m is a :class:`UnitsWarning` that
+            names the unit that fits. Default (None): file units, unchecked.
+        drop_first_frame: ``True`` drops frame 0, ``"auto"`` drops it where it is a synthetic
+            rest pose (the rule below), ``False`` (default) keeps every frame.
     Returns:
         ``(skeleton, clip)``; ``clip.dofs`` is ``(F, skeleton.n_dofs)`` float64 in radians and
-        scaled lengths. The skeleton's editable mask locks the channels that are constant over
-        frames 1.. of the file.
+        scaled lengths. ``clip.synthetic_first_frame`` says whether frame 0 (still in the clip) is
+        a converter's rest pose. The skeleton's editable mask locks the channels that are
+        constant over the motion's frames (frame 0 left out where it is a rest pose).
+
+    **The rest-pose rule.** Converters (cgspeed's CMU files, the DAZ files) put a synthetic
+    T-pose in frame 0; other exporters (3ds Max) do not. Frame 0 counts as one when the file has
+    at least 3 frames and at least a quarter of the rotation channels that move over frames 1..
+    read 0 (within 1e-4 degrees) in frame 0: converters write exact zeros there (cgspeed: 90% of
+    the moving channels, DAZ: 53%), while a captured frame has a moving channel at exactly 0 only
+    by chance.
     Raises:
         BVHError: malformed file (the message names the line). ``OSError`` if it cannot be read.
 

@@ -27,25 +27,26 @@ def _resolve(clip: str, scale: float | None) -> tuple[Path, float | None]:
 
 def describe_clip(path: Path, scale: float | None, tree: bool = False) -> str:
     """A human-readable summary of one BVH file (``scale`` metres per file unit, or unknown)."""
-    skeleton, clip = read_bvh(path, scale=1.0 if scale is None else scale)
+    skeleton, clip = read_bvh(path, scale=scale)
     frames = skeleton.forward_kinematics(clip.dofs)
     unit = "m" if scale is not None else "file units"
     orders: dict[str, int] = {}
     for j in range(skeleton.n_joints):
         order = skeleton.rotation_order(j) or "-"
         orders[order] = orders.get(order, 0) + 1
-    motion = frames.positions[1:] if clip.n_frames > 1 else frames.positions
+    motion = frames.positions[1:] if clip.synthetic_first_frame else frames.positions
     root = motion[:, 0]
     lines = [
         f"{path.name}",
         f"  skeleton   {skeleton.n_joints} joints, {skeleton.n_end_sites} end sites, root {skeleton.joint_names[0]!r}",
         "  rotation   orders per joint: " + ", ".join(f"{o} x{n}" for o, n in sorted(orders.items())),
         f"  DOFs       {skeleton.n_dofs} channels, {int(skeleton.editable.sum())} editable "
-        f"({skeleton.n_dofs - int(skeleton.editable.sum())} constant after frame 0 are locked)",
+        f"({skeleton.n_dofs - int(skeleton.editable.sum())} constant over the motion are locked)",
         f"  frames     {clip.n_frames} at {clip.fps:.4g} fps = {clip.duration:.3f} s "
-        f"(frame 0 is a converter T-pose in cgspeed files)",
+        + ("(frame 0 is a synthetic rest pose: left out of the locks and the numbers below)"
+           if clip.synthetic_first_frame else "(no synthetic rest pose in frame 0)"),
         f"  units      {'%.6g m per file unit' % scale if scale is not None else 'file units (pass --scale)'}",
-        f"  hips       height {root[:, 1].median():.3f} {unit} (median over frames 1..)",
+        f"  hips       height {root[:, 1].median():.3f} {unit} (median over the motion's frames)",
         f"  floor      lowest joint {motion[..., 1].min():.3f} {unit}; "
         f"root travels {torch.linalg.vector_norm(root[-1] - root[0]):.3f} {unit}",
     ]
