@@ -24,7 +24,7 @@ def read(path) -> tuple[list[RefJoint], np.ndarray, float]:
     with open(path, "rb") as f:
         text = f.read().decode()
     head, motion = text.split("MOTION", 1)
-    tok = head.split()
+    tok = " ".join(l for l in head.splitlines() if not l.lstrip().startswith("#")).split()  # (comment lines)
     joints: list[RefJoint] = []
     pos = 1  # skip HIERARCHY
 
@@ -88,3 +88,24 @@ def forward_kinematics(joints: list[RefJoint], data: np.ndarray):
     pos = np.stack(positions, 1)
     rot = np.stack([r.as_matrix() for r in rotations], 1)
     return pos, rot, (np.stack(sites, 1) if sites else np.zeros((F, 0, 3)))
+
+
+def read_with_bvh_package(path) -> tuple[list[RefJoint], np.ndarray, float]:
+    """The same records from another project's reader (the ``bvh`` package on PyPI: a tokenizer
+    and node tree of its own), for the reference forward kinematics."""
+    from bvh import Bvh
+
+    with open(path) as f:
+        mocap = Bvh(f.read())
+    names = mocap.get_joints_names()
+    index = {n: i for i, n in enumerate(names)}
+    joints = []
+    for name in names:
+        parent = mocap.joint_parent(name)
+        node = mocap.get_joint(name)
+        sites = [np.array([float(v) for v in child["OFFSET"]]) for child in node.filter("End")]
+        joints.append(RefJoint(name, -1 if parent is None else index[parent.name],
+                               np.array(mocap.joint_offset(name), dtype=float), list(mocap.joint_channels(name)),
+                               sites))
+    data = np.array([[float(v) for v in frame] for frame in mocap.frames])
+    return joints, data, mocap.frame_time

@@ -15,7 +15,7 @@ def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
     assert kick["n_contacts"] >= 1 and kick["n_controls"] > 1000 and kick["n_constraints"] == 2
     for f in kick["files"]:
         assert (tmp_path / "kick" / f.split("/")[-1]).stat().st_size > 0
-    skel, clip = torchhoi.read_bvh(tmp_path / "kick" / "kicker.bvh", scale=torchhoi.CENTIMETRE)
+    skel, clip = torchhoi.read_bvh(tmp_path / "kick" / "kicker.bvh", scale=1.0)  # (exports are in metres)
     assert skel.n_joints == 43 and clip.n_frames > 100
 
 

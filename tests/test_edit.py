@@ -243,11 +243,12 @@ def test_exports(tmp_path):
     export_bvh(ed, "hand", tmp_path / "hand.bvh", fps=60)
     skel, clip = torchhoi.read_bvh(tmp_path / "hand.bvh")
     motion = scene.characters["hand"]
-    with torch.no_grad():
+    with torch.no_grad():  # (frame 0 at the scene's start time, 0 here)
         torch.testing.assert_close(clip.dofs, motion(clip.times), atol=1e-9, rtol=0)
     export_balls_csv(ed, tmp_path / "balls.csv", fps=50)
     lines = (tmp_path / "balls.csv").read_text().splitlines()
-    assert lines[0] == "t,ball,x,y,z,vx,vy,vz" and len(lines) == 1 + 51
+    assert lines[0] == ("t_s,ball,x_m,y_m,z_m,vx_m_per_s,vy_m_per_s,vz_m_per_s,wx_rad_per_s,wy_rad_per_s,"
+                        "wz_rad_per_s,radius_m") and len(lines) == 1 + 51
     export_events_csv(ed, tmp_path / "events.csv")
     assert (tmp_path / "events.csv").read_text().splitlines()[1].split(",")[1] == "collider"
     export_npz(ed, tmp_path / "all.npz", fps=50)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .edit import Editor, export_balls_csv, export_bvh, export_events_csv
+from .edit import Editor, export_balls_csv, export_bvh, export_events_csv, export_npz
 from .scenes import SCENES
 
 __all__ = ["run_demo"]
@@ -63,7 +63,8 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
             files.append(str(path))
         export_balls_csv(editor, folder / "balls.csv")
         export_events_csv(editor, folder / "events.csv")
-        files += [str(folder / "balls.csv"), str(folder / "events.csv")]
+        export_npz(editor, folder / "scene.npz")
+        files += [str(folder / "balls.csv"), str(folder / "events.csv"), str(folder / "scene.npz")]
         report["scenes"][name] = {
             "about": entry.about,
             "n_controls": editor.scene.flatten().numel(),

@@ -4,7 +4,7 @@ from .editor import EditError, Editor, StepReport
 from .evaluation import Rows
 from .kkt import KKTSolution, solve_kkt
 from .session import (SessionError, export_balls_csv, export_bvh, export_events_csv, export_npz, load_session,
-                      save_session)
+                      save_session, scene_times)
 
 __all__ = [
     "BallOnPart",
@@ -27,5 +27,6 @@ __all__ = [
     "from_spec",
     "load_session",
     "save_session",
+    "scene_times",
     "solve_kkt",
 ]

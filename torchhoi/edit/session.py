@@ -8,32 +8,36 @@ the next save. Loading checks the checksum and every value (finite, shapes, the 
 the constraints buildable within the horizon, the controls' layout) before anything is written into
 the scene; a corrupt file, another format, a newer version or another scene is a :class:`SessionError`.
 
-Exports: the edited human motion as BVH (sampled at ``fps``; the project's reader and other BVH
-readers load it), the ball trajectories as CSV (``t, ball, x, y, z, vx, vy, vz``), the events as
-CSV (``time, kind, ball, other``), and everything as NPZ.
+Exports agree with each other: one time axis (scene time, :func:`scene_times`: BVH frame ``k`` and
+CSV row ``k`` are one instant), one length unit per call (``units="m"`` by default; the BVH says
+which in a header comment, the CSV in its column names, the NPZ in ``units``), files created with
+the user's umask (``0644`` typically). The edited human motion as BVH (optionally in one Euler
+order for every joint), the balls' states as CSV (with spin and radius), the events as CSV, and
+everything, with the scene's description (balls, planes, colliders and their points over time,
+events), as an NPZ that ``numpy.load`` reads alone.
 """
 from __future__ import annotations
 
 import csv
-import glob
 import hashlib
 import io
 import math
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from .._files import atomic_write
 from ..bvh import Clip, write_bvh
+from ..bvh_writer import UNITS
 from .constraints import from_spec
 from .editor import Editor
 from .report import EditError
 
 __all__ = ["SessionError", "save_session", "load_session", "export_bvh", "export_balls_csv", "export_events_csv",
-           "export_npz"]
+           "export_npz", "scene_times"]
 
 FORMAT = "torchhoi.session"
 VERSION = 2  # 2: the payload carries its SHA-256 and is validated before use (1: read, validated alike)
@@ -42,54 +46,6 @@ _KEYS = ("control_names", "u", "constraints", "history", "labels", "position", "
 
 class SessionError(ValueError):
     """A session file that cannot be loaded (corrupt, another format, newer version, other scene)."""
-
-
-def _atomic_write(path: Path, write) -> None:
-    """``write(tmp)`` to a temporary file beside ``path``, flushed to disk (``fsync``), then moved
-    over ``path`` (``os.replace``; the folder synced too). The temporary file is removed on any
-    failure; those of earlier writers that were killed (their process gone) are removed first."""
-    path = Path(path)
-    _remove_stale_temporaries(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        with open(tmp, "rb+") as f:
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    try:  # the rename itself, on file systems that sync folders
-        folder = os.open(path.parent, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(folder)
-    except OSError:
-        pass
-    finally:
-        os.close(folder)
-
-
-def _remove_stale_temporaries(path: Path) -> None:
-    """Temporary files of ``path`` left by writers that no longer run (``.name.<pid>.*.tmp``)."""
-    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
-        pid = tmp.name[len(path.name) + 2:].split(".", 1)[0]
-        if pid.isdigit() and not _alive(int(pid)):
-            tmp.unlink(missing_ok=True)
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # (another user's process, or no permission to ask: leave its file)
-        return True
-    return True
 
 
 def save_session(editor: Editor, path: str | os.PathLike) -> None:
@@ -108,7 +64,7 @@ def save_session(editor: Editor, path: str | os.PathLike) -> None:
     torch.save(content, buffer)
     blob = buffer.getvalue()
     outer = {"format": FORMAT, "version": VERSION, "sha256": hashlib.sha256(blob).hexdigest(), "payload": blob}
-    _atomic_write(Path(path), lambda tmp: torch.save(outer, tmp))
+    atomic_write(Path(path), lambda tmp: torch.save(outer, tmp))
 
 
 def _read(path: Path, source) -> object:
@@ -207,67 +163,164 @@ def _validated(path: Path, content, scene) -> tuple[Tensor, float, list]:
     return u, float(t_end), constraints
 
 
-def export_bvh(editor: Editor, character: str, path: str | os.PathLike, *, fps: float = 120.0) -> None:
-    """The character's edited motion, sampled at ``fps`` over its time range, as BVH."""
+def _metres_per(units: str) -> float:
+    if units not in UNITS:
+        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
+    return UNITS[units]
+
+
+def scene_times(editor: Editor, fps: float) -> Tensor:
+    """The exports' one time axis: scene times ``start_time + k / fps`` up to the editor's horizon
+    ``(T,)`` (s). Every export samples on it: BVH frame ``k`` and CSV row ``k`` of a ball are the
+    same instant."""
+    if not (math.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be a positive number, got {fps!r}")
+    start = editor.scene.start_time
+    n = int(math.floor((editor.t_end - start) * fps + 1e-9)) + 1
+    return start + torch.arange(n, dtype=torch.float64) / fps
+
+
+def export_bvh(editor: Editor, character: str, path: str | os.PathLike, *, fps: float = 120.0, units: str = "m",
+               rotation_order: str | None = None) -> None:
+    """The character's edited motion as BVH, on the scene's time axis (:func:`scene_times`: the
+    frames of ``export_balls_csv``'s rows), lengths in ``units`` (``"m"``, ``"cm"``, ``"mm"``,
+    ``"in"``), every joint in one Euler ``rotation_order`` if given. The header's comment lines
+    (``# torchhoi: ...``, skipped by readers) state the units, the scene time of frame 0 and the
+    time range the motion is defined by data over (outside it, the model's extrapolation)."""
+    if character not in editor.scene.characters:
+        raise KeyError(f"no character {character!r}; characters: {', '.join(editor.scene.characters)}")
+    _metres_per(units)
     motion = editor.scene.characters[character]
-    t = motion.times(fps)
+    t = scene_times(editor, fps)
     with torch.no_grad():
         dofs = motion(t)
-    write_bvh(path, motion.skeleton, Clip(dofs.detach(), 1.0 / fps))
+    start, end = motion.time_range
+    notes = [f"frame 0 at scene time {float(t[0])!r} s, one frame every 1/{fps:g} s",
+             f"the motion is defined by data over [{start:.6g}, {end:.6g}] s of scene time"]
+    write_bvh(path, motion.skeleton, Clip(dofs.detach(), 1.0 / fps), units=units, rotation_order=rotation_order,
+              notes=notes)
 
 
 def _samples(editor: Editor, fps: float):
     traj = editor.trajectory()
-    n = int(round((editor.t_end - editor.scene.start_time) * fps)) + 1
-    t = editor.scene.start_time + torch.arange(n, dtype=torch.float64) / fps
+    t = scene_times(editor, fps)
     with torch.no_grad():
         states = {b: traj.state(b, t) for b in editor.scene.balls}
     return traj, t, states
 
 
-def export_balls_csv(editor: Editor, path: str | os.PathLike, *, fps: float = 120.0) -> None:
+def export_balls_csv(editor: Editor, path: str | os.PathLike, *, fps: float = 120.0, units: str = "m") -> None:
+    """The balls' states on the scene's time axis (:func:`scene_times`), one row per ball and
+    time: ``t_s, ball, x, y, z, vx, vy, vz, wx, wy, wz, radius``; each column's unit is in its
+    name (``x_m``, ``vx_m_per_s``, ``wx_rad_per_s``, ``radius_m``; ``units`` chooses the length
+    unit: ``"m"``, ``"cm"``, ``"mm"``, ``"in"``)."""
+    k = 1.0 / _metres_per(units)
     _, t, states = _samples(editor, fps)
+    radius = {b: editor.scene.balls[b].radius for b in states}
 
     def write(tmp):
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["t", "ball", "x", "y", "z", "vx", "vy", "vz"])
+            w.writerow(["t_s", "ball", *(f"{a}_{units}" for a in "xyz"), *(f"v{a}_{units}_per_s" for a in "xyz"),
+                        *(f"w{a}_rad_per_s" for a in "xyz"), f"radius_{units}"])
             for b, s in states.items():
-                for ti, p, v in zip(t.tolist(), s.position.tolist(), s.velocity.tolist()):
-                    w.writerow([repr(ti), b, *map(repr, p), *map(repr, v)])
+                r = repr(float(radius[b]) * k)
+                for ti, p, v, w_ in zip(t.tolist(), (s.position * k).tolist(), (s.velocity * k).tolist(),
+                                        s.spin.tolist()):
+                    w.writerow([repr(ti), b, *map(repr, p), *map(repr, v), *map(repr, w_), r])
 
-    _atomic_write(Path(path), write)
+    atomic_write(Path(path), write)
 
 
-def export_events_csv(editor: Editor, path: str | os.PathLike) -> None:
+def export_events_csv(editor: Editor, path: str | os.PathLike, *, units: str = "m") -> None:
+    """The story's events: ``time_s, kind, ball, other, simultaneous`` and the ball's position
+    there (``x, y, z`` in ``units``, named in the columns)."""
+    k = 1.0 / _metres_per(units)
     traj = editor.trajectory()
 
     def write(tmp):
         with open(tmp, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["time", "kind", "ball", "other", "simultaneous"])
+            w.writerow(["time_s", "kind", "ball", "other", "simultaneous", *(f"{a}_{units}" for a in "xyz")])
             for e, d in zip(traj.events, traj.detected):
-                w.writerow([repr(float(e.time.detach())), e.kind, e.ball, e.other, int(d.simultaneous)])
+                x = (e.before[0].detach() * k).tolist()
+                w.writerow([repr(float(e.time.detach())), e.kind, e.ball, e.other, int(d.simultaneous), *map(repr, x)])
 
-    _atomic_write(Path(path), write)
+    atomic_write(Path(path), write)
 
 
-def export_npz(editor: Editor, path: str | os.PathLike, *, fps: float = 120.0) -> None:
-    """``times (T,)``, ``balls`` names, ``positions`` / ``velocities`` ``(T, B, 3)``, events."""
+def _number(x) -> float:
+    return float(torch.as_tensor(x).detach())
+
+
+def export_npz(editor: Editor, path: str | os.PathLike, *, fps: float = 120.0, units: str = "m") -> None:
+    """Everything as one NPZ that ``numpy.load`` reads alone (no pickles), lengths in ``units``:
+
+    * ``units`` (the length unit's name), ``metres_per_unit``, ``times (T,)`` (s, :func:`scene_times`);
+    * balls: ``balls (B,)`` names, ``positions``, ``velocities``, ``spins (T, B, 3)``,
+      ``orientations (T, B, 4)`` (w, x, y, z), ``ball_radius``, ``ball_mass`` (kg),
+      ``ball_restitution``, ``ball_friction (B,)``;
+    * planes: ``planes (P,)``, ``plane_normals (P, 3)`` (unit), ``plane_offsets (P,)``
+      (``n . x = offset``), ``plane_restitution (P,)``;
+    * colliders: ``colliders (C,)``, ``collider_kinds (C,)`` (``sphere``, ``capsule``, ``box``),
+      ``collider_radius``, ``collider_restitution (C,)``, and per collider ``collider.<name>.points
+      (T, k, 3)`` (its body-part points over time: a sphere's centre, a capsule's two ends, a box's
+      centre and three face centres) and, for boxes, ``collider.<name>.half_extents (3,)``;
+    * characters: ``characters (H,)``, ``character_time_ranges (H, 2)`` (s);
+    * events: ``event_times``, ``event_kinds``, ``event_balls``, ``event_others (E,)``,
+      ``event_positions``, ``event_velocities_before``, ``event_velocities_after (E, 3)``.
+    """
+    k = 1.0 / _metres_per(units)
     traj, t, states = _samples(editor, fps)
+    scene = editor.scene
+    names = list(states)
+
+    def stack(field: str, scale: float = 1.0, width: int = 3):
+        if not names:
+            return np.zeros((t.numel(), 0, width))
+        return np.stack([getattr(states[b], field).detach().numpy() * scale for b in names], 1)
+
+    def column(values, width: int | None = None):
+        out = np.array(values, dtype=np.float64)
+        return out.reshape(-1, width) if width else out
+
     arrays = {
-        "times": t.numpy(),
-        "balls": np.array(list(states)),
-        "positions": np.stack([s.position.numpy() for s in states.values()], 1),
-        "velocities": np.stack([s.velocity.numpy() for s in states.values()], 1),
-        "event_times": np.array([float(e.time.detach()) for e in traj.events]),
-        "event_kinds": np.array([e.kind for e in traj.events]),
-        "event_balls": np.array([e.ball for e in traj.events]),
-        "event_others": np.array([e.other for e in traj.events]),
+        "units": np.array(units), "metres_per_unit": np.array(_metres_per(units)), "times": t.numpy(),
+        "balls": np.array(names, dtype=str), "positions": stack("position", k), "velocities": stack("velocity", k),
+        "spins": stack("spin"), "orientations": stack("orientation", width=4),
+        "ball_radius": column([scene.balls[b].radius * k for b in names]),
+        "ball_mass": column([scene.balls[b].mass for b in names]),
+        "ball_restitution": column([_number(scene.balls[b].restitution) for b in names]),
+        "ball_friction": column([_number(scene.balls[b].friction) for b in names]),
+        "planes": np.array(list(scene.planes), dtype=str),
+        "plane_normals": column([p.unit_normal().detach().tolist() for p in scene.planes.values()], 3),
+        "plane_offsets": column([_number(p.offset / torch.linalg.vector_norm(p.normal)) * k
+                                 for p in scene.planes.values()]),
+        "plane_restitution": column([_number(p.restitution) for p in scene.planes.values()]),
+        "colliders": np.array(list(scene.colliders), dtype=str),
+        "collider_kinds": np.array([type(c).__name__.removesuffix("Collider").lower()
+                                    for c in scene.colliders.values()], dtype=str),
+        "collider_radius": column([c.radius * k for c in scene.colliders.values()]),
+        "collider_restitution": column([_number(c.restitution) for c in scene.colliders.values()]),
+        "characters": np.array(list(scene.characters), dtype=str),
+        "character_time_ranges": column([list(m.time_range) for m in scene.characters.values()], 2),
+        "event_times": column([float(e.time.detach()) for e in traj.events]),
+        "event_kinds": np.array([e.kind for e in traj.events], dtype=str),
+        "event_balls": np.array([e.ball for e in traj.events], dtype=str),
+        "event_others": np.array([e.other for e in traj.events], dtype=str),
+        "event_positions": column([(e.before[0].detach() * k).tolist() for e in traj.events], 3),
+        "event_velocities_before": column([(e.before[1].detach() * k).tolist() for e in traj.events], 3),
+        "event_velocities_after": column([(e.after[1].detach() * k).tolist() for e in traj.events], 3),
     }
+    with torch.no_grad():
+        for name, c in scene.colliders.items():
+            arrays[f"collider.{name}.points"] = np.stack([p.state(t).position.detach().numpy() * k
+                                                          for p in c.points], 1)
+            if hasattr(c, "half_extents"):
+                arrays[f"collider.{name}.half_extents"] = np.array(c.half_extents) * k
 
     def write(tmp):
         with open(tmp, "wb") as f:
             np.savez(f, **arrays)
 
-    _atomic_write(Path(path), write)
+    atomic_write(Path(path), write)
