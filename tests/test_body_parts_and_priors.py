@@ -34,7 +34,7 @@ def test_body_part_velocities_match_central_differences(pitch):
             s = part.state(t)
             dx = central(lambda x: part.state(x).position, t)
             dR = central(lambda x: part.state(x).rotation, t)
-        rel = (s.linear_velocity - dx).norm(dim=-1) / dx.norm(dim=-1)
+        rel = (s.velocity - dx).norm(dim=-1) / dx.norm(dim=-1)
         assert rel.max() < 1e-6, (part.name, rel.max())
         w = angular_velocity_from_matrices(s.rotation, dR)
         assert ((s.angular_velocity - w).norm(dim=-1) / w.norm(dim=-1)).max() < 1e-6
@@ -69,7 +69,7 @@ def test_jacrev_and_vmap_of_body_parts_over_times_and_parameters(pitch):
         torch.testing.assert_close(vmap(lambda x: hand.state(x).position)(t), hand.state(t).position)
     dpos_dt = vmap(jacrev(lambda x: hand.state(x).position))(t)
     with torch.no_grad():
-        torch.testing.assert_close(dpos_dt, hand.state(t).linear_velocity, atol=1e-10, rtol=0)
+        torch.testing.assert_close(dpos_dt, hand.state(t).velocity, atol=1e-10, rtol=0)
     control = motion.control.detach()
 
     def at(c):
@@ -137,7 +137,7 @@ def test_a_decoder_whose_ops_lack_forward_mode_rules_still_edits(pitch, activati
     """nn.SiLU has no forward-mode rule for its derivative (silu_backward), which the closed-form
     path's Jacobian of the DOF rates needs (forward over forward): it falls back to reverse mode
     with a warning, and its rows are jacrev's through the replay."""
-    from torchhoi.edit import BallState, Editor
+    from torchhoi.edit import BallTarget, Editor
     from torchhoi.sim.linear import linearize
     import warnings as _warnings
     skel, clip, _ = pitch
@@ -146,7 +146,7 @@ def test_a_decoder_whose_ops_lack_forward_mode_rules_still_edits(pitch, activati
     traj = editor.trajectory()
     assert [e.kind for e in traj.detected][:1] == ["collider"]
     x = traj.state("ball", torch.tensor(1.0, dtype=D)).position.detach()
-    drag = BallState("drag", ball="ball", time=1.0, target=(x + torch.tensor([0.01, 0.0, 0.0], dtype=D)).tolist())
+    drag = BallTarget("drag", ball="ball", time=1.0, target=(x + torch.tensor([0.01, 0.0, 0.0], dtype=D)).tolist())
     with _warnings.catch_warnings(record=True) as caught:
         _warnings.simplefilter("always")
         _, fast = linearize(scene, traj.detected, 1.2, [drag])
@@ -164,7 +164,7 @@ def test_a_decoder_whose_ops_lack_forward_mode_rules_still_edits(pitch, activati
     torch.testing.assert_close(fast[0][0], C, atol=1e-12, rtol=0)
     with _warnings.catch_warnings():
         _warnings.simplefilter("ignore")
-        editor.add(BallState("drag", ball="ball", time=1.0, target=x.tolist()))
+        editor.add(BallTarget("drag", ball="ball", time=1.0, target=x.tolist()))
         report = editor.step({"drag": drag.target})
     assert report.accepted
 

@@ -10,7 +10,7 @@ from torch.func import jacrev
 
 from sim_scenes import rig
 from torchhoi._functional import call_with
-from torchhoi.edit import BallState, Editor
+from torchhoi.edit import BallTarget, Editor
 from torchhoi.motion import BodyPart
 from torchhoi.sim import Ball, BoxCollider, Scene, replay, simulate
 from torchhoi.sim.linear import linearize
@@ -80,7 +80,7 @@ def test_rows_on_a_moving_box_match_jacrev_and_central_differences():
     traj = simulate(scene, t_end)
     assert sum(e.kind == "collider" for e in traj.detected) >= 2
     t_after = traj.detected[1].time + 0.02
-    constraint = BallState("after", ball="ball", time=t_after, target=[0.0, 0.0, 0.0])
+    constraint = BallTarget("after", ball="ball", time=t_after, target=[0.0, 0.0, 0.0])
     _, rows = linearize(scene, traj.detected, t_end, [constraint])
     u = scene.flatten()
     J_fast = rows[0][1].reshape(3, -1)
@@ -109,7 +109,7 @@ def test_an_edit_moves_the_ball_after_the_bounce_and_the_viewer_draws_the_box():
     scene = box_scene((0.1, 1.0, 0.05), (0.2, 0.0, 0.0))
     editor = Editor(scene, 1.0)
     x = editor.ball_paths([0.7])["ball"][0]
-    editor.add(BallState("drag", ball="ball", time=0.7, target=x.tolist()))
+    editor.add(BallTarget("drag", ball="ball", time=0.7, target=x.tolist()))
     report = editor.step({"drag": (x + torch.tensor([0.0, 0.0, 0.01], dtype=D)).tolist()})
     assert report.accepted and report.eps == 1.0
     assert float(editor.ball_paths([0.7])["ball"][0][2] - x[2]) == pytest.approx(0.01, abs=1e-4)

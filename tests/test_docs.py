@@ -10,8 +10,8 @@ def python_blocks(path: Path) -> list[str]:
 
 
 def test_readme_example_runs(tmp_path, monkeypatch):
-    blocks = [b for b in python_blocks(ROOT / "README.md") if "read_bvh" in b]
-    assert len(blocks) == 1, "the README shows the foundation API in one python block"
+    blocks = [b for b in python_blocks(ROOT / "README.md") if "walk_copy.bvh" in b]
+    assert len(blocks) == 1, "the README shows the BVH foundation in one python block"
     monkeypatch.chdir(tmp_path)  # the example writes walk_copy.bvh
     namespace: dict = {}
     exec(compile(blocks[0], "README.md", "exec"), namespace)

@@ -7,7 +7,7 @@ import torch
 
 import torchhoi
 from sim_scenes import paddle_scene
-from torchhoi.edit import (BallState, Clearance, Collision, EditError, Editor, PartState, SessionError, export_balls_csv,
+from torchhoi.edit import (BallTarget, Clearance, Collision, EditError, Editor, PartTarget, SessionError, export_balls_csv,
                            export_bvh, export_events_csv, export_npz, load_session, save_session, solve_kkt)
 from torchhoi.sim import Ball, Plane, Scene
 
@@ -36,8 +36,8 @@ def state_at(editor, ball, t):
 
 def test_one_step_satisfies_linear_constraints_exactly():
     ed = Editor(free_flight(), 1.0, max_drag=math.inf)
-    ed.add(BallState("a_at_half", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
-    ed.add(BallState("b_velocity", ball="b", time=0.8, target=[0.0, 0.0], quantity="velocity", axes="xy"))
+    ed.add(BallTarget("a_at_half", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallTarget("b_velocity", ball="b", time=0.8, target=[0.0, 0.0], quantity="velocity", axes="xy"))
     report = ed.step()
     assert report.accepted and report.eps == 1.0
     assert max(report.residuals.values()) < 1e-12
@@ -64,7 +64,7 @@ def test_step_is_the_minimum_norm_solution_in_the_metric():
         scene.set_weight("planes.ground.geometry", weight)
         ed = Editor(scene, 1.5, max_drag=math.inf)
         x = state_at(ed, "b", 1.0)
-        ed.add(BallState("grab", ball="b", time=1.0, target=(x + 0.01).tolist()))
+        ed.add(BallTarget("grab", ball="b", time=1.0, target=(x + 0.01).tolist()))
         assert ed.step().accepted
         moved[weight] = abs(scene.planes["ground"].offset.item())
     assert 0 < moved[100.0] < 0.1 * moved[1.0]
@@ -72,17 +72,17 @@ def test_step_is_the_minimum_norm_solution_in_the_metric():
 
 def test_redundant_rows_are_handled():
     ed = Editor(free_flight(), 1.0, max_drag=math.inf)
-    ed.add(BallState("one", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
-    ed.add(BallState("again", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
-    ed.add(BallState("x_only", ball="a", time=0.5, target=[0.7], axes="x"))
+    ed.add(BallTarget("one", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallTarget("again", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallTarget("x_only", ball="a", time=0.5, target=[0.7], axes="x"))
     report = ed.step()
     assert report.accepted and max(report.residuals.values()) < 1e-12
 
 
 def test_conflicting_constraints_are_refused_by_name_and_nothing_changes():
     ed = Editor(free_flight(), 1.0)
-    ed.add(BallState("here", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
-    ed.add(BallState("there", ball="a", time=0.5, target=[0.9], axes="x"))
+    ed.add(BallTarget("here", ball="a", time=0.5, target=[0.7, 2.0, 0.1]))
+    ed.add(BallTarget("there", ball="a", time=0.5, target=[0.9], axes="x"))
     u = ed.scene.flatten()
     with pytest.raises(EditError, match="here, there conflict"):
         ed.step()
@@ -91,7 +91,7 @@ def test_conflicting_constraints_are_refused_by_name_and_nothing_changes():
 
 def test_bad_targets_are_refused_and_nothing_changes():
     ed = Editor(bouncing(), 1.5)
-    ed.add(BallState("pin", ball="b", time=1.0, target=state_at(ed, "b", 1.0).tolist()))
+    ed.add(BallTarget("pin", ball="b", time=1.0, target=state_at(ed, "b", 1.0).tolist()))
     u = ed.scene.flatten()
     target = list(ed.constraints["pin"].target)
     for bad in ([float("nan"), 0.0, 0.0], [float("inf"), 1.0, 1.0], [1.0, 2.0]):
@@ -101,17 +101,17 @@ def test_bad_targets_are_refused_and_nothing_changes():
     with pytest.raises(EditError, match="no constraint 'nope'"):
         ed.step({"nope": [0.0, 0.0, 0.0]})
     with pytest.raises(ValueError, match="finite"):
-        BallState("x", ball="b", time=float("nan"), target=[0.0, 0.0, 0.0])
+        BallTarget("x", ball="b", time=float("nan"), target=[0.0, 0.0, 0.0])
     with pytest.raises(EditError, match="already exists"):
-        ed.add(BallState("pin", ball="b", time=0.2, target=[0.0, 0.0, 0.0]))
+        ed.add(BallTarget("pin", ball="b", time=0.2, target=[0.0, 0.0, 0.0]))
     with pytest.raises(EditError, match="cannot be evaluated"):
-        ed.add(Collision("ghost", ball="b", other="ground", occurrence=99, event_kind="plane"))
+        ed.add(Collision("ghost", ball="b", other="ground", occurrence=99, kind="plane"))
 
 
 def test_drag_converges_to_its_target():
     ed = Editor(bouncing(), 1.5)
     start = state_at(ed, "b", 1.2)
-    ed.add(BallState("grab", ball="b", time=1.2, target=start.tolist()))
+    ed.add(BallTarget("grab", ball="b", time=1.2, target=start.tolist()))
     goal = start + torch.tensor([0.03, 0.08, -0.05], dtype=D)
     reports = ed.drag("grab", goal.tolist())
     assert reports[-1].accepted and len(reports) >= 2  # more than max_drag away: several steps
@@ -122,9 +122,9 @@ def test_many_random_edits_do_not_drift():
     torch.manual_seed(1)
     ed = Editor(bouncing(), 1.5, max_drag=0.01)
     pin = state_at(ed, "b", 0.4)
-    ed.add(BallState("pin", ball="b", time=0.4, target=pin.tolist()))
+    ed.add(BallTarget("pin", ball="b", time=0.4, target=pin.tolist()))
     handle = state_at(ed, "b", 1.3)
-    ed.add(BallState("handle", ball="b", time=1.3, target=handle.tolist(), axes="xyz"))
+    ed.add(BallTarget("handle", ball="b", time=1.3, target=handle.tolist(), axes="xyz"))
     worst = 0.0
     for _ in range(500):
         handle = handle + 0.002 * torch.randn(3, dtype=D)
@@ -143,7 +143,7 @@ def test_floating_collision_keeps_its_contact_while_its_time_moves():
     ed.add(Collision("keep", ball="ball", other="paddle", occurrence=0))
     apex_t = first.time.item() + 0.15
     x = traj.state("ball", torch.tensor(apex_t, dtype=D)).position
-    ed.add(BallState("after", ball="ball", time=apex_t, target=x.tolist()))
+    ed.add(BallTarget("after", ball="ball", time=apex_t, target=x.tolist()))
     ed.drag("after", (x + torch.tensor([0.0, 0.02, 0.0], dtype=D)).tolist())
     new = [e for e in ed.trajectory().events if e.kind == "collider"][0]
     assert abs(new.time.item() - first.time.item()) > 1e-4  # the contact moved in time ...
@@ -151,7 +151,7 @@ def test_floating_collision_keeps_its_contact_while_its_time_moves():
     # fixing its time holds it there instead
     fixed = Editor(paddle_scene(), 1.0)
     fixed.add(Collision("keep", ball="ball", other="paddle", occurrence=0, time=first.time.item()))
-    fixed.add(BallState("after", ball="ball", time=apex_t, target=x.tolist()))
+    fixed.add(BallTarget("after", ball="ball", time=apex_t, target=x.tolist()))
     fixed.drag("after", (x + torch.tensor([0.0, 0.02, 0.0], dtype=D)).tolist())
     kept = [e for e in fixed.trajectory().events if e.kind == "collider"][0]
     assert abs(kept.time.item() - first.time.item()) < 1e-9
@@ -179,7 +179,7 @@ def test_a_story_change_is_detected_and_handled():
     ed = Editor(scene, 1.0, max_drag=1.0)
     before = ed.trajectory()
     x = ed.trajectory().state("ball", torch.tensor(0.1, dtype=D)).position
-    ed.add(BallState("throw", ball="ball", time=0.1, target=x.tolist()))
+    ed.add(BallTarget("throw", ball="ball", time=0.1, target=x.tolist()))
     report = ed.step({"throw": (x + torch.tensor([0.9, 0.0, 0.0], dtype=D)).tolist()})  # off the paddle
     assert report.signature_changed
     # a shorter step kept the story (events in the last story_guard seconds may come and go), or none was taken
@@ -192,7 +192,7 @@ def test_a_story_change_is_detected_and_handled():
 def test_undo_and_redo_restore_parameters_bit_for_bit():
     ed = Editor(bouncing(), 1.5)
     x = state_at(ed, "b", 1.0)
-    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
     states = [ed.scene.flatten().clone()]
     for k in range(3):
         ed.step({"grab": (x + 0.01 * (k + 1)).tolist()})
@@ -213,8 +213,8 @@ def test_undo_and_redo_restore_parameters_bit_for_bit():
 def test_session_round_trip_and_corrupt_files(tmp_path):
     ed = Editor(bouncing(), 1.5)
     x = state_at(ed, "b", 1.0)
-    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
-    ed.add(Collision("first", ball="b", other="ground", occurrence=0, event_kind="plane"))
+    ed.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(Collision("first", ball="b", other="ground", occurrence=0, kind="plane"))
     ed.step({"grab": (x + 0.02).tolist()})
     path = tmp_path / "s.pt"
     save_session(ed, path)
@@ -289,7 +289,7 @@ def test_dragging_a_body_part_keeps_a_planted_foot():
     with torch.no_grad():
         x = hand.state(torch.tensor(1.0, dtype=D)).position
         planted = foot.state(torch.tensor(times, dtype=D)).position[:, [0, 2]]
-    ed.add(PartState("hand", character="walker", joint="RightHand", time=1.0, target=x.tolist()))
+    ed.add(PartTarget("hand", character="walker", joint="RightHand", time=1.0, target=x.tolist()))
     from torchhoi.edit import FootPlant
     ed.add(FootPlant("left_foot", character="walker", joint="LeftFoot", times=times,
                      target=planted.mean(0).tolist()))
@@ -304,7 +304,7 @@ def test_dragging_a_body_part_keeps_a_planted_foot():
 def test_reusing_the_detected_events_gives_the_same_rows():
     ed = Editor(bouncing(), 1.5, fast=False)  # the jacrev path's cache of detected events
     x = state_at(ed, "b", 1.0)
-    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
     ed.step({"grab": (x + 0.01).tolist()})  # leaves the events at the new u cached
     u = ed.scene.flatten()
     constraints = list(ed.constraints.values())
@@ -334,7 +334,7 @@ def test_reusing_the_detected_events_gives_the_same_rows():
 def test_the_fast_path_cache_follows_parameters_structure_horizon_and_targets():
     ed = Editor(bouncing(), 1.5, fast=True)
     x = state_at(ed, "b", 1.0)
-    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
     constraints = list(ed.constraints.values())
     u = ed.scene.flatten()
     first = ed._fast_rows(u, constraints)
@@ -405,7 +405,7 @@ def test_fast_steps_leave_nothing_of_inference_mode_behind():
     from torchhoi.sim import simulate
     ed = Editor(bouncing(), 1.5, fast=True)
     x = state_at(ed, "b", 1.0)
-    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
     for k in range(3):
         assert ed.step({"grab": (x + 0.01 * (k + 1)).tolist()}).accepted
     u = ed.scene.flatten()
@@ -418,7 +418,7 @@ def test_fast_steps_leave_nothing_of_inference_mode_behind():
     grads = [p.grad for p in ed.scene.parameters() if p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads)
     slow = Editor(ed.scene, 1.5, fast=False)
-    slow.add(BallState("grab", ball="b", time=1.0, target=(x + 0.05).tolist()))
+    slow.add(BallTarget("grab", ball="b", time=1.0, target=(x + 0.05).tolist()))
     assert slow.step().accepted
 
 
@@ -435,7 +435,7 @@ def test_a_trial_in_another_story_takes_no_rows(monkeypatch):
         scene = paddle_scene()
         ed = Editor(scene, 1.0, max_drag=1.0, fast=True)
         x = ed.trajectory().state("ball", torch.tensor(0.1, dtype=D)).position
-        ed.add(BallState("throw", ball="ball", time=0.1, target=x.tolist()))
+        ed.add(BallTarget("throw", ball="ball", time=0.1, target=x.tolist()))
         ed.step()  # the start point's rows on the fast path
         calls = []
         original = linear.linearize
@@ -463,7 +463,7 @@ def test_the_trajectory_after_a_step_is_its_story_replayed_without_detection(mon
     scene = entry.build()
     editor = Editor(scene, entry.horizon)
     x = editor.trajectory().state("b0", torch.tensor(0.6, dtype=D)).position.detach()
-    editor.add(BallState("drag", ball="b0", time=0.6, target=x.tolist()))
+    editor.add(BallTarget("drag", ball="b0", time=0.6, target=x.tolist()))
     report = editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
     assert report.accepted
     calls = []
@@ -498,7 +498,7 @@ def test_ball_paths_before_and_after_a_step_are_the_simulated_positions(monkeypa
     for b in scene.balls:
         torch.testing.assert_close(before[b], oracle.state(b, t).position.detach(), atol=1e-12, rtol=0)
     x = editor.ball_paths([0.6])["b0"][0]  # in flight
-    editor.add(BallState("drag", ball="b0", time=0.6, target=x.tolist()))
+    editor.add(BallTarget("drag", ball="b0", time=0.6, target=x.tolist()))
     report = editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
     assert report.accepted and report.eps == 1.0
     after = editor.ball_paths(t)  # from the step's closed-form evaluation
@@ -517,7 +517,7 @@ def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mism
     scene = paddle_scene()
     editor = Editor(scene, 1.0, check_rows=True)
     x = editor.ball_paths([0.9])["ball"][0]
-    editor.add(BallState("drag", ball="ball", time=0.9, target=x.tolist()))
+    editor.add(BallTarget("drag", ball="ball", time=0.9, target=x.tolist()))
     assert editor.step({"drag": (x + torch.tensor([0.0, 0.005, 0.0], dtype=D)).tolist()}).accepted
 
     class Raised(SphereCollider):
@@ -532,7 +532,7 @@ def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mism
     paddle = scene.colliders["paddle"]
     scene.colliders["paddle"] = Raised(paddle.points[0], paddle.radius, restitution=float(paddle.restitution.detach()))
     editor = Editor(scene, 1.0, check_rows=True)
-    editor.constraints["drag"] = BallState("drag", ball="ball", time=0.9, target=x.tolist())
+    editor.constraints["drag"] = BallTarget("drag", ball="ball", time=0.9, target=x.tolist())
     before = scene.flatten()
     with pytest.raises(EditError, match="differ from jacrev.*drag"):
         editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
@@ -542,12 +542,12 @@ def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mism
 def test_rows_values_and_the_history_record_are_public():
     ed = Editor(bouncing(), 1.5)
     x = state_at(ed, "b", 1.0)
-    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
     rows = ed.rows()
     assert rows.closed_form and rows.J.shape == (3, ed.scene.flatten().numel()) and rows.sizes == [3]
     torch.testing.assert_close(rows.C, ed.values(), atol=1e-12, rtol=0)
     slow = Editor(ed.scene, 1.5, fast=False)
-    slow.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
+    slow.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
     ref = slow.rows()
     assert not ref.closed_form
     torch.testing.assert_close(rows.J, ref.J, atol=1e-9 * float(ref.J.abs().max()), rtol=0)

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from sim_scenes import paddle_scene
-from torchhoi.edit import BallState, Editor, PartState
+from torchhoi.edit import BallTarget, Editor, PartTarget
 
 D = torch.float64
 
@@ -19,8 +19,8 @@ def pinned():
     traj = editor.trajectory()
     assert sum(e.kind == "collider" for e in traj.detected) == 3
     x = traj.state("ball", torch.tensor(1.6, dtype=D)).position.detach()
-    editor.add(BallState("pin", ball="ball", time=1.6, target=x.tolist()))
-    editor.add(PartState("root", character="hand", joint="base", time=1.0, target=[0.0, 0.0, 0.0]))
+    editor.add(BallTarget("pin", ball="ball", time=1.6, target=x.tolist()))
+    editor.add(PartTarget("root", character="hand", joint="base", time=1.0, target=[0.0, 0.0, 0.0]))
     editor.constraints["root"].target = editor.values()[-3:].tolist()  # held where it is
     return editor
 
@@ -78,7 +78,7 @@ def test_a_step_that_only_drags_takes_no_corrections(monkeypatch):
     scene = paddle_scene()
     editor = Editor(scene, 2.0)
     x = editor.trajectory().state("ball", torch.tensor(0.3, dtype=D)).position.detach()
-    editor.add(BallState("drag", ball="ball", time=0.3, target=x.tolist()))
+    editor.add(BallTarget("drag", ball="ball", time=0.3, target=x.tolist()))
     calls = []
     real = Editor._fast_rows
 
@@ -89,7 +89,7 @@ def test_a_step_that_only_drags_takes_no_corrections(monkeypatch):
     monkeypatch.setattr(Editor, "_fast_rows", counted)
     report = editor.step({"drag": (x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()})
     assert report.accepted and len({tuple(u.tolist()) for u in calls}) == 2  # its start and its trial
-    editor.add(BallState("pin", ball="ball", time=1.6, target=editor.trajectory().state(
+    editor.add(BallTarget("pin", ball="ball", time=1.6, target=editor.trajectory().state(
         "ball", torch.tensor(1.6, dtype=D)).position.detach().tolist()))
     calls.clear()
     report = editor.step({"drag": (x + torch.tensor([0.0, 0.02, 0.0], dtype=D)).tolist()})

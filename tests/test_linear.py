@@ -9,7 +9,7 @@ import torch
 from torch.func import jacrev
 
 from torchhoi._functional import call_with
-from torchhoi.edit import BallOnPart, BallState, Clearance, Collision, Editor, PartState
+from torchhoi.edit import BallOnPart, BallTarget, Clearance, Collision, Editor, PartTarget
 from torchhoi.motion import BodyPart, body_part_states
 from torchhoi.motion.jets import point_jets, point_values
 from torchhoi.rotations import skew
@@ -70,7 +70,7 @@ def test_point_jets_match_autograd_through_forward_kinematics(blend_is_control):
             out = []
             for k in range(times.numel()):
                 s = body_part_states([points[int(which[k])]], times[k])[0]
-                out.append(torch.cat([s.position, s.linear_velocity, s.angular_velocity, s.rotation.reshape(-1)]))
+                out.append(torch.cat([s.position, s.velocity, s.angular_velocity, s.rotation.reshape(-1)]))
             return torch.stack(out)
         return call_with(scene, scene.unflatten(x), run)
 
@@ -91,7 +91,7 @@ def test_point_jets_match_autograd_through_forward_kinematics(blend_is_control):
     for k in range(times.numel() - 1):
         def rates(t, k=k):
             s = body_part_states([points[int(which[k])]], t)[0]
-            return torch.cat([s.linear_velocity, s.angular_velocity])
+            return torch.cat([s.velocity, s.angular_velocity])
         with torch.no_grad():
             want = torch.func.jacfwd(rates)(times[k])
         got = torch.cat([jets.acceleration[k], jets.angular_acceleration[k]])
@@ -132,7 +132,7 @@ def test_point_jets_with_mixed_rotation_orders_match_the_skeletons_kinematics():
             out = []
             for k in range(times.numel()):
                 s = body_part_states([points[int(which[k])]], times[k])[0]
-                out.append(torch.cat([s.position, s.linear_velocity, s.angular_velocity]))
+                out.append(torch.cat([s.position, s.velocity, s.angular_velocity]))
             return torch.stack(out)
         return call_with(motion, {"control": c.reshape(motion.control.shape)}, run)
 
@@ -155,10 +155,10 @@ def test_rows_match_jacrev_on_the_paddles():
     detected = detect_events(scene, 1.6)
     assert sum(e.kind == "collider" for e in detected) >= 10
     character = next(iter(scene.characters))
-    constraints = [BallState(f"at_{b}", ball=b, time=1.5, target=[0.0, 0.0, 0.0]) for b in scene.balls]
-    constraints.append(BallState("speed", ball="ball0", time=0.9, quantity="velocity", axes="xy", target=[0.0, 0.0]))
+    constraints = [BallTarget(f"at_{b}", ball=b, time=1.5, target=[0.0, 0.0, 0.0]) for b in scene.balls]
+    constraints.append(BallTarget("speed", ball="ball0", time=0.9, quantity="velocity", axes="xy", target=[0.0, 0.0]))
     joint = scene.characters[character].skeleton.joint_names[-1]
-    constraints.append(PartState("part", character=character, joint=joint, time=0.7, target=[0.0, 0.0, 0.0]))
+    constraints.append(PartTarget("part", character=character, joint=joint, time=0.7, target=[0.0, 0.0, 0.0]))
     C0, J0 = _rows_agree(scene, detected, 1.6, constraints)
 
 
@@ -169,7 +169,7 @@ def _caught_juggling():
     editor = Editor(scene, t_end=1.0)
     plan = scene.cascade[0]  # b0 from the right hand at 0.3 s to the left at 0.9 s
     pin = BallOnPart("pin", ball="b0", character="juggler", joint="LeftHand", time=plan[4],
-                     offset=[0.0, BALL_RADIUS + HAND_RADIUS + 0.002, 0.0])
+                     separation=[0.0, BALL_RADIUS + HAND_RADIUS + 0.002, 0.0])
     for b in scene.balls:
         scene.exclude_pair(b, "ground")
     reach(editor, pin, label="throw")
@@ -184,7 +184,7 @@ def test_clearance_rows_through_a_catch_match_jacrev():
     scene, detected = _caught_juggling()
     constraints = [Clearance("span", ball="b0", other="b1", start=0.8, end=1.3, distance=0.2, samples=11),
                    Clearance("other_first", ball="b1", other="b0", start=0.85, end=1.25, distance=0.2, samples=7),
-                   Clearance("hand", ball="b0", other="juggler:RightHand", start=0.7, end=1.3, distance=0.05,
+                   Clearance("hand", ball="b0", character="juggler", joint="RightHand", start=0.7, end=1.3, distance=0.05,
                              samples=9)]
     C0, J0 = _rows_agree(scene, detected, 1.35, constraints)
 
@@ -195,10 +195,10 @@ def test_rows_match_jacrev_through_a_catch_and_a_release():
     scene, detected = _caught_juggling()
     kinds = [(e.kind, e.ball) for e in detected]
     assert ("catch", "b0") in kinds and kinds.count(("release", "b0")) == 2
-    constraints = [Collision("keep", ball="b0", other="catch", event_kind="catch", time=0.9),
-                   Collision("float", ball="b0", other="catch", event_kind="catch"),
-                   BallState("held", ball="b0", time=1.0, target=[0.0, 1.0, 0.0]),
-                   BallState("thrown", ball="b0", time=1.3, target=[0.0, 1.0, 0.0], quantity="velocity"),
+    constraints = [Collision("keep", ball="b0", other="catch", kind="catch", time=0.9),
+                   Collision("float", ball="b0", other="catch", kind="catch"),
+                   BallTarget("held", ball="b0", time=1.0, target=[0.0, 1.0, 0.0]),
+                   BallTarget("thrown", ball="b0", time=1.3, target=[0.0, 1.0, 0.0], quantity="velocity"),
                    BallOnPart("arrive", ball="b1", character="juggler", joint="RightHand", time=1.2),
                    Clearance("apart", ball="b1", other="b2", start=1.15, end=1.3, distance=0.2, samples=5)]
     C0, J0 = _rows_agree(scene, detected, 1.35, constraints)
@@ -218,7 +218,7 @@ def test_unsupported_scenes_fall_back_to_jacrev():
     with pytest.raises(Unsupported, match="friction"):
         linearize(scene, detected, 1.0, [])
     editor = Editor(scene, t_end=1.0)
-    editor.add(BallState("pin", ball="ball0", time=0.8, target=[0.0, 1.0, 0.0]))
+    editor.add(BallTarget("pin", ball="ball0", time=0.8, target=[0.0, 1.0, 0.0]))
     assert editor._fast_rows(scene.flatten(), list(editor.constraints.values())) is None
     assert editor.step().accepted  # by jacrev
     with pytest.raises(Unsupported):
@@ -230,7 +230,7 @@ def test_fast_and_jacrev_editors_take_the_same_step():
     for fast in (False, True):
         scene = three_paddles(1.2)
         editor = Editor(scene, t_end=1.2, fast=fast)
-        editor.add(BallState("pin", ball="ball0", time=1.1, target=[0.0, 0.0, 0.0]))
+        editor.add(BallTarget("pin", ball="ball0", time=1.1, target=[0.0, 0.0, 0.0]))
         x = editor.trajectory().state("ball0", torch.tensor(1.1, dtype=D)).position.detach()
         editor.constraints["pin"].target = (x + torch.tensor([0.02, 0.0, 0.0], dtype=D)).tolist()
         report = editor.step()
@@ -246,8 +246,8 @@ def test_rows_match_jacrev_on_a_moving_capsule():
     scene = capsule_scene()
     detected = detect_events(scene, 1.2)
     assert {e.ball for e in detected if e.other == "bar"} == {"high", "end"}
-    constraints = [BallState(f"at_{b}", ball=b, time=1.15, target=[0.0, 0.0, 0.0]) for b in ("high", "end")]
-    constraints.append(BallState("v", ball="high", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
+    constraints = [BallTarget(f"at_{b}", ball=b, time=1.15, target=[0.0, 0.0, 0.0]) for b in ("high", "end")]
+    constraints.append(BallTarget("v", ball="high", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
     C0, J0 = _rows_agree(scene, detected, 1.2, constraints)
 
 
@@ -260,8 +260,8 @@ def test_rows_match_jacrev_through_bounces_on_an_editable_plane():
     detected = detect_events(scene, 1.5)
     assert sum(e.kind == "plane" for e in detected) >= 2 and not any(e.rests for e in detected)
     assert any(n.startswith("planes.ground.") for n in scene.control_names())
-    constraints = [BallState("at", ball="b", time=1.45, target=[0.0, 0.0, 0.0]),
-                   BallState("v", ball="b", time=1.2, quantity="velocity", target=[0.0, 0.0, 0.0])]
+    constraints = [BallTarget("at", ball="b", time=1.45, target=[0.0, 0.0, 0.0]),
+                   BallTarget("v", ball="b", time=1.2, quantity="velocity", target=[0.0, 0.0, 0.0])]
     C0, J0 = _rows_agree(scene, detected, 1.5, constraints)
 
 
@@ -291,6 +291,6 @@ def test_rows_through_ball_pair_impacts_match_jacrev():
     scene.add_plane("floor", Plane())
     detected = detect_events(scene, 1.2)
     assert sum(e.kind == "ball" for e in detected) >= 1 and any(e.kind == "plane" for e in detected)
-    constraints = [BallState(f"at_{b}", ball=b, time=1.1, target=[0.0, 0.0, 0.0]) for b in ("a", "b")]
-    constraints.append(BallState("v", ball="b", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
+    constraints = [BallTarget(f"at_{b}", ball=b, time=1.1, target=[0.0, 0.0, 0.0]) for b in ("a", "b")]
+    constraints.append(BallTarget("v", ball="b", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
     C0, J0 = _rows_agree(scene, detected, 1.2, constraints)

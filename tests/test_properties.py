@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, assume, given, note, settings
 from hypothesis import strategies as st
 
 from sim_scenes import rig
-from torchhoi.edit import BallState, Editor, load_session, save_session
+from torchhoi.edit import BallTarget, Editor, load_session, save_session
 from torchhoi.motion import BodyPart
 from torchhoi.sim import Ball, Plane, Scene, SphereCollider, replay, simulate
 
@@ -129,10 +129,10 @@ def _check_edit(scene, pin_time, lift, tmp_path):
     editor = Editor(scene, HORIZON, max_drag=0.05)
     ball = next(iter(scene.balls))
     x = editor.trajectory().state(ball, torch.tensor(pin_time, dtype=D)).position.detach()
-    editor.add(BallState("pin", ball=ball, time=pin_time, target=x.tolist()))
+    editor.add(BallTarget("pin", ball=ball, time=pin_time, target=x.tolist()))
     other = list(scene.balls)[-1]
     y = editor.trajectory().state(other, torch.tensor(HORIZON, dtype=D)).position.detach()
-    editor.add(BallState("drag", ball=other, time=HORIZON, target=y.tolist()))
+    editor.add(BallTarget("drag", ball=other, time=HORIZON, target=y.tolist()))
     try:
         report = editor.step({"drag": (y + torch.tensor([0.0, lift, 0.0], dtype=D)).tolist()})
     except Exception as exc:  # only the editor's own refusal, with its reason, may come out

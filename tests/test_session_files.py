@@ -10,7 +10,7 @@ import sys
 import pytest
 import torch
 
-from torchhoi.edit import BallState, Collision, Editor, SessionError, load_session, save_session
+from torchhoi.edit import BallTarget, Collision, Editor, SessionError, load_session, save_session
 from sim_scenes import bouncing_ball
 
 D = torch.float64
@@ -20,8 +20,8 @@ D = torch.float64
 def saved(tmp_path):
     ed = Editor(bouncing_ball(), 1.5)
     x = ed.trajectory().state("b", torch.tensor(1.0, dtype=D)).position.detach()
-    ed.add(BallState("grab", ball="b", time=1.0, target=x.tolist()))
-    ed.add(Collision("first", ball="b", other="ground", occurrence=0, event_kind="plane"))
+    ed.add(BallTarget("grab", ball="b", time=1.0, target=x.tolist()))
+    ed.add(Collision("first", ball="b", other="ground", occurrence=0, kind="plane"))
     ed.step({"grab": (x + 0.02).tolist()})
     path = tmp_path / "s.pt"
     save_session(ed, path)

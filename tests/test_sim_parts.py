@@ -57,7 +57,7 @@ def test_impulse_is_in_the_moving_parts_frame():
     s_param = ((x - a.position) @ seg / (seg @ seg)).clamp(0, 1)
     q = a.position + s_param * seg
     n = (x - q) / (x - q).norm()
-    vq = a.linear_velocity + s_param * (b.linear_velocity - a.linear_velocity)
+    vq = a.velocity + s_param * (b.velocity - a.velocity)
     e_total = s.balls["ball"].restitution * collider.restitution
     rel_before, rel_after = ((v_before - vq) @ n), ((v_after - vq) @ n)
     assert rel_before < 0 and rel_after.item() == pytest.approx(-e_total.item() * rel_before.item(), rel=1e-9)

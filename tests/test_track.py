@@ -22,7 +22,7 @@ def _caught_scene():
     scene = three_ball_juggling()
     editor = Editor(scene, t_end=1.0)
     pin = BallOnPart("pin", ball="b0", character="juggler", joint="LeftHand", time=scene.cascade[0][4],
-                     offset=[0.0, BALL_RADIUS + HAND_RADIUS + 0.002, 0.0])
+                     separation=[0.0, BALL_RADIUS + HAND_RADIUS + 0.002, 0.0])
     for b in scene.balls:
         scene.exclude_pair(b, "ground")
     reach(editor, pin, label="throw")

@@ -13,6 +13,7 @@ many one-step rounds the steady one when the machine's speed swings by 1.4x ever
 from __future__ import annotations
 
 import argparse
+import importlib
 import io
 import json
 import pickle
@@ -53,7 +54,25 @@ def _scene_bytes(name: str) -> bytes:
     editor = Editor(scene, horizon)
     script(editor)
     drag = _add_drag(editor)
-    return pickle.dumps((scene, editor.t_end, list(editor.constraints.values()), drag))
+    return pickle.dumps((scene, editor.t_end, [c.spec() for c in editor.constraints.values()], drag))
+
+
+def _older_spec(spec: dict) -> dict:
+    """A constraint spec in the names of versions before the constraint vocabulary (BallState,
+    PartState, ``offset`` for the part point, ``event_kind``, ``"character:joint"``)."""
+    spec = dict(spec)
+    kind = spec["type"] = {"BallTarget": "BallState", "PartTarget": "PartState"}.get(spec["type"], spec["type"])
+    if kind in ("PartState", "FootPlant"):
+        spec["offset"] = spec.pop("part_offset")
+    elif kind == "BallOnPart":
+        spec["offset"] = spec.pop("separation")
+    elif kind == "Collision":
+        spec["event_kind"] = spec.pop("kind")
+    elif kind == "Clearance":
+        character, joint, _ = spec.pop("character"), spec.pop("joint"), spec.pop("part_offset")
+        if character:
+            spec["other"] = f"{character}:{joint}"
+    return spec
 
 
 def main(argv=None) -> dict:
@@ -79,9 +98,12 @@ def main(argv=None) -> dict:
         data = _scene_bytes(args.scene)
         editors = {}
         for label, package, module in (("ref", "torchhoi_ref", torchhoi_ref), ("tree", "torchhoi", torchhoi)):
-            scene, t_end, constraints, drag = _Renamed(data, package).load()
+            scene, t_end, specs, drag = _Renamed(data, package).load()
+            importlib.import_module(f"{package}.edit")  # (older versions' package did not import it)
             editor = module.edit.Editor(scene, t_end, corrections=0)
-            for c in constraints:
+            older = not hasattr(module.edit, "BallTarget")
+            for spec in specs:
+                c = module.edit.from_spec(_older_spec(spec) if older else spec)
                 editor.constraints[c.name] = c
             _drag_steps(editor, drag, 3, error=module.edit.EditError)  # warm: caches, the first tracking
             editors[label] = (editor, drag, module.edit.EditError)

@@ -93,7 +93,7 @@ def bench_sim(repeats: int, duration: float, fd_eps: float = 1e-7) -> dict:
 def _edit_session(drift_free: bool, steps: int) -> tuple[dict, object]:
     """A scripted session on the three-paddle scene with a grasp: pin two balls, keep contacts
     (floating, and one at a fixed time), drag a third ball around a small circle."""
-    from torchhoi.edit import BallState, Collision, Editor
+    from torchhoi.edit import BallTarget, Collision, Editor
 
     duration = 2.0
     scene = three_paddles(duration, with_grasp=True)
@@ -103,15 +103,15 @@ def _edit_session(drift_free: bool, steps: int) -> tuple[dict, object]:
     def at(ball: str, t: float) -> list[float]:
         return traj.state(ball, torch.tensor(t, dtype=torch.float64)).position.tolist()
 
-    editor.add(BallState("pin_ball0", ball="ball0", time=1.0, target=at("ball0", 1.0)))
-    editor.add(BallState("pin_ball2", ball="ball2", time=1.5, target=at("ball2", 1.5)))
+    editor.add(BallTarget("pin_ball0", ball="ball0", time=1.0, target=at("ball0", 1.0)))
+    editor.add(BallTarget("pin_ball2", ball="ball2", time=1.5, target=at("ball2", 1.5)))
     first_ball3 = next(e for e in traj.events if e.ball == "ball3" and e.kind == "collider")
     editor.add(Collision("ball3_lands", ball="ball3", other="paddle1", occurrence=0,
                          time=float(first_ball3.time.detach())))
     for ball, paddle in (("ball0", "paddle0"), ("ball1", "paddle1"), ("ball2", "paddle2")):
         editor.add(Collision(f"keep_{ball}", ball=ball, other=paddle, occurrence=1))
     centre = torch.tensor(at("ball1", 1.2), dtype=torch.float64)
-    editor.add(BallState("drag_ball1", ball="ball1", time=1.2, target=centre.tolist()))
+    editor.add(BallTarget("drag_ball1", ball="ball1", time=1.2, target=centre.tolist()))
     reports = []
     for k in range(steps):
         angle = 2 * math.pi * k / steps

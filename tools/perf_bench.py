@@ -36,7 +36,7 @@ import time
 
 import torch
 
-from torchhoi.edit import BallState, EditError, Editor
+from torchhoi.edit import BallTarget, EditError, Editor
 from torchhoi.edit.kkt import solve_kkt
 from torchhoi.scenes import SCENES
 from torchhoi.scenes.worlds import paddle_world
@@ -69,7 +69,7 @@ def _add_drag(editor: Editor) -> str | None:
             continue  # held then
         x = traj.state(ball, torch.tensor(t, dtype=D)).position.detach()
         try:
-            editor.add(BallState("bench_drag", ball=ball, time=t, target=x.tolist()))
+            editor.add(BallTarget("bench_drag", ball=ball, time=t, target=x.tolist()))
         except EditError:
             return None
         return "bench_drag"
@@ -330,7 +330,7 @@ def _box_edit_step(balls: int, steps: int = 3) -> float:
     scene.freeze(*[g for g in scene.groups() if g.startswith("planes.")])
     editor = Editor(scene, 2.0)
     x = editor.trajectory().state("b0", torch.tensor(1.0, dtype=torch.float64)).position.detach()
-    editor.add(BallState("pin", ball="b0", time=1.0, target=x.tolist()))
+    editor.add(BallTarget("pin", ball="b0", time=1.0, target=x.tolist()))
     times = []
     for k in range(steps + 1):
         report = editor.step({"pin": (x + torch.tensor([0.0, 1e-7 * (k + 1), 0.0], dtype=torch.float64)).tolist()})

@@ -36,7 +36,7 @@ torch.set_num_threads(1)
 sys.path.insert(0, TOOLS)
 from viewer_bench import bench_viewer
 import torchhoi
-from torchhoi.edit import BallState, Editor
+from torchhoi.edit import BallTarget, Editor
 from torchhoi.motion import BodyPart, DecoderMotion
 from torchhoi.scenes import SCENES
 from torchhoi.sim import Ball, Scene, SphereCollider, simulate
@@ -87,7 +87,7 @@ x = editor.trajectory().state("ball", torch.tensor(1.0, dtype=D)).position.detac
 try:
     import warnings
     warnings.simplefilter("ignore")
-    editor.add(BallState("drag", ball="ball", time=1.0, target=x.tolist()))
+    editor.add(BallTarget("drag", ball="ball", time=1.0, target=x.tolist()))
     out["prior_step_ms"] = median_ms(lambda: editor.step({"drag": (x + torch.rand(3, dtype=D) * 0.01).tolist()}), 5)
 except Exception as exc:
     out["prior_step_ms"] = f"{type(exc).__name__}: {str(exc)[:120]}"

@@ -85,10 +85,12 @@ class Clip:
 
     @property
     def n_frames(self) -> int:
+        """The number of frames ``F``."""
         return int(self.dofs.shape[0])
 
     @property
     def fps(self) -> float:
+        """Frames per second, ``1 / frame_time``."""
         return 1.0 / self.frame_time
 
     @property

@@ -96,7 +96,7 @@ def unskew(m: Tensor) -> Tensor:
     )
 
 
-def quat_identity(*batch: int, dtype: torch.dtype = torch.float64, device=None) -> Tensor:
+def quat_identity(*batch: int, dtype: torch.dtype = torch.float64, device: torch.device | str | None = None) -> Tensor:
     """Identity quaternions ``(*batch, 4)``, (w, x, y, z) = (1, 0, 0, 0)."""
     q = torch.zeros(*batch, 4, dtype=dtype, device=device)
     return q + torch.tensor([1.0, 0.0, 0.0, 0.0], dtype=dtype, device=device)

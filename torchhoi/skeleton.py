@@ -233,10 +233,12 @@ class Skeleton(nn.Module):
     # ------------------------------------------------------------------ layout and look-ups
     @property
     def n_joints(self) -> int:
+        """The number of joints ``J`` (end sites not counted)."""
         return len(self.joint_names)
 
     @property
     def n_end_sites(self) -> int:
+        """The number of end sites ``E``."""
         return len(self.end_site_names)
 
     def joint_index(self, name: str) -> int:
@@ -285,6 +287,7 @@ class Skeleton(nn.Module):
 
     @property
     def editable_dof_names(self) -> list[str]:
+        """The names of the editable DOFs (``"<joint>.<channel>"``), in DOF order."""
         return [n for n, e in zip(self.dof_names, self.editable.tolist()) if e]
 
     def extra_repr(self) -> str:

@@ -34,12 +34,20 @@ RECORDINGS = ("jugglebot_5_ball_slice.tsv",)
 
 
 def names() -> list[str]:
-    """The shipped BVH clip file names."""
+    """The shipped BVH clip file names.
+
+    >>> names()[0]
+    'cmu_02_02_walk.bvh'
+    """
     return sorted(CLIPS)
 
 
 def path(name: str) -> Path:
-    """Path of a shipped clip or recording; ``KeyError`` lists the shipped names when unknown."""
+    """Path of a shipped clip or recording; ``KeyError`` lists the shipped names when unknown.
+
+    >>> path("cmu_02_02_walk.bvh").name
+    'cmu_02_02_walk.bvh'
+    """
     if name not in CLIPS and name not in RECORDINGS:
         raise KeyError(f"no shipped file {name!r}; shipped: {', '.join(names() + list(RECORDINGS))}")
     return _HERE / name

@@ -1,5 +1,5 @@
 """Editing: constraints, the KKT step, drags, drift-free updates, undo/redo, sessions, export."""
-from .constraints import BallOnPart, BallState, Clearance, Collision, Constraint, FootPlant, PartState, from_spec
+from .constraints import BallOnPart, BallTarget, Clearance, Collision, Constraint, FootPlant, PartTarget, from_spec
 from .editor import EditError, Editor, StepReport
 from .evaluation import Rows
 from .kkt import KKTSolution, solve_kkt
@@ -8,7 +8,7 @@ from .session import (SessionError, export_balls_csv, export_bvh, export_events_
 
 __all__ = [
     "BallOnPart",
-    "BallState",
+    "BallTarget",
     "Clearance",
     "Collision",
     "Constraint",
@@ -16,7 +16,7 @@ __all__ = [
     "Editor",
     "FootPlant",
     "KKTSolution",
-    "PartState",
+    "PartTarget",
     "Rows",
     "SessionError",
     "StepReport",
@@ -30,3 +30,13 @@ __all__ = [
     "scene_times",
     "solve_kkt",
 ]
+
+
+
+def __getattr__(name: str):
+    """``BallState`` and ``PartState``, the constraints' names before ``BallTarget`` and
+    ``PartTarget``, for one release (with a DeprecationWarning)."""
+    if name in ("BallState", "PartState"):
+        from . import constraints
+        return getattr(constraints, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -3,29 +3,42 @@
 Residuals are evaluated on a trajectory inside the editor's functional call, so one
 ``torch.func.jacrev`` over the flat control vector ``u`` gives every constraint's rows at once.
 
-* :class:`BallState` / :class:`PartState`: a ball's or a body part's position or velocity
+* :class:`BallTarget` / :class:`PartTarget`: a ball's or a body part's position or velocity
   (any subset of axes) at a time: pins it, or, with a moving target, drags it (eq. 6 and 11).
 * :class:`BallOnPart`: a ball at a body part at a time (a throw that must land in a hand).
 * :class:`Collision`: keep a detected contact (the ``occurrence``-th event of a ball with a
   plane, collider or ball). Floating (eq. 12): the contact must persist, time and place free;
   with ``time`` fixed it also keeps its time (one row ``t_c - time``).
 * :class:`Clearance` (inequality): keep a ball at least ``distance`` from another ball or a body
-  part over ``[start, end]`` (the paper's juggler hit the other balls and was fixed by hand).
+  part (``character``, ``joint``) over ``[start, end]`` (the paper's juggler hit the other balls
+  and was fixed by hand).
 * :class:`FootPlant`: a foot point keeps its horizontal position over a list of times.
 
 Each constraint serialises to a plain ``spec()`` dict (sessions) and back with :func:`from_spec`.
+
+Vocabulary: a point fixed to a joint is given by ``character``, ``joint`` and ``part_offset`` (in
+the joint's frame) everywhere; ``BallOnPart.separation`` is the ball's world-frame offset from
+that point. The names before this vocabulary (``BallState``, ``PartState``, ``offset`` for the
+part point, ``BallOnPart.offset`` for the separation, ``Collision(event_kind=)``,
+``Clearance(other="character:joint")``) still work for one release, with a ``DeprecationWarning``;
+:func:`from_spec` reads session specs written with them without one.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
-from typing import ClassVar
+import warnings
+from dataclasses import InitVar, asdict, dataclass, field
+from typing import TYPE_CHECKING, ClassVar
 
 import torch
 from torch import Tensor
 
 from ..motion import BodyPart
 
-__all__ = ["Constraint", "BallState", "PartState", "BallOnPart", "Collision", "Clearance", "FootPlant", "from_spec"]
+if TYPE_CHECKING:
+    from ..sim import Scene, Trajectory
+    from ..sim.linear import LinearTrajectory
+
+__all__ = ["Constraint", "BallTarget", "PartTarget", "BallOnPart", "Collision", "Clearance", "FootPlant", "from_spec"]
 
 D = torch.float64
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -44,6 +57,11 @@ def _finite(values, what: str) -> list[float]:
     return out
 
 
+def _deprecated(old: str, new: str) -> None:
+    warnings.warn(f"{old} is deprecated; use {new} (the old name goes in the next release)", DeprecationWarning,
+                  stacklevel=4)
+
+
 def _check_state_target(c) -> None:
     """Validate and normalise the ``quantity``, ``time``, ``target`` and ``axes`` of a state constraint."""
     if c.quantity not in ("position", "velocity"):
@@ -59,12 +77,18 @@ class Constraint:
     """Base: ``name``; ``residual(traj, scene)`` returns ``C (k,)``; ``inequality`` means ``C <= 0``."""
 
     name: str
-    kind: ClassVar[str] = "constraint"
     inequality: ClassVar[bool] = False
     #: ``C = value - target`` row by row (a drag then shifts ``C`` and leaves the rows alone)
     residual_is_value_minus_target: ClassVar[bool] = False
 
-    def residual(self, traj, scene) -> Tensor:
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """``C (k,)`` on the trajectory ``traj`` of ``scene`` (zero, or ``<= 0`` for an inequality,
+        where the constraint holds), differentiable in the scene's parameters."""
+        raise NotImplementedError
+
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
+        """``(C (k,), dC/du (k, n_u))`` on the closed-form path's trajectory (the editor's fast
+        rows); a constraint without it is served by ``jacrev`` through the replay."""
         raise NotImplementedError
 
     def required_event(self) -> tuple[str, str, str, int] | None:
@@ -82,12 +106,19 @@ class Constraint:
         return out + [float(t) for t in getattr(self, "times", None) or []]
 
     def spec(self) -> dict:
+        """The constraint as a plain dict (``type`` and its fields): what sessions store;
+        :func:`from_spec` builds it again."""
         return {"type": type(self).__name__, **asdict(self)}
 
 
 @dataclass
-class BallState(Constraint):
-    """``state(ball, time).<quantity>[axes] = target``; ``quantity`` is position or velocity."""
+class BallTarget(Constraint):
+    """``state(ball, time).<quantity>[axes] = target``; ``quantity`` is position or velocity
+    (m, m/s; ``axes`` any letters of ``"xyz"``, ``target`` one value per axis).
+
+    >>> BallTarget("land", ball="b1", time=1.2, target=[0.3, 0.9], axes="xz").spec()["type"]
+    'BallTarget'
+    """
 
     residual_is_value_minus_target: ClassVar[bool] = True
 
@@ -100,14 +131,16 @@ class BallState(Constraint):
     def __post_init__(self) -> None:
         _check_state_target(self)
 
-    def current(self, traj, scene) -> Tensor:
+    def current(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """The constrained value now ``(len(axes),)``."""
         state = traj.state(self.ball, torch.tensor(self.time, dtype=D))
         return getattr(state, self.quantity)[_axes(self.axes)]
 
-    def residual(self, traj, scene) -> Tensor:
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """``current - target``."""
         return self.current(traj, scene) - torch.tensor(self.target, dtype=D)
 
-    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
         """``(C, dC/du)`` on a :class:`~torchhoi.sim.linear.LinearTrajectory` (the fast path)."""
         return _pick(lin.ball_state(self.ball, [self.time]), self.quantity, self.axes, self.target)
 
@@ -119,39 +152,52 @@ def _pick(state, quantity: str, axes: str, target) -> tuple[Tensor, Tensor]:
 
 
 @dataclass
-class PartState(Constraint):
-    """A body-part point (``character``'s ``joint`` at local ``offset``) at ``time``."""
+class PartTarget(Constraint):
+    """A body-part point (``character``'s ``joint`` at ``part_offset`` in the joint's frame, m) at
+    ``time``: its ``quantity`` (position or velocity) on ``axes`` equals ``target``.
+
+    >>> PartTarget("grab", character="juggler", joint="RightHand", time=0.8, target=[0.2, 1.1, 0.3]).axes
+    'xyz'
+    """
 
     residual_is_value_minus_target: ClassVar[bool] = True
 
     character: str = ""
     joint: str = ""
-    offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    part_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     time: float = 0.0
     target: list[float] = field(default_factory=list)
     quantity: str = "position"
     axes: str = "xyz"
+    offset: InitVar[list[float] | None] = None  # deprecated: part_offset
 
-    def __post_init__(self) -> None:
-        self.offset = _finite(self.offset, "offset")
+    def __post_init__(self, offset: list[float] | None) -> None:
+        if offset is not None:
+            _deprecated(f"{type(self).__name__}(offset=...)", "part_offset=...")
+            self.part_offset = offset
+        self.part_offset = _finite(self.part_offset, "part_offset")
         _check_state_target(self)
 
-    def part(self, scene) -> BodyPart:
+    def part(self, scene: Scene) -> BodyPart:
+        """The constrained point as a :class:`~torchhoi.motion.BodyPart` of ``scene``."""
         if self.character not in scene.characters:
             raise KeyError(f"no character {self.character!r}; characters: {', '.join(scene.characters)}")
-        return BodyPart.on(scene.characters[self.character], self.joint, self.offset)
+        return BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
 
-    def current(self, traj, scene) -> Tensor:
+    def current(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """The constrained value now ``(len(axes),)``."""
         state = self.part(scene).state(torch.tensor(self.time, dtype=D))
-        value = state.position if self.quantity == "position" else state.linear_velocity
+        value = state.position if self.quantity == "position" else state.velocity
         return value[_axes(self.axes)]
 
-    def residual(self, traj, scene) -> Tensor:
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """``current - target``."""
         return self.current(traj, scene) - torch.tensor(self.target, dtype=D)
 
-    def linearize(self, lin) -> tuple[Tensor, Tensor]:
-        return _pick(lin.part_state(self.character, self.joint, self.offset, [self.time]), self.quantity, self.axes,
-                     self.target)
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
+        """``(C, dC/du)`` on the fast path."""
+        return _pick(lin.part_state(self.character, self.joint, self.part_offset, [self.time]), self.quantity,
+                     self.axes, self.target)
 
 
 def _event(traj, kind: str, ball: str, other: str, occurrence: int):
@@ -166,54 +212,79 @@ def _event(traj, kind: str, ball: str, other: str, occurrence: int):
 
 @dataclass
 class BallOnPart(Constraint):
-    """The ball sits on a body part at ``time``: its centre is at the part point plus a world-frame
-    ``offset`` (e.g. ``(0, r_ball + r_hand, 0)``: resting on a palm). Both may move: it couples
-    the ball's flight and the character's motion (a throw that must land in the other hand)."""
+    """The ball sits on a body part at ``time``: its centre is at the part point (``character``'s
+    ``joint`` at ``part_offset``, joint frame) plus the world-frame ``separation`` (m; e.g.
+    ``(0, r_ball + r_hand, 0)``: resting on a palm). Both may move: it couples the ball's flight
+    and the character's motion (a throw that must land in the other hand).
+
+    >>> BallOnPart("land", ball="b1", character="juggler", joint="LeftHand", time=1.0).separation
+    [0.0, 0.0, 0.0]
+    """
 
     ball: str = ""
     character: str = ""
     joint: str = ""
     part_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     time: float = 0.0
-    offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    separation: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    offset: InitVar[list[float] | None] = None  # deprecated: separation
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, offset: list[float] | None) -> None:
+        if offset is not None:
+            _deprecated("BallOnPart(offset=...)", "separation=...")
+            self.separation = offset
         self.time = _finite([self.time], "time")[0]
         self.part_offset = _finite(self.part_offset, "part_offset")
-        self.offset = _finite(self.offset, "offset")
+        self.separation = _finite(self.separation, "separation")
 
-    def residual(self, traj, scene) -> Tensor:
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """``x_ball(time) - x_part(time) - separation`` ``(3,)``."""
         t = torch.tensor(self.time, dtype=D)
         part = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
-        return traj.state(self.ball, t).position - part.state(t).position - torch.tensor(self.offset, dtype=D)
+        return traj.state(self.ball, t).position - part.state(t).position - torch.tensor(self.separation, dtype=D)
 
-    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
+        """``(C, dC/du)`` on the fast path."""
         b = lin.ball_state(self.ball, [self.time])
         p = lin.part_state(self.character, self.joint, self.part_offset, [self.time])
-        return b.position[0] - p.position[0] - torch.tensor(self.offset, dtype=D), b.d_position[0] - p.d_position[0]
+        return b.position[0] - p.position[0] - torch.tensor(self.separation, dtype=D), b.d_position[0] - p.d_position[0]
 
 
 @dataclass
 class Collision(Constraint):
-    """Keep the ``occurrence``-th ``kind`` event of ``ball`` with ``other``; ``time`` fixes its time."""
+    """Keep the ``occurrence``-th event of ``kind`` (``"collider"``, ``"plane"``, ``"ball"``,
+    ``"catch"``, ``"release"``) of ``ball`` with ``other``; ``time`` (s) also fixes its time.
+
+    >>> Collision("keep", ball="b1", other="rhand", kind="collider").required_event()
+    ('collider', 'b1', 'rhand', 0)
+    """
 
     ball: str = ""
     other: str = ""
     occurrence: int = 0
-    event_kind: str = "collider"
+    kind: str = "collider"
     time: float | None = None
+    event_kind: InitVar[str | None] = None  # deprecated: kind
 
-    def required_event(self):
-        return (self.event_kind, self.ball, self.other, self.occurrence)
+    def __post_init__(self, event_kind: str | None) -> None:
+        if event_kind is not None:
+            _deprecated("Collision(event_kind=...)", "kind=...")
+            self.kind = event_kind
 
-    def residual(self, traj, scene) -> Tensor:
-        e = _event(traj, self.event_kind, self.ball, self.other, self.occurrence)
+    def required_event(self) -> tuple[str, str, str, int]:
+        """``(kind, ball, other, occurrence)``: the event that must stay in the story."""
+        return (self.kind, self.ball, self.other, self.occurrence)
+
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """No rows (the event must persist), or ``(t_c - time,)`` with a fixed time."""
+        e = _event(traj, self.kind, self.ball, self.other, self.occurrence)
         if self.time is None:
             return torch.zeros(0, dtype=D)  # floating: no rows; the event itself must persist
         return (e.time - self.time).reshape(1)
 
-    def linearize(self, lin) -> tuple[Tensor, Tensor]:
-        t, dt = lin.event_time(self.event_kind, self.ball, self.other, self.occurrence)
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
+        """``(C, dC/du)`` on the fast path (the event time's implicit-function row)."""
+        t, dt = lin.event_time(self.kind, self.ball, self.other, self.occurrence)
         if self.time is None:
             return torch.zeros(0, dtype=D), dt.new_zeros(0, dt.shape[-1])
         return (t - self.time).reshape(1), dt[None]
@@ -221,8 +292,15 @@ class Collision(Constraint):
 
 @dataclass
 class Clearance(Constraint):
-    """``distance - |x_ball(t) - x_other(t)| <= 0`` at ``samples`` times in ``[start, end]``;
-    ``other`` is a ball name or ``"character:joint"`` (a body part's joint origin)."""
+    """``distance - |x_ball(t) - x_other(t)| <= 0`` at ``samples`` times in ``[start, end]`` (s, m):
+    the other is the ball ``other``, or the body part ``character``'s ``joint`` (at
+    ``part_offset``, joint frame) with ``other`` left empty.
+
+    >>> Clearance("apart", ball="b1", other="b2", start=0.5, end=1.5, distance=0.1).samples
+    16
+    >>> Clearance("duck", ball="b1", character="juggler", joint="Head", start=0.5, end=1.5, distance=0.2).other
+    ''
+    """
 
     ball: str = ""
     other: str = ""
@@ -230,30 +308,42 @@ class Clearance(Constraint):
     end: float = 0.0
     distance: float = 0.0
     samples: int = 16
+    character: str = ""
+    joint: str = ""
+    part_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     inequality: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
+        if ":" in self.other and not self.character:
+            _deprecated(f"Clearance(other={self.other!r})", "Clearance(character=..., joint=...)")
+            self.character, self.joint = self.other.split(":", 1)
+            self.other = ""
+        if bool(self.other) == bool(self.character or self.joint):
+            raise ValueError("clearance needs either another ball (other=) or a body part (character=, joint=)")
+        if self.character and not self.joint:
+            raise ValueError("a clearance from a body part needs its joint")
+        self.part_offset = _finite(self.part_offset, "part_offset")
         if not self.end > self.start or not self.distance > 0 or self.samples < 2:
             raise ValueError("clearance needs end > start, distance > 0 and samples >= 2")
 
-    def residual(self, traj, scene) -> Tensor:
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """``distance - gap`` at each sample time ``(samples,)`` (``<= 0`` where it holds)."""
         t = torch.linspace(self.start, self.end, self.samples, dtype=D)
         x = traj.state(self.ball, t).position
-        if ":" in self.other:
-            character, joint = self.other.split(":", 1)
-            y = BodyPart.on(scene.characters[character], joint).state(t).position
+        if self.character:
+            y = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset).state(t).position
         else:
             y = traj.state(self.other, t).position
         return self.distance - torch.linalg.vector_norm(x - y, dim=-1)
 
-    def linearize(self, lin) -> tuple[Tensor, Tensor]:
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
+        """``(C, dC/du)`` on the fast path."""
         t = torch.linspace(self.start, self.end, self.samples, dtype=D).tolist()
         # the gap's rows n . (dx_a - dx_b) straight from each segment (the balls' full
         # (T, 3, n_u) Jacobians were most of this constraint's cost)
         a, a_rows = lin.ball_positions(self.ball, t)
-        if ":" in self.other:
-            character, joint = self.other.split(":", 1)
-            part = lin.part_state(character, joint, [0.0, 0.0, 0.0], t)
+        if self.character:
+            part = lin.part_state(self.character, self.joint, self.part_offset, t)
             b = part.position
 
             def b_rows(N: Tensor) -> Tensor:
@@ -268,38 +358,75 @@ class Clearance(Constraint):
 
 @dataclass
 class FootPlant(Constraint):
-    """A foot point keeps the horizontal position ``target`` (x, z) at every time in ``times``."""
+    """A foot point (``character``'s ``joint`` at ``part_offset``, joint frame) keeps the horizontal
+    position ``target`` (x, z; m) at every time in ``times`` (s).
+
+    >>> FootPlant("plant", character="juggler", joint="LeftFoot", times=[0.2, 0.4], target=[0.1, 0.0]).target
+    [0.1, 0.0]
+    """
 
     character: str = ""
     joint: str = ""
-    offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    part_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
     times: list[float] = field(default_factory=list)
     target: list[float] = field(default_factory=list)
+    offset: InitVar[list[float] | None] = None  # deprecated: part_offset
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, offset: list[float] | None) -> None:
+        if offset is not None:
+            _deprecated("FootPlant(offset=...)", "part_offset=...")
+            self.part_offset = offset
+        self.part_offset = _finite(self.part_offset, "part_offset")
         self.times = _finite(self.times, "times")
         self.target = _finite(self.target, "target")
         if not self.times or len(self.target) != 2:
             raise ValueError("a foot plant needs times and a horizontal target (x, z)")
 
-    def residual(self, traj, scene) -> Tensor:
-        part = BodyPart.on(scene.characters[self.character], self.joint, self.offset)
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """The foot's horizontal miss at each time, flattened ``(2 * len(times),)``."""
+        part = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
         p = part.state(torch.tensor(self.times, dtype=D)).position[:, [0, 2]]
         return (p - torch.tensor(self.target, dtype=D)).reshape(-1)
 
-    def linearize(self, lin) -> tuple[Tensor, Tensor]:
-        s = lin.part_state(self.character, self.joint, self.offset, self.times)
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
+        """``(C, dC/du)`` on the fast path."""
+        s = lin.part_state(self.character, self.joint, self.part_offset, self.times)
         return ((s.position[:, [0, 2]] - torch.tensor(self.target, dtype=D)).reshape(-1),
                 s.d_position[:, [0, 2]].reshape(-1, s.d_position.shape[-1]))
 
 
-_TYPES = {c.__name__: c for c in (BallState, PartState, BallOnPart, Collision, Clearance, FootPlant)}
+_TYPES = {c.__name__: c for c in (BallTarget, PartTarget, BallOnPart, Collision, Clearance, FootPlant)}
+#: specs written before the vocabulary (sessions of earlier versions): type and field renames
+_LEGACY_TYPES = {"BallState": "BallTarget", "PartState": "PartTarget"}
+_LEGACY_FIELDS = {"PartTarget": {"offset": "part_offset"}, "FootPlant": {"offset": "part_offset"},
+                  "BallOnPart": {"offset": "separation"}, "Collision": {"event_kind": "kind"}}
 
 
 def from_spec(spec: dict) -> Constraint:
-    """The constraint a :meth:`Constraint.spec` dict describes."""
+    """The constraint a :meth:`Constraint.spec` dict describes (also specs of earlier versions,
+    whose names it translates without a warning).
+
+    >>> from_spec({"type": "PartState", "name": "p", "character": "c", "joint": "j", "offset": [0, 0, 0.1],
+    ...            "time": 0.5, "target": [0, 1, 0]}).part_offset
+    [0.0, 0.0, 0.1]
+    """
     spec = dict(spec)
-    kind = spec.pop("type", None)
+    kind = _LEGACY_TYPES.get(spec.get("type"), spec.pop("type", None))
     if kind not in _TYPES:
         raise ValueError(f"unknown constraint type {kind!r}; known: {', '.join(_TYPES)}")
+    for old, new in _LEGACY_FIELDS.get(kind, {}).items():
+        if old in spec and new not in spec:
+            spec[new] = spec.pop(old)
+    if kind == "Clearance" and ":" in str(spec.get("other", "")) and not spec.get("character"):
+        spec["character"], spec["joint"] = spec.pop("other").split(":", 1)
+        spec["other"] = ""
     return _TYPES[kind](**spec)
+
+
+def __getattr__(name: str):
+    """The constraint names before the vocabulary, for one release (with a DeprecationWarning)."""
+    if name in _LEGACY_TYPES:
+        warnings.warn(f"torchhoi.edit.{name} is deprecated; use {_LEGACY_TYPES[name]} (the old name goes in the "
+                      "next release)", DeprecationWarning, stacklevel=2)
+        return _TYPES[_LEGACY_TYPES[name]]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

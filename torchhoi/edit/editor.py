@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING, Any, Sequence
 
 import torch
 
@@ -30,6 +31,11 @@ from .evaluation import _Evaluation
 from .history import _History, _Record
 from .kkt import solve_kkt
 from .report import EditError, StepReport
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+    from ..sim import Scene
 
 __all__ = ["Editor", "EditError", "StepReport"]
 
@@ -68,11 +74,23 @@ class Editor(_History, _Evaluation):
             interactions or constraints); a mismatch is an :class:`EditError` naming the
             constraints, and the step changes nothing.
         simulate_options: passed to :func:`~torchhoi.sim.simulate` (grid_dt, flight, ...).
+
+    >>> import torchhoi
+    >>> scene = torchhoi.Scene()
+    >>> _ = scene.add_ball("ball", torchhoi.Ball([0.0, 1.0, 0.0], [0.3, 0.0, 0.0]))
+    >>> _ = scene.add_plane("ground", torchhoi.Plane())
+    >>> editor = Editor(scene, 1.0)
+    >>> x = editor.trajectory().state("ball", 0.9).position.tolist()
+    >>> editor.add(torchhoi.BallTarget("late", ball="ball", time=0.9, target=[x[0]], axes="x"))
+    'late'
+    >>> reports = editor.drag("late", [x[0] + 0.1])          # steps until the ball is 0.1 m further at 0.9 s
+    >>> reports[-1].accepted, editor.residuals()["late"] < 1e-9, len(editor.history) > 1
+    (True, True, True)
     """
-    def __init__(self, scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
+    def __init__(self, scene: Scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 4,
                  fast_grid_dt: float = 1 / 120, track_grid_dt: float = 1 / 60, check_rows: bool = False,
-                 hold_tol: float = 1e-10, **simulate_options) -> None:
+                 hold_tol: float = 1e-10, **simulate_options: Any) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
@@ -112,11 +130,13 @@ class Editor(_History, _Evaluation):
         return constraint.name
 
     def remove(self, name: str) -> Constraint:
+        """Take constraint ``name`` out of the session and return it (``KeyError`` if there is none)."""
         if name not in self.constraints:
             raise KeyError(f"no constraint {name!r}; constraints: {', '.join(self.constraints) or 'none'}")
         return self.constraints.pop(name)
 
     def names(self) -> list[str]:
+        """The constraints' names, in the order they were added."""
         return list(self.constraints)
 
     def residuals(self) -> dict[str, float]:
@@ -344,7 +364,7 @@ class Editor(_History, _Evaluation):
             u1, values, off, J = u2, new_values, new_off, J_new
         return u1, values, worst(off)
 
-    def drag(self, name: str, target, *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
+    def drag(self, name: str, target: Tensor | Sequence[float], *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
         (max ``|C|`` within ``tol``) or ``max_steps`` pass; stops at the first refused step."""
         reports = [self.step({name: target}, label=f"drag {name}")]

@@ -24,6 +24,7 @@ import io
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -39,6 +40,9 @@ from .report import EditError
 __all__ = ["SessionError", "save_session", "load_session", "export_bvh", "export_balls_csv", "export_events_csv",
            "export_npz", "scene_times"]
 
+if TYPE_CHECKING:
+    from ..sim import Scene
+
 FORMAT = "torchhoi.session"
 VERSION = 2  # 2: the payload carries its SHA-256 and is validated before use (1: read, validated alike)
 _KEYS = ("control_names", "u", "constraints", "history", "labels", "position", "t_end")
@@ -49,7 +53,22 @@ class SessionError(ValueError):
 
 
 def save_session(editor: Editor, path: str | os.PathLike) -> None:
-    """Write the editor's state (see the module docstring)."""
+    """Write the editor's state (see the module docstring).
+
+    >>> import tempfile, pathlib, torchhoi
+    >>> def scene():
+    ...     s = torchhoi.Scene()
+    ...     _ = s.add_ball("ball", torchhoi.Ball([0.0, 1.0, 0.0], [0.3, 0.0, 0.0]))
+    ...     return s
+    >>> editor = torchhoi.Editor(scene(), 1.0)
+    >>> _ = editor.add(torchhoi.BallTarget("pin", ball="ball", time=0.5, target=[0.2], axes="x"))
+    >>> _ = editor.step()
+    >>> path = pathlib.Path(tempfile.mkdtemp()) / "session.pt"
+    >>> save_session(editor, path)
+    >>> again = load_session(path, scene())          # a scene built the same way
+    >>> again.names(), len(again.history) == len(editor.history)
+    (['pin'], True)
+    """
     h = editor.history_record()
     content = {
         "control_names": editor.scene.control_names(),
@@ -74,7 +93,7 @@ def _read(path: Path, source) -> object:
         raise SessionError(f"{path}: not a readable torchhoi session ({type(exc).__name__}: {exc})") from None
 
 
-def load_session(path: str | os.PathLike, scene, **editor_options) -> Editor:
+def load_session(path: str | os.PathLike, scene: Scene, **editor_options: Any) -> Editor:
     """An editor on ``scene`` in the state a session file holds (``scene`` must have the same
     controls). The file is checked whole (its checksum, every value finite, the history and its
     position, the constraints buildable, the controls' layout) before anything is written into

@@ -31,6 +31,7 @@ class MotionModel(nn.Module):
 
     @property
     def n_dofs(self) -> int:
+        """The skeleton's number of DOFs."""
         return self.skeleton.n_dofs
 
     @property

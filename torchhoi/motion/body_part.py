@@ -14,6 +14,8 @@ motions with one forward-kinematics pass per motion.
 """
 from __future__ import annotations
 
+import warnings
+
 from dataclasses import dataclass, field
 from typing import NamedTuple, Sequence
 
@@ -27,13 +29,20 @@ __all__ = ["BodyPart", "BodyPartState", "body_part_states"]
 
 
 class BodyPartState(NamedTuple):
-    """World state of part frames: ``position`` ``(..., 3)``, ``rotation`` ``(..., 3, 3)``,
-    ``linear_velocity`` ``(..., 3)``, ``angular_velocity`` ``(..., 3)`` (world frame)."""
+    """World state of part frames: ``position`` ``(..., 3)`` (m), ``rotation`` ``(..., 3, 3)``,
+    ``velocity`` ``(..., 3)`` (m/s), ``angular_velocity`` ``(..., 3)`` (rad/s, world frame), as a
+    ball's :class:`~torchhoi.sim.BallState` names them."""
 
     position: Tensor
     rotation: Tensor
-    linear_velocity: Tensor
+    velocity: Tensor
     angular_velocity: Tensor
+
+    @property
+    def linear_velocity(self) -> Tensor:
+        """Deprecated name of :attr:`velocity` (goes in the next release)."""
+        warnings.warn("BodyPartState.linear_velocity is deprecated; use .velocity", DeprecationWarning, stacklevel=2)
+        return self.velocity
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +50,14 @@ class BodyPart:
     """A frame fixed to joint ``joint`` of ``motion``'s skeleton.
 
     Build with :meth:`on`; ``offset`` ``(3,)`` and ``rotation`` ``(3, 3)`` are in the joint's frame.
+
+    >>> import torch, torchhoi
+    >>> skeleton, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT)
+    >>> motion = torchhoi.SplineMotion.fit(skeleton, clip.trimmed(1, 121))
+    >>> hand = BodyPart.on(motion, "RightHand", [0.0, -0.05, 0.0])   # 5 cm below the wrist joint
+    >>> state = hand.state(torch.tensor([0.2, 0.4], dtype=torch.float64))
+    >>> state.position.shape, state.velocity.shape, state.rotation.shape
+    (torch.Size([2, 3]), torch.Size([2, 3]), torch.Size([2, 3, 3]))
     """
 
     motion: MotionModel
@@ -50,7 +67,8 @@ class BodyPart:
     name: str = ""
 
     @classmethod
-    def on(cls, motion: MotionModel, joint: str | int, offset=None, rotation=None, *, name: str | None = None) -> "BodyPart":
+    def on(cls, motion: MotionModel, joint: str | int, offset: Tensor | Sequence[float] | None = None,
+           rotation: Tensor | None = None, *, name: str | None = None) -> "BodyPart":
         """The part at ``offset`` (default 0) of ``joint`` (name or index), turned by ``rotation``:
         a ``(3, 3)`` matrix or a ``(4,)`` quaternion (w, x, y, z); default identity."""
         skeleton = motion.skeleton
@@ -62,7 +80,8 @@ class BodyPart:
             raise ValueError(f"offset must have shape (3,), got {tuple(o.shape)}")
         return cls(motion, j, o, _as_matrix(rotation), name or skeleton.joint_names[j])
 
-    def attach(self, offset=None, rotation=None, *, name: str | None = None) -> "BodyPart":
+    def attach(self, offset: Tensor | Sequence[float] | None = None, rotation: Tensor | None = None, *,
+               name: str | None = None) -> "BodyPart":
         """A frame rigidly attached to this part (e.g. a bat in a hand): ``offset`` and ``rotation``
         are in this part's frame."""
         o = torch.zeros(3, dtype=torch.float64) if offset is None else torch.as_tensor(offset, dtype=torch.float64)

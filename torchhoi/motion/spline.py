@@ -12,6 +12,8 @@ pose, zero velocity; the default) or ``"linear"`` (continue with the end velocit
 """
 from __future__ import annotations
 
+from typing import Sequence
+
 import math
 
 import torch
@@ -32,10 +34,20 @@ class SplineMotion(MotionModel):
     Args:
         skeleton: whose DOFs are splined; its ``editable`` mask decides which control points are
             parameters.
-        control: ``(K, n_dofs)`` control points, ``K >= 4``.
+        control: ``(K, n_dofs)`` B-spline **control points** (radians and scaled lengths), ``K >= 4``:
+            not values at the knots (a cubic B-spline does not pass through its control points;
+            :meth:`fit` finds them from frames). The spline spans ``K - 3`` knot intervals.
         knot_interval: seconds between knots.
-        start_time: time of ``u = 0``.
+        start_time: time (s) of the first knot.
         extrapolation: ``"clamp"`` or ``"linear"`` (see the module docstring).
+
+    >>> import torch, torchhoi
+    >>> skeleton, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT)
+    >>> motion = SplineMotion.fit(skeleton, clip.trimmed(1, 121), knot_spacing=12)  # 1 s of walking
+    >>> motion.n_control, motion.time_range
+    (13, (0.0, 0.9916627))
+    >>> motion(torch.tensor([0.5], dtype=torch.float64)).shape   # DOFs at t = 0.5 s
+    torch.Size([1, 96])
     """
 
     def __init__(self, skeleton: Skeleton, control: Tensor, knot_interval: float, *, start_time: float = 0.0,
@@ -82,6 +94,7 @@ class SplineMotion(MotionModel):
     # ------------------------------------------------------------------ evaluation
     @property
     def n_control(self) -> int:
+        """The number of B-spline control points ``K`` (knots span ``K - 3`` intervals)."""
         return self.control.shape[0]
 
     @property
@@ -149,7 +162,7 @@ class SplineMotion(MotionModel):
         rows, w_h, w_hd = self._weights(t.reshape(-1))
         return [("control", self.editable_dofs, rows, w_h, w_hd)]
 
-    def translate(self, offset) -> None:
+    def translate(self, offset: Tensor | Sequence[float]) -> None:
         """Move the whole motion by ``offset`` ``(3,)`` (skeleton units) in the world: the root's
         X/Y/Z position channels of every control point, editable or locked, shift by it (the
         B-spline basis sums to one, so the root path moves rigidly). Not an edit: no gradient."""

@@ -10,6 +10,8 @@ linearly with the end slopes, so it is C1 everywhere in the smooth case.
 """
 from __future__ import annotations
 
+from typing import Sequence
+
 import torch
 from torch import Tensor, nn
 
@@ -25,7 +27,8 @@ class TimeWarp(nn.Module):
         smooth: monotone cubic (C1) instead of piecewise linear.
     """
 
-    def __init__(self, source_keys, target_keys, *, smooth: bool = True) -> None:
+    def __init__(self, source_keys: Tensor | Sequence[float], target_keys: Tensor | Sequence[float], *,
+                 smooth: bool = True) -> None:
         super().__init__()
         s = torch.as_tensor(source_keys, dtype=torch.float64).flatten()
         w = torch.as_tensor(target_keys, dtype=torch.float64).flatten()
@@ -40,6 +43,7 @@ class TimeWarp(nn.Module):
 
     @classmethod
     def identity(cls, start: float, end: float, smooth: bool = True) -> "TimeWarp":
+        """The warp that maps ``[start, end]`` onto itself, ``w(t) = t``."""
         return cls([start, end], [start, end], smooth=smooth)
 
     def target_keys(self) -> Tensor:

@@ -16,6 +16,8 @@ still meets the ball.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import torch
 
 from .. import data
@@ -25,6 +27,9 @@ from ..sim import Ball, CapsuleCollider, Grasp, Plane, Scene, SphereCollider
 
 __all__ = ["baseball", "pitch_to_the_bat", "meet_the_bat", "move_the_batter", "arm_slot_variant", "DISTANCE",
            "FLIGHT", "ARM_SLOT"]
+
+if TYPE_CHECKING:
+    from ..edit import Editor
 
 DISTANCE = 6.0  # m from the release point to the bat's sweet spot
 FLIGHT = 0.6  # s from the release to the swing's fastest instant
@@ -53,14 +58,22 @@ def _bat_axis(skeleton) -> torch.Tensor:
 
 
 def baseball(*, knot_spacing: int = 12) -> Scene:
+    """The pitcher and batter scene (see the module docstring): characters ``pitcher`` and
+    ``batter`` (B-splines with a knot every ``knot_spacing`` frames), the ball held by the pitcher's
+    hand, the bat, the ground. Horizon: ``SCENES["baseball"].horizon``.
+
+    >>> scene = baseball()
+    >>> sorted(scene.characters), sorted(scene.colliders)[:2]
+    (['batter', 'pitcher'], ['bat', 'pitch_hand'])
+    """
     pitch_skel, pitch = read_bvh(data.path("cmu_124_01_baseball_pitch.bvh"), scale=CMU_UNIT, drop_first_frame=True)
     pitch_skel.lock()
     pitch_skel.unlock(["RightArm", "RightForeArm", "RightHand"])
     captured = SplineMotion.fit(pitch_skel, pitch, knot_spacing)
     with torch.no_grad():
         hand = BodyPart.on(captured, "RightHand").state(pitch.times)
-    k = 300 + int(hand.linear_velocity[300:500].norm(dim=-1).argmax())  # the throw (rows 300-500)
-    t_release, x_release, v_release = float(pitch.times[k]), hand.position[k], hand.linear_velocity[k]
+    k = 300 + int(hand.velocity[300:500].norm(dim=-1).argmax())  # the throw (rows 300-500)
+    t_release, x_release, v_release = float(pitch.times[k]), hand.position[k], hand.velocity[k]
     pitcher = BlendMotion([captured, arm_slot_variant(pitch_skel, pitch, knot_spacing)],
                           [TimeWarp.identity(*captured.time_range)], window=(t_release - 0.15, t_release + 0.1),
                           transition=0.2, alpha=0.0, alpha_scale=10.0)
@@ -71,7 +84,7 @@ def baseball(*, knot_spacing: int = 12) -> Scene:
     with torch.no_grad():
         sweet = BodyPart.on(SplineMotion.fit(swing_skel, swing, knot_spacing), "RightHand").attach(_SWEET * axis)
         s = sweet.state(swing.times)
-    kb = int(s.linear_velocity.norm(dim=-1).argmax())
+    kb = int(s.velocity.norm(dim=-1).argmax())
     along = torch.tensor([v_release[0], 0.0, v_release[2]], dtype=torch.float64)
     shift = x_release + DISTANCE * along / along.norm() - s.position[kb]
     dofs = swing.dofs.clone()
@@ -140,7 +153,7 @@ def move_the_batter(editor, *, further: float = 0.5, aside: float = 0.3, max_ste
     return meet_the_bat(editor, label="the batter moved: pitch to the bat again", max_steps=max_steps)
 
 
-def pitch_to_the_bat(editor, *, move_batter: bool = True, max_steps: int = 15) -> list:
+def pitch_to_the_bat(editor: Editor, *, move_batter: bool = True, max_steps: int = 15) -> list:
     """The scripted session (see the module docstring); returns the step reports."""
     reports = meet_the_bat(editor, max_steps=max_steps)
     if move_batter:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import math
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -35,6 +36,9 @@ from ..sim import Ball, Grasp, Plane, Scene, SphereCollider
 
 __all__ = ["three_ball_juggling", "make_it_juggle", "juggler_motion", "author_catches", "author_cascade", "cascade_plan",
            "keep_catch", "keep_apart", "flight_windows", "lean_motion", "save_with_a_lean", "FLIGHT", "LEAN"]
+
+if TYPE_CHECKING:
+    from ..edit import Editor
 
 #: (ball, throwing hand, release time, catching hand)
 PLAN = (("b0", "rhand", 0.3, "lhand"), ("b1", "lhand", 0.7, "rhand"), ("b2", "rhand", 1.1, "lhand"))
@@ -86,7 +90,7 @@ def author_catches(editor, plan, flight: float, *, max_steps: int = 30) -> list:
             scene.exclude_pair(a, b)
     for ball, _, release, (character, joint, _) in plan:
         editor.add(BallOnPart(f"land_{ball}", ball=ball, character=character, joint=joint, time=release + flight,
-                              offset=[0.0, BALL_RADIUS + HAND_RADIUS, 0.0]))
+                              separation=[0.0, BALL_RADIUS + HAND_RADIUS, 0.0]))
     reports = []
     for _ in range(max_steps):
         reports.append(editor.step(label="throw to the catching hand"))
@@ -191,7 +195,7 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
         if last:
             offset = offset + bad_throw * forward
         pin = BallOnPart(f"throw_{j}", ball=ball, character="juggler", joint=_HANDS[catcher], time=catch,
-                         offset=offset.tolist())
+                         separation=offset.tolist())
         reports += reach(editor, pin, label=f"throw {j}: {ball} to the {catcher}", max_steps=max_steps)
         if last and bad_throw:
             break  # it misses: nothing to catch
@@ -230,9 +234,9 @@ def keep_catch(editor, name: str, ball: str, catcher: str, t_catch: float, *, be
     with torch.no_grad():
         x = editor.trajectory().state(ball, t).position
         hand = BodyPart.on(scene.characters["juggler"], _HANDS[catcher]).state(t).position
-    editor.add(Collision(f"keep_{name}", ball=ball, other=name, event_kind="catch", time=t_catch))
+    editor.add(Collision(f"keep_{name}", ball=ball, other=name, kind="catch", time=t_catch))
     editor.add(BallOnPart(f"arrive_{name}", ball=ball, character="juggler", joint=_HANDS[catcher],
-                          time=t_catch - before, offset=(x - hand).tolist()))
+                          time=t_catch - before, separation=(x - hand).tolist()))
 
 
 def save_with_a_lean(editor, plan, *, max_steps: int = 15) -> list:
@@ -246,7 +250,7 @@ def save_with_a_lean(editor, plan, *, max_steps: int = 15) -> list:
     scene = editor.scene
     scene.unfreeze("characters.juggler.blend")
     pin = BallOnPart("save", ball=ball, character="juggler", joint=_HANDS[catcher], time=catch + 0.05,
-                     offset=[0.0, BALL_RADIUS + HAND_RADIUS + GAP, 0.0])
+                     separation=[0.0, BALL_RADIUS + HAND_RADIUS + GAP, 0.0])
     reports = reach(editor, pin, label=f"lean to catch {ball}", max_steps=max_steps)
     scene.freeze("characters.juggler.blend")
     _make_catch(editor, f"catch_{len(plan) - 1}_{ball}", ball, catcher, until=None,
@@ -305,7 +309,7 @@ def keep_apart(editor, *, distance: float = 0.2, window: float = 0.15, samples: 
     return reports
 
 
-def make_it_juggle(editor, *, bad_throw: float = 0.3, clearance: float = 0.2, max_steps: int = 15) -> list:
+def make_it_juggle(editor: Editor, *, bad_throw: float = 0.3, clearance: float = 0.2, max_steps: int = 15) -> list:
     """The scripted session: author the cascade (the last throw a miss ``bad_throw`` m in front
     of the hand), save the miss with a lean, keep flying balls ``clearance`` m apart, then let the
     balls and the floor collide again (the horizon is restored)."""

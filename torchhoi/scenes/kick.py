@@ -7,12 +7,17 @@ viewer, the CLI and the demo.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import torch
 
 from .. import data
 from ..bvh import CENTIMETRE, read_bvh
 from ..motion import BodyPart, SplineMotion, reorder_rotations
 from ..sim import Ball, Plane, Scene, SphereCollider
+
+if TYPE_CHECKING:
+    from ..edit import Editor
 
 __all__ = ["soccer_kick"]
 
@@ -28,10 +33,10 @@ def soccer_kick(*, knot_spacing: int = 12, ball_radius: float = 0.11, toss_time:
     toe = BodyPart.on(motion, skeleton.end_site_parents[site].item(), skeleton.end_site_offsets[site])
     with torch.no_grad():
         state = toe.state(clip.times)
-    k = int(state.linear_velocity.norm(dim=-1).argmax()) + 4  # the foot has begun to rise
+    k = int(state.velocity.norm(dim=-1).argmax()) + 4  # the foot has begun to rise
     t_contact = float(clip.times[k])
     foot_radius = 0.05
-    forward = state.linear_velocity[k] / state.linear_velocity[k].norm()
+    forward = state.velocity[k] / state.velocity[k].norm()
     normal = forward + torch.tensor([0.0, 0.8, 0.0], dtype=torch.float64)
     normal = normal / normal.norm()
     centre = state.position[k] + normal * (ball_radius + foot_radius)
@@ -47,13 +52,13 @@ def soccer_kick(*, knot_spacing: int = 12, ball_radius: float = 0.11, toss_time:
     return scene
 
 
-def kick_higher(editor, *, lift=(0.0, 0.3, 0.2), steps: int = 15) -> list:
+def kick_higher(editor: Editor, *, lift: Sequence[float] = (0.0, 0.3, 0.2), steps: int = 15) -> list:
     """The paper's soccer edit: drag the ball 0.3 s after the kick up and forward while the kick
     is kept (floating contact) and the ball's own parameters are frozen, so only the kicker's
     motion can change: the kick re-aims."""
     import torch
 
-    from ..edit import BallState, Collision
+    from ..edit import BallTarget, Collision
 
     scene = editor.scene
     for group in ("balls.ball.state", "balls.ball.restitution", "planes.ground.geometry",
@@ -64,5 +69,5 @@ def kick_higher(editor, *, lift=(0.0, 0.3, 0.2), steps: int = 15) -> list:
     t = float(kick.time.detach()) + 0.3
     x = traj.state("ball", torch.tensor(t, dtype=torch.float64)).position.detach()
     editor.add(Collision("keep_kick", ball="ball", other="right_toe", occurrence=0))
-    editor.add(BallState("aim", ball="ball", time=t, target=x.tolist()))
+    editor.add(BallTarget("aim", ball="ball", time=t, target=x.tolist()))
     return editor.drag("aim", (x + torch.tensor(lift, dtype=torch.float64)).tolist(), max_steps=steps)

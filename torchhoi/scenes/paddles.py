@@ -8,6 +8,7 @@ over 20 ball-part contacts, and the spline control points (about 300 of them) ar
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -15,6 +16,9 @@ from ..bvh import Clip
 from ..motion import BodyPart, SplineMotion
 from ..skeleton import Skeleton
 from ..sim import Ball, Grasp, Plane, Scene, SphereCollider
+
+if TYPE_CHECKING:
+    from ..edit import Editor
 
 __all__ = ["three_paddles"]
 
@@ -53,26 +57,26 @@ def three_paddles(duration: float = 3.0, *, knot_spacing: int = 12, fps: int = 1
     return scene
 
 
-def keep_juggling(editor, *, steps: int = 12) -> list:
+def keep_juggling(editor: Editor, *, steps: int = 12) -> list:
     """Pin two balls at chosen times, keep each ball's second paddle contact, and drag the middle
     ball a few centimetres around a circle: every other contact stays consistent."""
     import math
 
     import torch
 
-    from ..edit import BallState, Collision
+    from ..edit import BallTarget, Collision
 
     traj = editor.trajectory()
 
     def at(ball: str, t: float) -> list[float]:
         return traj.state(ball, torch.tensor(t, dtype=torch.float64)).position.detach().tolist()
 
-    editor.add(BallState("pin_ball0", ball="ball0", time=1.0, target=at("ball0", 1.0)))
-    editor.add(BallState("pin_ball2", ball="ball2", time=1.5, target=at("ball2", 1.5)))
+    editor.add(BallTarget("pin_ball0", ball="ball0", time=1.0, target=at("ball0", 1.0)))
+    editor.add(BallTarget("pin_ball2", ball="ball2", time=1.5, target=at("ball2", 1.5)))
     for k in range(3):
         editor.add(Collision(f"keep_ball{k}", ball=f"ball{k}", other=f"paddle{k}", occurrence=1))
     centre = torch.tensor(at("ball1", 1.2), dtype=torch.float64)
-    editor.add(BallState("drag_ball1", ball="ball1", time=1.2, target=centre.tolist()))
+    editor.add(BallTarget("drag_ball1", ball="ball1", time=1.2, target=centre.tolist()))
     reports = []
     for k in range(steps):
         angle = 2 * math.pi * (k + 1) / steps

@@ -7,9 +7,14 @@ become catches.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from ..motion import BodyPart
 from ..sim import Ball, Grasp, Plane, Scene, SphereCollider
 from .juggling import BALL_RADIUS, HAND_RADIUS, author_catches, juggler_motion
+
+if TYPE_CHECKING:
+    from ..edit import Editor
 
 __all__ = ["two_jugglers", "make_them_pass", "PASSES", "PASS_FLIGHT"]
 
@@ -21,6 +26,14 @@ _JOINTS = {"r": "RightHand", "l": "LeftHand"}
 
 
 def two_jugglers(*, knot_spacing: int = 12) -> Scene:
+    """Two jugglers ``A`` and ``B`` (crude pretend-juggling B-splines, a knot every
+    ``knot_spacing`` frames) 2.5 m apart, six balls ``b0``..``b5`` in their hands (grasps
+    ``throw_b<k>`` released 0.3 s + 0.2 s k), the ground.
+
+    >>> scene = two_jugglers()
+    >>> len(scene.balls), sorted(scene.characters)
+    (6, ['A', 'B'])
+    """
     scene = Scene()
     scene.add_character("A", juggler_motion(knot_spacing=knot_spacing, cycles=6))
     scene.add_character("B", juggler_motion(facing_back_at=DISTANCE, knot_spacing=knot_spacing, cycles=6))
@@ -38,7 +51,10 @@ def two_jugglers(*, knot_spacing: int = 12) -> Scene:
     return scene
 
 
-def make_them_pass(editor, *, max_steps: int = 30) -> list:
+def make_them_pass(editor: Editor, *, max_steps: int = 30) -> list:
+    """The scripted session on :func:`two_jugglers`: every ball lands on its catcher's palm
+    0.8 s after its release, then each landing becomes a catch. Returns the step reports.
+    """
     plan = [(f"b{k}", thrower, 0.3 + 0.2 * k, (catcher[0], _JOINTS[catcher[1]], catcher))
             for k, (thrower, catcher) in enumerate(PASSES)]
     return author_catches(editor, plan, PASS_FLIGHT, max_steps=max_steps)

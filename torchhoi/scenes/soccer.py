@@ -17,6 +17,8 @@ authoring and on at the end. Story per ball: right_foot, left_knee, head, right_
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import torch
 
 from .. import data
@@ -37,6 +39,9 @@ _PARTS = {"right_foot": ("RightFoot", "RightToeBase", 0.6, 0.05), "left_knee": (
 _EDITABLE = ["LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot", "Neck", "Neck1", "Head"]
 _KEYED = ("RightUpLeg.Xrotation", "RightLeg.Xrotation", "LeftUpLeg.Xrotation", "LeftLeg.Xrotation",
           "Neck.Xrotation")
+
+if TYPE_CHECKING:
+    from ..edit import Editor
 
 
 def _standing(skeleton, pose: torch.Tensor) -> torch.Tensor:
@@ -115,7 +120,7 @@ def soccer_juggling(*, knot_spacing: int = 12) -> Scene:
     return scene
 
 
-def keep_it_up(editor, *, touches=TOUCHES, max_steps: int = 12) -> list:
+def keep_it_up(editor: Editor, *, touches: Sequence[tuple[str, float, float]] = TOUCHES, max_steps: int = 12) -> list:
     """The scripted session (see the module docstring); returns the step reports."""
     from ..edit import BallOnPart, Collision, EditError
 
@@ -131,7 +136,7 @@ def keep_it_up(editor, *, touches=TOUCHES, max_steps: int = 12) -> list:
         joint, offset, radius = _part(scene.characters["player"], collider)
         normal = (up + tilt * forward) / (up + tilt * forward).norm()
         pin = BallOnPart(f"reach_{k}_{collider}", ball="ball", character="player", joint=joint, part_offset=offset,
-                         time=t_k, offset=((BALL_RADIUS + radius + GAP) * normal).tolist())
+                         time=t_k, separation=((BALL_RADIUS + radius + GAP) * normal).tolist())
         reports += reach(editor, pin, label=f"touch {k}: the ball reaches the {collider.replace('_', ' ')}",
                          max_steps=max_steps)
         if k == 0:

@@ -5,12 +5,14 @@ from .detect import DetectedEvent, EventKind, SimulationError, detect_events
 from .fit import FlightFit, fit_flights, flight_windows
 from .scene import Grasp, Scene
 from .simulate import BallState, Event, Story, Trajectory, replay, simulate
+from .trajectory import EventState
 
 __all__ = [*bodies.__all__,
     "BallState",
     "DetectedEvent",
     "Event",
     "EventKind",
+    "EventState",
     "FlightFit",
     "Grasp",
     "Scene",

@@ -58,10 +58,15 @@ class Ball(nn.Module):
             non-zero the ball flies by the ODE of :mod:`torchhoi.sim.flight`.
         friction: Coulomb coefficient at impacts with planes and parts (0: frictionless, spin
             never changes); see :mod:`torchhoi.sim.contact.surface`.
+
+    >>> ball = Ball([0.0, 1.0, 0.0], [0.3, 2.0, 0.0], radius=0.11, restitution=0.7)
+    >>> ball.position.tolist(), ball.radius
+    ([0.0, 1.0, 0.0], 0.11)
     """
 
-    def __init__(self, position, velocity, *, radius: float = 0.035, mass: float = 0.13, restitution: float = 0.8,
-                 spin=(0.0, 0.0, 0.0), orientation=(1.0, 0.0, 0.0, 0.0), drag: float = 0.0,
+    def __init__(self, position: Tensor | Sequence[float], velocity: Tensor | Sequence[float], *, radius: float = 0.035,
+                 mass: float = 0.13, restitution: float = 0.8, spin: Tensor | Sequence[float] = (0.0, 0.0, 0.0),
+                 orientation: Tensor | Sequence[float] = (1.0, 0.0, 0.0, 0.0), drag: float = 0.0,
                  lift: float = 0.0, friction: float = 0.0) -> None:
         super().__init__()
         if not radius > 0 or not mass > 0:
@@ -82,6 +87,7 @@ class Ball(nn.Module):
 
     @property
     def has_air_forces(self) -> bool:
+        """Whether the ball feels drag or lift (then its flights are integrated as ODEs)."""
         return self.drag != 0.0 or self.lift != 0.0
 
     @property
@@ -91,9 +97,14 @@ class Ball(nn.Module):
 
 
 class Plane(nn.Module):
-    """A static plane ``n . p = offset`` (``n`` normalised on use); balls stay on the ``+n`` side."""
+    """A static plane ``n . p = offset`` (``n`` normalised on use); balls stay on the ``+n`` side.
 
-    def __init__(self, normal=(0.0, 1.0, 0.0), offset: float = 0.0, *, restitution: float = 1.0) -> None:
+    >>> Plane([0.0, 1.0, 1.0], 0.5).unit_normal().tolist()   # n . x = offset, n scaled to 1 here
+    [0.0, 0.7071067811865475, 0.7071067811865475]
+    """
+
+    def __init__(self, normal: Tensor | Sequence[float] = (0.0, 1.0, 0.0), offset: float = 0.0, *,
+                 restitution: float = 1.0) -> None:
         super().__init__()
         self.normal = _parameter(normal, (3,), "plane normal")
         if float(self.normal.detach().norm()) < 1e-12:
@@ -102,11 +113,20 @@ class Plane(nn.Module):
         self.restitution = _restitution(restitution, "plane restitution")
 
     def unit_normal(self) -> Tensor:
+        """The plane's normal scaled to length 1 ``(3,)`` (differentiable in :attr:`normal`)."""
         return self.normal / torch.linalg.vector_norm(self.normal)
 
 
 class SphereCollider(nn.Module):
-    """A sphere of radius ``radius`` centred on a body part (or prop) point ``centre``."""
+    """A sphere of radius ``radius`` centred on a body part (or prop) point ``centre``.
+
+    >>> import torchhoi
+    >>> skeleton, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT)
+    >>> motion = torchhoi.SplineMotion.fit(skeleton, clip.trimmed(1, 121))
+    >>> head = SphereCollider(torchhoi.BodyPart.on(motion, "Head"), 0.1, restitution=0.9)
+    >>> len(head.points), head.radius
+    (1, 0.1)
+    """
 
     #: the core is one point whatever the ball's position (fast paths skip the nearest-point search)
     point_core = True
@@ -121,15 +141,15 @@ class SphereCollider(nn.Module):
         self.radius = float(radius)
         self.restitution = _restitution(restitution, "collider restitution")
 
-    def core_point(self, x, positions, velocities):
+    def core_point(self, x: Tensor, positions: Sequence[Tensor], velocities: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
         """The centre and its velocity (nearest to any ``x``); see :mod:`~torchhoi.sim.contact.collider`."""
         return positions[0], velocities[0]
 
-    def rate_spread(self, velocities):
+    def rate_spread(self, velocities: Sequence[Tensor]) -> Tensor | float:
         """How much faster than the nearest core point any other one moves: 0 (a point)."""
         return 0.0
 
-    def wireframe(self, positions):
+    def wireframe(self, positions: Sequence[Tensor]) -> tuple[list[Tensor], list[tuple[int, int]]]:
         """What a viewer draws: vertices (spheres of :attr:`radius` there) and edges between them."""
         return [positions[0]], []
 
@@ -151,15 +171,15 @@ class CapsuleCollider(nn.Module):
         self.radius = float(radius)
         self.restitution = _restitution(restitution, "collider restitution")
 
-    def core_point(self, x, positions, velocities):
+    def core_point(self, x: Tensor, positions: Sequence[Tensor], velocities: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
         """The segment's point nearest ``x`` and its velocity; see :mod:`~torchhoi.sim.contact.collider`."""
         return segment_point(x, positions[0], positions[1], velocities[0], velocities[1])
 
-    def rate_spread(self, velocities):
+    def rate_spread(self, velocities: Sequence[Tensor]) -> Tensor | float:
         """``|v_b - v_a|``: how fast the segment's far points can move relative to the nearest one."""
         return norm(velocities[1] - velocities[0])
 
-    def wireframe(self, positions):
+    def wireframe(self, positions: Sequence[Tensor]) -> tuple[list[Tensor], list[tuple[int, int]]]:
         """Both ends and the shaft between them."""
         return list(positions), [(0, 1)]
 
@@ -172,7 +192,8 @@ class BoxCollider(nn.Module):
 
     point_core = False
 
-    def __init__(self, centre: BodyPart, half_extents, *, radius: float = 0.0, restitution: float = 1.0) -> None:
+    def __init__(self, centre: BodyPart, half_extents: Tensor | Sequence[float], *, radius: float = 0.0,
+                 restitution: float = 1.0) -> None:
         super().__init__()
         h = torch.as_tensor(half_extents, dtype=D)
         if h.shape != (3,) or not bool((h > 0).all()):
@@ -186,15 +207,15 @@ class BoxCollider(nn.Module):
         self.restitution = _restitution(restitution, "collider restitution")
         self.core_pad = float(h.sum())  # the corners lie this far from the points' bounding box at most
 
-    def core_point(self, x, positions, velocities):
+    def core_point(self, x: Tensor, positions: Sequence[Tensor], velocities: Sequence[Tensor]) -> tuple[Tensor, Tensor]:
         """The box's point nearest ``x`` and its velocity; see :mod:`~torchhoi.sim.contact.collider`."""
         return box_point(x, positions[0], positions[1:], velocities[0], velocities[1:])
 
-    def rate_spread(self, velocities):
+    def rate_spread(self, velocities: Sequence[Tensor]) -> Tensor | float:
         """``sum_i |v_i - v_c|``: how fast any box point can move relative to the nearest one."""
         return sum(norm(v - velocities[0]) for v in velocities[1:])
 
-    def wireframe(self, positions):
+    def wireframe(self, positions: Sequence[Tensor]) -> tuple[list[Tensor], list[tuple[int, int]]]:
         """The eight corners and the twelve edges."""
         c = positions[0]
         u = [p - c for p in positions[1:]]

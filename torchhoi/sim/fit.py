@@ -57,7 +57,7 @@ def flight_windows(height: Tensor, valid: Tensor, *, min_apex: float = 1.0, drop
 
 
 def fit_flights(flights: Sequence[tuple[Tensor, Tensor]], *, fit_gravity: bool = True,
-                gravity=(0.0, -9.81, 0.0), iterations: int = 3, radius: float = 0.035) -> FlightFit:
+                gravity: Tensor | Sequence[float] = (0.0, -9.81, 0.0), iterations: int = 3, radius: float = 0.035) -> FlightFit:
     """Fit every flight ``(times (N,), positions (N, 3))`` (times in seconds, any origin).
 
     With ``fit_gravity`` one gravity vector shared by all flights is estimated too."""

@@ -97,7 +97,7 @@ class PartPaths:
         elif self.points:
             states = body_part_states(self.points, self.times)
             self.positions = torch.stack([s.position for s in states], 1).detach()  # (G, P, 3)
-            self.velocities = torch.stack([s.linear_velocity for s in states], 1).detach()
+            self.velocities = torch.stack([s.velocity for s in states], 1).detach()
         else:
             self.positions = self.velocities = torch.zeros(n, 0, 3, dtype=torch.float64)
         if frames:  # NumPy views (copies inside torch.func transforms), no plain-float lists
@@ -222,4 +222,4 @@ class PartPaths:
         """Exact positions and velocities ``(len(indices), 3)`` at one time (forward kinematics)."""
         states = body_part_states([self.points[i] for i in indices], torch.tensor(t, dtype=torch.float64))
         return (torch.stack([s.position for s in states]).detach(),
-                torch.stack([s.linear_velocity for s in states]).detach())
+                torch.stack([s.velocity for s in states]).detach())

@@ -10,13 +10,16 @@ simulates (see :mod:`torchhoi.sim.simulate`).
 """
 from __future__ import annotations
 
-from typing import Iterable
+from typing import TYPE_CHECKING, Any, Iterable, Sequence
 
 import torch
 from torch import Tensor, nn
 
 from ..motion import BodyPart, MotionModel
 from .bodies import Ball, CapsuleCollider, Plane, SphereCollider, _parameter
+
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
 
 __all__ = ["Scene", "Grasp"]
 
@@ -31,7 +34,7 @@ class Grasp(nn.Module):
     """
 
     def __init__(self, ball: str, collider: str, *, release_time: float | None = None, hold: float | None = None,
-                 catch_after: float = 0.0, offset=(0.0, 0.0, 0.0)) -> None:
+                 catch_after: float = 0.0, offset: Tensor | Sequence[float] = (0.0, 0.0, 0.0)) -> None:
         super().__init__()
         if (release_time is None) == (hold is None):
             raise ValueError("give exactly one of release_time (held from the start) or hold (caught, then held)")
@@ -54,9 +57,16 @@ class Scene(nn.Module):
     Args:
         gravity: ``(3,)`` m/s^2 (a buffer; +Y up by convention).
         start_time: when the balls' initial states hold.
+
+    >>> import torchhoi
+    >>> scene = torchhoi.Scene()
+    >>> ball = scene.add_ball("ball", torchhoi.Ball([0.0, 1.0, 0.0], [0.3, 0.0, 0.0]))
+    >>> ground = scene.add_plane("ground", torchhoi.Plane())
+    >>> scene.control_names()[:3]
+    ['balls.ball.position', 'balls.ball.velocity', 'balls.ball.spin']
     """
 
-    def __init__(self, *, gravity=(0.0, -9.81, 0.0), start_time: float = 0.0) -> None:
+    def __init__(self, *, gravity: Tensor | Sequence[float] = (0.0, -9.81, 0.0), start_time: float = 0.0) -> None:
         super().__init__()
         self.register_buffer("gravity", torch.as_tensor(gravity, dtype=torch.float64).clone())
         self.start_time = float(start_time)
@@ -93,21 +103,33 @@ class Scene(nn.Module):
                 raise ValueError(f"name {name!r} is already used in the scene")
 
     def add_character(self, name: str, motion: MotionModel) -> MotionModel:
+        """Add a character: a motion model (its parameters join the controls as
+        ``characters.<name>.*``). Names are unique across all parts of the scene. Returns ``motion``.
+        """
         self._check_name(name)
         self.characters[name] = motion
         return motion
 
     def add_ball(self, name: str, ball: Ball) -> Ball:
+        """Add a ball (its state and restitution join the controls as ``balls.<name>.*``).
+        Returns ``ball``.
+        """
         self._check_name(name)
         self.balls[name] = ball
         return ball
 
     def add_plane(self, name: str, plane: Plane) -> Plane:
+        """Add a plane ``n . x = offset`` (its normal, offset and restitution join the controls
+        as ``planes.<name>.*``). Returns ``plane``.
+        """
         self._check_name(name)
         self.planes[name] = plane
         return plane
 
     def add_collider(self, name: str, collider: SphereCollider | CapsuleCollider) -> nn.Module:
+        """Add a collider on body-part points of characters already in the scene (a sphere, a
+        capsule, a box). Returns ``collider``.
+        """
         self._check_name(name)
         motions = [m for m in self.characters.values()]
         for p in collider.points:
@@ -118,6 +140,9 @@ class Scene(nn.Module):
         return collider
 
     def add_grasp(self, name: str, grasp: Grasp) -> Grasp:
+        """Add a grasp: ``grasp.ball`` held by ``grasp.collider`` (from the start until its
+        release time, or from its first contact after ``catch_after`` for ``hold`` seconds). Returns ``grasp``.
+        """
         self._check_name(name)
         if grasp.ball not in self.balls:
             raise KeyError(f"grasp {name!r}: no ball {grasp.ball!r}")
@@ -135,6 +160,7 @@ class Scene(nn.Module):
         self._excluded.discard(frozenset((a, b)))
 
     def collides(self, a: str, b: str) -> bool:
+        """Whether parts ``a`` and ``b`` may collide (not excluded by :meth:`exclude_pair`)."""
         return frozenset((a, b)) not in self._excluded
 
     def structure(self) -> tuple:
@@ -187,6 +213,9 @@ class Scene(nn.Module):
         self._changed()
 
     def freeze(self, *groups: str) -> None:
+        """Take parameter groups out of the controls (``"balls.b1"``, ``"characters.juggler.control"``,
+        ...; :meth:`groups` lists them): the editor then leaves them as they are.
+        """
         known = self.groups()
         for g in groups:
             if g not in known:
@@ -195,6 +224,7 @@ class Scene(nn.Module):
         self._changed()
 
     def unfreeze(self, *groups: str) -> None:
+        """Put frozen groups back into the controls."""
         self._frozen.difference_update(groups)
         self._changed()
 
@@ -262,11 +292,12 @@ class Scene(nn.Module):
             derived["restitution"] = out
         return list(derived["restitution"])
 
-    def forward(self, t_end: float | None = None, **options):
+    def forward(self, t_end: float | None = None, **options: Any) -> Trajectory:
         """Simulate to ``t_end`` (default :attr:`end_time`); see :func:`torchhoi.sim.simulate`."""
         from .simulate import simulate
         return simulate(self, t_end, **options)
 
     def body_parts(self) -> Iterable[BodyPart]:
+        """Every body-part point the colliders ride on, collider by collider."""
         for c in self.colliders.values():
             yield from c.points

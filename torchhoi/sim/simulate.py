@@ -20,7 +20,7 @@ local offset ``o`` fixed at the catch) and release from the part's state at the 
 """
 from __future__ import annotations
 
-from typing import NamedTuple, Sequence
+from typing import TYPE_CHECKING, NamedTuple, Sequence
 
 import torch
 from torch import Tensor
@@ -33,6 +33,9 @@ from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collide
 from .detect import DetectedEvent, SegmentKind, detect_events
 from .flight import AirForces, ode_flight
 from .trajectory import BallState, Event, Story, Trajectory, _Segment
+
+if TYPE_CHECKING:
+    from .scene import Scene
 
 __all__ = ["simulate", "replay", "Story", "Trajectory", "Event", "BallState"]
 
@@ -54,9 +57,9 @@ def _part_states(scene, detected: Sequence[DetectedEvent]):
     n = T.shape[0]
     out = {}
     for p, s in zip(points, states):
-        acc = ((s.linear_velocity[2 * n:] - s.linear_velocity[n:2 * n]) / (2 * h)).detach()
+        acc = ((s.velocity[2 * n:] - s.velocity[n:2 * n]) / (2 * h)).detach()
         ang_acc = ((s.angular_velocity[2 * n:] - s.angular_velocity[n:2 * n]) / (2 * h)).detach()
-        out[id(p)] = (s.position[:n], s.rotation[:n], s.linear_velocity[:n], s.angular_velocity[:n], acc, ang_acc)
+        out[id(p)] = (s.position[:n], s.rotation[:n], s.velocity[:n], s.angular_velocity[:n], acc, ang_acc)
     # slot of each part event (by identity) in the batched evaluation
     return {id(e): k for k, e in enumerate(part_events)}, {"times": times, "states": out}
 
@@ -74,7 +77,7 @@ def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor) -> _PointA
     return _PointAt(p + v.detach() * delta, R + skew(w.detach()) @ R.detach() * delta, v + acc * delta, w + ang_acc * delta)
 
 
-def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto") -> Trajectory:
+def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto") -> Trajectory:
     """Pass 2: the differentiable trajectory that follows ``detected`` (pure tensor program; works
     under ``jacrev``, ``jacfwd`` and ``vmap``). Its values are exact at the parameters the events
     were detected with; at other parameters it is one Newton step (first order) from them."""
@@ -101,7 +104,7 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
     held = [(gname, grasp) for gname, grasp in scene.grasps.items() if grasp.held_from_start]
     at_start = body_part_states([scene.colliders[g.collider].points[0] for _, g in held], start)  # one pass
     for (gname, grasp), s in zip(held, at_start):
-        current[grasp.ball] = _Segment(SegmentKind.HELD, start, *held_state(s.position, s.rotation, s.linear_velocity,
+        current[grasp.ball] = _Segment(SegmentKind.HELD, start, *held_state(s.position, s.rotation, s.velocity,
                                                                   s.angular_velocity, grasp.offset),
                                        g, s.angular_velocity, scene.balls[grasp.ball].orientation,
                                        scene.colliders[grasp.collider].points[0], grasp.offset, matrix_to_quat(s.rotation))
@@ -218,11 +221,11 @@ def replay(scene, detected: Sequence[DetectedEvent], t_end: float | None = None,
             v_new = settle(e.ball, e.rest_on, t_c, x, v_new, seg.w, q_c)
             vo_new = settle(e.other, e.other_rest_on, t_c, xo, vo_new, other_seg.w, orientation_at(other_seg, t_c))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
-                                other_after=(xo, vo_new)))
+                                other_after=(xo, vo_new), other_before=(xo, vo)))
     return Trajectory(scene, events, segments, list(detected), t_end)
 
 
-def simulate(scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
+def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
              max_events: int = 10_000, flight: str = "auto") -> Trajectory:
     """Simulate ``scene`` from its start time to ``t_end`` (default ``scene.end_time``).
 
@@ -238,6 +241,19 @@ def simulate(scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, res
     Returns:
         :class:`Trajectory`; ``torch.func.jacrev`` of anything computed from it (through
         ``torch.func.functional_call(scene, params, (t_end,))``) gives exact first derivatives.
+
+    >>> import torchhoi
+    >>> scene = torchhoi.Scene()
+    >>> _ = scene.add_ball("ball", torchhoi.Ball([0.0, 1.0, 0.0], [0.3, 0.0, 0.0]))   # radius 0.035 m
+    >>> _ = scene.add_plane("ground", torchhoi.Plane())
+    >>> trajectory = simulate(scene, 1.0)
+    >>> [(str(e.kind), e.other, round(float(e.time.detach()), 4)) for e in trajectory.events]  # sqrt(2 * 0.965 / 9.81)
+    [('plane', 'ground', 0.4436)]
+    >>> [round(v, 3) for v in trajectory.events[0].after.velocity.tolist()]   # restitution 0.8
+    [0.3, 3.481, 0.0]
+    >>> trajectory.events[0].time.backward()        # d t_c / d (every parameter), by the implicit function
+    >>> round(float(scene.balls["ball"].position.grad[1]), 4)   # -1 / v_c: start higher, land later
+    0.2298
     """
     t_end = scene.end_time if t_end is None else float(t_end)
     # the editor's detection: the story on the sampled part paths, its times refined by Newton

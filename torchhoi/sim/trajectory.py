@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import TYPE_CHECKING, Iterable, NamedTuple, Sequence
 
 import torch
 from torch import Tensor
@@ -24,7 +24,10 @@ from .contact import held_state
 from .detect import DetectedEvent, SegmentKind
 from .flight import AirForces, ballistic, ode_flight
 
-__all__ = ["BallState", "Event", "Story", "Trajectory"]
+if TYPE_CHECKING:
+    from .scene import Scene
+
+__all__ = ["BallState", "Event", "EventState", "Story", "Trajectory"]
 
 
 class BallState(NamedTuple):
@@ -50,28 +53,44 @@ class _Segment(NamedTuple):
     forces: AirForces | None = None  # an ODE flight (air forces) instead of the closed form
 
 
+class EventState(NamedTuple):
+    """A ball's ``position`` and ``velocity`` ``(3,)`` (m, m/s) just before or after an event."""
+
+    position: Tensor
+    velocity: Tensor
+
+
 @dataclass(frozen=True, eq=False)
 class Event:
     """An event of the differentiable trajectory: ``time`` is a tensor (value = the detected time,
     gradient = the implicit-function derivative); ``before`` / ``after`` are the ball's
-    ``(position, velocity)``; ``other_after`` the other ball's for ball-ball impacts."""
+    :class:`EventState`; ``other_before`` / ``other_after`` the other ball's for ball-ball impacts
+    (``None`` otherwise). ``kind`` is ``"plane"``, ``"collider"``, ``"ball"``, ``"catch"``,
+    ``"release"`` or ``"rest"``; ``other`` names the plane, collider, ball or grasp."""
 
     time: Tensor
     kind: str
     ball: str
     other: str
-    before: tuple[Tensor, Tensor]
-    after: tuple[Tensor, Tensor]
+    before: EventState
+    after: EventState
     rests: bool = False
     simultaneous: bool = False
-    other_after: tuple[Tensor, Tensor] | None = None
+    other_after: EventState | None = None
+    other_before: EventState | None = None
+
+    def __post_init__(self) -> None:  # (states given as plain pairs become records)
+        for name in ("before", "after", "other_before", "other_after"):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, EventState):
+                object.__setattr__(self, name, EventState(*value))
 
 
 class Story:
     """An event sequence up to a horizon, per ball: what edits compare before and after a step
     (:class:`Trajectory` is one; the fast edit path builds these from detection alone)."""
 
-    def __init__(self, balls, detected: list[DetectedEvent], t_end: float) -> None:
+    def __init__(self, balls: Iterable[str], detected: list[DetectedEvent], t_end: float) -> None:
         self.balls = list(balls)
         self.detected = detected
         self.t_end = t_end
@@ -117,9 +136,17 @@ class Story:
 
 
 class Trajectory(Story):
-    """The simulated scene: events in time order and the state of every ball at any time."""
+    """The simulated scene: events in time order and the state of every ball at any time.
 
-    def __init__(self, scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
+    >>> import torchhoi
+    >>> scene = torchhoi.Scene()
+    >>> _ = scene.add_ball("ball", torchhoi.Ball([0.0, 1.0, 0.0], [0.3, 0.0, 0.0]))
+    >>> state = torchhoi.simulate(scene, 1.0).state("ball", 0.2)     # a BallState at t = 0.2 s
+    >>> [round(v, 4) for v in state.position.tolist()], state.spin.shape
+    ([0.06, 0.8038, 0.0], torch.Size([3]))
+    """
+
+    def __init__(self, scene: Scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
                  t_end: float) -> None:
         super().__init__(segments, detected, t_end)
         self.scene = scene
@@ -193,7 +220,7 @@ class Trajectory(Story):
                 velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)
             elif s.kind == SegmentKind.HELD:  # rides on the hand: x = p + R o, and turns with it: q = q_hand q_hand(t0)^-1 q0
                 state = parts[id(s.point)]
-                x_held, v_held = held_state(state.position, state.rotation, state.linear_velocity,
+                x_held, v_held = held_state(state.position, state.rotation, state.velocity,
                                             state.angular_velocity, s.offset)
                 held = (index == k)[..., None]
                 position = torch.where(held, x_held, position)

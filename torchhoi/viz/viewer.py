@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import time
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 import torch
@@ -23,7 +24,10 @@ import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text renderer)
 from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
-from ..edit import BallState, Collision, EditError, Editor, PartState  # noqa: E402
+from ..edit import BallTarget, Collision, EditError, Editor, PartTarget  # noqa: E402
+
+if TYPE_CHECKING:
+    from ..sim import Scene
 
 __all__ = ["Viewer"]
 
@@ -48,7 +52,8 @@ class Viewer:
         trajectory_fps: samples per second of the ball trajectory polylines.
     """
 
-    def __init__(self, editor, *, off_screen: bool = False, window_size=(640, 480), msaa: bool = False,
+    def __init__(self, editor: Editor | Scene, *, off_screen: bool = False, window_size: tuple[int, int] = (640, 480),
+                 msaa: bool = False,
                  trajectory_fps: float = 60.0, interactive: bool = True) -> None:
         self.editor = editor if isinstance(editor, Editor) else Editor(editor)
         self.scene = self.editor.scene
@@ -247,13 +252,13 @@ class Viewer:
         self.panel.SetText(2, "\n".join(lines))
 
     # ------------------------------------------------------------------ edits (called by widgets, keys, tests)
-    def drag_ball(self, ball: str, target) -> None:
+    def drag_ball(self, ball: str, target: Tensor | Sequence[float]) -> None:
         """Drag ``ball`` at the current time toward ``target`` (x, y, z): one editor step."""
         name = f"drag:{ball}@{self.time:.4f}"
         target = [float(v) for v in target]
         if name not in self.editor.constraints:
             current = self._ball_now(ball)
-            self.editor.add(BallState(name, ball=ball, time=self.time, target=current))
+            self.editor.add(BallTarget(name, ball=ball, time=self.time, target=current))
         self.selected = ball
         try:
             self.last_report = self.editor.step({name: target}, label=f"drag {ball}")
@@ -262,7 +267,7 @@ class Viewer:
             self.message = f"refused: {exc}"
         self.refresh()
 
-    def drag_part(self, collider: str, target) -> None:
+    def drag_part(self, collider: str, target: Tensor | Sequence[float]) -> None:
         """Drag the body part carrying ``collider`` (its first point) at the current time toward
         ``target``: one editor step on the character's motion."""
         point = self.scene.colliders[collider].points[0]
@@ -272,7 +277,7 @@ class Viewer:
         if name not in self.editor.constraints:
             with torch.no_grad():
                 current = point.state(torch.tensor(self.time, dtype=D)).position.tolist()
-            self.editor.add(PartState(name, character=character, joint=joint, offset=point.offset.tolist(),
+            self.editor.add(PartTarget(name, character=character, joint=joint, part_offset=point.offset.tolist(),
                                       time=self.time, target=current))
         try:
             self.last_report = self.editor.step({name: [float(v) for v in target]}, label=f"drag {collider}")
@@ -282,6 +287,7 @@ class Viewer:
         self.refresh()
 
     def select_next_ball(self) -> None:
+        """Select the next ball (the one the pin key pins): the key ``n``."""
         names = list(self.scene.balls)
         if names:
             self.selected = names[(names.index(self.selected) + 1) % len(names)] if self.selected in names else names[0]
@@ -292,7 +298,7 @@ class Viewer:
         if self.selected is None:
             return
         x = self._ball_now(self.selected)
-        self.editor.add(BallState(f"pin:{self.selected}@{self.time:.4f}", ball=self.selected, time=self.time, target=x))
+        self.editor.add(BallTarget(f"pin:{self.selected}@{self.time:.4f}", ball=self.selected, time=self.time, target=x))
         self._residuals = self.editor.residuals()
         self._update_panel()
 
@@ -331,9 +337,11 @@ class Viewer:
         self.refresh()
 
     def undo(self) -> None:
+        """Undo the last edit step and redraw (the key ``u``)."""
         self._history_move(self.editor.undo)
 
     def redo(self) -> None:
+        """Redo the next edit step and redraw (the key ``r``)."""
         self._history_move(self.editor.redo)
 
     def _history_move(self, move) -> None:
@@ -344,6 +352,7 @@ class Viewer:
         self.refresh()
 
     def toggle_play(self) -> None:
+        """Start or stop playback (the space bar)."""
         self.playing = not self.playing
         if self.playing:
             self.plotter.add_timer_event(max_steps=10_000, duration=33, callback=self._tick)
@@ -360,11 +369,12 @@ class Viewer:
         self.plotter.render()
         return self.plotter.screenshot(return_img=True)
 
-    def show(self, **kwargs):
+    def show(self, **kwargs: Any) -> Any:
         """Open the window (or, in Jupyter, ``jupyter_backend="trame"``)."""
         return self.plotter.show(**kwargs)
 
     def close(self) -> None:
+        """Close the window and release the renderer."""
         self.plotter.close()
 
     def frames_per_second(self, n: int = 30) -> float:

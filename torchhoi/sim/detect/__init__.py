@@ -18,8 +18,13 @@ other) and reported as ``simultaneous``.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from .detector import _Detector
 from .events import DetectedEvent, EventKind, SegmentKind, SimulationError
+
+if TYPE_CHECKING:
+    from ..scene import Scene
 
 __all__ = ["DetectedEvent", "EventKind", "SegmentKind", "SimulationError", "detect_events", "track_events"]
 
@@ -56,7 +61,7 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
     return events if detector.verify(events) else None
 
 
-def detect_events(scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
+def detect_events(scene: Scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
                   max_events: int = 10_000, flight: str = "auto", exact: bool = True) -> list[DetectedEvent]:
     """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only).
     ``flight="ode"`` flies every ball by the ODE (else only balls with air forces).

@@ -334,4 +334,4 @@ class _Detector(_Search, _Refinement, _StoryCheck):
             x, v, w = self.paths.held_np(t, index, np.array(offset.tolist()))
             return (torch.from_numpy(x), torch.from_numpy(v), torch.from_numpy(w))
         s = self._point_state(index, t)
-        return (*held_state(s.position, s.rotation, s.linear_velocity, s.angular_velocity, offset), s.angular_velocity)
+        return (*held_state(s.position, s.rotation, s.velocity, s.angular_velocity, offset), s.angular_velocity)
