@@ -154,3 +154,21 @@ def test_write_bvh_expands_joints_with_fewer_rotation_channels(tmp_path):
     torch.testing.assert_close(b.end_site_positions, a.end_site_positions, atol=1e-9, rtol=0)
     with pytest.raises(ValueError, match="rotation_order must be one of"):
         torchhoi.write_bvh(out, skel, clip, rotation_order="XXY")
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+@pytest.mark.parametrize("clip_name", ["cmu_02_02_walk.bvh", "cmu_10_03_soccer_kick_daz.bvh"])
+def test_the_bvh_package_reads_every_dialect_in_every_order(tmp_path, clip_name, order):
+    """Both shipped dialects (MotionBuilder: CMU units, ZYX; DAZ: cm, ZXY) written in each single
+    order read back by the bvh package to the poses of the original file, to 1e-9 (file units)."""
+    skeleton, clip = torchhoi.read_bvh(torchhoi.data.path(clip_name))
+    clip = clip.trimmed(0, 40)
+    out = tmp_path / "one_order.bvh"
+    torchhoi.write_bvh(out, skeleton, clip, rotation_order=order)
+    want = skeleton.forward_kinematics(clip.dofs)
+    joints, data, frame_time = read_with_bvh_package(out)
+    assert {"".join(c[0] for c in j.channels if c.endswith("rotation")) for j in joints} == {order}
+    positions, _, sites = forward_kinematics(joints, data)
+    np.testing.assert_allclose(positions, want.positions.numpy(), atol=1e-9, rtol=0)
+    np.testing.assert_allclose(sites, want.end_site_positions.numpy(), atol=1e-9, rtol=0)
+    assert frame_time == pytest.approx(clip.frame_time, rel=1e-12)
