@@ -30,7 +30,8 @@ def world_to_display(viewer, point):
 def test_geometry_follows_simulation_and_kinematics(viewer):
     scene = viewer.scene
     names = set(viewer.plotter.actors)
-    assert {"ball:ball", "trail:ball", "collider:paddle:0", "skeleton:hand", "ground", "contacts"} <= names
+    assert {"ball:ball", "trail:ball", "collider:paddle:0", "skeleton:hand", "body:hand", "ghost:hand", "contacts",
+            "ghost_trail:ball"} | {f"plane:{p}" for p in scene.planes} <= names
     viewer.set_time(0.37)
     t = torch.tensor(0.37, dtype=D)
     with torch.no_grad():
@@ -133,3 +134,42 @@ def test_dragging_a_body_part_handle_changes_the_motion(viewer):
     with torch.no_grad():
         moved = point.state(torch.tensor(0.3, dtype=D)).position
     assert (moved - start).norm() > 1e-3
+
+
+def test_the_shaded_body_follows_the_joints_and_the_ghost_the_input_motion(viewer):
+    scene = viewer.scene
+    viewer.set_time(0.3)
+    t = torch.tensor(0.3, dtype=D)
+    body = viewer.bodies["hand"]
+    with torch.no_grad():
+        frames = scene.characters["hand"].kinematics(t, with_velocity=False)
+    R, p = frames.rotations.numpy()[body.owner], frames.positions.numpy()[body.owner]
+    want = p + np.einsum("vij,vj->vi", R, body.local_points)  # every vertex rides on its joint's frame
+    np.testing.assert_allclose(body.mesh.points, want, atol=1e-6)
+    normals = body.mesh.point_data["Normals"]
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
+    ghost_before = viewer.ghosts["hand"][0].mesh.points.copy()
+    np.testing.assert_allclose(ghost_before, body.mesh.points, atol=1e-6)  # nothing edited yet
+    x = viewer.trajectory.state("ball", t).position.detach()
+    viewer.drag_ball("ball", (x + torch.tensor([0.0, 0.05, 0.0], dtype=D)).tolist())
+    assert viewer.last_report.accepted
+    viewer.set_time(0.3)
+    np.testing.assert_allclose(viewer.ghosts["hand"][0].mesh.points, ghost_before, atol=1e-12)  # the input stays
+    assert np.abs(body.mesh.points - ghost_before).max() > 1e-4  # the edited body moved
+    ghost_path = viewer.ghost_trails["ball"].points
+    assert np.abs(viewer.trail_meshes["ball"].points - ghost_path).max() > 1e-3
+
+
+def test_capsule_and_box_colliders_are_drawn_as_what_they_are():
+    from torchhoi.viz.geometry import box_matrix, capsule_shaft, placed, unit_cube, unit_cylinder
+    a, b = np.array([0.1, 0.2, 0.3]), np.array([0.5, -0.1, 0.9])
+    shaft = placed(unit_cylinder(), capsule_shaft(a, b, 0.04))
+    axis = (b - a) / np.linalg.norm(b - a)
+    rel = shaft.points - a
+    along = rel @ axis
+    assert along.min() == pytest.approx(0.0, abs=1e-6) and along.max() == pytest.approx(np.linalg.norm(b - a), abs=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(rel - np.outer(along, axis), axis=1), 0.04, atol=1e-6)
+    c = np.array([1.0, 1.0, 0.0])
+    faces = [c + [0.2, 0, 0], c + [0, 0.1, 0], c + [0, 0, 0.05]]
+    box = placed(unit_cube(), box_matrix(c, faces))
+    np.testing.assert_allclose(box.bounds, [0.8, 1.2, 0.9, 1.1, -0.05, 0.05], atol=1e-6)

@@ -11,6 +11,7 @@ MSAA off by default (4x faster on llvmpipe, DESIGN.md section 2 item 8).
 """
 from __future__ import annotations
 
+import copy
 import os
 import time
 from typing import TYPE_CHECKING, Any, Sequence
@@ -25,6 +26,8 @@ import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text r
 from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
 from ..edit import BallTarget, Collision, EditError, Editor, PartTarget  # noqa: E402
+from .body import BodyMesh  # noqa: E402
+from .geometry import box_matrix, capsule_shaft, plane_patch, unit_cube, unit_cylinder  # noqa: E402
 
 if TYPE_CHECKING:
     from ..sim import Scene
@@ -47,58 +50,97 @@ class Viewer:
     Args:
         editor: the :class:`~torchhoi.edit.Editor` (or a scene, for which one is made).
         off_screen: render without a window (tests, movies, CI).
-        window_size: pixels.
+        window_size: pixels (when the viewer makes its plotter).
         msaa: multi-sample anti-aliasing (prettier, slower).
         trajectory_fps: samples per second of the ball trajectory polylines.
+        interactive: add the handles, the time slider and the keys.
+        plotter: draw into this ``pyvista.Plotter`` (a user's own scene) instead of a new one.
+        body: ``"shaded"`` (capsules per bone, a head, hands: :class:`~torchhoi.viz.body.BodyMesh`)
+            or ``"sticks"`` (the skeleton's bones as lines).
+        ghost: also draw the scene as it was when the viewer was made (translucent bodies, grey
+            ball paths): before and after in one picture.
+        panel: the corner text (time, keys, residuals, the last step).
     """
 
     def __init__(self, editor: Editor | Scene, *, off_screen: bool = False, window_size: tuple[int, int] = (640, 480),
-                 msaa: bool = False,
-                 trajectory_fps: float = 60.0, interactive: bool = True) -> None:
+                 msaa: bool = False, trajectory_fps: float = 60.0, interactive: bool = True,
+                 plotter: pv.Plotter | None = None, body: str = "shaded", ghost: bool = True,
+                 panel: bool = True) -> None:
+        if body not in ("shaded", "sticks"):
+            raise ValueError(f"body must be 'shaded' or 'sticks', got {body!r}")
         self.editor = editor if isinstance(editor, Editor) else Editor(editor)
         self.scene = self.editor.scene
-        self.plotter = pv.Plotter(off_screen=off_screen, window_size=list(window_size))
+        self.plotter = plotter if plotter is not None else pv.Plotter(off_screen=off_screen,
+                                                                      window_size=list(window_size))
         # VTK's default text backend sends strings to matplotlib's mathtext when matplotlib is
         # installed, and the corner panel fits its font size by rendering its text many times:
         # a changed panel then costs ~200 ms a frame, with FreeType ~2 ms (the panel has no TeX)
         vtkTextRenderer.GetInstance().SetDefaultBackend(vtkTextRenderer.FreeType)
-        if not msaa:
+        if not msaa and plotter is None:
             self.plotter.disable_anti_aliasing()
         self.trajectory_fps = float(trajectory_fps)
+        self.body_style = body
         self.time = self.scene.start_time
         self.selected: str | None = next(iter(self.scene.balls), None)
         self.last_report = None
         self.message = ""
         self.playing = False
         self.ball_actors, self.collider_actors, self.bone_meshes, self.trail_meshes = {}, {}, {}, {}
+        self.bodies: dict[str, BodyMesh] = {}
+        self.ghosts: dict[str, tuple[BodyMesh, object]] = {}  # (mesh, the motion as it was)
+        self.ghost_trails: dict[str, pv.PolyData] = {}
+        self.collider_meshes: dict[str, dict[str, tuple[pv.PolyData, object]]] = {}
         self._trajectory = None
-        self._build()
+        self._reserved_bottom = 0.16 if interactive else 0.0  # the picture's share under the time slider
+        self._build(ghost)
         self.refresh()
         self.frame_camera()
+        self.panel.SetVisibility(bool(panel))
         if interactive:
             self._add_interaction()
 
     # ------------------------------------------------------------------ building
-    def _build(self) -> None:
+    def _build(self, ghost: bool) -> None:
         p = self.plotter
-        p.set_background("white")
-        self.ground = pv.Plane(center=(0, 0, 0), direction=(0, 1, 0), i_size=12, j_size=12)
-        p.add_mesh(self.ground, color="#d8d8d0", name="ground")
+        p.set_background("white", top="#dde4ee")
+        p.enable_lightkit()
+        start, end = self.scene.start_time, self.editor.t_end
+        for name, plane in self.scene.planes.items():  # sized and placed by frame_camera
+            mesh = plane_patch(plane.unit_normal().detach().numpy(), 0.0, np.zeros(3), 1.0)
+            self.bone_meshes[f"plane:{name}"] = mesh
+            p.add_mesh(mesh, color="#d8d8d0", ambient=0.2, name=f"plane:{name}")
         for k, (name, ball) in enumerate(self.scene.balls.items()):
             colour = _BALL_COLOURS[k % len(_BALL_COLOURS)]
             self.ball_actors[name] = p.add_mesh(pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16),
-                                                color=colour, name=f"ball:{name}")
+                                                color=colour, smooth_shading=True, specular=0.4, name=f"ball:{name}")
             trail = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
             self.trail_meshes[name] = trail
-            p.add_mesh(trail, color=colour, line_width=2, name=f"trail:{name}")
-        for name, collider in self.scene.colliders.items():  # each as its wireframe says
+            p.add_mesh(trail, color=colour, line_width=3, name=f"trail:{name}")
+        if ghost and self.scene.balls:  # the balls' paths as they are now, kept as they are
+            n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
+            with torch.no_grad():
+                paths = self.editor.ball_paths(torch.linspace(start, end, n, dtype=D))
+            for name, path in paths.items():
+                mesh = pv.PolyData(path.numpy(), lines=np.concatenate([[n], np.arange(n)]))
+                self.ghost_trails[name] = mesh
+                p.add_mesh(mesh, color="#9a9a9a", line_width=2, opacity=0.7, name=f"ghost_trail:{name}")
+        for name, collider in self.scene.colliders.items():  # each as what it is
             vertices, edges = collider.wireframe([np.zeros(3)] * len(collider.points))
-            actors = [p.add_mesh(pv.Sphere(radius=collider.radius, theta_resolution=16, phi_resolution=12),
-                                 color="steelblue", opacity=0.6, name=f"collider:{name}:{k}")
-                      for k in range(len(vertices))] if collider.radius > 0 else []
-            if edges:
+            shape = type(collider).__name__
+            if shape == "BoxCollider":
+                mesh = unit_cube()
+                actors = [p.add_mesh(mesh, color="steelblue", opacity=0.75, smooth_shading=False,
+                                     name=f"collider:{name}:box")]
+            else:
+                actors = [p.add_mesh(pv.Sphere(radius=collider.radius, theta_resolution=16, phi_resolution=12),
+                                     color="steelblue", opacity=0.6, smooth_shading=True, name=f"collider:{name}:{k}")
+                          for k in range(len(vertices))] if collider.radius > 0 else []
+                if edges:
+                    actors.append(p.add_mesh(unit_cylinder(), color="steelblue", opacity=0.6, smooth_shading=True,
+                                             name=f"collider:{name}:shaft"))
+            if edges:  # the wireframe's edges too (a box's, a capsule's axis): what tests and users read
                 shaft = pv.PolyData(np.zeros((len(vertices), 3)), lines=np.array([x for i, j in edges for x in (2, i, j)]))
-                p.add_mesh(shaft, color="steelblue", line_width=6, name=f"collider:{name}:shaft")
+                p.add_mesh(shaft, color="#2a4a6a", line_width=2, name=f"collider:{name}:edges")
                 self.bone_meshes[f"shaft:{name}"] = shaft
             self.collider_actors[name] = actors
         for name, motion in self.scene.characters.items():
@@ -110,37 +152,97 @@ class Viewer:
             bones = pv.PolyData(np.zeros((skeleton.n_joints + skeleton.n_end_sites, 3)),
                                 lines=np.array(lines + sites, dtype=np.int64))
             self.bone_meshes[f"character:{name}"] = bones
-            p.add_mesh(bones, color="#404048", line_width=5, name=f"skeleton:{name}")
+            sticks = p.add_mesh(bones, color="#404048", line_width=5, name=f"skeleton:{name}")
+            if self.body_style == "shaded":
+                sticks.SetVisibility(False)
+                self.bodies[name] = BodyMesh(skeleton)
+                p.add_mesh(self.bodies[name].mesh, color="#7f95b5", smooth_shading=True, specular=0.25,
+                           name=f"body:{name}")
+            if ghost:
+                mesh = BodyMesh(skeleton)
+                self.ghosts[name] = (mesh, copy.deepcopy(motion).requires_grad_(False))
+                p.add_mesh(mesh.mesh, color="#b0b0b0", opacity=0.3, smooth_shading=True, name=f"ghost:{name}")
         self.markers = pv.PolyData(np.zeros((1, 3)))
-        p.add_mesh(self.markers, color="crimson", point_size=9, render_points_as_spheres=True, name="contacts")
+        p.add_mesh(self.markers, color="crimson", point_size=10, render_points_as_spheres=True, name="contacts")
         self.panel = p.add_text("", position="upper_left", font_size=9, color="black", name="panel")
 
-    def frame_camera(self) -> None:
-        """A camera preset that frames the ball trajectories and the characters over the whole
-        clip, seen from the front-left and a little above."""
+    def action_points(self) -> tuple[np.ndarray, list[np.ndarray]]:
+        """What the camera frames: every point ``(N, 3)`` (the characters' joints over the whole
+        horizon, every ball's whole path and the ghost's; paths beyond 60 m of the characters, a
+        ball thrown off to nowhere, left out) and each character's joints ``(M, 3)``."""
+        start, end = self.scene.start_time, self.editor.t_end
         bodies = []
         with torch.no_grad():
             for motion in self.scene.characters.values():
-                start, end = motion.time_range
                 frames = motion.kinematics(torch.linspace(start, end, 9, dtype=D), with_velocity=False)
-                bodies.append(frames.positions.reshape(-1, 3).numpy())
-        trails = np.concatenate([m.points for m in self.trail_meshes.values()]) if self.trail_meshes else \
-            np.zeros((0, 3))
-        if bodies:  # balls that fly far away (a crude throw) should not shrink the characters
+                bodies.append(torch.cat([frames.positions, frames.end_site_positions], -2).reshape(-1, 3).numpy())
+        meshes = list(self.trail_meshes.values()) + list(self.ghost_trails.values())
+        trails = np.concatenate([m.points for m in meshes]) if meshes else np.zeros((0, 3))
+        if bodies:
             b = np.concatenate(bodies)
-            near = np.all((trails > b.min(0) - 4.0) & (trails < b.max(0) + 4.0), axis=1)
-            trails = trails[near]
+            trails = trails[np.all((trails > b.min(0) - 60.0) & (trails < b.max(0) + 60.0), axis=1)]
         pts = np.concatenate(bodies + [trails]) if bodies or trails.size else np.zeros((1, 3))
+        return pts, bodies
+
+    def _camera_fit(self, pts: np.ndarray, centre: np.ndarray, view: np.ndarray, margin: float) -> float:
+        """The distance from ``centre`` along ``view`` at which every point is inside the picture
+        (above the time slider's strip in an interactive window)."""
+        camera = self.plotter.camera
+        width, height = self.plotter.window_size
+        height = height * (1.0 - self._reserved_bottom)
+        half_v = np.radians(camera.view_angle) / 2
+        half_h = np.arctan(np.tan(half_v) * width / max(height, 1))
+        right = np.cross(np.array([0.0, 1.0, 0.0]), view)
+        right /= np.linalg.norm(right)
+        true_up = np.cross(view, right)
+        rel = pts - centre
+        depth = rel @ view  # a pinhole camera: the point's offset over its distance from the eye
+        need = np.maximum(np.abs(rel @ right) / np.tan(half_h), np.abs(rel @ true_up) / np.tan(half_v)) + depth
+        return margin * float(max(need.max(), 1.0))
+
+    def frame_camera(self, direction: Sequence[float] | None = None, *, margin: float = 1.08,
+                     elevation: float = 0.42) -> None:
+        """Frame the action (:meth:`action_points`): every ball's whole path and the characters
+        inside the picture, looking at the action's centre from ``direction``, at the distance
+        that fits the window's aspect and view angle with ``margin``. Without ``direction``, of 16
+        directions around (``elevation``: how far up the camera looks from) the one that shows the
+        characters largest (a kick's long flight is seen from behind the kicker, a juggler from
+        the front-left). The scene's planes are sized to the action."""
+        pts, bodies = self.action_points()
         lo, hi = pts.min(0), pts.max(0)
         centre = (lo + hi) / 2
-        size = float(np.linalg.norm(hi - lo)) + 0.5
-        self.plotter.camera.focal_point = centre.tolist()
-        self.plotter.camera.position = (centre + size * np.array([0.9, 0.6, 1.25])).tolist()
-        self.plotter.camera.up = (0.0, 1.0, 0.0)
         self.plotter.camera.view_angle = 30.0
-        extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 2.0
-        self.ground.copy_from(pv.Plane(center=(centre[0], 0.0, centre[2]), direction=(0, 1, 0), i_size=extent,
-                                       j_size=extent))
+        if direction is not None:
+            views = [np.asarray(direction, dtype=float)]
+        else:  # (the front-left first: it wins ties)
+            angles = np.radians(35.0) + np.arange(16) * (2 * np.pi / 16)
+            views = [np.array([np.sin(a), elevation, np.cos(a)]) for a in angles]
+        best = None
+        for view in views:
+            view = view / np.linalg.norm(view)
+            distance = self._camera_fit(pts, centre, view, margin)
+            eye = centre + distance * view
+            score = sum(float(np.linalg.norm(b.max(0) - b.min(0))) / float(np.linalg.norm(b.mean(0) - eye))
+                        for b in bodies) if bodies else -distance
+            if best is None or score > best[0] + 1e-9:
+                best = (score, eye)
+        camera = self.plotter.camera
+        eye = best[1]
+        if self._reserved_bottom:  # lift the picture above the slider: move the camera down
+            view = (eye - centre) / np.linalg.norm(eye - centre)
+            right = np.cross(np.array([0.0, 1.0, 0.0]), view)
+            down = -np.cross(view, right / np.linalg.norm(right))
+            shift = np.linalg.norm(eye - centre) * np.tan(np.radians(camera.view_angle) / 2) * self._reserved_bottom
+            centre, eye = centre + shift * down, eye + shift * down
+        camera.focal_point = centre.tolist()
+        camera.position = eye.tolist()
+        camera.up = (0.0, 1.0, 0.0)
+        extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 3.0
+        for name, plane in self.scene.planes.items():
+            patch = plane_patch(plane.unit_normal().detach().numpy(), float(plane.offset.detach() /
+                                torch.linalg.vector_norm(plane.normal.detach())), centre, extent)
+            self.bone_meshes[f"plane:{name}"].copy_from(patch)
+        self.plotter.reset_camera_clipping_range()
 
     def _add_interaction(self) -> None:
         p = self.plotter
@@ -199,12 +301,19 @@ class Viewer:
         return self._trajectory
 
     def _poses(self, t: Tensor) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Joint and end-site positions per character and collider centres per collider at ``t``:
-        one forward-kinematics pass per character, the colliders' points read off its frames."""
+        """Joint and end-site positions per character and collider points per collider at ``t``
+        (one forward-kinematics pass per character, the colliders' points read off its frames);
+        the shaded bodies and ghosts are posed on the way."""
         bones, centres = {}, {}
         for name, motion in self.scene.characters.items():
             frames = motion.kinematics(t, with_velocity=False)
             bones[name] = torch.cat([frames.positions, frames.end_site_positions]).numpy()
+            if name in self.bodies:
+                self.bodies[name].pose(frames.positions.numpy(), frames.rotations.numpy())
+            if name in self.ghosts:
+                mesh, before = self.ghosts[name]
+                old = before.kinematics(t, with_velocity=False)
+                mesh.pose(old.positions.numpy(), old.rotations.numpy())
             for cname, collider in self.scene.colliders.items():
                 if collider.points[0].motion is motion:  # a collider's points ride on one motion
                     joints = [p.joint for p in collider.points]
@@ -224,9 +333,16 @@ class Viewer:
         for name, actor in self.ball_actors.items():
             actor.user_matrix = _translation(balls[name])
         for name, points in centres.items():
-            vertices = np.array(self.scene.colliders[name].wireframe(list(points))[0])
-            for actor, c in zip(self.collider_actors[name], vertices):
-                actor.user_matrix = _translation(c)
+            collider = self.scene.colliders[name]
+            vertices = np.array(collider.wireframe(list(points))[0])
+            actors = self.collider_actors[name]
+            if type(collider).__name__ == "BoxCollider":
+                actors[0].user_matrix = box_matrix(points[0], points[1:])
+            else:
+                for actor, c in zip(actors, vertices):
+                    actor.user_matrix = _translation(c)
+                if len(points) == 2:  # a capsule's shaft
+                    actors[-1].user_matrix = capsule_shaft(points[0], points[1], collider.radius)
             if f"shaft:{name}" in self.bone_meshes:
                 self.bone_meshes[f"shaft:{name}"].points[:] = vertices
         for name, pts in bones.items():
