@@ -1,5 +1,7 @@
 """The README's main job: the demo edits the built-in scenes and writes its files."""
 import json
+from html.parser import HTMLParser
+from pathlib import Path
 
 import torchhoi
 from torchhoi.cli import main
@@ -7,7 +9,7 @@ from torchhoi.demo import run_demo
 
 
 def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
-    assert main(["demo", "kick", "--out", str(tmp_path), "--fps", "3"]) == 0
+    assert main(["demo", "kick", "--out", str(tmp_path)]) == 0
     assert "kick:" in capsys.readouterr().out
     report = json.loads((tmp_path / "report.json").read_text())
     kick = report["scenes"]["kick"]
@@ -15,6 +17,18 @@ def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
     assert kick["n_contacts"] >= 1 and kick["n_controls"] > 1000 and kick["n_constraints"] == 2
     for f in kick["files"]:
         assert (tmp_path / "kick" / f.split("/")[-1]).stat().st_size > 0
+    names = {Path(f).name for f in kick["files"]}
+    assert {"after.mp4", "before_after.mp4", "after.gif", "before.gif", "contacts.png", "scene.npz"} <= names
+    import imageio.v3 as iio
+    for movie in ("after.mp4", "before_after.mp4"):
+        meta = iio.immeta(tmp_path / "kick" / movie, plugin="pyav") if _has_pyav() else \
+            iio.immeta(tmp_path / "kick" / movie)
+        frame = iio.imread(tmp_path / "kick" / movie, index=10)
+        assert frame.shape == (720, 1280, 3) and frame.std() > 5  # 1280x720, not blank
+        assert meta["fps"] >= 30
+    framing = kick["framing"]
+    assert framing["not_blank"] and framing["paths_inside"] and framing["body_fraction"] > 0.005
+    _check_index(tmp_path)
     skel, clip = torchhoi.read_bvh(tmp_path / "kick" / "kicker.bvh", scale=1.0)  # (exports are in metres)
     assert skel.n_joints == 43 and clip.n_frames > 100
 
@@ -26,3 +40,32 @@ def test_every_scripted_session_ends_with_its_constraints_satisfied(tmp_path):
         assert r["max_residual"] <= 1e-6, name
         assert r["accepted_steps"] == r["edit_steps"], name
     assert main(["demo", "nosuch", "--out", str(tmp_path)]) == 2
+
+
+def _has_pyav() -> bool:
+    try:
+        import av  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class _Links(HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.links: list[str] = []
+        self.tags: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        self.links += [v for k, v in attrs if k in ("href", "src") and v and not v.startswith("#")]
+
+
+def _check_index(out: Path) -> None:
+    """index.html parses, shows the videos and the timelines, and every link resolves to a file."""
+    page = _Links()
+    page.feed((out / "index.html").read_text())
+    assert page.tags.count("video") >= 2 and "img" in page.tags
+    assert page.links
+    for link in page.links:
+        assert (out / link).is_file(), link

@@ -173,3 +173,51 @@ def test_capsule_and_box_colliders_are_drawn_as_what_they_are():
     faces = [c + [0.2, 0, 0], c + [0, 0.1, 0], c + [0, 0, 0.05]]
     box = placed(unit_cube(), box_matrix(c, faces))
     np.testing.assert_allclose(box.bounds, [0.8, 1.2, 0.9, 1.1, -0.05, 0.05], atol=1e-6)
+
+
+def test_composing_into_a_users_plotter_renders_the_viewers_pixels():
+    import pyvista as pv
+    own = viz.Viewer(Editor(paddle_scene(), 1.0), off_screen=True, interactive=False, panel=False)
+    mine = pv.Plotter(off_screen=True, window_size=[640, 480])
+    mine.disable_anti_aliasing()
+    composed = viz.Viewer(Editor(paddle_scene(), 1.0), plotter=mine, interactive=False, panel=False)
+    try:
+        assert composed.plotter is mine
+        a, b = own.render().astype(int), composed.render().astype(int)
+        assert a.shape == b.shape and a.std() > 10
+        assert (np.abs(a - b).sum(-1) > 30).mean() < 1e-3  # the same picture
+        meshes = composed.meshes(0.4)
+        assert {"body:hand", "ball:ball", "trail:ball", "collider:paddle"} <= set(meshes)
+        with torch.no_grad():
+            x = composed.editor.ball_paths(torch.tensor([0.4], dtype=D))["ball"][0].numpy()
+        np.testing.assert_allclose(meshes["ball:ball"].center, x, atol=1e-6)
+        users = pv.Plotter(off_screen=True, window_size=[320, 240])
+        for mesh in meshes.values():
+            users.add_mesh(mesh)
+        assert users.screenshot(return_img=True).std() > 5  # plain meshes a user's scene can show
+        users.close()
+    finally:
+        own.close()
+        composed.close()
+
+
+def test_the_camera_frames_every_ball_path_and_a_large_enough_juggler():
+    from torchhoi.scenes import SCENES
+    entry = SCENES["juggling"]
+    viewer = viz.Viewer(Editor(entry.build(), entry.horizon), off_screen=True, window_size=(1280, 720),
+                        interactive=False, panel=False)
+    try:
+        report = viz.framing(viewer, 0.5 * entry.horizon)
+        assert report["not_blank"] and report["paths_inside"]
+        assert report["body_fraction"] >= 0.05  # the juggler covers at least 5% of the picture
+    finally:
+        viewer.close()
+
+
+def test_the_contact_timeline_shows_the_story_before_and_after(tmp_path):
+    import imageio.v3 as iio
+    editor = Editor(paddle_scene(), 1.0)
+    before = list(editor.trajectory().events)
+    path = viz.contact_timeline(tmp_path / "contacts.png", ["ball"], before, before, horizon=(0.0, 1.0))
+    image = iio.imread(path)
+    assert image.shape[1] == 1280 and image[..., :3].std() > 5

@@ -2,9 +2,12 @@
 
 Each drag is what releasing the sphere widget does (``Viewer.drag_ball``: one editor step, then
 ``refresh``: the trajectory, the trails and the pose at the current time) followed by one render
-at the viewer's size (off-screen, EGL, MSAA off). Keys per scene: ``drag_to_frame_ms`` (median
-over the drags), ``step_ms`` (the editor step inside it), ``refresh_ms`` (the rest of
-``drag_ball``), ``render_ms``, ``accepted`` (steps the editor took), ``window``.
+at the viewer's size (off-screen, EGL, MSAA off; shaded body and ghost on, as the viewer opens).
+Keys per scene: ``drag_to_frame_ms`` (median over the drags), ``step_ms`` (the editor step inside
+it), ``refresh_ms`` (the rest of ``drag_ball``), ``render_ms``, ``accepted`` (steps the editor
+took), ``window``; then ``redraw_fps`` (scrubbing time over the horizon: pose and render, at
+``redraw_window``, 1280x720 by default), ``redraw_fps_sticks`` (the same with stick bodies and no
+ghost, side by side), ``n_actors``.
 
 The drags move the ball's target by ``spacing`` m a drag, up and down in turn around its place
 at ``time`` (a hand on a mouse moving a handle a little, released each time), on the scene as
@@ -21,7 +24,7 @@ D = torch.float64
 
 
 def bench_viewer(name: str = "juggling", *, drags: int = 12, at: float = 0.6, spacing: float = 0.01,
-                 window=(640, 480), ball: str | None = None) -> dict:
+                 window=(640, 480), ball: str | None = None, redraw_window=(1280, 720), redraw_frames: int = 30) -> dict:
     from torchhoi.edit import Editor
     from torchhoi.scenes import SCENES
     from torchhoi.viz import Viewer
@@ -52,7 +55,18 @@ def bench_viewer(name: str = "juggling", *, drags: int = 12, at: float = 0.6, sp
     def median(key: str) -> float:
         return round(statistics.median(r[key] for r in rows), 2)
 
+    redraw = {}
+    for style, ghost in (("shaded", True), ("sticks", False)):
+        viewer = Viewer(Editor(entry.build(), entry.horizon), off_screen=True, window_size=redraw_window,
+                        interactive=False, body=style, ghost=ghost)
+        try:
+            viewer.render()
+            redraw[style] = (viewer.frames_per_second(redraw_frames), len(viewer.plotter.actors))
+        finally:
+            viewer.close()
     return {"scene": name, "ball": ball, "time": at, "drags": drags, "window": list(window),
+            "redraw_window": list(redraw_window), "redraw_fps": round(redraw["shaded"][0], 1),
+            "redraw_fps_sticks": round(redraw["sticks"][0], 1), "n_actors": redraw["shaded"][1],
             "drag_to_frame_ms": median("total"), "step_ms": median("step"), "refresh_ms": median("refresh"),
             "render_ms": median("render"), "accepted": sum(r["accepted"] for r in rows),
             "drag_to_frame_ms_all": [round(r["total"], 1) for r in rows], "threads": torch.get_num_threads()}

@@ -101,8 +101,9 @@ def main(argv: list[str] | None = None) -> int:
     demo = sub.add_parser("demo", help="edit the built-in scenes with their scripted sessions, render before/after")
     demo.add_argument("scenes", nargs="*", help="scene names (default: all; see render --list)")
     demo.add_argument("--out", type=Path, default=Path("out"), help="output folder")
-    demo.add_argument("--no-video", action="store_true", help="skip the GIFs")
-    demo.add_argument("--fps", type=float, default=12.0, help="GIF frame rate")
+    demo.add_argument("--no-video", action="store_true", help="skip the movies")
+    demo.add_argument("--fps", type=float, default=30.0, help="movie frame rate")
+    demo.add_argument("--size", default="1280x720", help="movie size, WIDTHxHEIGHT pixels")
     rend = sub.add_parser("render", help="render a built-in scene off-screen to PNG (and GIF)")
     rend.add_argument("scene", nargs="?", help="built-in scene name (see --list)")
     rend.add_argument("--list", action="store_true", help="name the built-in scenes")
@@ -120,7 +121,13 @@ def main(argv: list[str] | None = None) -> int:
         from .demo import run_demo
 
         try:
-            report = run_demo(args.scenes, args.out, video=not args.no_video, fps=args.fps)
+            width, height = (int(v) for v in args.size.lower().split("x"))
+        except ValueError:
+            print(f"error: --size must be WIDTHxHEIGHT, got {args.size!r}")
+            return 2
+        try:
+            report = run_demo(args.scenes, args.out, video=not args.no_video, fps=args.fps, width=width,
+                              height=height)
         except KeyError as exc:
             print(f"error: {exc.args[0]}")
             return 2
@@ -128,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}: {r['edit_steps']} edit steps ({r['accepted_steps']} accepted, median "
                   f"{r['step_ms_median']:.0f} ms), {r['n_contacts']} contacts, {r['n_controls']} controls, "
                   f"max residual {r['max_residual']:.2e}")
-        print(f"wrote {report['report']}")
+        print(f"wrote {report['report']} and {report['index']}")
         return 0
     if args.command == "info":
         status = 0

@@ -1,14 +1,20 @@
 """``python -m torchhoi demo``: edit built-in scenes with their scripted sessions and render them.
 
 For each scene: simulate the input, run its scripted edit session (``torchhoi.scenes.SCENES``),
-then write ``before.gif`` / ``after.gif`` (or MP4), each character's edited motion as BVH, the
-ball trajectories and events as CSV, and one ``report.json`` for all scenes (``n_controls``,
-``n_contacts``, ``n_constraints``, ``max_residual``, ``edit_steps``, ``step_ms_median`` and the
-files written). Headless; shows progress; Ctrl-C during a movie keeps the frames rendered.
+then write ``after.mp4`` (the edited scene, 1280x720 at 30 fps by default), ``before_after.mp4``
+(the same with a translucent ghost of the input: bodies and ball paths), small ``before.gif`` /
+``after.gif`` previews, ``contacts.png`` (the contact timeline before and after), each
+character's edited motion as BVH, the balls and events as CSV, the scene as NPZ; then one
+``report.json`` for all scenes (``n_controls``, ``n_contacts``, ``n_constraints``,
+``max_residual``, ``edit_steps``, ``step_ms_median``, the framing of the after movie, the files)
+and ``index.html``, a page with the videos, the timelines and the numbers. Headless; shows
+progress; Ctrl-C during a movie keeps the frames rendered.
 """
 from __future__ import annotations
 
+import html
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -18,15 +24,15 @@ from tqdm import tqdm
 from .edit import Editor, export_balls_csv, export_bvh, export_events_csv, export_npz
 from .scenes import SCENES
 
-__all__ = ["run_demo"]
+__all__ = ["run_demo", "write_index"]
 
 
 def _count_contacts(editor: Editor) -> int:
     return sum(kind in ("collider", "catch", "ball") for kind, _, _ in editor.trajectory().signature)
 
 
-def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: float = 12.0, width: int = 480,
-             height: int = 360, progress: bool = True) -> dict:
+def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: float = 30.0, width: int = 1280,
+             height: int = 720, preview_fps: float = 12.0, progress: bool = True) -> dict:
     """Run the demo for ``names`` (default: every built-in scene) into ``out``; returns the report."""
     names = list(SCENES) if not names else names
     unknown = [n for n in names if n not in SCENES]
@@ -39,24 +45,39 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
         folder = out / name
         folder.mkdir(exist_ok=True)
         editor = Editor(entry.build(), entry.horizon)
+        before = list(editor.trajectory().events)
         files: list[str] = []
         viewer = None
         if video:
             from .viz import Viewer, export_movie
 
-            viewer = Viewer(editor, off_screen=True, interactive=False, window_size=(width, height))
-            export_movie(viewer, folder / "before.gif", fps=fps, progress=progress)
+            viewer = Viewer(editor, off_screen=True, interactive=False, window_size=(width, height), panel=False)
+            viewer.show_ghost(False)
+            export_movie(viewer, folder / "before.gif", fps=preview_fps, downsample=3, progress=progress)
             files.append(str(folder / "before.gif"))
         began = time.perf_counter()
         reports = entry.script(editor)
         seconds = time.perf_counter() - began
         residuals = editor.residuals()
+        framing = None
         if viewer is not None:
+            from .viz import framing as framing_of
+
             viewer.refresh()
             viewer.frame_camera()
-            export_movie(viewer, folder / "after.gif", fps=fps, progress=progress)
-            files.append(str(folder / "after.gif"))
+            for file, ghost, kwargs in (("after.mp4", False, {"fps": fps}), ("before_after.mp4", True, {"fps": fps}),
+                                        ("after.gif", False, {"fps": preview_fps, "downsample": 3})):
+                viewer.show_ghost(ghost)
+                export_movie(viewer, folder / file, progress=progress, **kwargs)
+                files.append(str(folder / file))
+            viewer.show_ghost(False)
+            framing = framing_of(viewer, 0.5 * (editor.scene.start_time + editor.t_end))
             viewer.close()
+        from .viz.timeline import contact_timeline
+
+        contact_timeline(folder / "contacts.png", list(editor.scene.balls), editor.trajectory().events, before,
+                         horizon=(editor.scene.start_time, editor.t_end), title=f"{name}: contacts before and after")
+        files.append(str(folder / "contacts.png"))
         for character in editor.scene.characters:
             path = folder / f"{character}.bvh"
             export_bvh(editor, character, path)
@@ -76,9 +97,48 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
             "accepted_steps": sum(r.accepted for r in reports),
             "step_ms_median": statistics.median(r.milliseconds for r in reports) if reports else 0.0,
             "edit_seconds": seconds,
+            "framing": framing,
             "files": files,
         }
     path = out / "report.json"
     path.write_text(json.dumps(report, indent=2))
     report["report"] = str(path)
+    report["index"] = str(write_index(out, report))
     return report
+
+
+def write_index(out: Path, report: dict) -> Path:
+    """``out/index.html``: per scene its description, the videos, the contact timeline, the
+    numbers and links to every file (relative links: the folder can be moved or served as is)."""
+    def rel(file: str) -> str:
+        return html.escape(os.path.relpath(file, out).replace(os.sep, "/"), quote=True)
+
+    parts = ["<!DOCTYPE html>", "<html lang=\"en\"><head><meta charset=\"utf-8\"><title>torchhoi demo</title>",
+             "<style>body{font-family:sans-serif;max-width:1320px;margin:auto;padding:1em}video,img{max-width:100%}"
+             "table{border-collapse:collapse}td{padding:2px 10px}</style></head><body>",
+             "<h1>torchhoi demo</h1>", "<p>Each built-in scene edited by its scripted session. "
+             "<a href=\"report.json\">report.json</a></p>"]
+    for name, r in report["scenes"].items():
+        files = r["files"]
+        parts.append(f"<h2 id=\"{html.escape(name)}\">{html.escape(name)}</h2><p>{html.escape(r['about'])}</p>")
+        for movie in ("after.mp4", "before_after.mp4"):
+            found = [f for f in files if f.endswith(os.sep + movie) or f.endswith("/" + movie)]
+            if found:
+                label = "after the edit" if movie == "after.mp4" else "after, with the input as a ghost"
+                parts.append(f"<h3>{label}</h3><video controls loop muted src=\"{rel(found[0])}\"></video>")
+        timeline = [f for f in files if f.endswith("contacts.png")]
+        if timeline:
+            parts.append(f"<h3>contacts</h3><img alt=\"contact timeline of {html.escape(name)}\" "
+                         f"src=\"{rel(timeline[0])}\">")
+        rows = [("controls", r["n_controls"]), ("contacts", r["n_contacts"]), ("constraints", r["n_constraints"]),
+                ("largest residual", f"{r['max_residual']:.2e}"),
+                ("edit steps", f"{r['accepted_steps']} of {r['edit_steps']} accepted, median "
+                               f"{r['step_ms_median']:.0f} ms")]
+        parts.append("<table>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>"
+                                         for k, v in rows) + "</table>")
+        parts.append("<p>files: " + ", ".join(f"<a href=\"{rel(f)}\">{html.escape(Path(f).name)}</a>"
+                                                for f in files) + "</p>")
+    parts.append("</body></html>")
+    path = out / "index.html"
+    path.write_text("\n".join(parts) + "\n")
+    return path

@@ -27,7 +27,8 @@ from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
 from ..edit import BallTarget, Collision, EditError, Editor, PartTarget  # noqa: E402
 from .body import BodyMesh  # noqa: E402
-from .geometry import box_matrix, capsule_shaft, plane_patch, unit_cube, unit_cylinder  # noqa: E402
+from .camera import frame_points  # noqa: E402
+from .geometry import box_matrix, capsule_shaft, placed, plane_patch, unit_cube, unit_cylinder  # noqa: E402
 
 if TYPE_CHECKING:
     from ..sim import Scene
@@ -166,6 +167,48 @@ class Viewer:
         p.add_mesh(self.markers, color="crimson", point_size=10, render_points_as_spheres=True, name="contacts")
         self.panel = p.add_text("", position="upper_left", font_size=9, color="black", name="panel")
 
+    def meshes(self, t: float | None = None) -> dict[str, pv.PolyData]:
+        """The scene at ``t`` (default: the viewer's time) as plain pyvista meshes, copies placed in
+        world coordinates, for a user's own plotter or file: ``body:<character>`` (or
+        ``skeleton:<character>`` with stick bodies), ``ball:<name>``, ``trail:<name>`` (its whole
+        path), ``collider:<name>`` (its parts merged), ``plane:<name>``.
+
+        >>> import torchhoi
+        >>> scene = torchhoi.Scene()
+        >>> _ = scene.add_ball("ball", torchhoi.Ball([0.0, 1.0, 0.0], [0.3, 0.0, 0.0]))
+        >>> _ = scene.add_plane("ground", torchhoi.Plane())
+        >>> viewer = Viewer(torchhoi.Editor(scene, 1.0), off_screen=True, interactive=False)
+        >>> sorted(viewer.meshes(0.2))
+        ['ball:ball', 'plane:ground', 'trail:ball']
+        >>> [round(v, 4) for v in viewer.meshes(0.2)["ball:ball"].center]   # the ball's centre then
+        [0.06, 0.8038, 0.0]
+        >>> viewer.close()
+        """
+        if t is not None:
+            self.set_time(t)
+        out = {}
+        for name, body in self.bodies.items():
+            out[f"body:{name}"] = body.mesh.copy()
+        if self.body_style == "sticks":
+            for name in self.scene.characters:
+                out[f"skeleton:{name}"] = self.bone_meshes[f"character:{name}"].copy()
+        for name, actor in self.ball_actors.items():
+            out[f"ball:{name}"] = placed(actor.mapper.dataset, np.asarray(actor.user_matrix))
+            out[f"trail:{name}"] = self.trail_meshes[name].copy()
+        for name, actors in self.collider_actors.items():
+            parts = [placed(a.mapper.dataset, np.asarray(a.user_matrix)) for a in actors]
+            if parts:
+                out[f"collider:{name}"] = pv.merge(parts)
+        for name in self.scene.planes:
+            out[f"plane:{name}"] = self.bone_meshes[f"plane:{name}"].copy()
+        return out
+
+    def show_ghost(self, visible: bool = True) -> None:
+        """Show or hide the ghost (the scene as the viewer found it: bodies and ball paths)."""
+        for name in self.plotter.actors:
+            if name.startswith(("ghost:", "ghost_trail:")):
+                self.plotter.actors[name].SetVisibility(bool(visible))
+
     def action_points(self) -> tuple[np.ndarray, list[np.ndarray]]:
         """What the camera frames: every point ``(N, 3)`` (the characters' joints over the whole
         horizon, every ball's whole path and the ghost's; paths beyond 60 m of the characters, a
@@ -184,59 +227,17 @@ class Viewer:
         pts = np.concatenate(bodies + [trails]) if bodies or trails.size else np.zeros((1, 3))
         return pts, bodies
 
-    def _camera_fit(self, pts: np.ndarray, centre: np.ndarray, view: np.ndarray, margin: float) -> float:
-        """The distance from ``centre`` along ``view`` at which every point is inside the picture
-        (above the time slider's strip in an interactive window)."""
-        camera = self.plotter.camera
-        width, height = self.plotter.window_size
-        height = height * (1.0 - self._reserved_bottom)
-        half_v = np.radians(camera.view_angle) / 2
-        half_h = np.arctan(np.tan(half_v) * width / max(height, 1))
-        right = np.cross(np.array([0.0, 1.0, 0.0]), view)
-        right /= np.linalg.norm(right)
-        true_up = np.cross(view, right)
-        rel = pts - centre
-        depth = rel @ view  # a pinhole camera: the point's offset over its distance from the eye
-        need = np.maximum(np.abs(rel @ right) / np.tan(half_h), np.abs(rel @ true_up) / np.tan(half_v)) + depth
-        return margin * float(max(need.max(), 1.0))
-
     def frame_camera(self, direction: Sequence[float] | None = None, *, margin: float = 1.08,
                      elevation: float = 0.42) -> None:
         """Frame the action (:meth:`action_points`): every ball's whole path and the characters
-        inside the picture, looking at the action's centre from ``direction``, at the distance
-        that fits the window's aspect and view angle with ``margin``. Without ``direction``, of 16
-        directions around (``elevation``: how far up the camera looks from) the one that shows the
-        characters largest (a kick's long flight is seen from behind the kicker, a juggler from
-        the front-left). The scene's planes are sized to the action."""
+        inside the picture, from ``direction`` or, without it, from the direction that shows the
+        characters largest (:func:`~torchhoi.viz.camera.frame_points`). The scene's planes are
+        sized to the action."""
         pts, bodies = self.action_points()
+        frame_points(self.plotter, pts, bodies, direction=direction, margin=margin, elevation=elevation,
+                     reserved_bottom=self._reserved_bottom)
         lo, hi = pts.min(0), pts.max(0)
         centre = (lo + hi) / 2
-        self.plotter.camera.view_angle = 30.0
-        if direction is not None:
-            views = [np.asarray(direction, dtype=float)]
-        else:  # (the front-left first: it wins ties)
-            angles = np.radians(35.0) + np.arange(16) * (2 * np.pi / 16)
-            views = [np.array([np.sin(a), elevation, np.cos(a)]) for a in angles]
-        best = None
-        for view in views:
-            view = view / np.linalg.norm(view)
-            distance = self._camera_fit(pts, centre, view, margin)
-            eye = centre + distance * view
-            score = sum(float(np.linalg.norm(b.max(0) - b.min(0))) / float(np.linalg.norm(b.mean(0) - eye))
-                        for b in bodies) if bodies else -distance
-            if best is None or score > best[0] + 1e-9:
-                best = (score, eye)
-        camera = self.plotter.camera
-        eye = best[1]
-        if self._reserved_bottom:  # lift the picture above the slider: move the camera down
-            view = (eye - centre) / np.linalg.norm(eye - centre)
-            right = np.cross(np.array([0.0, 1.0, 0.0]), view)
-            down = -np.cross(view, right / np.linalg.norm(right))
-            shift = np.linalg.norm(eye - centre) * np.tan(np.radians(camera.view_angle) / 2) * self._reserved_bottom
-            centre, eye = centre + shift * down, eye + shift * down
-        camera.focal_point = centre.tolist()
-        camera.position = eye.tolist()
-        camera.up = (0.0, 1.0, 0.0)
         extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 3.0
         for name, plane in self.scene.planes.items():
             patch = plane_patch(plane.unit_normal().detach().numpy(), float(plane.offset.detach() /
