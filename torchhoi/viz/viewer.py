@@ -1,13 +1,17 @@
-"""``Viewer``: a thin pyvista adapter over an :class:`~torchhoi.edit.Editor`.
+"""``Viewer``: a pyvista adapter over an :class:`~torchhoi.edit.Editor`.
 
-Everything is built once and then moved in place: balls, collider spheres and capsule ends are
-actors whose ``user_matrix`` is set from the simulated or forward-kinematics state; skeleton bones,
-ball trajectories and contact markers are PolyData whose ``points`` are overwritten. All logic
-lives in plain methods (``set_time``, ``drag_ball``, ``drag_part``, ``pin_selected``, ``keep_next_contact``,
-``grasp_next_contact``, ``undo``, ``redo``) that tests call directly; the widget and key callbacks
-only forward to them (pyvista turns exceptions in callbacks into warnings, so tests also fail on
-warnings). Rendering: off-screen with EGL (``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow``),
-MSAA off by default (4x faster on llvmpipe, DESIGN.md section 2 item 8).
+Everything is built once and then moved in place: balls, collider parts (spheres, a capsule's
+shaft, a box) are actors whose ``user_matrix`` is set from the simulated or forward-kinematics
+state; the shaded bodies and their ghosts (:mod:`~torchhoi.viz.body`), skeleton sticks, ball
+trajectories and contact markers are PolyData whose points are overwritten. The scene's planes are
+patches sized to the action, the camera frames it (:mod:`~torchhoi.viz.camera`). All logic lives in
+plain methods (``set_time``, ``refresh``, and the edits of :mod:`~torchhoi.viz.edits`:
+``drag_ball``, ``drag_part``, ``pin_selected``, ``keep_next_contact``, ``grasp_next_contact``,
+``undo``, ``redo``) that tests call directly; the widget and key callbacks only forward to them
+(pyvista turns exceptions in callbacks into warnings, so tests also fail on warnings). A user's own
+``pyvista.Plotter`` can host it (``plotter=``), or take its meshes (:meth:`Viewer.meshes`).
+Rendering: off-screen with EGL (``VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow``), MSAA off by
+default (4x faster on llvmpipe, DESIGN.md section 2 item 8).
 """
 from __future__ import annotations
 
@@ -25,8 +29,9 @@ import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text renderer)
 from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
-from ..edit import BallTarget, Collision, EditError, Editor, PartTarget  # noqa: E402
+from ..edit import Editor  # noqa: E402
 from .body import BodyMesh  # noqa: E402
+from .edits import _ViewerEdits  # noqa: E402
 from .camera import frame_points  # noqa: E402
 from .geometry import box_matrix, capsule_shaft, placed, plane_patch, unit_cube, unit_cylinder  # noqa: E402
 
@@ -45,7 +50,7 @@ def _translation(p) -> np.ndarray:
     return m
 
 
-class Viewer:
+class Viewer(_ViewerEdits):
     """Display and edit ``editor``'s scene (see the module docstring).
 
     Args:
@@ -367,106 +372,6 @@ class Viewer:
         if self.message:
             lines.append(self.message)
         self.panel.SetText(2, "\n".join(lines))
-
-    # ------------------------------------------------------------------ edits (called by widgets, keys, tests)
-    def drag_ball(self, ball: str, target: Tensor | Sequence[float]) -> None:
-        """Drag ``ball`` at the current time toward ``target`` (x, y, z): one editor step."""
-        name = f"drag:{ball}@{self.time:.4f}"
-        target = [float(v) for v in target]
-        if name not in self.editor.constraints:
-            current = self._ball_now(ball)
-            self.editor.add(BallTarget(name, ball=ball, time=self.time, target=current))
-        self.selected = ball
-        try:
-            self.last_report = self.editor.step({name: target}, label=f"drag {ball}")
-            self.message = ""
-        except EditError as exc:
-            self.message = f"refused: {exc}"
-        self.refresh()
-
-    def drag_part(self, collider: str, target: Tensor | Sequence[float]) -> None:
-        """Drag the body part carrying ``collider`` (its first point) at the current time toward
-        ``target``: one editor step on the character's motion."""
-        point = self.scene.colliders[collider].points[0]
-        character = next(n for n, m in self.scene.characters.items() if m is point.motion)
-        joint = point.motion.skeleton.joint_names[point.joint]
-        name = f"drag:{collider}@{self.time:.4f}"
-        if name not in self.editor.constraints:
-            with torch.no_grad():
-                current = point.state(torch.tensor(self.time, dtype=D)).position.tolist()
-            self.editor.add(PartTarget(name, character=character, joint=joint, part_offset=point.offset.tolist(),
-                                      time=self.time, target=current))
-        try:
-            self.last_report = self.editor.step({name: [float(v) for v in target]}, label=f"drag {collider}")
-            self.message = ""
-        except EditError as exc:
-            self.message = f"refused: {exc}"
-        self.refresh()
-
-    def select_next_ball(self) -> None:
-        """Select the next ball (the one the pin key pins): the key ``n``."""
-        names = list(self.scene.balls)
-        if names:
-            self.selected = names[(names.index(self.selected) + 1) % len(names)] if self.selected in names else names[0]
-        self._update_panel()
-
-    def pin_selected(self) -> None:
-        """Pin the selected ball's position at the current time."""
-        if self.selected is None:
-            return
-        x = self._ball_now(self.selected)
-        self.editor.add(BallTarget(f"pin:{self.selected}@{self.time:.4f}", ball=self.selected, time=self.time, target=x))
-        self._residuals = self.editor.residuals()
-        self._update_panel()
-
-    def _ball_now(self, ball: str) -> list[float]:
-        """``ball``'s position at the current time."""
-        return self.editor.ball_paths(torch.tensor([self.time], dtype=D))[ball][0].tolist()
-
-    def _next_contact(self):
-        """The selected ball's next contact with a body part after the current time, and which
-        occurrence of that (kind, ball, collider) it is."""
-        events = self.story.detected
-        for e in events:
-            if e.ball == self.selected and e.kind == "collider" and e.time >= self.time:
-                same = [f for f in events if (f.kind, f.ball, f.other) == (e.kind, e.ball, e.other)]
-                return e, same.index(e)
-        return None, None
-
-    def keep_next_contact(self) -> None:
-        """Keep the selected ball's next contact with a body part (floating collision)."""
-        e, k = self._next_contact()
-        if e is None:
-            self.message = f"{self.selected} has no contact after t = {self.time:.3f} s"
-        else:
-            self.editor.add(Collision(f"keep:{e.ball}/{e.other}#{k}", ball=e.ball, other=e.other, occurrence=k))
-            self._residuals = self.editor.residuals()
-        self._update_panel()
-
-    def grasp_next_contact(self, hold: float = 0.25) -> None:
-        """Turn the selected ball's next contact into a catch held ``hold`` seconds."""
-        e, k = self._next_contact()
-        if e is None:
-            self.message = f"{self.selected} has no contact after t = {self.time:.3f} s"
-            self._update_panel()
-            return
-        self.editor.add_grasp_at(f"grasp{len(self.scene.grasps)}", e.ball, e.other, hold=hold, occurrence=k)
-        self.refresh()
-
-    def undo(self) -> None:
-        """Undo the last edit step and redraw (the key ``u``)."""
-        self._history_move(self.editor.undo)
-
-    def redo(self) -> None:
-        """Redo the next edit step and redraw (the key ``r``)."""
-        self._history_move(self.editor.redo)
-
-    def _history_move(self, move) -> None:
-        try:
-            move()
-        except EditError as exc:
-            self.message = str(exc)
-        self.refresh()
 
     def toggle_play(self) -> None:
         """Start or stop playback (the space bar)."""
