@@ -49,7 +49,7 @@ class BodyMesh:
     """The body of ``skeleton`` (see the module docstring). ``mesh`` is the PolyData to add to a
     plotter; :meth:`pose` moves it to joint ``positions (J, 3)`` and ``rotations (J, 3, 3)``."""
 
-    def __init__(self, skeleton: Skeleton, *, resolution: int = 14) -> None:
+    def __init__(self, skeleton: Skeleton, *, resolution: int = 10) -> None:
         offsets = skeleton.offsets.detach().cpu().numpy()
         names = [n.lower() for n in skeleton.joint_names]
         pieces: list[tuple[pv.PolyData, int]] = []  # (mesh in the owner's frame, owner joint)

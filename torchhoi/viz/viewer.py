@@ -114,14 +114,16 @@ class Viewer(_ViewerEdits):
         for name, plane in self.scene.planes.items():  # sized and placed by frame_camera
             mesh = plane_patch(plane.unit_normal().detach().numpy(), 0.0, np.zeros(3), 1.0)
             self.bone_meshes[f"plane:{name}"] = mesh
-            p.add_mesh(mesh, color="#d8d8d0", ambient=0.2, name=f"plane:{name}")
+            # unlit: a flat patch shades to one colour anyway, and lighting its many pixels was a
+            # third of a 1280x720 frame on llvmpipe (25 of 69 ms)
+            p.add_mesh(mesh, color="#d8d8d0", lighting=False, name=f"plane:{name}")
         for k, (name, ball) in enumerate(self.scene.balls.items()):
             colour = _BALL_COLOURS[k % len(_BALL_COLOURS)]
             self.ball_actors[name] = p.add_mesh(pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16),
                                                 color=colour, smooth_shading=True, specular=0.4, name=f"ball:{name}")
             trail = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
             self.trail_meshes[name] = trail
-            p.add_mesh(trail, color=colour, line_width=3, name=f"trail:{name}")
+            p.add_mesh(trail, color=colour, line_width=2, name=f"trail:{name}")
         if ghost and self.scene.balls:  # the balls' paths as they are now, kept as they are
             n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
             with torch.no_grad():
@@ -129,7 +131,7 @@ class Viewer(_ViewerEdits):
             for name, path in paths.items():
                 mesh = pv.PolyData(path.numpy(), lines=np.concatenate([[n], np.arange(n)]))
                 self.ghost_trails[name] = mesh
-                p.add_mesh(mesh, color="#9a9a9a", line_width=2, opacity=0.7, name=f"ghost_trail:{name}")
+                p.add_mesh(mesh, color="#9a9a9a", line_width=1, opacity=0.7, name=f"ghost_trail:{name}")
         for name, collider in self.scene.colliders.items():  # each as what it is
             vertices, edges = collider.wireframe([np.zeros(3)] * len(collider.points))
             shape = type(collider).__name__
