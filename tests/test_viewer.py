@@ -221,3 +221,26 @@ def test_the_contact_timeline_shows_the_story_before_and_after(tmp_path):
     path = viz.contact_timeline(tmp_path / "contacts.png", ["ball"], before, before, horizon=(0.0, 1.0))
     image = iio.imread(path)
     assert image.shape[1] == 1280 and image[..., :3].std() > 5
+
+
+def test_the_trame_backend_builds_around_the_viewer_off_screen():
+    """The Jupyter / web path: a trame page with the viewer's plotter as a server-rendered view
+    (what ``viewer.show(jupyter_backend="trame")`` serves), built off-screen, and the viewer still
+    renders and edits behind it."""
+    from trame.app import get_server
+    from trame.ui.vuetify3 import SinglePageLayout
+    from trame_pyvista.ui import plotter_ui
+
+    viewer = viz.Viewer(Editor(paddle_scene(), 1.0), off_screen=True)
+    try:
+        server = get_server("torchhoi_viewer_test", client_type="vue3")
+        with SinglePageLayout(server) as layout:
+            with layout.content:
+                view = plotter_ui(viewer.plotter, mode="server")
+        assert type(view).__name__ == "PyVistaRemoteView" and "vtk" in layout.html.lower()
+        x = viewer.trajectory.state("ball", torch.tensor(0.5, dtype=D)).position.detach()
+        viewer.set_time(0.5)
+        viewer.drag_ball("ball", (x + torch.tensor([0.0, 0.03, 0.0], dtype=D)).tolist())
+        assert viewer.last_report.accepted and viewer.render().std() > 10
+    finally:
+        viewer.close()
