@@ -66,12 +66,13 @@ class Viewer(_ViewerEdits):
         ghost: also draw the scene as it was when the viewer was made (translucent bodies, grey
             ball paths): before and after in one picture.
         panel: the corner text (time, keys, residuals, the last step).
+        contact_times: label each contact marker with its time.
     """
 
     def __init__(self, editor: Editor | Scene, *, off_screen: bool = False, window_size: tuple[int, int] = (640, 480),
                  msaa: bool = False, trajectory_fps: float = 60.0, interactive: bool = True,
                  plotter: pv.Plotter | None = None, body: str = "shaded", ghost: bool = True,
-                 panel: bool = True) -> None:
+                 panel: bool = True, contact_times: bool = True) -> None:
         if body not in ("shaded", "sticks"):
             raise ValueError(f"body must be 'shaded' or 'sticks', got {body!r}")
         self.editor = editor if isinstance(editor, Editor) else Editor(editor)
@@ -98,6 +99,7 @@ class Viewer(_ViewerEdits):
         self.collider_meshes: dict[str, dict[str, tuple[pv.PolyData, object]]] = {}
         self._trajectory = None
         self._reserved_bottom = 0.16 if interactive else 0.0  # the picture's share under the time slider
+        self.contact_times = bool(contact_times)
         self._build(ghost)
         self.refresh()
         self.frame_camera()
@@ -299,6 +301,12 @@ class Viewer(_ViewerEdits):
                 trail.points[:] = pts
         contacts = [paths[e.ball][n + k] for k, e in enumerate(events)]
         self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
+        if self.contact_times:  # each contact's time beside its marker (the labels' points are copied)
+            labelled = [(x, f"{e.time:.2f}s") for x, e in zip(contacts, events) if e.kind != "release"]
+            self.plotter.add_point_labels(np.array([x for x, _ in labelled]) if labelled else np.zeros((1, 3)) + 1e3,
+                                          [label for _, label in labelled] or [""], font_size=10,
+                                          text_color="#8b0000", shape=None, show_points=False, always_visible=True,
+                                          name="contact_times", reset_camera=False)
         self.set_time(self.time, {b: x[-1] for b, x in paths.items()})
 
     @property
