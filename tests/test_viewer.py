@@ -31,7 +31,7 @@ def test_geometry_follows_simulation_and_kinematics(viewer):
     scene = viewer.scene
     names = set(viewer.plotter.actors)
     assert {"ball:ball", "trail:ball", "collider:paddle:0", "skeleton:hand", "body:hand", "ghost:hand", "contacts",
-            "contact_times-labels",
+            "contact_times",
             "ghost_trail:ball"} | {f"plane:{p}" for p in scene.planes} <= names
     viewer.set_time(0.37)
     t = torch.tensor(0.37, dtype=D)

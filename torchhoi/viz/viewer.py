@@ -27,7 +27,8 @@ from torch import Tensor
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text renderer)
-from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
+from vtkmodules.vtkRenderingCore import vtkActor2D, vtkTextRenderer  # noqa: E402
+from vtkmodules.vtkRenderingLabel import vtkLabeledDataMapper  # noqa: E402
 
 from ..edit import Editor  # noqa: E402
 from .body import BodyMesh  # noqa: E402
@@ -174,6 +175,20 @@ class Viewer(_ViewerEdits):
                 p.add_mesh(mesh.mesh, color="#b0b0b0", opacity=0.3, smooth_shading=True, name=f"ghost:{name}")
         self.markers = pv.PolyData(np.zeros((1, 3)))
         p.add_mesh(self.markers, color="crimson", point_size=10, render_points_as_spheres=True, name="contacts")
+        self.time_labels = pv.PolyData(np.zeros((1, 3)) + 1e3)
+        self.time_labels.point_data["label"] = np.array([""])
+        mapper = vtkLabeledDataMapper()
+        mapper.SetInputData(self.time_labels)
+        mapper.SetLabelModeToLabelFieldData()
+        mapper.SetFieldDataName("label")
+        text = mapper.GetLabelTextProperty()
+        text.SetFontSize(12)
+        text.SetColor(0.55, 0.0, 0.0)
+        text.SetShadow(False)
+        labels = vtkActor2D()
+        labels.SetMapper(mapper)
+        labels.SetVisibility(self.contact_times)
+        p.add_actor(labels, name="contact_times", reset_camera=False)
         self.panel = p.add_text("", position="upper_left", font_size=9, color="black", name="panel")
 
     def meshes(self, t: float | None = None) -> dict[str, pv.PolyData]:
@@ -301,12 +316,11 @@ class Viewer(_ViewerEdits):
                 trail.points[:] = pts
         contacts = [paths[e.ball][n + k] for k, e in enumerate(events)]
         self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
-        if self.contact_times:  # each contact's time beside its marker (the labels' points are copied)
-            labelled = [(x, f"{e.time:.2f}s") for x, e in zip(contacts, events) if e.kind != "release"]
-            self.plotter.add_point_labels(np.array([x for x, _ in labelled]) if labelled else np.zeros((1, 3)) + 1e3,
-                                          [label for _, label in labelled] or [""], font_size=10,
-                                          text_color="#8b0000", shape=None, show_points=False, always_visible=True,
-                                          name="contact_times", reset_camera=False)
+        if self.contact_times:  # each contact's time beside its marker: the labelled points replaced in place
+            labelled = [(x, f" {e.time:.2f}s") for x, e in zip(contacts, events) if e.kind != "release"]
+            points = pv.PolyData(np.array([x for x, _ in labelled]) if labelled else np.zeros((1, 3)) + 1e3)
+            points.point_data["label"] = np.array([label for _, label in labelled] or [""])
+            self.time_labels.copy_from(points)
         self.set_time(self.time, {b: x[-1] for b, x in paths.items()})
 
     @property
