@@ -245,3 +245,28 @@ def test_the_trame_backend_builds_around_the_viewer_off_screen():
         assert viewer.last_report.accepted and viewer.render().std() > 10
     finally:
         viewer.close()
+
+
+def test_spin_markers_turn_with_the_balls_orientation():
+    import torchhoi
+    from torchhoi.rotations import quat_to_matrix
+    scene = torchhoi.Scene()
+    scene.add_ball("ball", torchhoi.Ball([0.0, 1.0, 0.0], [0.5, 1.0, 0.0], spin=[0.0, 0.0, 12.0]))
+    scene.add_plane("ground", torchhoi.Plane())
+    viewer = viz.Viewer(Editor(scene, 1.0), off_screen=True, interactive=False)
+    try:
+        traj = viewer.trajectory  # made: the markers show
+        for t in (0.1, 0.35):
+            viewer.set_time(t)
+            R = quat_to_matrix(traj.state("ball", torch.tensor(t, dtype=D)).orientation.detach()).numpy()
+            m = np.asarray(viewer.spin_actors["ball"].user_matrix)
+            np.testing.assert_allclose(m[:3, :3], R, atol=1e-9)
+            assert viewer.spin_actors["ball"].GetVisibility()
+        a = np.asarray(viewer.spin_actors["ball"].user_matrix)[:3, :3]  # at 0.35 s
+        viewer.set_time(0.1)
+        turned = np.asarray(viewer.spin_actors["ball"].user_matrix)[:3, :3]
+        assert np.abs(turned - a).max() > 0.5  # 12 rad/s over 0.25 s: the cap has turned ~3 rad
+        viewer.refresh()  # an edit: no exact trajectory yet, the cap hides rather than lag
+        assert not viewer.spin_actors["ball"].GetVisibility()
+    finally:
+        viewer.close()

@@ -47,6 +47,8 @@ def export_movie(viewer: Viewer, path: str | os.PathLike, *, fps: float = 30.0, 
     else:
         writer = imageio.get_writer(path, fps=fps, codec="libx264", quality=8, pixelformat="yuv420p",
                                     macro_block_size=8, ffmpeg_log_level="error")
+    if viewer.spin_markers:
+        viewer.trajectory  # (the exact trajectory, once: the balls' orientations for the spin markers)
     was_shown = bool(viewer.panel.GetVisibility())
     viewer.panel.SetVisibility(panel)
     n = 0

@@ -31,10 +31,11 @@ from vtkmodules.vtkRenderingCore import vtkActor2D, vtkTextRenderer  # noqa: E40
 from vtkmodules.vtkRenderingLabel import vtkLabeledDataMapper  # noqa: E402
 
 from ..edit import Editor  # noqa: E402
+from ..rotations import quat_to_matrix  # noqa: E402
 from .body import BodyMesh  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
 from .camera import frame_points  # noqa: E402
-from .geometry import box_matrix, capsule_shaft, placed, plane_patch, unit_cube, unit_cylinder  # noqa: E402
+from .geometry import box_matrix, capsule_shaft, placed, plane_patch, transform, unit_cube, unit_cylinder  # noqa: E402
 
 if TYPE_CHECKING:
     from ..sim import Scene
@@ -68,12 +69,14 @@ class Viewer(_ViewerEdits):
             ball paths): before and after in one picture.
         panel: the corner text (time, keys, residuals, the last step).
         contact_times: label each contact marker with its time.
+        spin_markers: a dark cap on each ball turned with its orientation, shown where the exact
+            trajectory is at hand (movies make it; a drag does not wait for it).
     """
 
     def __init__(self, editor: Editor | Scene, *, off_screen: bool = False, window_size: tuple[int, int] = (640, 480),
                  msaa: bool = False, trajectory_fps: float = 60.0, interactive: bool = True,
                  plotter: pv.Plotter | None = None, body: str = "shaded", ghost: bool = True,
-                 panel: bool = True, contact_times: bool = True) -> None:
+                 panel: bool = True, contact_times: bool = True, spin_markers: bool = True) -> None:
         if body not in ("shaded", "sticks"):
             raise ValueError(f"body must be 'shaded' or 'sticks', got {body!r}")
         self.editor = editor if isinstance(editor, Editor) else Editor(editor)
@@ -94,6 +97,8 @@ class Viewer(_ViewerEdits):
         self.message = ""
         self.playing = False
         self.ball_actors, self.collider_actors, self.bone_meshes, self.trail_meshes = {}, {}, {}, {}
+        self.spin_actors: dict[str, object] = {}
+        self.spin_markers = bool(spin_markers)
         self.bodies: dict[str, BodyMesh] = {}
         self.ghosts: dict[str, tuple[BodyMesh, object]] = {}  # (mesh, the motion as it was)
         self.ghost_trails: dict[str, pv.PolyData] = {}
@@ -124,6 +129,10 @@ class Viewer(_ViewerEdits):
             colour = _BALL_COLOURS[k % len(_BALL_COLOURS)]
             self.ball_actors[name] = p.add_mesh(pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16),
                                                 color=colour, smooth_shading=True, specular=0.4, name=f"ball:{name}")
+            # the spin marker: a dark cap on the ball's local +y pole, turned with its orientation
+            cap = pv.Sphere(radius=0.45 * ball.radius, center=(0.0, 0.75 * ball.radius, 0.0), theta_resolution=12,
+                            phi_resolution=8)
+            self.spin_actors[name] = p.add_mesh(cap, color="#303030", smooth_shading=True, name=f"spin:{name}")
             trail = pv.PolyData(np.zeros((2, 3)), lines=np.array([2, 0, 1]))
             self.trail_meshes[name] = trail
             p.add_mesh(trail, color=colour, line_width=2, name=f"trail:{name}")
@@ -351,6 +360,16 @@ class Viewer(_ViewerEdits):
                     centres[cname] = frames.points(joints, offsets)[0].numpy()
         return bones, centres
 
+    def _orientations(self, t: Tensor) -> dict[str, np.ndarray]:
+        """The balls' rotation matrices at ``t`` where the exact trajectory is at hand (made for a
+        movie, a pin or a contact since the last edit; a drag does not wait for one): the spin
+        markers show them, and hide otherwise."""
+        if not self.spin_markers or self._trajectory is None:
+            return {}
+        with torch.no_grad():
+            states = self._trajectory.states(t.reshape(1), detached=True)
+        return {b: quat_to_matrix(s.orientation[0]).numpy() for b, s in states.items()}
+
     def set_time(self, t: float, balls: dict[str, np.ndarray] | None = None) -> None:
         """Show the scene at time ``t`` (the slider calls this); ``balls``: their positions then,
         where the caller has them already."""
@@ -360,8 +379,13 @@ class Viewer(_ViewerEdits):
             if balls is None:
                 balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
             bones, centres = self._poses(tt)
+        spin = self._orientations(tt)
         for name, actor in self.ball_actors.items():
             actor.user_matrix = _translation(balls[name])
+            marker = self.spin_actors[name]
+            marker.SetVisibility(name in spin)
+            if name in spin:
+                marker.user_matrix = transform(balls[name], spin[name])
         for name, points in centres.items():
             collider = self.scene.colliders[name]
             vertices = np.array(collider.wireframe(list(points))[0])
