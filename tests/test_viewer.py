@@ -30,7 +30,7 @@ def world_to_display(viewer, point):
 def test_geometry_follows_simulation_and_kinematics(viewer):
     scene = viewer.scene
     names = set(viewer.plotter.actors)
-    assert {"ball:ball", "trail:ball", "collider:paddle:0", "skeleton:hand", "body:hand", "ghost:hand", "contacts",
+    assert {"ball:ball", "trail:ball", "collider:paddle:0", "skeleton:hand", "ghost:hand", "contacts",
             "contact_times",
             "ghost_trail:ball"} | {f"plane:{p}" for p in scene.planes} <= names
     viewer.set_time(0.37)
@@ -137,25 +137,44 @@ def test_dragging_a_body_part_handle_changes_the_motion(viewer):
     assert (moved - start).norm() > 1e-3
 
 
-def test_the_shaded_body_follows_the_joints_and_the_ghost_the_input_motion(viewer):
+@pytest.fixture(scope="module")
+def kick_viewer():
+    from torchhoi.scenes import SCENES
+    entry = SCENES["kick"]
+    v = viz.Viewer(Editor(entry.build(), entry.horizon), off_screen=True)
+    yield v
+    v.close()
+
+
+def test_a_prop_rig_is_drawn_as_sticks_and_a_person_as_a_shaded_body(viewer, kick_viewer):
+    assert not viewer.bodies and "skeleton:hand" in viewer.plotter.actors  # the paddle's 2-joint rig
+    assert viewer.plotter.actors["skeleton:hand"].GetVisibility()
+    assert set(kick_viewer.bodies) == {"kicker"} and not kick_viewer.plotter.actors["skeleton:kicker"].GetVisibility()
+
+
+def test_the_shaded_body_follows_the_joints_and_the_ghost_the_input_motion(kick_viewer):
+    viewer = kick_viewer
     scene = viewer.scene
-    viewer.set_time(0.3)
-    t = torch.tensor(0.3, dtype=D)
-    body = viewer.bodies["hand"]
+    t = 1.0
+    viewer.set_time(t)
+    tt = torch.tensor(t, dtype=D)
+    body = viewer.bodies["kicker"]
     with torch.no_grad():
-        frames = scene.characters["hand"].kinematics(t, with_velocity=False)
+        frames = scene.characters["kicker"].kinematics(tt, with_velocity=False)
     R, p = frames.rotations.numpy()[body.owner], frames.positions.numpy()[body.owner]
     want = p + np.einsum("vij,vj->vi", R, body.local_points)  # every vertex rides on its joint's frame
-    np.testing.assert_allclose(body.mesh.points, want, atol=1e-6)
+    np.testing.assert_allclose(body.mesh.points, want, atol=1e-5)
     normals = body.mesh.point_data["Normals"]
     np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-5)
-    ghost_before = viewer.ghosts["hand"][0].mesh.points.copy()
-    np.testing.assert_allclose(ghost_before, body.mesh.points, atol=1e-6)  # nothing edited yet
-    x = viewer.trajectory.state("ball", t).position.detach()
-    viewer.drag_ball("ball", (x + torch.tensor([0.0, 0.05, 0.0], dtype=D)).tolist())
+    ghost_before = viewer.ghosts["kicker"][0].mesh.points.copy()
+    np.testing.assert_allclose(ghost_before, body.mesh.points, atol=1e-5)  # nothing edited yet
+    collider = next(iter(scene.colliders))  # the kicking foot: dragging it edits the kicker's motion
+    with torch.no_grad():
+        x = scene.colliders[collider].points[0].state(tt).position
+    viewer.drag_part(collider, (x + torch.tensor([0.0, 0.03, 0.0], dtype=D)).tolist())
     assert viewer.last_report.accepted
-    viewer.set_time(0.3)
-    np.testing.assert_allclose(viewer.ghosts["hand"][0].mesh.points, ghost_before, atol=1e-12)  # the input stays
+    viewer.set_time(t)
+    np.testing.assert_allclose(viewer.ghosts["kicker"][0].mesh.points, ghost_before, atol=1e-12)  # the input stays
     assert np.abs(body.mesh.points - ghost_before).max() > 1e-4  # the edited body moved
     ghost_path = viewer.ghost_trails["ball"].points
     assert np.abs(viewer.trail_meshes["ball"].points - ghost_path).max() > 1e-3
@@ -188,7 +207,7 @@ def test_composing_into_a_users_plotter_renders_the_viewers_pixels():
         assert a.shape == b.shape and a.std() > 10
         assert (np.abs(a - b).sum(-1) > 30).mean() < 1e-3  # the same picture
         meshes = composed.meshes(0.4)
-        assert {"body:hand", "ball:ball", "trail:ball", "collider:paddle"} <= set(meshes)
+        assert {"skeleton:hand", "ball:ball", "trail:ball", "collider:paddle"} <= set(meshes)
         with torch.no_grad():
             x = composed.editor.ball_paths(torch.tensor([0.4], dtype=D))["ball"][0].numpy()
         np.testing.assert_allclose(meshes["ball:ball"].center, x, atol=1e-6)

@@ -13,9 +13,9 @@ from __future__ import annotations
 import numpy as np
 import pyvista as pv
 
-from ..skeleton import Skeleton
+from ..skeleton import JointFrames, Skeleton
 
-__all__ = ["BodyMesh", "bone_radius"]
+__all__ = ["BodyMesh", "StickMesh", "bone_radius"]
 
 #: (words in the bone's parent joint name, lower case; radius in m), first match wins
 _RADII = (
@@ -104,6 +104,10 @@ class BodyMesh:
         points = positions[self.owner] + np.einsum("vij,vj->vi", R, self.local_points)
         return points, np.einsum("vij,vj->vi", R, self.local_normals)
 
+    def pose_frames(self, frames: JointFrames) -> None:
+        """:meth:`pose` at a :class:`~torchhoi.skeleton.JointFrames` of one pose."""
+        self.pose(frames.positions.detach().numpy(), frames.rotations.detach().numpy())
+
     def pose(self, positions: np.ndarray, rotations: np.ndarray) -> None:
         """Move :attr:`mesh` (its points and normals, in place) to the pose."""
         points, normals = self.posed_points(np.asarray(positions, dtype=np.float64),
@@ -111,3 +115,20 @@ class BodyMesh:
         self.mesh.points[:] = points
         self.mesh.point_data["Normals"][:] = normals
         self.mesh.point_data.active_normals_name = "Normals"
+
+
+class StickMesh:
+    """The skeleton as lines, joints and end sites joined to their parents (a prop rig's figure,
+    or ``Viewer(body="sticks")``). ``mesh``'s points are the joints then the end sites."""
+
+    def __init__(self, skeleton: Skeleton) -> None:
+        parents = skeleton.parents.tolist()
+        lines = [x for j, q in enumerate(parents) if q >= 0 for x in (2, q, j)]
+        sites = [x for s, q in enumerate(skeleton.end_site_parents.tolist()) for x in (2, q, skeleton.n_joints + s)]
+        self.mesh = pv.PolyData(np.zeros((skeleton.n_joints + skeleton.n_end_sites, 3)),
+                                lines=np.array(lines + sites, dtype=np.int64))
+
+    def pose_frames(self, frames: JointFrames) -> None:
+        """Move the lines to a :class:`~torchhoi.skeleton.JointFrames` of one pose."""
+        self.mesh.points[:] = np.concatenate([frames.positions.detach().numpy(),
+                                              frames.end_site_positions.detach().numpy()])

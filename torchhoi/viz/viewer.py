@@ -32,7 +32,7 @@ from vtkmodules.vtkRenderingLabel import vtkLabeledDataMapper  # noqa: E402
 
 from ..edit import Editor  # noqa: E402
 from ..rotations import quat_to_matrix  # noqa: E402
-from .body import BodyMesh  # noqa: E402
+from .body import BodyMesh, StickMesh  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
 from .camera import frame_points  # noqa: E402
 from .geometry import box_matrix, capsule_shaft, placed, plane_patch, transform, unit_cube, unit_cylinder  # noqa: E402
@@ -44,6 +44,8 @@ __all__ = ["Viewer"]
 
 D = torch.float64
 _BALL_COLOURS = ["orange", "deepskyblue", "limegreen", "magenta", "gold", "tomato"]
+#: characters with fewer joints are rigs (paddles, a bat's carrier), drawn as sticks, not as a body
+_SHADED_MIN_JOINTS = 10
 
 
 def _translation(p) -> np.ndarray:
@@ -63,8 +65,9 @@ class Viewer(_ViewerEdits):
         trajectory_fps: samples per second of the ball trajectory polylines.
         interactive: add the handles, the time slider and the keys.
         plotter: draw into this ``pyvista.Plotter`` (a user's own scene) instead of a new one.
-        body: ``"shaded"`` (capsules per bone, a head, hands: :class:`~torchhoi.viz.body.BodyMesh`)
-            or ``"sticks"`` (the skeleton's bones as lines).
+        body: ``"shaded"`` (capsules per bone, a head, hands: :class:`~torchhoi.viz.body.BodyMesh`;
+            characters of fewer than 10 joints, prop rigs, stay sticks) or ``"sticks"`` (the
+            skeleton's bones as lines).
         ghost: also draw the scene as it was when the viewer was made (translucent bodies, grey
             ball paths): before and after in one picture.
         panel: the corner text (time, keys, residuals, the last step).
@@ -100,7 +103,7 @@ class Viewer(_ViewerEdits):
         self.spin_actors: dict[str, object] = {}
         self.spin_markers = bool(spin_markers)
         self.bodies: dict[str, BodyMesh] = {}
-        self.ghosts: dict[str, tuple[BodyMesh, object]] = {}  # (mesh, the motion as it was)
+        self.ghosts: dict[str, tuple[BodyMesh | StickMesh, object]] = {}  # (figure, the motion as it was)
         self.ghost_trails: dict[str, pv.PolyData] = {}
         self.collider_meshes: dict[str, dict[str, tuple[pv.PolyData, object]]] = {}
         self._trajectory = None
@@ -165,23 +168,20 @@ class Viewer(_ViewerEdits):
             self.collider_actors[name] = actors
         for name, motion in self.scene.characters.items():
             skeleton = motion.skeleton
-            parents = skeleton.parents.tolist()
-            lines = [x for j, q in enumerate(parents) if q >= 0 for x in (2, q, j)]
-            sites = [x for s, q in enumerate(skeleton.end_site_parents.tolist())
-                     for x in (2, q, skeleton.n_joints + s)]
-            bones = pv.PolyData(np.zeros((skeleton.n_joints + skeleton.n_end_sites, 3)),
-                                lines=np.array(lines + sites, dtype=np.int64))
-            self.bone_meshes[f"character:{name}"] = bones
-            sticks = p.add_mesh(bones, color="#404048", line_width=5, name=f"skeleton:{name}")
-            if self.body_style == "shaded":
-                sticks.SetVisibility(False)
+            sticks = StickMesh(skeleton)
+            self.bone_meshes[f"character:{name}"] = sticks.mesh
+            shown = p.add_mesh(sticks.mesh, color="#404048", line_width=5, name=f"skeleton:{name}")
+            human = skeleton.n_joints >= _SHADED_MIN_JOINTS  # (a prop rig stays sticks)
+            if self.body_style == "shaded" and human:
+                shown.SetVisibility(False)
                 self.bodies[name] = BodyMesh(skeleton)
                 p.add_mesh(self.bodies[name].mesh, color="#7f95b5", smooth_shading=True, specular=0.25,
                            name=f"body:{name}")
             if ghost:
-                mesh = BodyMesh(skeleton)
-                self.ghosts[name] = (mesh, copy.deepcopy(motion).requires_grad_(False))
-                p.add_mesh(mesh.mesh, color="#b0b0b0", opacity=0.3, smooth_shading=True, name=f"ghost:{name}")
+                figure = BodyMesh(skeleton) if self.body_style == "shaded" and human else StickMesh(skeleton)
+                self.ghosts[name] = (figure, copy.deepcopy(motion).requires_grad_(False))
+                p.add_mesh(figure.mesh, color="#b0b0b0", opacity=0.3, smooth_shading=True, line_width=3,
+                           name=f"ghost:{name}")
         self.markers = pv.PolyData(np.zeros((1, 3)))
         p.add_mesh(self.markers, color="crimson", point_size=10, render_points_as_spheres=True, name="contacts")
         self.time_labels = pv.PolyData(np.zeros((1, 3)) + 1e3)
@@ -203,7 +203,7 @@ class Viewer(_ViewerEdits):
     def meshes(self, t: float | None = None) -> dict[str, pv.PolyData]:
         """The scene at ``t`` (default: the viewer's time) as plain pyvista meshes, copies placed in
         world coordinates, for a user's own plotter or file: ``body:<character>`` (or
-        ``skeleton:<character>`` with stick bodies), ``ball:<name>``, ``trail:<name>`` (its whole
+        ``skeleton:<character>`` with stick bodies and for prop rigs), ``ball:<name>``, ``trail:<name>`` (its whole
         path), ``collider:<name>`` (its parts merged), ``plane:<name>``.
 
         >>> import torchhoi
@@ -222,8 +222,8 @@ class Viewer(_ViewerEdits):
         out = {}
         for name, body in self.bodies.items():
             out[f"body:{name}"] = body.mesh.copy()
-        if self.body_style == "sticks":
-            for name in self.scene.characters:
+        for name in self.scene.characters:
+            if name not in self.bodies:  # sticks (asked for, or a prop rig)
                 out[f"skeleton:{name}"] = self.bone_meshes[f"character:{name}"].copy()
         for name, actor in self.ball_actors.items():
             out[f"ball:{name}"] = placed(actor.mapper.dataset, np.asarray(actor.user_matrix))
@@ -350,9 +350,8 @@ class Viewer(_ViewerEdits):
             if name in self.bodies:
                 self.bodies[name].pose(frames.positions.numpy(), frames.rotations.numpy())
             if name in self.ghosts:
-                mesh, before = self.ghosts[name]
-                old = before.kinematics(t, with_velocity=False)
-                mesh.pose(old.positions.numpy(), old.rotations.numpy())
+                figure, before = self.ghosts[name]
+                figure.pose_frames(before.kinematics(t, with_velocity=False))
             for cname, collider in self.scene.colliders.items():
                 if collider.points[0].motion is motion:  # a collider's points ride on one motion
                     joints = [p.joint for p in collider.points]
