@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Set up .venv and run the main job: edit the built-in scenes with their scripted sessions and
-# write before/after GIFs, the edited motions (BVH), ball trajectories and out/report.json.
+# write per scene MP4s (after, and with the input as a ghost), GIF previews, contact timelines, the
+# edited motions (BVH), the balls and events (CSV), the scene (NPZ), out/report.json and out/index.html.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install_system_deps.sh
