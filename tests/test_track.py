@@ -364,3 +364,44 @@ def test_a_rest_that_would_bounce_or_a_resting_ball_hit_is_not_tracked():
     assert any(e.rests and e.ball == "falls" and e.time < t_hit for e in hit)
     assert track_events(scene, t_hit + 0.2, [e for e in hit if e.time < t_hit], grid_dt=1 / 60) is None
     assert track_events(scene, t_hit - 0.01, [e for e in hit if e.time < t_hit], grid_dt=1 / 60) is not None
+
+
+def test_the_batched_pair_check_agrees_with_the_pair_by_pair_one():
+    """verify's ball-pair check, all pairs at once, against the pair-by-pair loop it replaced
+    (kept for ODE flights): the box's true story passes both; without its first ball-ball
+    impact (the two balls then pass through each other) both refuse it."""
+    import torchhoi.sim.detect.story_check as story_check
+    from torchhoi.scenes.worlds import ball_box
+    from torchhoi.sim.detect import EventKind, detect_events
+    from torchhoi.sim.detect.detector import _Detector
+
+    scene = ball_box(16)
+    with torch.inference_mode():
+        events = detect_events(scene, 1.0, exact=False)
+        first = next(k for k, e in enumerate(events) if e.kind == EventKind.BALL)
+        pair = {events[first].ball, events[first].other}
+        broken = [e for k, e in enumerate(events) if k < first or not ({e.ball, e.other} & pair)]
+        detector = _Detector(scene, 1.0, 1 / 60, 0.02, "auto", exact=False, frame_times=[])
+        batched = story_check._StoryCheck._pairs_clear_batched
+        seen = []
+
+        def recorded(fn):
+            def check(self, *args):
+                seen.append(fn(self, *args))
+                return seen[-1]
+            return check
+
+        results = []
+        for story in (events, broken):
+            refined = detector.refine(story, max_shift=5e-3)
+            assert refined is not None
+            try:  # (each run records what its pair check said: the pair check is what decides)
+                story_check._StoryCheck._pairs_clear_batched = recorded(batched)
+                one = detector.verify(refined)
+                story_check._StoryCheck._pairs_clear_batched = recorded(
+                    lambda self, pieces, pairs, grid, flights, radii: self._pairs_clear(pieces, pairs, grid))
+                other = detector.verify(refined)
+            finally:
+                story_check._StoryCheck._pairs_clear_batched = batched
+            results.append((one, other))
+    assert results == [(True, True), (False, False)] and seen == [True, True, False, False]

@@ -143,10 +143,54 @@ class _StoryCheck:
             near = ~apart & (np.maximum(t0s[:, None], t0s[None, :]) < np.minimum(t1s[:, None], t1s[None, :]))
         else:
             near = np.zeros((len(pieces), len(pieces)), dtype=bool)
-        for i, j in zip(*np.nonzero(np.triu(near, 1))):
+        pairs = [(i, j) for i, j in zip(*np.nonzero(np.triu(near, 1)))
+                 if pieces[i][0] != pieces[j][0] and self.scene.collides(pieces[i][0], pieces[j][0])]
+        if not pairs:
+            return True
+        if any(pieces[i][3].ode is not None or pieces[j][3].ode is not None for i, j in pairs):
+            return self._pairs_clear(pieces, pairs, grid)  # (ODE flights: one pair at a time)
+        return self._pairs_clear_batched(pieces, pairs, grid, flights, radii)
+
+    def _pairs_clear_batched(self, pieces, pairs, grid, flights, radii) -> bool:
+        """:meth:`_clear` on every near pair of closed-form pieces at once: each pair's samples
+        (the start of their common window, the grid times inside it, its end) in one array, the
+        crossings rules per pair, then every suspect interval sampled again together
+        (:func:`_clear_intervals`); a pair's own final contact, in its last interval, is not a
+        crossing."""
+        A, B = np.array([i for i, _ in pairs]), np.array([j for _, j in pairs])
+        starts, stops = np.array([q[1] for q in pieces]), np.array([q[2] for q in pieces])
+        lo, hi = np.maximum(starts[A], starts[B]), np.minimum(stops[A], stops[B])
+        ends_here = np.array([pieces[i][4] is not None and pieces[i][4] is pieces[j][4]
+                              and pieces[i][4].kind == EventKind.BALL and hi[k] in (pieces[i][2], pieces[j][2])
+                              for k, (i, j) in enumerate(pairs)], dtype=bool)
+        first = np.searchsorted(grid, lo, side="right")
+        stop = np.searchsorted(grid, hi, side="left")
+        sizes = np.maximum(stop - first, 0) + 2
+        pair = np.repeat(np.arange(len(pairs)), sizes)
+        offsets = np.cumsum(sizes) - sizes
+        j = np.arange(pair.shape[0]) - offsets[pair]
+        inner = grid[np.clip(first[pair] + j - 1, 0, grid.shape[0] - 1)]
+        T_all = np.where(j == 0, lo[pair], np.where(j == sizes[pair] - 1, hi[pair], inner))
+
+        def gaps(T: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            xa, va = flights(T, A[owner])
+            xb, vb = flights(T, B[owner])
+            return ball_gap(xa, xb, radii[A[owner]], radii[B[owner]]), norm(va - vb)
+
+        g, speed = gaps(T_all, pair)
+        hit, suspect = _crossings(T_all, g, speed, 0.0, pair, offsets)
+        last = (np.cumsum(sizes) - 2)[ends_here]
+        hit[last] = suspect[last] = False
+        if hit.any():
+            return False
+        where = np.flatnonzero(suspect)
+        return _clear_intervals(lambda T, owner: gaps(T.reshape(-1), np.repeat(owner, T.shape[1])),
+                                T_all[where], T_all[where + 1], pair[where])
+
+    def _pairs_clear(self, pieces, pairs, grid) -> bool:
+        """:meth:`_clear` on each near pair in turn (any flight kind: ODE flights too)."""
+        for i, j in pairs:
             (a, s0, s1, sa, ea, _), (b, r0, r1, sb, eb, _) = pieces[i], pieces[j]
-            if b == a or not self.scene.collides(a, b):
-                continue
             lo, hi = max(s0, r0), min(s1, r1)
             ends_here = ea is not None and ea is eb and ea.kind == EventKind.BALL and hi in (s1, r1)
 
