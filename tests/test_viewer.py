@@ -289,3 +289,25 @@ def test_spin_markers_turn_with_the_balls_orientation():
         assert not viewer.spin_actors["ball"].GetVisibility()
     finally:
         viewer.close()
+
+
+def test_a_followed_character_stays_put_in_the_picture(kick_viewer):
+    viewer = kick_viewer
+    viewer.follow("kicker", distance=3.0)
+    try:
+        spots = []
+        for t in (0.7, 1.2, 1.6):
+            viewer.set_time(t)
+            viewer.render()
+            with torch.no_grad():
+                root = viewer.scene.characters["kicker"].kinematics(torch.tensor(t, dtype=D),
+                                                                    with_velocity=False).positions[0]
+            spots.append(world_to_display(viewer, root))
+            eye = np.asarray(viewer.plotter.camera.position)
+            assert abs(np.linalg.norm(eye - root.numpy()) - 3.0) < 1e-6
+        assert max(abs(a - b) for s in spots for a, b in zip(s, spots[0])) <= 1  # the root stays on its pixel
+        with pytest.raises(KeyError, match="no character 'nobody'"):
+            viewer.follow("nobody")
+    finally:
+        viewer.follow(None)
+        viewer.frame_camera()

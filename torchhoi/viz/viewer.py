@@ -109,6 +109,7 @@ class Viewer(_ViewerEdits):
         self._trajectory = None
         self._reserved_bottom = 0.16 if interactive else 0.0  # the picture's share under the time slider
         self.contact_times = bool(contact_times)
+        self._follow: tuple[str, float] | None = None
         self._build(ghost)
         self.refresh()
         self.frame_camera()
@@ -278,6 +279,27 @@ class Viewer(_ViewerEdits):
             self.bone_meshes[f"plane:{name}"].copy_from(patch)
         self.plotter.reset_camera_clipping_range()
 
+    def follow(self, character: str | None, *, distance: float = 4.0) -> None:
+        """Keep the camera on ``character`` (None: stop): looking at its root from the current
+        view direction, ``distance`` m away, moving with it as time changes (the picture of a long
+        flight then shows the character large, not the whole path; :meth:`frame_camera` frames
+        everything again)."""
+        if character is not None and character not in self.scene.characters:
+            raise KeyError(f"no character {character!r}; characters: {', '.join(self.scene.characters)}")
+        self._follow = (character, float(distance)) if character is not None else None
+        if character is not None:
+            camera = self.plotter.camera
+            camera.view_angle = 30.0
+            self.set_time(self.time)
+
+    def _follow_camera(self, root: np.ndarray) -> None:
+        camera = self.plotter.camera
+        view = np.asarray(camera.position) - np.asarray(camera.focal_point)
+        view /= np.linalg.norm(view)
+        camera.focal_point = root.tolist()
+        camera.position = (root + self._follow[1] * view).tolist()
+        self.plotter.reset_camera_clipping_range()
+
     def _add_interaction(self) -> None:
         p = self.plotter
         start, end = self.scene.start_time, self.editor.t_end
@@ -400,6 +422,8 @@ class Viewer(_ViewerEdits):
                 self.bone_meshes[f"shaft:{name}"].points[:] = vertices
         for name, pts in bones.items():
             self.bone_meshes[f"character:{name}"].points[:] = pts
+        if self._follow is not None:
+            self._follow_camera(bones[self._follow[0]][0])
         if hasattr(self, "handles"):
             for name, handle in self.handles.items():
                 handle.SetCenter(*balls[name].tolist())
