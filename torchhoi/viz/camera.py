@@ -7,7 +7,8 @@ for the picture's horizontal and vertical half angles ``h`` and axes ``e``: the 
 one whose eye sees the characters largest (their size over their distance, summed) wins; ties go
 to the first, the front-left. ``reserved_bottom``: the share of the picture's height kept free at
 the bottom (an interactive window's time slider): the action is fitted into the rest and lifted
-above it.
+above it. :class:`_CameraControl` (a mixin of :class:`~torchhoi.viz.Viewer`) gathers the viewer's
+action points, frames them, and can follow a character instead.
 """
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ from typing import Sequence
 
 import numpy as np
 import pyvista as pv
+import torch
+
+from .geometry import plane_patch
 
 __all__ = ["fit_distance", "frame_points"]
 
@@ -106,3 +110,65 @@ def frame_points(plotter: pv.Plotter, pts: np.ndarray, bodies: list[np.ndarray],
     camera.position = eye.tolist()
     camera.focal_point = (eye + forward * float(np.linalg.norm(centre - eye))).tolist()
     camera.up = tuple(_UP)
+
+
+class _CameraControl:
+    """The viewer's camera: framing the action, or following a character."""
+
+    def action_points(self) -> tuple[np.ndarray, list[np.ndarray]]:
+        """What the camera frames: every point ``(N, 3)`` (the characters' joints over the whole
+        horizon, every ball's whole path and the ghost's; paths beyond 60 m of the characters, a
+        ball thrown off to nowhere, left out) and each character's joints ``(M, 3)``."""
+        start, end = self.scene.start_time, self.editor.t_end
+        bodies = []
+        with torch.no_grad():
+            for motion in self.scene.characters.values():
+                frames = motion.kinematics(torch.linspace(start, end, 9, dtype=torch.float64), with_velocity=False)
+                bodies.append(torch.cat([frames.positions, frames.end_site_positions], -2).reshape(-1, 3).numpy())
+        meshes = list(self.trail_meshes.values()) + list(self.ghost_trails.values())
+        trails = np.concatenate([m.points for m in meshes]) if meshes else np.zeros((0, 3))
+        if bodies:
+            b = np.concatenate(bodies)
+            trails = trails[np.all((trails > b.min(0) - 60.0) & (trails < b.max(0) + 60.0), axis=1)]
+        pts = np.concatenate(bodies + [trails]) if bodies or trails.size else np.zeros((1, 3))
+        return pts, bodies
+
+    def frame_camera(self, direction: Sequence[float] | None = None, *, margin: float = 1.08,
+                     elevation: float = 0.42) -> None:
+        """Frame the action (:meth:`action_points`): every ball's whole path and the characters
+        inside the picture, from ``direction`` or, without it, from the direction that shows the
+        characters largest (:func:`~torchhoi.viz.camera.frame_points`). The scene's planes are
+        sized to the action."""
+        pts, bodies = self.action_points()
+        frame_points(self.plotter, pts, bodies, direction=direction, margin=margin, elevation=elevation,
+                     reserved_bottom=self._reserved_bottom)
+        lo, hi = pts.min(0), pts.max(0)
+        centre = (lo + hi) / 2
+        extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 3.0
+        for name, plane in self.scene.planes.items():
+            patch = plane_patch(plane.unit_normal().detach().numpy(), float(plane.offset.detach() /
+                                torch.linalg.vector_norm(plane.normal.detach())), centre, extent)
+            self.bone_meshes[f"plane:{name}"].copy_from(patch)
+        self.plotter.reset_camera_clipping_range()
+
+    def follow(self, character: str | None, *, distance: float = 4.0) -> None:
+        """Keep the camera on ``character`` (None: stop): looking at its root from the current
+        view direction, ``distance`` m away, moving with it as time changes (the picture of a long
+        flight then shows the character large, not the whole path; :meth:`frame_camera` frames
+        everything again)."""
+        if character is not None and character not in self.scene.characters:
+            raise KeyError(f"no character {character!r}; characters: {', '.join(self.scene.characters)}")
+        self._follow = (character, float(distance)) if character is not None else None
+        if character is not None:
+            camera = self.plotter.camera
+            camera.view_angle = 30.0
+            self.set_time(self.time)
+
+    def _follow_camera(self, root: np.ndarray) -> None:
+        camera = self.plotter.camera
+        view = np.asarray(camera.position) - np.asarray(camera.focal_point)
+        view /= np.linalg.norm(view)
+        camera.focal_point = root.tolist()
+        camera.position = (root + self._follow[1] * view).tolist()
+        self.plotter.reset_camera_clipping_range()
+

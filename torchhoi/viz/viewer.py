@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import os
 import time
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -34,7 +34,7 @@ from ..edit import Editor  # noqa: E402
 from ..rotations import quat_to_matrix  # noqa: E402
 from .body import BodyMesh, StickMesh  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
-from .camera import frame_points  # noqa: E402
+from .camera import _CameraControl  # noqa: E402
 from .geometry import box_matrix, capsule_shaft, placed, plane_patch, transform, unit_cube, unit_cylinder  # noqa: E402
 
 if TYPE_CHECKING:
@@ -54,7 +54,7 @@ def _translation(p) -> np.ndarray:
     return m
 
 
-class Viewer(_ViewerEdits):
+class Viewer(_CameraControl, _ViewerEdits):
     """Display and edit ``editor``'s scene (see the module docstring).
 
     Args:
@@ -242,63 +242,6 @@ class Viewer(_ViewerEdits):
         for name in self.plotter.actors:
             if name.startswith(("ghost:", "ghost_trail:")):
                 self.plotter.actors[name].SetVisibility(bool(visible))
-
-    def action_points(self) -> tuple[np.ndarray, list[np.ndarray]]:
-        """What the camera frames: every point ``(N, 3)`` (the characters' joints over the whole
-        horizon, every ball's whole path and the ghost's; paths beyond 60 m of the characters, a
-        ball thrown off to nowhere, left out) and each character's joints ``(M, 3)``."""
-        start, end = self.scene.start_time, self.editor.t_end
-        bodies = []
-        with torch.no_grad():
-            for motion in self.scene.characters.values():
-                frames = motion.kinematics(torch.linspace(start, end, 9, dtype=D), with_velocity=False)
-                bodies.append(torch.cat([frames.positions, frames.end_site_positions], -2).reshape(-1, 3).numpy())
-        meshes = list(self.trail_meshes.values()) + list(self.ghost_trails.values())
-        trails = np.concatenate([m.points for m in meshes]) if meshes else np.zeros((0, 3))
-        if bodies:
-            b = np.concatenate(bodies)
-            trails = trails[np.all((trails > b.min(0) - 60.0) & (trails < b.max(0) + 60.0), axis=1)]
-        pts = np.concatenate(bodies + [trails]) if bodies or trails.size else np.zeros((1, 3))
-        return pts, bodies
-
-    def frame_camera(self, direction: Sequence[float] | None = None, *, margin: float = 1.08,
-                     elevation: float = 0.42) -> None:
-        """Frame the action (:meth:`action_points`): every ball's whole path and the characters
-        inside the picture, from ``direction`` or, without it, from the direction that shows the
-        characters largest (:func:`~torchhoi.viz.camera.frame_points`). The scene's planes are
-        sized to the action."""
-        pts, bodies = self.action_points()
-        frame_points(self.plotter, pts, bodies, direction=direction, margin=margin, elevation=elevation,
-                     reserved_bottom=self._reserved_bottom)
-        lo, hi = pts.min(0), pts.max(0)
-        centre = (lo + hi) / 2
-        extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 3.0
-        for name, plane in self.scene.planes.items():
-            patch = plane_patch(plane.unit_normal().detach().numpy(), float(plane.offset.detach() /
-                                torch.linalg.vector_norm(plane.normal.detach())), centre, extent)
-            self.bone_meshes[f"plane:{name}"].copy_from(patch)
-        self.plotter.reset_camera_clipping_range()
-
-    def follow(self, character: str | None, *, distance: float = 4.0) -> None:
-        """Keep the camera on ``character`` (None: stop): looking at its root from the current
-        view direction, ``distance`` m away, moving with it as time changes (the picture of a long
-        flight then shows the character large, not the whole path; :meth:`frame_camera` frames
-        everything again)."""
-        if character is not None and character not in self.scene.characters:
-            raise KeyError(f"no character {character!r}; characters: {', '.join(self.scene.characters)}")
-        self._follow = (character, float(distance)) if character is not None else None
-        if character is not None:
-            camera = self.plotter.camera
-            camera.view_angle = 30.0
-            self.set_time(self.time)
-
-    def _follow_camera(self, root: np.ndarray) -> None:
-        camera = self.plotter.camera
-        view = np.asarray(camera.position) - np.asarray(camera.focal_point)
-        view /= np.linalg.norm(view)
-        camera.focal_point = root.tolist()
-        camera.position = (root + self._follow[1] * view).tolist()
-        self.plotter.reset_camera_clipping_range()
 
     def _add_interaction(self) -> None:
         p = self.plotter
