@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 import os
 import re
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,17 +30,10 @@ from torch import Tensor
 
 from .bvh_writer import format_bvh, write_bvh
 from .skeleton import CHANNEL_NAMES, Skeleton
+from .units import CENTIMETRE, CMU_UNIT, INCH, UnitsWarning, check_height
 
 __all__ = ["BVHError", "Clip", "CMU_UNIT", "CENTIMETRE", "INCH", "UnitsWarning", "read_bvh", "parse_bvh",
            "write_bvh", "format_bvh"]
-
-#: Metres per CMU ASF length unit, the unit of the cgspeed MotionBuilder-friendly CMU BVH files:
-#: (1 / 0.45) inch.
-CMU_UNIT = 0.0254 / 0.45
-#: Metres per centimetre (the cgspeed DAZ-friendly files).
-CENTIMETRE = 0.01
-#: Metres per inch.
-INCH = 0.0254
 
 # Characters a motion value may contain; rejects what Python's float() would also accept
 # ("1_000", "nan", "inf", "infinity") but no BVH writer produces.
@@ -52,10 +44,6 @@ _CHANNEL_LOOKUP = {c.lower(): c for c in CHANNEL_NAMES}
 # A channel whose range over frames 1.. stays below these (file units) is locked by default.
 _CONSTANT_DEGREES = 1e-4
 _CONSTANT_LENGTH = 1e-6
-
-
-class UnitsWarning(UserWarning):
-    """A skeleton whose size after ``scale`` is not a person's (a wrong or missing ``scale``)."""
 
 
 class BVHError(ValueError):
@@ -358,7 +346,10 @@ def parse_bvh(text: str, *, scale: float | None = None, drop_first_frame: bool |
         if bad.size:
             raise BVHError(f"{what} {values_of[int(bad[0])]} times scale {scale:g} is out of range",
                            line_of[int(bad[0])], source)
-    skeleton = _build_skeleton(names, parents, offsets, channels, site_parents, site_offsets, data, scale)
+    is_rotation = np.array([c.endswith("rotation") for ch in channels for c in ch], dtype=bool)
+    synthetic = _synthetic_first_frame(data, is_rotation)
+    skeleton = _build_skeleton(names, parents, offsets, channels, site_parents, site_offsets, data, scale,
+                               is_rotation, synthetic)
     dofs = torch.from_numpy(data).clone()
     dofs = torch.where(skeleton.is_rotation_dof, torch.deg2rad(dofs), dofs * scale)
     if not torch.isfinite(dofs).all():
@@ -366,8 +357,7 @@ def parse_bvh(text: str, *, scale: float | None = None, drop_first_frame: bool |
         raise BVHError(f"value {values[k]!r} in motion row {k // n_channels + 1} times scale {scale:g} is out of "
                        "range", row_lines[k // n_channels], source)
     if check_units:
-        _check_height(skeleton, scale, source)
-    synthetic = _synthetic_first_frame(data, skeleton.is_rotation_dof.numpy())
+        check_height(skeleton, scale, source)
     if drop_first_frame == "auto":
         drop_first_frame = synthetic
     elif not isinstance(drop_first_frame, bool):
@@ -381,10 +371,6 @@ def parse_bvh(text: str, *, scale: float | None = None, drop_first_frame: bool |
 _REST_ZERO_DEGREES = 1e-4
 #: the share of moving rotation channels that must read 0 in frame 0 for a synthetic rest pose
 _REST_ZERO_SHARE = 0.25
-#: skeleton heights (m) that :func:`read_bvh` accepts without a units warning
-_HEIGHTS = (0.5, 2.5)
-
-
 def _synthetic_first_frame(data: np.ndarray, is_rotation: np.ndarray) -> bool:
     """Whether frame 0 of the file values ``data (F, C)`` is a converter's synthetic rest pose:
     with at least 3 frames, at least a quarter of the rotation channels that move over frames 1..
@@ -401,32 +387,12 @@ def _synthetic_first_frame(data: np.ndarray, is_rotation: np.ndarray) -> bool:
     return float((np.abs(rotations[0, moving]) <= _REST_ZERO_DEGREES).mean()) >= _REST_ZERO_SHARE
 
 
-def _check_height(skeleton: Skeleton, scale: float, source: str) -> None:
-    """Warn (:class:`UnitsWarning`) when the rest pose's extent after ``scale`` (its largest side:
-    a standing figure's height, or its arm span in a T-pose) lies outside 0.5-2.5 m, with the
-    known unit that would make it closest to 1.7 m."""
-    frames = skeleton.forward_kinematics(torch.zeros(skeleton.n_dofs, dtype=torch.float64))
-    points = torch.cat([frames.positions, frames.end_site_positions]).detach()
-    extent = float((points.max(0).values - points.min(0).values).max())
-    if extent == 0.0 or _HEIGHTS[0] <= extent <= _HEIGHTS[1]:
-        return
-    units = (("metres", "1.0", 1.0), ("centimetres", "CENTIMETRE", CENTIMETRE), ("millimetres", "0.001", 0.001),
-             ("inches", "INCH", INCH), ("CMU units", "CMU_UNIT", CMU_UNIT))
-    file_extent = extent / scale
-    name, spelled, best = min(units, key=lambda u: abs(math.log(file_extent * u[2] / 1.7)))
-    hint = (f"if the file is in {name}, pass scale={spelled}" + (f" (= {best:g})" if spelled[0].isalpha() else "")
-            + f": {file_extent * best:.3g} m") if abs(best - scale) > 1e-12 * best else "check the file's units"
-    warnings.warn(f"{source}: the skeleton is {extent:.3g} m tall after scale={scale:g} (expected "
-                  f"{_HEIGHTS[0]:g}-{_HEIGHTS[1]:g} m for a person); {hint}", UnitsWarning, stacklevel=3)
-
-
 def _build_skeleton(names, parents, offsets, channels, site_parents, site_offsets, data: np.ndarray,
-                    scale: float) -> Skeleton:
+                    scale: float, is_rotation: np.ndarray, synthetic: bool) -> Skeleton:
     # Default editable mask: lock channels that never change over the motion's frames (CMU's
     # unrecorded fingers, collars and wrist twists stay constant); a synthetic rest pose in frame 0
     # is left out. The DAZ conversions jitter such channels by ~1e-7 degrees, hence the tolerance.
-    is_rotation = np.array([c.endswith("rotation") for ch in channels for c in ch], dtype=bool)
-    motion = data[1:] if _synthetic_first_frame(data, is_rotation) else data
+    motion = data[1:] if synthetic else data
     tolerance = np.where(is_rotation, _CONSTANT_DEGREES, _CONSTANT_LENGTH)
     constant = (np.ptp(motion, axis=0) <= tolerance) if motion.shape[0] >= 2 else \
         np.zeros(data.shape[1], dtype=bool)

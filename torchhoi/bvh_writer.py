@@ -20,15 +20,13 @@ import torch
 
 from ._files import atomic_write
 from .rotations import EULER_ORDERS, axis_angle_to_matrix, matrix_to_euler
+from .units import metres_per
 
 if TYPE_CHECKING:
     from .bvh import Clip
     from .skeleton import Skeleton
 
-__all__ = ["UNITS", "format_bvh", "single_rotation_order", "write_bvh"]
-
-#: metres per file length unit, by the names ``units=`` takes
-UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+__all__ = ["format_bvh", "single_rotation_order", "write_bvh"]
 
 
 def single_rotation_order(skeleton: Skeleton, clip: Clip, order: str) -> tuple[Skeleton, Clip]:
@@ -78,12 +76,10 @@ def format_bvh(skeleton: Skeleton, clip: Clip, *, scale: float | None = None, un
                rotation_order: str | None = None, notes: Sequence[str] = ()) -> str:
     """BVH text for ``skeleton`` and ``clip``; see :func:`write_bvh`."""
     if units is not None:
-        if units not in UNITS:
-            raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
         if scale is not None:
             raise ValueError("give units or scale, not both")
-        scale = UNITS[units]
-        notes = [f"lengths in {units} (1 unit = {UNITS[units]:g} m)", *notes]
+        scale = metres_per(units)
+        notes = [f"lengths in {units} (1 unit = {scale:g} m)", *notes]
     scale = skeleton.source_scale if scale is None else float(scale)
     if not (math.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be a positive finite number, got {scale!r}")

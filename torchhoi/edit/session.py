@@ -32,7 +32,7 @@ from torch import Tensor
 
 from .._files import atomic_write
 from ..bvh import Clip, write_bvh
-from ..bvh_writer import UNITS
+from ..units import metres_per
 from .constraints import from_spec
 from .editor import Editor
 from .report import EditError
@@ -182,12 +182,6 @@ def _validated(path: Path, content, scene) -> tuple[Tensor, float, list]:
     return u, float(t_end), constraints
 
 
-def _metres_per(units: str) -> float:
-    if units not in UNITS:
-        raise ValueError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
-    return UNITS[units]
-
-
 def scene_times(editor: Editor, fps: float) -> Tensor:
     """The exports' one time axis: scene times ``start_time + k / fps`` up to the editor's horizon
     ``(T,)`` (s). Every export samples on it: BVH frame ``k`` and CSV row ``k`` of a ball are the
@@ -208,7 +202,7 @@ def export_bvh(editor: Editor, character: str, path: str | os.PathLike, *, fps: 
     time range the motion is defined by data over (outside it, the model's extrapolation)."""
     if character not in editor.scene.characters:
         raise KeyError(f"no character {character!r}; characters: {', '.join(editor.scene.characters)}")
-    _metres_per(units)
+    metres_per(units)
     motion = editor.scene.characters[character]
     t = scene_times(editor, fps)
     with torch.no_grad():
@@ -233,7 +227,7 @@ def export_balls_csv(editor: Editor, path: str | os.PathLike, *, fps: float = 12
     time: ``t_s, ball, x, y, z, vx, vy, vz, wx, wy, wz, radius``; each column's unit is in its
     name (``x_m``, ``vx_m_per_s``, ``wx_rad_per_s``, ``radius_m``; ``units`` chooses the length
     unit: ``"m"``, ``"cm"``, ``"mm"``, ``"in"``)."""
-    k = 1.0 / _metres_per(units)
+    k = 1.0 / metres_per(units)
     _, t, states = _samples(editor, fps)
     radius = {b: editor.scene.balls[b].radius for b in states}
 
@@ -254,7 +248,7 @@ def export_balls_csv(editor: Editor, path: str | os.PathLike, *, fps: float = 12
 def export_events_csv(editor: Editor, path: str | os.PathLike, *, units: str = "m") -> None:
     """The story's events: ``time_s, kind, ball, other, simultaneous`` and the ball's position
     there (``x, y, z`` in ``units``, named in the columns)."""
-    k = 1.0 / _metres_per(units)
+    k = 1.0 / metres_per(units)
     traj = editor.trajectory()
 
     def write(tmp):
@@ -289,7 +283,7 @@ def export_npz(editor: Editor, path: str | os.PathLike, *, fps: float = 120.0, u
     * events: ``event_times``, ``event_kinds``, ``event_balls``, ``event_others (E,)``,
       ``event_positions``, ``event_velocities_before``, ``event_velocities_after (E, 3)``.
     """
-    k = 1.0 / _metres_per(units)
+    k = 1.0 / metres_per(units)
     traj, t, states = _samples(editor, fps)
     scene = editor.scene
     names = list(states)
@@ -304,7 +298,7 @@ def export_npz(editor: Editor, path: str | os.PathLike, *, fps: float = 120.0, u
         return out.reshape(-1, width) if width else out
 
     arrays = {
-        "units": np.array(units), "metres_per_unit": np.array(_metres_per(units)), "times": t.numpy(),
+        "units": np.array(units), "metres_per_unit": np.array(metres_per(units)), "times": t.numpy(),
         "balls": np.array(names, dtype=str), "positions": stack("position", k), "velocities": stack("velocity", k),
         "spins": stack("spin"), "orientations": stack("orientation", width=4),
         "ball_radius": column([scene.balls[b].radius * k for b in names]),
