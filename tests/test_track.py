@@ -399,7 +399,7 @@ def test_the_batched_pair_check_agrees_with_the_pair_by_pair_one():
                 story_check._StoryCheck._pairs_clear_batched = recorded(batched)
                 one = detector.verify(refined)
                 story_check._StoryCheck._pairs_clear_batched = recorded(
-                    lambda self, pieces, pairs, grid, flights, radii: self._pairs_clear(pieces, pairs, grid))
+                    lambda self, pieces, pairs, grid, *arrays: self._pairs_clear(pieces, pairs, grid))
                 other = detector.verify(refined)
             finally:
                 story_check._StoryCheck._pairs_clear_batched = batched

@@ -135,12 +135,10 @@ class _StoryCheck:
                 return False
         # ball pairs: each piece's bounds over its own window, all pairs compared at once
         if len(pieces) > 1:
-            boxes = np.array(boxes)  # (P, 2, 3)
-            radii = np.array([q[3].radius for q in pieces])
-            t0s, t1s = np.array([q[1] for q in pieces]), np.array([q[2] for q in pieces])
+            boxes = np.array(boxes)  # (P, 2, 3); radii: the pieces' (set with the colliders' arrays)
             apart = ((boxes[:, None, 0] - boxes[None, :, 1] > (radii[:, None] + radii[None, :])[..., None]).any(-1)
                      | (boxes[None, :, 0] - boxes[:, None, 1] > (radii[:, None] + radii[None, :])[..., None]).any(-1))
-            near = ~apart & (np.maximum(t0s[:, None], t0s[None, :]) < np.minimum(t1s[:, None], t1s[None, :]))
+            near = ~apart & (np.maximum(starts[:, None], starts[None, :]) < np.minimum(stops[:, None], stops[None, :]))
         else:
             near = np.zeros((len(pieces), len(pieces)), dtype=bool)
         pairs = [(i, j) for i, j in zip(*np.nonzero(np.triu(near, 1)))
@@ -149,16 +147,15 @@ class _StoryCheck:
             return True
         if any(pieces[i][3].ode is not None or pieces[j][3].ode is not None for i, j in pairs):
             return self._pairs_clear(pieces, pairs, grid)  # (ODE flights: one pair at a time)
-        return self._pairs_clear_batched(pieces, pairs, grid, flights, radii)
+        return self._pairs_clear_batched(pieces, pairs, grid, flights, radii, starts, stops)
 
-    def _pairs_clear_batched(self, pieces, pairs, grid, flights, radii) -> bool:
+    def _pairs_clear_batched(self, pieces, pairs, grid, flights, radii, starts, stops) -> bool:
         """:meth:`_clear` on every near pair of closed-form pieces at once: each pair's samples
         (the start of their common window, the grid times inside it, its end) in one array, the
         crossings rules per pair, then every suspect interval sampled again together
         (:func:`_clear_intervals`); a pair's own final contact, in its last interval, is not a
         crossing."""
         A, B = np.array([i for i, _ in pairs]), np.array([j for _, j in pairs])
-        starts, stops = np.array([q[1] for q in pieces]), np.array([q[2] for q in pieces])
         lo, hi = np.maximum(starts[A], starts[B]), np.minimum(stops[A], stops[B])
         ends_here = np.array([pieces[i][4] is not None and pieces[i][4] is pieces[j][4]
                               and pieces[i][4].kind == EventKind.BALL and hi[k] in (pieces[i][2], pieces[j][2])
@@ -190,7 +187,7 @@ class _StoryCheck:
     def _pairs_clear(self, pieces, pairs, grid) -> bool:
         """:meth:`_clear` on each near pair in turn (any flight kind: ODE flights too)."""
         for i, j in pairs:
-            (a, s0, s1, sa, ea, _), (b, r0, r1, sb, eb, _) = pieces[i], pieces[j]
+            (_, s0, s1, sa, ea, _), (_, r0, r1, sb, eb, _) = pieces[i], pieces[j]
             lo, hi = max(s0, r0), min(s1, r1)
             ends_here = ea is not None and ea is eb and ea.kind == EventKind.BALL and hi in (s1, r1)
 
