@@ -172,3 +172,21 @@ def test_the_bvh_package_reads_every_dialect_in_every_order(tmp_path, clip_name,
     np.testing.assert_allclose(positions, want.positions.numpy(), atol=1e-9, rtol=0)
     np.testing.assert_allclose(sites, want.end_site_positions.numpy(), atol=1e-9, rtol=0)
     assert frame_time == pytest.approx(clip.frame_time, rel=1e-12)
+
+
+def test_the_npz_planes_are_the_planes_the_physics_uses(tmp_path):
+    """A plane given with a normal that is not unit length: the exported (unit normal, offset)
+    puts a ball touching it at gap 0, as ``plane_gap`` (the physics) does."""
+    import torchhoi
+    from torchhoi.sim.contact import plane_gap
+    scene = torchhoi.Scene()
+    scene.add_plane("ramp", torchhoi.Plane([0.0, 2.0, 2.0], 0.5))
+    scene.add_ball("b", torchhoi.Ball([0.0, 2.0, 0.0], [0.0, 0.0, 0.0]))
+    export_npz(Editor(scene, 0.2), tmp_path / "s.npz", fps=10)
+    data = np.load(tmp_path / "s.npz")
+    n, d = data["plane_normals"][0], float(data["plane_offsets"][0])
+    plane = scene.planes["ramp"]
+    x = torch.tensor([0.3, 1.2, -0.4], dtype=torch.float64)
+    with torch.no_grad():
+        want = float(plane_gap(x, 0.0, plane.unit_normal(), plane.offset))
+    assert float(n @ x.numpy()) - d == pytest.approx(want, abs=1e-12)

@@ -307,8 +307,7 @@ def export_npz(editor: Editor, path: str | os.PathLike, *, fps: float = 120.0, u
         "ball_friction": column([_number(scene.balls[b].friction) for b in names]),
         "planes": np.array(list(scene.planes), dtype=str),
         "plane_normals": column([p.unit_normal().detach().tolist() for p in scene.planes.values()], 3),
-        "plane_offsets": column([_number(p.offset / torch.linalg.vector_norm(p.normal)) * k
-                                 for p in scene.planes.values()]),
+        "plane_offsets": column([_number(p.offset) * k for p in scene.planes.values()]),  # (n unit: plane_gap's)
         "plane_restitution": column([_number(p.restitution) for p in scene.planes.values()]),
         "colliders": np.array(list(scene.colliders), dtype=str),
         "collider_kinds": np.array([type(c).__name__.removesuffix("Collider").lower()

@@ -146,8 +146,7 @@ class _CameraControl:
         centre = (lo + hi) / 2
         extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 3.0
         for name, plane in self.scene.planes.items():
-            patch = plane_patch(plane.unit_normal().detach().numpy(), float(plane.offset.detach() /
-                                torch.linalg.vector_norm(plane.normal.detach())), centre, extent)
+            patch = plane_patch(plane.unit_normal().detach().numpy(), float(plane.offset.detach()), centre, extent)
             self.bone_meshes[f"plane:{name}"].copy_from(patch)
         self.plotter.reset_camera_clipping_range()
 
