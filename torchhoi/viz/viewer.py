@@ -48,12 +48,6 @@ _BALL_COLOURS = ["orange", "deepskyblue", "limegreen", "magenta", "gold", "tomat
 _SHADED_MIN_JOINTS = 10
 
 
-def _translation(p) -> np.ndarray:
-    m = np.eye(4)
-    m[:3, 3] = np.asarray(p, dtype=float)
-    return m
-
-
 class Viewer(_CameraControl, _ViewerEdits):
     """Display and edit ``editor``'s scene (see the module docstring).
 
@@ -345,7 +339,7 @@ class Viewer(_CameraControl, _ViewerEdits):
             bones, centres = self._poses(tt)
         spin = self._orientations(tt)
         for name, actor in self.ball_actors.items():
-            actor.user_matrix = _translation(balls[name])
+            actor.user_matrix = transform(balls[name])
             marker = self.spin_actors[name]
             marker.SetVisibility(name in spin)
             if name in spin:
@@ -358,7 +352,7 @@ class Viewer(_CameraControl, _ViewerEdits):
                 actors[0].user_matrix = box_matrix(points[0], points[1:])
             else:
                 for actor, c in zip(actors, vertices):
-                    actor.user_matrix = _translation(c)
+                    actor.user_matrix = transform(c)
                 if len(points) == 2:  # a capsule's shaft
                     actors[-1].user_matrix = capsule_shaft(points[0], points[1], collider.radius)
             if f"shaft:{name}" in self.bone_meshes:
