@@ -36,7 +36,11 @@ torch.set_num_threads(1)
 sys.path.insert(0, TOOLS)
 from viewer_bench import bench_viewer
 import torchhoi
-from torchhoi.edit import BallTarget, Editor
+from torchhoi.edit import Editor
+try:
+    from torchhoi.edit import BallTarget
+except ImportError:  # (a version before the constraint vocabulary)
+    from torchhoi.edit import BallState as BallTarget
 from torchhoi.motion import BodyPart, DecoderMotion
 from torchhoi.scenes import SCENES
 from torchhoi.sim import Ball, Scene, SphereCollider, simulate

@@ -15,6 +15,7 @@ at ``time`` (a hand on a mouse moving a handle a little, released each time), on
 """
 from __future__ import annotations
 
+import inspect
 import statistics
 import time
 
@@ -56,7 +57,8 @@ def bench_viewer(name: str = "juggling", *, drags: int = 12, at: float = 0.6, sp
         return round(statistics.median(r[key] for r in rows), 2)
 
     redraw = {}
-    for style, ghost in (("shaded", True), ("sticks", False)):
+    styles = (("shaded", True), ("sticks", False)) if "body" in inspect.signature(Viewer).parameters else ()
+    for style, ghost in styles:  # (none for a version before the shaded body: user_paths' --ref)
         viewer = Viewer(Editor(entry.build(), entry.horizon), off_screen=True, window_size=redraw_window,
                         interactive=False, body=style, ghost=ghost)
         try:
@@ -65,8 +67,10 @@ def bench_viewer(name: str = "juggling", *, drags: int = 12, at: float = 0.6, sp
         finally:
             viewer.close()
     return {"scene": name, "ball": ball, "time": at, "drags": drags, "window": list(window),
-            "redraw_window": list(redraw_window), "redraw_fps": round(redraw["shaded"][0], 1),
-            "redraw_fps_sticks": round(redraw["sticks"][0], 1), "n_actors": redraw["shaded"][1],
+            "redraw_window": list(redraw_window),
+            "redraw_fps": round(redraw["shaded"][0], 1) if redraw else None,
+            "redraw_fps_sticks": round(redraw["sticks"][0], 1) if redraw else None,
+            "n_actors": redraw["shaded"][1] if redraw else None,
             "drag_to_frame_ms": median("total"), "step_ms": median("step"), "refresh_ms": median("refresh"),
             "render_ms": median("render"), "accepted": sum(r["accepted"] for r in rows),
             "drag_to_frame_ms_all": [round(r["total"], 1) for r in rows], "threads": torch.get_num_threads()}
