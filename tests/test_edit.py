@@ -513,6 +513,7 @@ def test_ball_paths_before_and_after_a_step_are_the_simulated_positions(monkeypa
 def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mismatch():
     import numpy as np
     from sim_scenes import paddle_scene
+    from torchhoi.motion import SplineMotion
     from torchhoi.sim import SphereCollider
     scene = paddle_scene()
     editor = Editor(scene, 1.0, check_rows=True)
@@ -521,8 +522,8 @@ def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mism
     assert editor.step({"drag": (x + torch.tensor([0.0, 0.005, 0.0], dtype=D)).tolist()}).accepted
 
     class Raised(SphereCollider):
-        """A user's collider whose core sits 1 cm above its point, but who left point_core on:
-        the closed-form path takes the point itself, the replay the user's core."""
+        """A user's collider whose core sits 1 cm above its point (point_core left on): the
+        closed-form rows take the impact from the collider's own core_point, as the replay does."""
 
         def core_point(self, x, positions, velocities):  # on tensors and NumPy arrays, as the protocol asks
             p = positions[0]
@@ -532,6 +533,20 @@ def test_check_rows_compares_the_closed_form_rows_with_jacrev_and_refuses_a_mism
     paddle = scene.colliders["paddle"]
     scene.colliders["paddle"] = Raised(paddle.points[0], paddle.radius, restitution=float(paddle.restitution.detach()))
     editor = Editor(scene, 1.0, check_rows=True)
+    x = editor.ball_paths([0.9])["ball"][0]
+    editor.constraints["drag"] = BallTarget("drag", ball="ball", time=0.9, target=x.tolist())
+    assert editor.step({"drag": (x + torch.tensor([0.0, 0.005, 0.0], dtype=D)).tolist()}).accepted
+
+    class Skewed(SplineMotion):
+        """A user's motion whose hand-given DOF Jacobians are 10% off (the primitive check_rows is for)."""
+
+        def dof_blocks(self, t):
+            return [(name, dofs, rows, 1.1 * w_h, 1.1 * w_hd) for name, dofs, rows, w_h, w_hd in super().dof_blocks(t)]
+
+    hand = scene.characters["hand"]
+    hand.__class__ = Skewed
+    editor = Editor(scene, 1.0, check_rows=True)
+    x = editor.ball_paths([0.9])["ball"][0]
     editor.constraints["drag"] = BallTarget("drag", ball="ball", time=0.9, target=x.tolist())
     before = scene.flatten()
     with pytest.raises(EditError, match="differ from jacrev.*drag"):

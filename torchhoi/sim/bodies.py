@@ -19,6 +19,7 @@ from torch import Tensor, nn
 from ..motion import BodyPart
 from .contact.arrays import norm
 from .contact.collider import box_point, segment_point
+from .contact.plane import unit_normal
 
 __all__ = ["Ball", "Plane", "SphereCollider", "CapsuleCollider", "BoxCollider"]
 
@@ -114,7 +115,7 @@ class Plane(nn.Module):
 
     def unit_normal(self) -> Tensor:
         """The plane's normal scaled to length 1 ``(3,)`` (differentiable in :attr:`normal`)."""
-        return self.normal / torch.linalg.vector_norm(self.normal)
+        return unit_normal(self.normal)
 
 
 class SphereCollider(nn.Module):

@@ -23,11 +23,11 @@ hand-derived derivatives of these maps; its rows are tested against ``jacrev`` t
 from .ball_pair import ball_gap, ball_impulse, ball_normal
 from .collider import box_point, capsule_closest, collider_contact, segment_point
 from .grasp import catch_offset, held_position, held_state
-from .plane import plane_gap, plane_root
+from .plane import plane_gap, plane_root, unit_normal
 from .rest import rest_projection, resting_planes
 from .surface import SOLID_SPHERE, surface_impulse
 
 __all__ = ["SOLID_SPHERE", "ball_gap", "ball_impulse", "ball_normal", "box_point", "capsule_closest", "catch_offset",
            "collider_contact", "held_position", "held_state", "plane_gap", "plane_root", "rest_projection",
            "resting_planes", "segment_point",
-           "surface_impulse"]
+           "surface_impulse", "unit_normal"]

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["cross", "where", "minimum", "norm"]
+__all__ = ["concat", "constant", "cross", "where", "minimum", "norm", "rows_of"]
 
 
 def cross(a, b):
@@ -37,3 +37,20 @@ def minimum(a, b):
 def norm(d):
     """``|d|`` over the last axis (differentiable away from 0, as ``torch.linalg.vector_norm``)."""
     return (d * d).sum(-1) ** 0.5
+
+
+def concat(parts):
+    """The arrays ``parts`` joined along the last axis."""
+    if isinstance(parts[0], torch.Tensor):
+        return torch.cat(parts, -1)
+    return np.concatenate(parts, -1)
+
+
+def constant(x):
+    """``x`` with no derivative (``detach``; NumPy arrays have none)."""
+    return x.detach() if isinstance(x, torch.Tensor) else x
+
+
+def rows_of(x):
+    """The rows ``x[..., i, :]`` of ``(..., k, 3)`` as a tuple (a collider's points)."""
+    return tuple(x[..., i, :] for i in range(x.shape[-2]))

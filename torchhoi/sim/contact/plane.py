@@ -10,7 +10,14 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["plane_gap", "plane_root"]
+from .arrays import norm
+
+__all__ = ["plane_gap", "plane_root", "unit_normal"]
+
+
+def unit_normal(normal):
+    """``normal / |normal|`` ``(..., 3)``: a plane given by any normal, as the unit normal the gap takes."""
+    return normal / norm(normal)[..., None]
 
 
 def plane_gap(x, radius, normal, offset):

@@ -9,17 +9,6 @@ from torch import Tensor
 from .records import _Seg, _skew
 
 
-def _local_jacobians(fn, args: tuple) -> tuple[Tensor, tuple[Tensor, ...]]:
-    """``fn(*args)`` and its Jacobians in each argument by ``torch.func.jacrev`` (an interaction's
-    definition at one event: a few inputs, a few outputs), detached. The closed-form pass runs in
-    inference mode, where torch.func cannot record: the arguments are taken out of it first."""
-    with torch.inference_mode(False):
-        args = tuple(a.clone() for a in args)
-        value = fn(*args)
-        jac = torch.func.jacrev(fn, argnums=tuple(range(len(args))))(*args)
-    return value.detach(), tuple(j.detach() for j in jac)
-
-
 class _EventAlgebra:
     """Values and Jacobians of one event's pieces (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
 
@@ -39,52 +28,6 @@ class _EventAlgebra:
         x = s.x0 + (s.v0 + 0.5 * s.a * tau) * tau
         shift = (-s.dt0 if dt is None else dt - s.dt0)[..., None, :]
         return x, s.dx0 + tau[..., None] * s.dv0 + v[..., :, None] * shift, v, s.dv0 + s.a[:, None] * shift
-
-    @staticmethod
-    def _later(s: _Seg, x, dx, v, dv, delta: Tensor | float, d_time: Tensor):
-        """A flight state moved from ``t*`` (Jacobians at fixed time) to ``t* + delta`` whose
-        Jacobian is ``d_time`` (exact: the flight is quadratic)."""
-        d = float(delta)
-        v_new = torch.add(v, s.a, alpha=d)
-        return torch.add(torch.add(x, v, alpha=d), s.a, alpha=0.5 * d * d), \
-            torch.addr(torch.add(dx, dv, alpha=d), v_new, d_time), v_new, torch.addr(dv, s.a, d_time)
-
-    def _contact(self, s: _Seg, t_star, xs, dxs, vs, dvs, q, dq, vq, reach):
-        """The implicit-function event time on the gap ``|x - q| - reach`` (``q``'s velocity
-        ``vq``; ``g_dot`` detached): ``delta = t_c - t*`` (a float), ``t_c``, ``dt_c`` and the
-        ball's state at ``t_c``."""
-        y = xs - q
-        dist = float(torch.linalg.vector_norm(y))
-        n = y / dist
-        g_dot = float(n @ (vs - vq))
-        dt_c = (n / g_dot) @ (dq - dxs)
-        delta = (reach - dist) / g_dot
-        return delta, t_star + delta, dt_c, self._later(s, xs, dxs, vs, dvs, delta, dt_c)
-
-    @staticmethod
-    def _bounce(v, dv, vq, dvq, y, dy, eps, d_eps, eye):
-        """``v+ = v - (1 + eps) ((v - vq) . n) n`` with ``n = y / |y|``, and its Jacobian."""
-        dist = torch.linalg.vector_norm(y)
-        n = y / dist
-        return _EventAlgebra._reflect(v, dv, v - vq, dv - dvq, n, (eye - torch.outer(n, n)) @ dy / dist, eps, d_eps)
-
-    @staticmethod
-    def _reflect(v, dv, rel, d_rel, n, dn, eps, d_eps):
-        """``v+ = v - (1 + eps) (rel . n) n`` for the velocity ``rel`` relative to the surface
-        along the unit normal ``n``, and its Jacobian (``d_rel``, ``dn``, ``d_eps`` given)."""
-        sn = rel @ n
-        d_sn = n @ d_rel + rel @ dn
-        k, f = float(1 + eps), float(sn)
-        return v - (1 + eps) * sn * n, torch.addr(torch.add(dv, dn, alpha=-k * f), n, k * d_sn + f * d_eps, alpha=-1.0)
-
-    @staticmethod
-    def _part_at(jet: tuple, delta: float, d_time: Tensor):
-        """A point's state at ``t* + delta`` (first order; ``d_time`` the time's Jacobian)."""
-        p, R, v, w, acc, ang, dp, dth, dv, dw = jet
-        return (torch.add(p, v, alpha=delta), torch.add(R, _skew(w) @ R, alpha=delta), torch.add(v, acc, alpha=delta),
-                torch.add(w, ang, alpha=delta),
-                torch.addr(dp, v, d_time), torch.addr(dth, w, d_time), torch.addr(dv, acc, d_time),
-                torch.addr(dw, ang, d_time))
 
     @staticmethod
     def _at_request(jet: tuple) -> tuple:

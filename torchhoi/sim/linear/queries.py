@@ -202,17 +202,10 @@ class _Queries:
                 hit = _PLACEHOLDERS[n] = StateJet(z + 1.0, dz, z, dz)
         return hit
 
-    def _event_times(self) -> list[float]:
-        """The events' Newton-corrected times as floats (one conversion for all of them)."""
-        if self._times is None:
-            self._times = torch.stack([t for _, t, _ in self.events]).tolist() if self.events else []
-        return self._times
-
     def refined(self) -> list[DetectedEvent]:
         """The story with each event at its Newton-corrected time (what :meth:`evaluate` found)."""
-        times = {id(e): t for (e, _, _), t in zip(self.events, self._event_times())}
-        return [e.at(times[id(e)]) for e in self.detected]
+        return [e.at(t) for e, t in zip(self.detected, self._times)]
 
     def time_error(self) -> float:
         """Largest ``|t_c - t*|`` of the story's events (s): how far from its roots it was evaluated."""
-        return max((abs(t - e.time) for (e, _, _), t in zip(self.events, self._event_times())), default=0.0)
+        return max((abs(t - e.time) for e, t in zip(self.detected, self._times)), default=0.0)

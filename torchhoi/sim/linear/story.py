@@ -2,18 +2,21 @@
 body part's kinematics and Jacobians from one analytic jets call per motion."""
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from ...motion import BodyPart
 from ...motion.jets import PointJets, point_jets
-from ..contact import ball_impulse, ball_normal, collider_contact, rest_projection, surface_impulse
+from ..bodies import BoxCollider, CapsuleCollider, SphereCollider
+from ..contact import rest_projection
 from ..detect import DetectedEvent, SegmentKind
-from .algebra import _EventAlgebra, _local_jacobians
+from .algebra import _EventAlgebra
+from .event_maps import ball_event, batched_jacobians, catch_event, collider_event, plane_event, release_event
 from .queries import _Queries
-from .records import D, Unsupported, _ParameterLookup, _Seg, _skew, control_columns
+from .records import D, Unsupported, _ParameterLookup, _Seg, control_columns
 
 
 class LinearTrajectory(_EventAlgebra, _Queries):
@@ -127,8 +130,22 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                                          prefix=self._prefix[id(motion)])
         self.recording = False
         self._cursor = 0
-        self._run()
+        self._values()
         self.constraints_start = self._cursor  # where the constraints' requests begin
+
+    @property
+    def segments(self) -> dict[str, list[_Seg]]:
+        """Every ball's segments with their Jacobians (the chain runs on first use)."""
+        if self._segments is None:
+            self._chain()
+        return self._segments
+
+    @property
+    def events(self) -> list[tuple[DetectedEvent, Tensor, Tensor]]:
+        """Every event with its time and the time's Jacobian ``(n_u,)`` (the chain runs on first use)."""
+        if self._segments is None:
+            self._chain()
+        return self._events
 
     def _take(self, n: int) -> tuple:
         """The next ``n`` requested jets, batched (fields ``(n, ...)``), in request order."""
@@ -144,43 +161,196 @@ class LinearTrajectory(_EventAlgebra, _Queries):
             return tuple(f[index] for f in self._jets[key])
         return tuple(torch.stack([self._jets[key][f][i] for key, i in ids]) for f in range(len(PointJets._fields)))
 
-    def _run(self) -> None:
+    def _values(self) -> None:
+        """Pass one of the story (:mod:`.event_maps`): each event's map on NumPy values in story
+        order (each event's inputs are the states the ones before it left), which gives the
+        Newton-corrected event times (:meth:`time_error`, :meth:`refined`); the Jacobians wait
+        for :meth:`_chain`, which only the pass whose rows are used runs."""
         scene = self.scene
         g = scene.gravity.detach().to(D)
+        g_np = g.numpy()
+        event_jets = {}
+        part_events = [e for e in self.detected if e.kind in ("collider", "catch", "release")]
+        counts = [len(scene.colliders[e.other].points) if e.kind == "collider" else 1 for e in part_events]
+        if part_events:  # the same request order as __init__
+            taken = self._take(sum(counts))
+            jets = list(zip(*[f.unbind(0) for f in taken]))
+            arrays = list(zip(*[f.numpy() for f in taken[:6]]))  # p, R, v, w, acc, ang as NumPy
+            k = 0
+            for e, c in zip(part_events, counts):
+                event_jets[id(e)] = (jets[k: k + c], arrays[k: k + c])
+                k += c
+        values: dict[str, np.ndarray] = {}
+
+        def value(name):  # a parameter's value as NumPy
+            hit = values.get(name)
+            if hit is None:
+                hit = values[name] = self.param(name)[0].numpy()
+            return hit
+
+        # pass one: values. A ball's states: [kind, x0, v0, t0, a, offset] per segment
+        state = {b: [[SegmentKind.FREE, value(f"balls.{b}.position"), value(f"balls.{b}.velocity"),
+                      np.float64(scene.start_time), g_np, None]] for b in scene.balls}
+        groups: dict[tuple, tuple[Callable, dict, list, list]] = {}  # batch -> (map, static, inputs, constants)
+        plan: list[tuple] = []  # pass three's steps, in story order
+        catch_of: dict[str, tuple[tuple, float]] = {}  # grasp -> (its catch's slot, time)
+        times: list = []  # each event's corrected time
+
+        def local(key, fn, static, diff, consts):
+            group = groups.setdefault(key, (fn, static, [], []))
+            group[2].append(diff)
+            group[3].append(consts)
+            return fn(*diff, **static, **consts), (key, len(group[2]) - 1)
+
+        def flight(b):
+            s = state[b][-1]
+            return s[1], s[2], s[3]
+
+        def begin(b, kind, rest_on, t_c, x, v, offset=None):
+            a = g_np
+            if rest_on:
+                P = self._rest_projection(rest_on).numpy()
+                v, a = P @ v, P @ g_np
+            state[b].append([kind, x, v, t_c, a, offset])
+
+        for gname, grasp in scene.grasps.items():
+            if grasp.held_from_start:
+                jet = tuple(f[0] for f in self._take(1))
+                p, R, vp, w, acc, ang = (f.numpy() for f in jet[:6])
+                o = value(f"grasps.{gname}.offset")
+                t0 = np.float64(scene.start_time)
+                out, slot = local(("release",), release_event, {}, (p, 0.0 * p, vp, w, o, t0),
+                                  dict(R=R, acc=acc, ang=ang, t_star=t0))
+                state[grasp.ball][0] = [SegmentKind.HELD, out[:3], out[3:], t0, g_np, o]
+                catch_of[gname] = (None, t0)
+                plan.append(("held", grasp.ball, gname, slot, jet))
+
+        for e in self.detected:
+            t_star = np.float64(e.time)
+            ball = scene.balls[e.ball]
+            radius = np.float64(ball.radius)
+            if e.kind == "release":
+                grasp = scene.grasps[e.other]
+                t_r = value(f"grasps.{e.other}.release_time") if grasp.held_from_start else \
+                    catch_of[e.other][1] + value(f"grasps.{e.other}.hold")
+                (jet,), (arr,) = event_jets[id(e)]
+                p, R, vp, w, acc, ang = arr
+                out, slot = local(("release",), release_event, {}, (p, 0.0 * p, vp, w, state[e.ball][-1][5], t_r),
+                                  dict(R=R, acc=acc, ang=ang, t_star=t_star))
+                begin(e.ball, SegmentKind.FREE, (), t_r, out[:3], out[3:])
+                plan.append(("release", e, slot, jet))
+                times.append(t_r)
+                continue
+            if e.kind == "rest":
+                P = self._rest_projection(e.rest_on).numpy()
+                s = state[e.ball][-1]
+                s[0], s[2], s[4] = SegmentKind.REST, P @ s[2], P @ g_np
+                plan.append(("rest", e))
+                times.append(s[3])
+                continue
+            e_b = value(f"balls.{e.ball}.restitution")
+            if e.kind == "plane":
+                out, slot = local(("plane",), plane_event, {},
+                                  (*flight(e.ball), value(f"planes.{e.other}.normal"), value(f"planes.{e.other}.offset"),
+                                   e_b, value(f"planes.{e.other}.restitution")),
+                                  dict(a=state[e.ball][-1][4], t_star=t_star, radius=radius))
+                begin(e.ball, SegmentKind.FREE, e.rest_on, out[0], out[1:4], out[4:7])
+                plan.append(("impact", e, slot, None))
+            elif e.kind == "collider":
+                jets_e, arr = event_jets[id(e)]
+                P, V, acc = (np.stack([a[f] for a in arr]) for f in (0, 2, 4))
+                out, slot = local(("collider", self._batch_key(e.other)), collider_event,
+                                  dict(collider=scene.colliders[e.other]),
+                                  (*flight(e.ball), P, V, e_b, value(f"colliders.{e.other}.restitution")),
+                                  dict(a=state[e.ball][-1][4], acc=acc, t_star=t_star, radius=radius))
+                begin(e.ball, SegmentKind.FREE, e.rest_on, out[0], out[1:4], out[4:7])
+                plan.append(("impact", e, slot, jets_e))
+            elif e.kind == "catch":
+                cname = scene.grasps[e.other].collider
+                (jet,), (arr,) = event_jets[id(e)]
+                p, R, vp, w, acc, ang = arr
+                out, slot = local(("catch", self._batch_key(cname)), catch_event, dict(collider=scene.colliders[cname]),
+                                  (*flight(e.ball), p, 0.0 * p, vp),
+                                  dict(R=R, w=w, a=state[e.ball][-1][4], t_star=t_star, radius=radius))
+                state[e.ball].append([SegmentKind.HELD, out[1:4], out[4:7], out[0], g_np, out[7:]])
+                catch_of[e.other] = (slot, out[0])
+                plan.append(("catch", e, slot, jet))
+            elif e.kind == "ball":
+                other = scene.balls[e.other]
+                consts = dict(aa=state[e.ball][-1][4], ab=state[e.other][-1][4], t_star=t_star, ra=radius,
+                              rb=np.float64(other.radius), ma=np.float64(ball.mass), mb=np.float64(other.mass))
+                out, slot = local(("ball",), ball_event, {},
+                                  (*flight(e.ball), *flight(e.other), e_b, value(f"balls.{e.other}.restitution")), consts)
+                begin(e.ball, SegmentKind.FREE, e.rest_on, out[0], out[1:4], out[4:7])
+                begin(e.other, SegmentKind.FREE, e.other_rest_on, out[0], out[7:10], out[10:13])
+                plan.append(("ball", e, slot, None))
+            else:
+                raise AssertionError(e.kind)
+            times.append(out[0])
+        self._steps, self._groups = plan, groups
+        self._times = np.array(times, dtype=np.float64).tolist()
+        self._segments = None
+
+    def _chain(self) -> None:
+        """Passes two and three: every kind's values and local Jacobians in one batched call
+        each, then the chain ``d(out) = J_local @ d(in)`` in story order."""
+        scene, groups, plan = self.scene, self._groups, self._steps
+        g = scene.gravity.detach().to(D)
         zero_u = self._zero_u
-        eye = torch.eye(3, dtype=D)
         start = torch.tensor(scene.start_time, dtype=D)
+
+        # pass two: every kind's values and local Jacobians, one batched call each
+        local_out = {}
+        for key, (fn, static, diff, consts) in groups.items():
+            out, J = batched_jacobians(fn, [torch.from_numpy(np.stack(a)) for a in zip(*diff)], static,
+                                       {name: torch.from_numpy(np.stack([c[name] for c in consts])) for name in consts[0]})
+            local_out[key] = (out.unbind(0), J.unbind(0))
+
+        # pass three: the chain, segment by segment
         segs: dict[str, list[_Seg]] = {}
         for name in scene.balls:
             x0, dx0 = self.param(f"balls.{name}.position")
             v0, dv0 = self.param(f"balls.{name}.velocity")
             segs[name] = [_Seg(SegmentKind.FREE, start, zero_u, x0, dx0, v0, dv0, g)]
         catch_time: dict[str, tuple[Tensor, Tensor]] = {}
-        event_jets = {}
-        part_events = [e for e in self.detected if e.kind in ("collider", "catch", "release")]
-        counts = [len(scene.colliders[e.other].points) if e.kind == "collider" else 1 for e in part_events]
-        if part_events:  # the same request order as __init__
-            jets = list(zip(*[f.unbind(0) for f in self._take(sum(counts))]))
-            k = 0
-            for e, c in zip(part_events, counts):
-                event_jets[id(e)] = jets[k] if c == 1 else jets[k: k + c]
-                k += c
-        for gname, grasp in scene.grasps.items():
-            if grasp.held_from_start:
-                jet = tuple(f[0] for f in self._take(1))
-                o, do = self.param(f"grasps.{gname}.offset")
-                s = _Seg(SegmentKind.HELD, start, zero_u, jet[0], jet[6], jet[2], jet[8], g,
-                         scene.colliders[grasp.collider].points[0], o, do)
-                x, dx, v, dv = self._held(s, self._at_request(jet))
-                segs[grasp.ball] = [s._replace(x0=x, dx0=dx, v0=v, dv0=dv)]
-                catch_time[gname] = (start, zero_u)
-        self.events: list[tuple[DetectedEvent, Tensor, Tensor]] = []
-        times = torch.tensor([e.time for e in self.detected], dtype=D).unbind(0) if self.detected else ()
+        events = []
 
-        for e, t_star in zip(self.detected, times):
+        def take(slot):
+            out, J = local_out[slot[0]]
+            return out[slot[1]], J[slot[1]]
+
+        def blocks(s):
+            return [s.dx0, s.dv0, s.dt0[None]]
+
+        def after(b, rest_on, t, dt, x, dx, v, dv):
+            if not rest_on:
+                segs[b].append(_Seg(SegmentKind.FREE, t, dt, x, dx, v, dv, g))
+                return
+            P = self._rest_projection(rest_on)
+            segs[b].append(_Seg(SegmentKind.REST, t, dt, x, dx, P @ v, P @ dv, P @ g))
+
+        d_scalar = lambda name: self.param(name)[1][None]  # noqa: E731  (a scalar parameter's row)
+        for step in plan:
+            kind, e = step[0], step[1]
+            if kind == "held":
+                _, b, gname, slot, jet = step
+                out, J = take(slot)
+                o, do = self.param(f"grasps.{gname}.offset")
+                d = J @ torch.cat([jet[6], jet[7], jet[8], jet[9], do, zero_u[None]])
+                point = scene.colliders[scene.grasps[gname].collider].points[0]
+                segs[b][0] = _Seg(SegmentKind.HELD, start, zero_u, out[:3], d[:3], out[3:], d[3:], g, point, o, do)
+                catch_time[gname] = (start, zero_u)
+                continue
+            if kind == "rest":
+                s = segs[e.ball][-1]
+                P = self._rest_projection(e.rest_on)
+                segs[e.ball][-1] = s._replace(kind=SegmentKind.REST, v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
+                events.append((e, s.t0, s.dt0))
+                continue
+            slot, jet = step[2], step[3]
+            out, J = take(slot)
             s = segs[e.ball][-1]
-            ball = scene.balls[e.ball]
-            if e.kind == "release":
+            if kind == "release":
                 grasp = scene.grasps[e.other]
                 if grasp.held_from_start:
                     t_r, dt_r = self.param(f"grasps.{e.other}.release_time")
@@ -188,119 +358,43 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                     t_c, dt_c = catch_time[e.other]
                     hold, d_hold = self.param(f"grasps.{e.other}.hold")
                     t_r, dt_r = t_c + hold, dt_c + d_hold
-                x, dx, v, dv = self._held(s, self._part_at(event_jets[id(e)], float(t_r - t_star), dt_r))
-                segs[e.ball].append(_Seg(SegmentKind.FREE, t_r, dt_r, x, dx, v, dv, g))
-                self.events.append((e, t_r, dt_r))
+                d = J @ torch.cat([jet[6], jet[7], jet[8], jet[9], s.d_offset, dt_r[None]])
+                segs[e.ball].append(_Seg(SegmentKind.FREE, t_r, dt_r, out[:3], d[:3], out[3:], d[3:], g))
+                events.append((e, t_r, dt_r))
                 continue
-            if e.kind == "rest":
-                P = self._rest_projection(e.rest_on)
-                segs[e.ball][-1] = s._replace(kind=SegmentKind.REST, v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
-                self.events.append((e, s.t0, s.dt0))
-                continue
-            xs, dxs, vs, dvs = self._flight(s, t_star, None)
-            e_b, de_b = self.param(f"balls.{e.ball}.restitution")
-            if e.kind == "plane":
-                normal, d_normal = self.param(f"planes.{e.other}.normal")
-                offset, d_offset = self.param(f"planes.{e.other}.offset")
-                norm = torch.linalg.vector_norm(normal)
-                n = normal / norm
-                dn = (eye - torch.outer(n, n)) @ d_normal / norm
-                g_dot = n @ vs
-                dt_c = (d_offset - n @ dxs - xs @ dn) / g_dot
-                delta = (offset + ball.radius - n @ xs) / g_dot
-                t_c = t_star + delta
-                x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
-                e_p, de_p = self.param(f"planes.{e.other}.restitution")
-                eps, d_eps = e_b * e_p, e_p * de_b + e_b * de_p
-                v_new, dv_new = self._reflect(v, dv, v, dv, n, dn, eps, d_eps)  # the plane is at rest
-                segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, v_new, dv_new, g))
-            elif e.kind == "collider" and not scene.colliders[e.other].point_core:
-                t_c, dt_c = self._collider_impact(e, s, ball, t_star, xs, dxs, vs, dvs, event_jets[id(e)], e_b,
-                                                  de_b, segs, g)
-            elif e.kind in ("collider", "catch"):
-                p, R, vp, wp, acc, ang, dp, dth, dvp, dwp = event_jets[id(e)]
-                cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
-                collider = scene.colliders[cname]
-                delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, p, dp, vp,
-                                                                 collider.radius + ball.radius)
-                pc = torch.add(p, vp, alpha=delta)
-                y, dy = x - pc, torch.addr(dx - dp, vp, dt_c, alpha=-1.0)
-                if e.kind == "catch":
-                    Rc = torch.add(R, _skew(wp) @ R, alpha=delta)
-                    RcT = Rc.T
-                    o = RcT @ y
-                    do = RcT @ (dy + _skew(y) @ torch.addr(dth, wp, dt_c))
-                    catch_time[e.other] = (t_c, dt_c)
-                    segs[e.ball].append(_Seg(SegmentKind.HELD, t_c, dt_c, x, dx, v, dv, g, collider.points[0], o, do))
-                else:
-                    e_c, de_c = self.param(f"colliders.{cname}.restitution")
-                    v_new, dv_new = self._bounce(v, dv, vp + acc * delta, torch.addr(dvp, acc, dt_c), y, dy,
-                                                 e_b * e_c, e_c * de_b + e_b * de_c, eye)
-                    segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, v_new, dv_new, g))
-            elif e.kind == "ball":
+            if kind == "catch":
+                d = J @ torch.cat([*blocks(s), jet[6], jet[7], jet[8]])
+                cname = scene.grasps[e.other].collider
+                segs[e.ball].append(_Seg(SegmentKind.HELD, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7], g,
+                                         scene.colliders[cname].points[0], out[7:], d[7:]))
+                catch_time[e.other] = (out[0], d[0])
+            elif kind == "ball":
                 so = segs[e.other][-1]
-                other = scene.balls[e.other]
-                xo, dxo, vo, dvo = self._flight(so, t_star, None)
-                delta, t_c, dt_c, (x, dx, v, dv) = self._contact(s, t_star, xs, dxs, vs, dvs, xo, dxo, vo,
-                                                                 ball.radius + other.radius)
-                xo, dxo, vo, dvo = self._later(so, xo, dxo, vo, dvo, delta, dt_c)
-                e_o, de_o = self.param(f"balls.{e.other}.restitution")
-                eps, d_eps = e_b * e_o, e_o * de_b + e_b * de_o
-
-                def pair(x, xo, v, vo, eps, ma=ball.mass, mb=other.mass):  # contact.ball_pair's definitions
-                    return torch.cat(ball_impulse(v, vo, ball_normal(x, xo), eps, ma, mb))
-
-                out, (Jx, Jxo, Jv, Jvo, Je) = _local_jacobians(pair, (x, xo, v, vo, torch.as_tensor(eps, dtype=D)))
-                d_out = Jx @ dx + Jxo @ dxo + Jv @ dv + Jvo @ dvo + Je[:, None] * d_eps[None, :]
-                segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, out[:3], d_out[:3], g))
-                segs[e.other].append(self._after(e.other_rest_on, t_c, dt_c, xo, dxo, out[3:], d_out[3:], g))
-            else:
-                raise AssertionError(e.kind)
-            self.events.append((e, t_c, dt_c))
-        self.segments = segs
+                d = J @ torch.cat([*blocks(s), *blocks(so), d_scalar(f"balls.{e.ball}.restitution"),
+                                   d_scalar(f"balls.{e.other}.restitution")])
+                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
+                after(e.other, e.other_rest_on, out[0], d[0], out[7:10], d[7:10], out[10:13], d[10:13])
+            elif e.kind == "plane":
+                d = J @ torch.cat([*blocks(s), self.param(f"planes.{e.other}.normal")[1],
+                                   d_scalar(f"planes.{e.other}.offset"), d_scalar(f"balls.{e.ball}.restitution"),
+                                   d_scalar(f"planes.{e.other}.restitution")])
+                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
+            else:  # a collider: its points' position and velocity rows
+                d = J @ torch.cat([*blocks(s), *(j[6] for j in jet), *(j[8] for j in jet),
+                                   d_scalar(f"balls.{e.ball}.restitution"),
+                                   d_scalar(f"colliders.{e.other}.restitution")])
+                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
+            events.append((e, out[0], d[0]))
+        self._segments, self._events = segs, events
         self._stacked: dict[str, tuple] = {}
-        self._times: list[float] | None = None
 
-    def _collider_impact(self, e, s, ball, t_star, xs, dxs, vs, dvs, jets, e_b, de_b, segs, g):
-        """An impact on a collider whose core is not one point (a capsule's segment): its event
-        time and post-impact velocity from the collider's own definitions
-        (:func:`~torchhoi.sim.contact.collider_contact`, :func:`~torchhoi.sim.contact.surface_impulse`),
-        their local Jacobians by ``torch.func.jacrev`` chained with the states' Jacobians::
-
-            dt_c = -(g_x . dx + sum_i g_p_i . dp_i) / g_dot,        (g_dot detached)
-            dv+ = F_x dx + F_v dv + sum_i (F_p_i dp_i + F_v_i dv_i) + F_e de
-
-        at the points' states extended to ``t_c`` (first order, as the sphere's)."""
-        collider = self.scene.colliders[e.other]
-        k = len(jets)
-        P, V = [j[0] for j in jets], [j[2] for j in jets]
-
-        def gap(x, *points):
-            return collider_contact(collider, x, points, V)[0] - ball.radius
-
-        def impulse(x, v, eps, *pv):
-            _, n, vq = collider_contact(collider, x, pv[:k], pv[k:])
-            return surface_impulse(v, None, n, vq, ball.radius, eps)[0]
-
-        g_value, jac = _local_jacobians(gap, (xs, *P))
-        _, n, vq = collider_contact(collider, xs, P, V)
-        g_dot = float(n @ (vs - vq))
-        dg = jac[0] @ dxs + sum(jac[1 + i] @ jets[i][6] for i in range(k))
-        delta = -float(g_value) / g_dot
-        t_c, dt_c = t_star + delta, -dg / g_dot
-        x, dx, v, dv = self._later(s, xs, dxs, vs, dvs, delta, dt_c)
-        # the points at t_c (first order in delta, whose value is ~0) and their Jacobians
-        P_c = [torch.add(j[0], j[2], alpha=delta) for j in jets]
-        dP_c = [torch.addr(j[6], j[2], dt_c) for j in jets]
-        V_c = [torch.add(j[2], j[4], alpha=delta) for j in jets]
-        dV_c = [torch.addr(j[8], j[4], dt_c) for j in jets]
-        e_c, de_c = self.param(f"colliders.{e.other}.restitution")
-        eps, d_eps = e_b * e_c, e_c * de_b + e_b * de_c
-        v_new, F = _local_jacobians(impulse, (x, v, torch.as_tensor(eps, dtype=D), *P_c, *V_c))
-        dv_new = F[0] @ dx + F[1] @ dv + F[2][:, None] * d_eps[None, :] + \
-            sum(F[3 + i] @ dP_c[i] + F[3 + k + i] @ dV_c[i] for i in range(k))
-        segs[e.ball].append(self._after(e.rest_on, t_c, dt_c, x, dx, v_new, dv_new, g))
-        return t_c, dt_c
+    def _batch_key(self, name: str):
+        """Which events of a collider share one batched map: the built-in shapes are their points
+        and radius, so one batch per class and radius; any other collider on its own."""
+        collider = self.scene.colliders[name]
+        if type(collider) in (SphereCollider, CapsuleCollider, BoxCollider):
+            return type(collider), collider.radius, len(collider.points)
+        return name
 
     def _rest_projection(self, planes: tuple[str, ...]) -> Tensor:
         """:func:`~torchhoi.sim.contact.rest_projection` of fixed ``planes`` (detached: their
