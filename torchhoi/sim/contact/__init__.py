@@ -17,8 +17,9 @@ module                  definitions
 Each is plain arithmetic over its inputs (with :mod:`.arrays` where tensors and NumPy differ), so
 the same code runs on torch tensors (differentiable, under ``torch.func`` transforms) and on
 NumPy arrays (detection's sampled scans), and is tested against ``torch.func`` and closed forms
-(``tests/test_contact.py``). The closed-form edit path (:mod:`torchhoi.sim.linear`) still carries
-hand-derived derivatives of these maps; its rows are tested against ``jacrev`` through the replay.
+(``tests/test_contact.py``). The closed-form edit path (:mod:`torchhoi.sim.linear`) takes its
+event maps from them and their derivatives from ``torch.func``-style batched reverse passes
+(:mod:`torchhoi.sim.linear.event_maps`).
 """
 from .ball_pair import ball_gap, ball_impulse, ball_normal
 from .collider import box_point, capsule_closest, collider_contact, segment_point

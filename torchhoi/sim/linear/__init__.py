@@ -3,14 +3,19 @@
 :func:`~torchhoi.sim.simulate.replay` builds the differentiable trajectory as a tensor program
 and the editor takes its rows with ``torch.func.jacrev``; every op then runs again, vmapped, in
 the backward pass (6-13 us each, DESIGN.md section 2 item 4), and forward kinematics goes through
-autograd. :class:`LinearTrajectory` follows the same story and computes every quantity as a pair
-``(value, d/du)`` with explicit first-order algebra: the same equations as ``replay`` (the
-implicit-function event time, impulses, grasps), differentiated by hand::
+autograd. :class:`LinearTrajectory` follows the same story with every quantity a pair
+``(value, d/du)``: each event kind is one map from the state before it to the state after it,
+built from the interactions' definitions only (:mod:`.event_maps`: the implicit-function event
+time ``t_c = t* - g / g_dot`` on the interaction's own gap, its impulse, catch or release), its
+local Jacobians taken for all events of the kind at once by one batched reverse pass, and chained
+along the story::
+
+    d(state after) = J_local @ d(state before, the parameters and parts it meets)
+
+Two primitives keep hand-derived Jacobians because the queries ask for them many times a step
+(each tested against ``torch.func`` on its definition, ``tests/test_event_maps.py``)::
 
     flight:   x(t) = x0 + v0 tau + a tau^2 / 2,   dx = dx0 + tau dv0 + v(t) (dt - dt0)
-    event:    t_c = t* - g / g_dot,               dt_c = -(dg/du) / g_dot            (g_dot detached)
-    impact:   v+ = v - (1 + e) ((v - v_q) . n) n  (and its product rule in v, v_q, n, e)
-    catch:    o = R_c^T (x - p_c),                do = R_c^T (dy + y x dtheta),  y = x - p_c
     held:     x = p + R o,                        dx = dp + dtheta x (R o) + R do
 
 Body-part states and their Jacobians at every event and query time come from one call of
@@ -20,8 +25,8 @@ ask for ball states, part states and event times (:meth:`ball_state`, :meth:`par
 first run in a recording pass that only collects the times, so that
 all kinematics is evaluated in one batch.
 
-Supported: closed-form flights (no drag, lift or ODE), frictionless impacts, sphere and capsule
-colliders,
+Supported: closed-form flights (no drag, lift or ODE), frictionless impacts, colliders of any
+shape (their own ``core_point``),
 planes (editable normals and offsets; rests only on fixed ones), grasps, ball-ball impacts,
 characters whose motions
 provide :meth:`~torchhoi.motion.MotionModel.dof_blocks` or forward-mode Jacobians.

@@ -1,6 +1,8 @@
-"""The event algebra of the closed-form path: flights, event times by the implicit-function step,
-impulses and held states, each as a value with its Jacobian ``(..., n_u)`` (first-order algebra,
-differentiated by hand; the rows are tested against ``jacrev`` through the replay)."""
+"""The two primitives the closed-form path's queries derive by hand: a flight's state
+(:func:`~torchhoi.sim.flight.ballistic`) and a held ball's (:func:`~torchhoi.sim.contact.held_state`)
+with their Jacobians ``(..., n_u)``. Constraints ask for them many times a step, where a batched
+``torch.func`` call per query would cost ~1 ms; each is tested against ``torch.func`` on its
+definition (``tests/test_event_maps.py``). Events go through :mod:`.event_maps`."""
 from __future__ import annotations
 
 import torch
@@ -10,7 +12,7 @@ from .records import _Seg, _skew
 
 
 class _EventAlgebra:
-    """Values and Jacobians of one event's pieces (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
+    """A flight's and a held ball's states with their Jacobians (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
 
     def _flight(self, s: _Seg, t: Tensor, dt: Tensor | None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Closed-form state at times ``t`` (``()`` or ``(T,)``) whose Jacobian is ``dt`` (None: fixed)."""
