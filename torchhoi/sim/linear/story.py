@@ -44,6 +44,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                 raise Unsupported(f"grasp {e.other!r} catches with a collider whose core is not one point")
         self._params = _ParameterLookup(scene)
         self._param_cache: dict[str, tuple[Tensor, Tensor]] = {}
+        self._projections: dict[tuple[str, ...], Tensor] = {}
         self._zero_u = torch.zeros(self.n_u, dtype=D)
         self._prefix = {id(m): f"characters.{n}." for n, m in scene.characters.items()}
         self.recording = True
@@ -398,13 +399,9 @@ class LinearTrajectory(_EventAlgebra, _Queries):
 
     def _rest_projection(self, planes: tuple[str, ...]) -> Tensor:
         """:func:`~torchhoi.sim.contact.rest_projection` of fixed ``planes`` (detached: their
-        geometry is no control, checked in ``__init__``)."""
-        return rest_projection([self.scene.planes[p].unit_normal().detach() for p in planes])
-
-    def _after(self, rest_on: tuple[str, ...], t_c, dt_c, x, dx, v, dv, g) -> "_Seg":
-        """The segment a ball begins at an event: resting on the planes ``rest_on`` (velocity, its
-        Jacobian and gravity projected onto them) or free."""
-        if not rest_on:
-            return _Seg(SegmentKind.FREE, t_c, dt_c, x, dx, v, dv, g)
-        P = self._rest_projection(rest_on)
-        return _Seg(SegmentKind.REST, t_c, dt_c, x, dx, P @ v, P @ dv, P @ g)
+        geometry is no control, checked in ``__init__``), made once per set of planes."""
+        hit = self._projections.get(planes)
+        if hit is None:
+            hit = self._projections[planes] = rest_projection([self.scene.planes[p].unit_normal().detach()
+                                                               for p in planes])
+        return hit
