@@ -150,3 +150,11 @@ def test_the_held_primitive_is_the_chain_rule_of_held_state():
     chained = sum(j @ d for j, d in zip(J, (dp, dth, dv, dw, do)))
     torch.testing.assert_close(torch.cat([x, vx]), f(p, torch.zeros(3, dtype=D), v, w, o), rtol=0, atol=1e-15)
     torch.testing.assert_close(torch.cat([dx, dvx]), chained, rtol=1e-13, atol=1e-13)
+
+
+def test_skew_is_the_cross_product_on_tensors_and_numpy_alike():
+    from torchhoi.sim.contact.arrays import cross, skew
+    b, c = rand(4, 3), rand(4, 3)
+    torch.testing.assert_close((skew(b) @ c[..., None])[..., 0], cross(b, c), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(skew(b.numpy()), skew(b).numpy(), rtol=0, atol=0)  # batched NumPy
+    np.testing.assert_allclose(skew(b[0].numpy()) @ c[0].numpy(), cross(b[0], c[0]).numpy(), rtol=0, atol=1e-15)

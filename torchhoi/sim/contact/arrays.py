@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["concat", "constant", "cross", "where", "minimum", "norm", "rows_of"]
+__all__ = ["concat", "constant", "cross", "where", "minimum", "norm", "rows_of", "skew"]
 
 
 def cross(a, b):
@@ -54,3 +54,15 @@ def constant(x):
 def rows_of(x):
     """The rows ``x[..., i, :]`` of ``(..., k, 3)`` as a tuple (a collider's points)."""
     return tuple(x[..., i, :] for i in range(x.shape[-2]))
+
+
+def skew(b):
+    """``[b]_x`` ``(..., 3, 3)``, the matrix with ``[b]_x c = b x c``."""
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    z = 0.0 * b0
+    rows = [[z, -b2, b1], [b2, z, -b0], [-b1, b0, z]]
+    if isinstance(b, torch.Tensor):
+        return torch.stack([torch.stack(r, -1) for r in rows], -2)
+    if np.ndim(b0) == 0:  # one vector: one array build (np.stack costs ~10x on one)
+        return np.array(rows)
+    return np.stack([np.stack(r, -1) for r in rows], -2)

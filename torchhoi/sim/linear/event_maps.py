@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from ..contact import ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap
-from ..contact.arrays import concat, constant, cross, rows_of
+from ..contact.arrays import concat, constant, rows_of, skew
 from ..contact.plane import unit_normal
 from ..contact.surface import surface_impulse
 from ..flight import ballistic
@@ -41,7 +41,7 @@ __all__ = ["ball_event", "batched_jacobians", "catch_event", "collider_event", "
 
 def rotated(R: Tensor, theta: Tensor) -> Tensor:
     """``(I + [theta]_x) R``: the frame ``R`` turned by the small rotation ``theta`` (first order)."""
-    return R + cross(theta[..., None, :] + 0.0 * R, R.swapaxes(-1, -2)).swapaxes(-1, -2)
+    return R + skew(theta) @ R
 
 
 def _at_event(x0, v0, t0, a, t_star):
