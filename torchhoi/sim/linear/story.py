@@ -194,7 +194,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                       np.float64(scene.start_time), g_np, None]] for b in scene.balls}
         groups: dict[tuple, tuple[Callable, dict, list, list]] = {}  # batch -> (map, static, inputs, constants)
         plan: list[tuple] = []  # pass three's steps, in story order
-        catch_of: dict[str, tuple[tuple, float]] = {}  # grasp -> (its catch's slot, time)
+        caught_at: dict[str, float] = {}  # grasp -> its catch's time
         times: list = []  # each event's corrected time
 
         def local(key, fn, static, diff, consts):
@@ -223,7 +223,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                 out, slot = local(("release",), release_event, {}, (p, 0.0 * p, vp, w, o, t0),
                                   dict(R=R, acc=acc, ang=ang, t_star=t0))
                 state[grasp.ball][0] = [SegmentKind.HELD, out[:3], out[3:], t0, g_np, o]
-                catch_of[gname] = (None, t0)
+                caught_at[gname] = t0
                 plan.append(("held", grasp.ball, gname, slot, jet))
 
         for e in self.detected:
@@ -233,7 +233,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
             if e.kind == "release":
                 grasp = scene.grasps[e.other]
                 t_r = value(f"grasps.{e.other}.release_time") if grasp.held_from_start else \
-                    catch_of[e.other][1] + value(f"grasps.{e.other}.hold")
+                    caught_at[e.other] + value(f"grasps.{e.other}.hold")
                 (jet,), (arr,) = event_jets[id(e)]
                 p, R, vp, w, acc, ang = arr
                 out, slot = local(("release",), release_event, {}, (p, 0.0 * p, vp, w, state[e.ball][-1][5], t_r),
@@ -274,7 +274,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                                   (*flight(e.ball), p, 0.0 * p, vp),
                                   dict(R=R, w=w, a=state[e.ball][-1][4], t_star=t_star, radius=radius))
                 state[e.ball].append([SegmentKind.HELD, out[1:4], out[4:7], out[0], g_np, out[7:]])
-                catch_of[e.other] = (slot, out[0])
+                caught_at[e.other] = out[0]
                 plan.append(("catch", e, slot, jet))
             elif e.kind == "ball":
                 other = scene.balls[e.other]
