@@ -20,6 +20,7 @@ local offset ``o`` fixed at the catch) and release from the part's state at the 
 """
 from __future__ import annotations
 
+import weakref
 from typing import TYPE_CHECKING, NamedTuple, Sequence
 
 import torch
@@ -30,7 +31,7 @@ from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
 from .bodies import collider_points
 from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap,
                       rest_projection, surface_impulse)
-from .detect import DetectedEvent, SegmentKind, detect_events
+from .detect import DetectedEvent, SegmentKind, detect_events, track_events
 from .flight import AirForces, ode_flight
 from .trajectory import BallState, Event, Story, Trajectory, _Segment
 
@@ -238,6 +239,11 @@ def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 2
         max_events: give up (``RuntimeError``) beyond this many events.
         flight: ``"auto"`` (closed-form ballistic flight, the ODE of :mod:`torchhoi.sim.flight`
             for balls with drag or lift) or ``"ode"`` (every ball by the ODE; autograd only).
+    A scene simulated before with the same horizon, options and parts first follows its last
+    story (:func:`~torchhoi.sim.detect.track_events`: the times refined at the current
+    parameters, then the story check), as a training loop's next step would; it is detected
+    afresh when that fails.
+
     Returns:
         :class:`Trajectory`; ``torch.func.jacrev`` of anything computed from it (through
         ``torch.func.functional_call(scene, params, (t_end,))``) gives exact first derivatives.
@@ -259,8 +265,33 @@ def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 2
     # the editor's detection: the story on the sampled part paths, its times refined by Newton
     # steps on exact kinematics (2-4x faster than the search on exact kinematics, and its times
     # are the roots to ~1e-15 s where that search's polish leaves ~1e-8 s after moving parts);
-    # it takes the exact search itself where the sampled one cannot be trusted
+    # it takes the exact search itself where the sampled one cannot be trusted. A scene simulated
+    # before first follows its last story, as an edit step does (a training loop's next step)
     exact = flight != "auto" or any(b.has_air_forces for b in scene.balls.values())
-    detected = detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
-                             flight=flight, exact=exact)
+    detected = None
+    key = (t_end, grid_dt, rest_speed, max_events, flight, scene.start_time, scene.structure(), _identities(scene))
+    if not exact:  # a training loop simulates the same scene again, a step further: follow its last story
+        last = _LAST_STORY.get(scene)
+        if last is not None and last[0] == key:
+            detected = track_events(scene, t_end, last[1], grid_dt=grid_dt, rest_speed=rest_speed)
+            if detected is not None and any(a.time > b.time for a, b in zip(detected, detected[1:])):
+                detected = None  # events of different balls changed places: detect, for detection's order
+    if detected is None:
+        detected = detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
+                                 flight=flight, exact=exact)
+    if not exact:
+        _LAST_STORY[scene] = (key, detected)
     return replay(scene, detected, t_end, flight=flight)
+
+
+#: each scene's last simulated story (with what it was detected for), which the next ``simulate``
+#: of the same scene tries first: :func:`~torchhoi.sim.detect.track_events` refines its times at
+#: the scene's current parameters and checks that no other event happens (the editor's story
+#: tracking), and only if that fails is the story detected afresh
+_LAST_STORY: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _identities(scene) -> tuple:
+    """The scene's parts as objects (a part replaced under the same name is another scene)."""
+    return tuple(id(m) for group in (scene.balls, scene.planes, scene.colliders, scene.grasps, scene.characters)
+                 for m in group.values())
