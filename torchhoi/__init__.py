@@ -24,8 +24,8 @@ import importlib
 
 from . import data, edit, motion, rotations, scenes, sim
 from .bvh import CENTIMETRE, CMU_UNIT, INCH, BVHError, Clip, UnitsWarning, format_bvh, parse_bvh, read_bvh, write_bvh
-from .edit import (BallOnPart, BallTarget, Clearance, Collision, EditError, Editor, FootPlant, PartTarget, SessionError,
-                   export_balls_csv, export_bvh, export_events_csv, export_npz, load_session, save_session)
+from .edit import (BallOnPart, BallTarget, Clearance, Collision, EditError, Editor, EventPlace, FootPlant, PartTarget,
+                   SessionError, export_balls_csv, export_bvh, export_events_csv, export_npz, load_session, save_session)
 from .motion import BlendMotion, BodyPart, DecoderMotion, MotionModel, SplineMotion, TimeWarp
 from .scenes import SCENES
 from .sim import (Ball, BallState, BoxCollider, CapsuleCollider, Event, Grasp, Plane, Scene, SimulationError,
@@ -44,7 +44,7 @@ __all__ = [
     "Ball", "BallState", "BoxCollider", "CapsuleCollider", "Event", "Grasp", "Plane", "Scene", "SimulationError",
     "SphereCollider", "Trajectory", "replay", "simulate",
     # editing
-    "BallOnPart", "BallTarget", "Clearance", "Collision", "EditError", "Editor", "FootPlant", "PartTarget",
+    "BallOnPart", "BallTarget", "Clearance", "Collision", "EditError", "Editor", "EventPlace", "FootPlant", "PartTarget",
     "SessionError", "export_balls_csv", "export_bvh", "export_events_csv", "export_npz", "load_session",
     "save_session",
     # scenes and subpackages

@@ -1,6 +1,7 @@
 """Editing: constraints, the KKT step, drags, drift-free updates, undo/redo, sessions, export."""
 from .constraints import BallOnPart, BallTarget, Clearance, Collision, Constraint, FootPlant, PartTarget, from_spec
 from .editor import EditError, Editor, StepReport
+from .event_place import EventPlace
 from .evaluation import Rows
 from .kkt import KKTSolution, solve_kkt
 from .session import (SessionError, export_balls_csv, export_bvh, export_events_csv, export_npz, load_session,
@@ -14,6 +15,7 @@ __all__ = [
     "Constraint",
     "EditError",
     "Editor",
+    "EventPlace",
     "FootPlant",
     "KKTSolution",
     "PartTarget",

@@ -13,6 +13,8 @@ Residuals are evaluated on a trajectory inside the editor's functional call, so 
   part (``character``, ``joint``) over ``[start, end]`` (the paper's juggler hit the other balls
   and was fixed by hand).
 * :class:`FootPlant`: a foot point keeps its horizontal position over a list of times.
+* :class:`~torchhoi.edit.EventPlace` (:mod:`.event_place`): where an event happens (the ball
+  lands at (x, z), hits a paddle at a point); the event persists, its time floats.
 
 Each constraint serialises to a plain ``spec()`` dict (sessions) and back with :func:`from_spec`.
 

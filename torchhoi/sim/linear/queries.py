@@ -176,18 +176,33 @@ class _Queries:
         jet = self._take(len(times))
         return StateJet(jet[0], jet[6], jet[2], jet[8])
 
-    def event_time(self, kind: str, ball: str, other: str, occurrence: int) -> tuple[Tensor, Tensor]:
-        """The ``occurrence``-th ``kind`` event of ``ball`` with ``other``: its time and Jacobian ``(n_u,)``."""
+    def _find_event(self, kind: str, ball: str, other: str, occurrence: int) -> DetectedEvent:
         seen = 0
         for e in self.detected:
             if (e.kind, e.ball, e.other) == (kind, ball, other):
                 if seen == occurrence:
-                    if self.recording:
-                        return torch.tensor(e.time, dtype=D), torch.zeros(1, dtype=D)
-                    _, t, dt = next(item for item in self.events if item[0] is e)
-                    return t, dt
+                    return e
                 seen += 1
         raise LookupError(f"the story has no {kind} event #{occurrence} of {ball!r} with {other!r}")
+
+    def event_time(self, kind: str, ball: str, other: str, occurrence: int) -> tuple[Tensor, Tensor]:
+        """The ``occurrence``-th ``kind`` event of ``ball`` with ``other``: its time and Jacobian ``(n_u,)``."""
+        e = self._find_event(kind, ball, other, occurrence)
+        if self.recording:
+            return torch.tensor(e.time, dtype=D), torch.zeros(1, dtype=D)
+        _, t, dt = next(item for item in self.events if item[0] is e)
+        return t, dt
+
+    def event_position(self, kind: str, ball: str, other: str, occurrence: int) -> tuple[Tensor, Tensor]:
+        """Where ``ball``'s centre is at that event (at its time ``t_c``) ``(3,)`` and its
+        Jacobian ``(3, n_u)``, the event time's own row included (``x_u + v dt_c/du``)."""
+        e = self._find_event(kind, ball, other, occurrence)
+        if self.recording:
+            jet = self._placeholder(1)
+            return jet.position[0], jet.d_position[0]
+        if self._segments is None:
+            self._chain()
+        return self._places[id(e)]
 
     @staticmethod
     def _placeholder(n: int) -> StateJet:

@@ -315,6 +315,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
             segs[name] = [_Seg(SegmentKind.FREE, start, zero_u, x0, dx0, v0, dv0, g)]
         catch_time: dict[str, tuple[Tensor, Tensor]] = {}
         events = []
+        places: dict[int, tuple[Tensor, Tensor]] = {}  # each event's ball centre and its Jacobian
 
         def take(slot):
             out, J = local_out[slot[0]]
@@ -347,6 +348,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                 P = self._rest_projection(e.rest_on)
                 segs[e.ball][-1] = s._replace(kind=SegmentKind.REST, v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
                 events.append((e, s.t0, s.dt0))
+                places[id(e)] = (s.x0, s.dx0)
                 continue
             slot, jet = step[2], step[3]
             out, J = take(slot)
@@ -362,6 +364,7 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                 d = J @ torch.cat([jet[6], jet[7], jet[8], jet[9], s.d_offset, dt_r[None]])
                 segs[e.ball].append(_Seg(SegmentKind.FREE, t_r, dt_r, out[:3], d[:3], out[3:], d[3:], g))
                 events.append((e, t_r, dt_r))
+                places[id(e)] = (out[:3], d[:3])
                 continue
             if kind == "catch":
                 d = J @ torch.cat([*blocks(s), jet[6], jet[7], jet[8]])
@@ -386,7 +389,8 @@ class LinearTrajectory(_EventAlgebra, _Queries):
                                    d_scalar(f"colliders.{e.other}.restitution")])
                 after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
             events.append((e, out[0], d[0]))
-        self._segments, self._events = segs, events
+            places[id(e)] = (out[1:4], d[1:4])  # [t_c, x, ...] for every other kind
+        self._segments, self._events, self._places = segs, events, places
         self._stacked: dict[str, tuple] = {}
 
     def _batch_key(self, name: str):
