@@ -3,7 +3,7 @@ from .constraints import BallOnPart, BallTarget, Clearance, Collision, Constrain
 from .editor import EditError, Editor, StepReport
 from .event_place import EventPlace
 from .evaluation import Rows
-from .kkt import KKTSolution, solve_kkt
+from .kkt import KKTSolution, Metric, solve_kkt
 from .session import (SessionError, export_balls_csv, export_bvh, export_events_csv, export_npz, load_session,
                       save_session, scene_times)
 
@@ -18,6 +18,7 @@ __all__ = [
     "EventPlace",
     "FootPlant",
     "KKTSolution",
+    "Metric",
     "PartTarget",
     "Rows",
     "SessionError",

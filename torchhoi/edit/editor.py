@@ -29,7 +29,7 @@ from ..sim.trajectory import Trajectory
 from .constraints import Constraint
 from .evaluation import _Evaluation
 from .history import _History, _Record
-from .kkt import solve_kkt
+from .kkt import Metric, solve_kkt
 from .report import EditError, StepReport
 
 if TYPE_CHECKING:
@@ -210,6 +210,9 @@ class Editor(_History, _Evaluation):
         if missing:
             raise EditError(f"constraints {missing} refer to events missing from the current story")
         D = self.scene.metric()
+        blocks = self.scene.metric_blocks()
+        if blocks:  # dense blocks (a prior's pull-back metric): the step in their whitened coordinates
+            D = Metric.of(D, blocks)
         # the targets row by row in plain floats (a few tensor ops per constraint cost more)
         b_rows, keep_rows, owners, ineq_rows, bounded = [], [], [], [], []
         offset = 0

@@ -6,10 +6,11 @@ Symbols: latent code ``z`` ``(L,)`` (the model's parameter, what an edit moves),
 ``locked_pose`` instead of the decoder. Velocity is ``torch.func.jvp`` of the decoder in ``t``.
 
 The prior can also set the edit's metric. :func:`pullback_metric` returns
-``G = sum_t J(t)^T W J(t)`` with ``J(t) = dh(t)/dz``: using ``G`` (or its diagonal) as the weight
-``D`` of the latent group in ``min du^T D du  s.t.  J du = b`` makes the step the smallest change
-*of the motion* (in DOF space, weighted by ``W``) that the decoder can express, instead of the
-smallest change of the code, so codes the decoder is insensitive to are not pushed around.
+``G = sum_t J(t)^T W J(t)`` with ``J(t) = dh(t)/dz``: ``scene.set_metric(group, G)`` (the latent's
+group, e.g. ``"characters.walker.motion"``) makes the step of ``min du^T D du  s.t.  J du = b``
+the smallest change *of the motion* (in DOF space, weighted by ``W``) that the decoder can
+express, instead of the smallest change of the code, so codes the decoder is insensitive to are
+not pushed around (``tests/test_metric.py`` checks the step against ``G^-1 J^T (J G^-1 J^T)^-1 b``).
 """
 from __future__ import annotations
 

@@ -212,6 +212,45 @@ class Scene(nn.Module):
         self._weights[group] = float(weight)
         self._changed()
 
+    def set_metric(self, group: str, matrix: Tensor | None) -> None:
+        """A dense metric block for ``group``: the edit then measures a change ``du_g`` of the
+        group's entries of ``u`` (in :meth:`control_slices` order) as ``weight * du_g^T M du_g``
+        instead of ``weight * |du_g|^2`` (e.g. a learned prior's
+        :func:`~torchhoi.motion.pullback_metric` on its latent code). ``matrix`` ``(k, k)``
+        symmetric positive definite, ``k`` the group's size; None goes back to the identity."""
+        if group not in self.groups():
+            raise KeyError(f"no group {group!r}; groups: {', '.join(self.groups())}")
+        blocks = self.__dict__.setdefault("_metric_blocks", {})
+        if matrix is None:
+            blocks.pop(group, None)
+            self._changed()
+            return
+        M = torch.as_tensor(matrix, dtype=torch.float64)
+        size = sum(p.numel() for n, p in self.named_parameters() if n in self.groups()[group])
+        if M.shape != (size, size):
+            raise ValueError(f"group {group!r} has {size} entries in u: its metric must be ({size}, {size}), "
+                             f"got {tuple(M.shape)}")
+        if not bool(torch.isfinite(M).all()) or not torch.allclose(M, M.T, rtol=1e-10, atol=1e-12 * float(M.abs().max())):
+            raise ValueError(f"the metric of {group!r} must be finite and symmetric")
+        if int(torch.linalg.cholesky_ex(M).info) != 0:
+            raise ValueError(f"the metric of {group!r} must be positive definite (its Cholesky factorisation failed)")
+        blocks[group] = M.clone()
+        self._changed()
+
+    def metric_blocks(self) -> list[tuple[int, int, Tensor]]:
+        """``(start, stop, weight * M)`` on ``u[start:stop]`` for the unfrozen groups given a dense
+        metric by :meth:`set_metric` (they replace :meth:`metric`'s diagonal there)."""
+        blocks = self.__dict__.get("_metric_blocks") or {}
+        if not blocks:
+            return []
+        slices = self.control_slices()
+        out = []
+        for group, M in blocks.items():
+            names = [n for n in self.groups().get(group, []) if n in slices]
+            if names:
+                out.append((slices[names[0]].start, slices[names[-1]].stop, self._weights.get(group, 1.0) * M))
+        return out
+
     def freeze(self, *groups: str) -> None:
         """Take parameter groups out of the controls (``"balls.b1"``, ``"characters.juggler.control"``,
         ...; :meth:`groups` lists them): the editor then leaves them as they are.
