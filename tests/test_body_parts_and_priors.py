@@ -113,6 +113,19 @@ def test_decoder_motion_is_a_motion_model(pitch):
         DecoderMotion(skel, TinyDecoder(skel.n_dofs), torch.zeros(2, 2, dtype=D), time_range=(0, 1))
 
 
+def test_a_decoder_evaluated_outside_its_time_range_warns(pitch):
+    import warnings
+    from torchhoi.motion import TimeRangeWarning
+    skel, _, _ = pitch
+    model = DecoderMotion(skel, TinyDecoder(skel.n_dofs), torch.tensor([0.1, -0.2], dtype=D), time_range=(0, 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model(torch.linspace(0.0, 1.0, 5, dtype=D))  # inside: quiet
+        vmap(model)(torch.linspace(0.0, 1.5, 3, dtype=D))  # under vmap over times: not read, not raised
+    with pytest.warns(TimeRangeWarning, match=r"t in \[0.5, 1.5\] s, outside its time_range \(0.0, 1.0\)"):
+        model(torch.tensor([0.5, 1.5], dtype=D))
+
+
 def _decoder_scene(skel, pose, activation):
     """A ball dropped onto the right hand of a decoder prior whose latent is the only control."""
     from torchhoi.sim import Ball, Scene, SphereCollider

@@ -41,8 +41,8 @@ class KKTSolution:
 @dataclass(frozen=True)
 class Metric:
     """A metric over ``u``: ``diag(diagonal)`` except on the ranges ``u[a:b]`` of dense symmetric
-    positive definite ``blocks``, held as the whitening factors ``S_block = L^-T`` (``block = L
-    L^T``). :meth:`of` builds it; :func:`solve_kkt` takes it where it takes a diagonal ``D``.
+    positive definite ``blocks`` ``(a, b, block, S)``, each with its whitening factor ``S = L^-T``
+    (``block = L L^T``). :meth:`of` builds it; :func:`solve_kkt` takes it where it takes a diagonal ``D``.
 
     >>> m = Metric.of(torch.ones(3, dtype=torch.float64), [(1, 3, torch.tensor([[2.0, 1.0], [1.0, 2.0]],
     ...                                                                           dtype=torch.float64))])
@@ -51,7 +51,7 @@ class Metric:
     """
 
     diagonal: Tensor
-    blocks: tuple[tuple[int, int, Tensor], ...]
+    blocks: tuple[tuple[int, int, Tensor, Tensor], ...]
 
     @classmethod
     def of(cls, diagonal: Tensor, blocks: Sequence[tuple[int, int, Tensor]]) -> "Metric":
@@ -66,7 +66,7 @@ class Metric:
             if int(info) != 0 or not bool(torch.isfinite(L).all()):
                 raise ValueError(f"the metric block on u[{a}:{b}] is not symmetric positive definite")
             eye = torch.eye(b - a, dtype=block.dtype, device=block.device)
-            factors.append((a, b, torch.linalg.solve_triangular(L, eye, upper=False).T))  # L^-T
+            factors.append((a, b, block, torch.linalg.solve_triangular(L, eye, upper=False).T))  # L^-T
         return cls(diagonal, tuple(sorted(factors, key=lambda f: f[0])))
 
     def whiten(self, J: Tensor) -> Tensor:
@@ -75,7 +75,7 @@ class Metric:
         if not self.blocks:
             return A
         pieces, at = [], 0
-        for a, b, S in self.blocks:
+        for a, b, _, S in self.blocks:
             pieces += [A[:, at:a], J[:, a:b] @ S]
             at = b
         return torch.cat(pieces + [A[:, at:]], 1)
@@ -86,7 +86,7 @@ class Metric:
         if not self.blocks:
             return du
         pieces, at = [], 0
-        for a, b, S in self.blocks:
+        for a, b, _, S in self.blocks:
             pieces += [du[at:a], S @ z[a:b]]
             at = b
         return torch.cat(pieces + [du[at:]])
@@ -94,8 +94,8 @@ class Metric:
     def dense(self) -> Tensor:
         """The metric as an ``(n, n)`` matrix (for checks and small problems)."""
         M = torch.diag(self.diagonal)
-        for a, b, S in self.blocks:
-            M[a:b, a:b] = torch.linalg.inv(S @ S.T)
+        for a, b, block, _ in self.blocks:
+            M[a:b, a:b] = block
         return M
 
 

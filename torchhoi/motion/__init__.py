@@ -5,7 +5,7 @@ from .blend import BlendMotion, align_clip
 from .body_part import BodyPart, BodyPartState, body_part_states
 from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
-from .prior import DecoderMotion, pullback_metric
+from .prior import DecoderMotion, TimeRangeWarning, pullback_metric
 from .rotation_orders import choose_rotation_orders, reorder_rotations
 from .spline import SplineMotion
 from .warp import TimeWarp
@@ -19,6 +19,7 @@ __all__ = [
     "FootSkatingCleanup",
     "MotionModel",
     "SplineMotion",
+    "TimeRangeWarning",
     "TimeWarp",
     "align_clip",
     "body_part_states",

@@ -14,13 +14,19 @@ not pushed around (``tests/test_metric.py`` checks the step against ``G^-1 J^T (
 """
 from __future__ import annotations
 
+import warnings
+
 import torch
 from torch import Tensor, nn
 
 from ..skeleton import Skeleton
 from .base import MotionModel
 
-__all__ = ["DecoderMotion", "pullback_metric"]
+__all__ = ["DecoderMotion", "TimeRangeWarning", "pullback_metric"]
+
+
+class TimeRangeWarning(UserWarning):
+    """A learned motion model was evaluated at times outside the range it was trained on."""
 
 
 class DecoderMotion(MotionModel):
@@ -58,11 +64,34 @@ class DecoderMotion(MotionModel):
         return self._time_range
 
     def forward(self, t: Tensor) -> Tensor:
+        self._check_times(t)
         z = self.latent.expand(*t.shape, self.latent.shape[0])
         h = self.decoder(z, t)
         if h.shape != (*t.shape, self.n_dofs):
             raise ValueError(f"decoder returned shape {tuple(h.shape)}, expected {(*t.shape, self.n_dofs)}")
         return torch.where(self.skeleton.editable, h, self.locked_pose.to(h.dtype))
+
+    def _check_times(self, t: Tensor) -> None:
+        """Warn (:class:`TimeRangeWarning`) when ``t`` leaves :attr:`time_range`, where the
+        decoder was not trained and its motion means nothing."""
+        if t.numel() == 0:
+            return
+        extent = _outside(t, *self._time_range)
+        if extent is not None:
+            warnings.warn(f"DecoderMotion evaluated at t in [{extent[0]:.4g}, {extent[1]:.4g}] s, outside its "
+                          f"time_range {self._time_range}: the decoder was not trained there (shorten the "
+                          "horizon or give the model a wider time_range)", TimeRangeWarning, stacklevel=3)
+
+
+def _outside(t: Tensor, lo: float, hi: float) -> tuple[float, float] | None:
+    """The extent of ``t`` when some of it lies outside ``[lo, hi]`` (1e-9 s slack), else None;
+    None too under ``vmap`` over the times (no values to read there)."""
+    try:
+        t = t.detach()
+        first, last = float(t.min()), float(t.max())
+    except RuntimeError:
+        return None
+    return (first, last) if first < lo - 1e-9 or last > hi + 1e-9 else None
 
 
 def pullback_metric(model: MotionModel, times: Tensor, *, parameter: str = "latent",
