@@ -4,7 +4,8 @@ from .bodies import *  # noqa: F401,F403  (Ball, Plane and the colliders: bodies
 from .detect import DetectedEvent, EventKind, SimulationError, detect_events
 from .fit import FlightFit, fit_flights, flight_windows
 from .scene import Grasp, Scene
-from .simulate import BallState, Event, Story, Trajectory, replay, simulate
+from .simulate import BallState, Event, Story, Trajectory, detect_story, replay, simulate
+from .story_safe import WorldStep, story_safe_step
 from .trajectory import EventState
 
 __all__ = [*bodies.__all__,
@@ -19,9 +20,12 @@ __all__ = [*bodies.__all__,
     "SimulationError",
     "Story",
     "Trajectory",
+    "WorldStep",
     "detect_events",
+    "detect_story",
     "fit_flights",
     "flight_windows",
     "replay",
     "simulate",
+    "story_safe_step",
 ]

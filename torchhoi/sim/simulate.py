@@ -38,7 +38,7 @@ from .trajectory import BallState, Event, Story, Trajectory, _Segment
 if TYPE_CHECKING:
     from .scene import Scene
 
-__all__ = ["simulate", "replay", "Story", "Trajectory", "Event", "BallState"]
+__all__ = ["simulate", "replay", "detect_story", "Story", "Trajectory", "Event", "BallState"]
 
 _ACCEL_STEP = 1e-7  # central-difference step (s) for the detached part accelerations: small, because
 # events sit on spline knots where the jerk jumps (a 1e-5 s step is ~1e-3 off there, 1e-7 ~1e-5; roundoff ~1e-8)
@@ -262,15 +262,24 @@ def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 2
     0.2298
     """
     t_end = scene.end_time if t_end is None else float(t_end)
-    # the editor's detection: the story on the sampled part paths, its times refined by Newton
-    # steps on exact kinematics (2-4x faster than the search on exact kinematics, and its times
-    # are the roots to ~1e-15 s where that search's polish leaves ~1e-8 s after moving parts);
-    # it takes the exact search itself where the sampled one cannot be trusted. A scene simulated
-    # before first follows its last story, as an edit step does (a training loop's next step)
+    detected = detect_story(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
+                            flight=flight)
+    return replay(scene, detected, t_end, flight=flight)
+
+
+def detect_story(scene: Scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
+                 max_events: int = 10_000, flight: str = "auto") -> list[DetectedEvent]:
+    """The event sequence :func:`simulate` replays (detached; options as there): the editor's
+    detection (the story on the sampled part paths, its times refined by Newton steps on exact
+    kinematics: 2-4x faster than the search on exact kinematics, times at the roots to ~1e-15 s),
+    the exact search where the sampled one cannot be trusted. A scene detected before with the
+    same horizon, options and parts first follows its last story, as an edit step does (a
+    training loop's next step): :func:`~torchhoi.sim.detect.track_events`, then afresh if that fails."""
+    t_end = float(t_end)
     exact = flight != "auto" or any(b.has_air_forces for b in scene.balls.values())
     detected = None
     key = (t_end, grid_dt, rest_speed, max_events, flight, scene.start_time, scene.structure(), _identities(scene))
-    if not exact:  # a training loop simulates the same scene again, a step further: follow its last story
+    if not exact:
         last = _LAST_STORY.get(scene)
         if last is not None and last[0] == key:
             detected = track_events(scene, t_end, last[1], grid_dt=grid_dt, rest_speed=rest_speed)
@@ -281,7 +290,7 @@ def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 2
                                  flight=flight, exact=exact)
     if not exact:
         _LAST_STORY[scene] = (key, detected)
-    return replay(scene, detected, t_end, flight=flight)
+    return detected
 
 
 #: each scene's last simulated story (with what it was detected for), which the next ``simulate``
