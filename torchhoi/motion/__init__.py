@@ -5,6 +5,7 @@ from .blend import BlendMotion, align_clip
 from .body_part import BodyPart, BodyPartState, body_part_states
 from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
+from .naturalness import JOINT_RANGES, Naturalness, joint_motion, naturalness
 from .prior import DecoderMotion, TimeRangeWarning, pullback_metric
 from .rotation_orders import choose_rotation_orders, reorder_rotations
 from .spline import SplineMotion
@@ -12,12 +13,14 @@ from .warp import TimeWarp
 
 __all__ = [
     "BlendMotion",
+    "JOINT_RANGES",
     "BodyPart",
     "BodyPartState",
     "DecoderMotion",
     "FootSkating",
     "FootSkatingCleanup",
     "MotionModel",
+    "Naturalness",
     "SplineMotion",
     "TimeRangeWarning",
     "TimeWarp",
@@ -26,10 +29,12 @@ __all__ = [
     "choose_rotation_orders",
     "euler_filter",
     "foot_parts",
+    "joint_motion",
     "key_pose_clip",
     "key_pose_motion",
     "match_branches",
     "measure_foot_skating",
+    "naturalness",
     "pullback_metric",
     "remove_foot_skating",
     "reorder_rotations",

@@ -1,0 +1,121 @@
+"""How human a motion still is after an edit, measured against the shipped motion capture.
+
+The paper's editing "does not guarantee the modified human motion to be realistic" (Jain & Liu,
+section 8); an edit that keeps every contact can still turn an arm 170 degrees. For each joint
+(its rotation relative to its parent, ``R_rel = R_parent^T R_joint``; the root excluded)::
+
+    angle     theta(t) = |log R_rel(t)|                               how far from the rest pose (rad)
+    speed     |w(t)|   = |log(R_rel(t)^T R_rel(t + dt))| / dt          (rad/s)
+    accel.    |a(t)|   = |w(t + dt) - w(t)| / dt, w the body-frame rotation vector rate (rad/s^2)
+
+all independent of the joint's Euler order. A motion's value of each is its 99th percentile over
+its frames (a capture's few glitches do not count). :data:`JOINT_RANGES` holds, per joint name,
+the largest such value among the shipped CMU clips (``torchhoi/data/joint_ranges.json``, written
+by ``python tools/joint_ranges.py`` from ``torchhoi.data.CLIPS``; 120 fps, the rest-pose frame 0
+of the cgspeed files left out): the most extreme captured clip's. :func:`naturalness` measures a
+motion model the same way and reports each joint's value over its data range, with the feet's
+skate (:func:`~torchhoi.motion.measure_foot_skating`). Joints the data does not name (another rig)
+are reported without a range. A learned prior's likelihood is not part of it (no prior ships).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from ..rotations import matrix_to_rotvec
+from ..skeleton import Skeleton
+from .base import MotionModel
+from .foot_skating import foot_parts, measure_foot_skating
+from .body_part import body_part_states
+
+__all__ = ["JOINT_RANGES", "Naturalness", "joint_motion", "naturalness"]
+
+_RANGES_FILE = Path(__file__).resolve().parent.parent / "data" / "joint_ranges.json"
+#: ``{joint name: {"angle": rad, "speed": rad/s, "acceleration": rad/s^2}}`` from the shipped clips
+#: (see the module docstring; joints that never move in the data have none)
+JOINT_RANGES: dict[str, dict[str, float]] = json.loads(_RANGES_FILE.read_text())["joints"] if _RANGES_FILE.exists() else {}
+QUANTITIES = ("angle", "speed", "acceleration")
+
+
+def joint_motion(skeleton: Skeleton, dofs: Tensor, dt: float) -> dict[str, Tensor]:
+    """Per non-root joint, for DOFs ``(T, n_dofs)`` sampled every ``dt`` seconds: ``angle``
+    ``(T, J')``, ``speed`` ``(T - 1, J')`` and ``acceleration`` ``(T - 2, J')`` (see the module
+    docstring), and ``joints`` their names (``J'`` = the joints with a parent)."""
+    frames = skeleton.forward_kinematics(dofs.detach().to(torch.float64))
+    parents = skeleton.parents.tolist()
+    child = [j for j, p in enumerate(parents) if p >= 0]
+    R = frames.rotations
+    rel = R[:, [parents[j] for j in child]].transpose(-1, -2) @ R[:, child]  # (T, J', 3, 3)
+    angle = matrix_to_rotvec(rel).norm(dim=-1)
+    rate = matrix_to_rotvec(rel[:-1].transpose(-1, -2) @ rel[1:]) / dt  # body-frame rotation rates
+    return {"joints": [skeleton.joint_names[j] for j in child], "angle": angle, "speed": rate.norm(dim=-1),
+            "acceleration": ((rate[1:] - rate[:-1]) / dt).norm(dim=-1)}
+
+
+@dataclass(frozen=True)
+class Naturalness:
+    """A motion against the data's ranges. Per joint (``joints``): its ``value`` of ``angle``
+    (rad), ``speed`` (rad/s) and ``acceleration`` (rad/s^2) (the 99th percentile over the sampled
+    times), and ``ratio`` of each to the data's range (NaN where the data has no range for it); ``worst`` the
+    ``(ratio, joint, quantity)`` furthest out, ``foot_skate`` the mean horizontal speed (m/s) of
+    each foot point while planted (None when no joint is named like a foot)."""
+
+    joints: list[str]
+    value: dict[str, Tensor]
+    ratio: dict[str, Tensor]
+    worst: tuple[float, str, str]
+    foot_skate: Tensor | None = None
+    outside: list[tuple[str, str, float]] = field(default_factory=list)
+
+    @property
+    def within_data(self) -> bool:
+        """No joint moves further, faster or more abruptly than the most extreme shipped clip's."""
+        return not self.outside
+
+
+def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float = 120.0) -> Naturalness:
+    """:class:`Naturalness` of ``motion`` sampled at ``times`` (evenly spaced; default its
+    :attr:`~torchhoi.motion.MotionModel.time_range` at ``fps``).
+
+    >>> import torchhoi
+    >>> from torchhoi.motion import SplineMotion
+    >>> skeleton, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
+    ...                                    drop_first_frame=True)
+    >>> report = naturalness(SplineMotion.fit(skeleton, clip))
+    >>> report.within_data, round(report.worst[0], 3) <= 1.0      # a captured walk lies inside the data's ranges
+    (True, True)
+    """
+    if times is None:
+        times = motion.times(fps)
+    times = torch.as_tensor(times, dtype=torch.float64).reshape(-1)
+    if times.numel() < 3:
+        raise ValueError("naturalness needs at least 3 evenly spaced times")
+    steps = times[1:] - times[:-1]
+    dt = float(steps.mean())
+    if not dt > 0 or float((steps - dt).abs().max()) > 1e-9 * max(1.0, dt):
+        raise ValueError("naturalness needs evenly spaced, increasing times")
+    with torch.no_grad():
+        stats = joint_motion(motion.skeleton, motion(times), dt)
+        value = {q: torch.quantile(stats[q], 0.99, dim=0) for q in QUANTITIES}
+        limits = {q: torch.tensor([JOINT_RANGES.get(j, {}).get(q, float("nan")) for j in stats["joints"]],
+                                  dtype=torch.float64) for q in QUANTITIES}
+        limits = {q: torch.where(v > 1e-6, v, torch.nan) for q, v in limits.items()}  # never moved: no range
+        ratio = {q: value[q] / limits[q] for q in QUANTITIES}
+        skate = None
+        try:
+            feet = foot_parts(motion)
+        except ValueError:
+            feet = []
+        if feet:
+            positions = torch.stack([s.position for s in body_part_states(feet, times)], 1)
+            skate = measure_foot_skating(positions, dt).mean_contact_speed
+    outside = [(j, q, float(ratio[q][k])) for q in QUANTITIES for k, j in enumerate(stats["joints"])
+               if bool(ratio[q][k] > 1.0 + 1e-6)]  # (a joint held at the data's own value reads 1 + roundoff)
+    candidates = [(float(ratio[q][k]), j, q) for q in QUANTITIES for k, j in enumerate(stats["joints"])
+                  if bool(torch.isfinite(ratio[q][k]))]
+    worst = max(candidates) if candidates else (float("nan"), "", "")
+    return Naturalness(stats["joints"], value, ratio, worst, skate, outside)
