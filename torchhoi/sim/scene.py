@@ -110,6 +110,32 @@ class Scene(nn.Module):
         self.characters[name] = motion
         return motion
 
+    def replace_motion(self, character: str, motion: MotionModel) -> MotionModel:
+        """Give ``character`` another motion model (a learned prior fitted to the same clip, a
+        user's own): every collider point riding on its old motion moves to the joint of the
+        same name on the new one (offsets and rotations kept). Raises ``ValueError`` naming a
+        joint the new skeleton lacks, before anything changes. Returns ``motion``."""
+        if character not in self.characters:
+            raise KeyError(f"no character {character!r}; characters: {', '.join(self.characters)}")
+        if not isinstance(motion, MotionModel):
+            raise TypeError(f"motion must be a MotionModel, got {type(motion).__name__}")
+        old = self.characters[character]
+        names = motion.skeleton.joint_names
+        moved = {}
+        for cname, collider in self.colliders.items():
+            for k, point in enumerate(collider.points):
+                if point.motion is old:
+                    joint = old.skeleton.joint_names[point.joint]
+                    if joint not in names:
+                        raise ValueError(f"collider {cname!r} rides on joint {joint!r} of {character!r}, which the new "
+                                         f"motion's skeleton does not have")
+                    moved[(cname, k)] = BodyPart(motion, names.index(joint), point.offset, point.rotation, point.name)
+        for (cname, k), point in moved.items():
+            self.colliders[cname].points[k] = point
+        self._changed()
+        self.characters[character] = motion
+        return motion
+
     def add_ball(self, name: str, ball: Ball) -> Ball:
         """Add a ball (its state and restitution join the controls as ``balls.<name>.*``).
         Returns ``ball``.
