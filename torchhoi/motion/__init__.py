@@ -7,6 +7,7 @@ from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
 from .naturalness import JOINT_RANGES, Naturalness, joint_motion, naturalness
 from .prior import DecoderMotion, TimeRangeWarning, pullback_metric
+from .rotation_outputs import RotationLayout, six_d_to_matrix
 from .rotation_orders import choose_rotation_orders, reorder_rotations
 from .spline import SplineMotion
 from .warp import TimeWarp
@@ -21,6 +22,7 @@ __all__ = [
     "FootSkatingCleanup",
     "MotionModel",
     "Naturalness",
+    "RotationLayout",
     "SplineMotion",
     "TimeRangeWarning",
     "TimeWarp",
@@ -38,5 +40,6 @@ __all__ = [
     "pullback_metric",
     "remove_foot_skating",
     "reorder_rotations",
+    "six_d_to_matrix",
     "unwrap_angles",
 ]

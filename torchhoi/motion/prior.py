@@ -21,6 +21,7 @@ from torch import Tensor, nn
 
 from ..skeleton import Skeleton
 from .base import MotionModel
+from .rotation_outputs import RotationLayout
 
 __all__ = ["DecoderMotion", "TimeRangeWarning", "pullback_metric"]
 
@@ -40,11 +41,17 @@ class DecoderMotion(MotionModel):
         time_range: ``(start, end)`` seconds the decoder was trained on.
         locked_pose: ``(n_dofs,)`` values of the locked DOFs (default zeros).
         train_decoder: keep the decoder's own weights trainable (default: frozen).
+        rotations: what the decoder emits for each rotating joint: ``"euler"`` (the skeleton's DOFs
+            as they are, ``(..., n_dofs)``), ``"quaternion"`` or ``"6d"`` (per joint its position
+            channels then 4 or 6 numbers, ``(..., RotationLayout(skeleton, kind).size)``; see
+            :mod:`~torchhoi.motion.rotation_outputs`), turned into the skeleton's Euler DOFs.
     """
 
     def __init__(self, skeleton: Skeleton, decoder: nn.Module, latent: Tensor, *, time_range: tuple[float, float],
-                 locked_pose: Tensor | None = None, train_decoder: bool = False) -> None:
+                 locked_pose: Tensor | None = None, train_decoder: bool = False, rotations: str = "euler") -> None:
         super().__init__(skeleton)
+        self.rotations = rotations
+        self._layout = None if rotations == "euler" else RotationLayout(skeleton, rotations)
         self.decoder = decoder
         if not train_decoder:
             decoder.requires_grad_(False)
@@ -67,8 +74,12 @@ class DecoderMotion(MotionModel):
         self._check_times(t)
         z = self.latent.expand(*t.shape, self.latent.shape[0])
         h = self.decoder(z, t)
-        if h.shape != (*t.shape, self.n_dofs):
-            raise ValueError(f"decoder returned shape {tuple(h.shape)}, expected {(*t.shape, self.n_dofs)}")
+        size = self.n_dofs if self._layout is None else self._layout.size
+        if h.shape != (*t.shape, size):
+            raise ValueError(f"decoder returned shape {tuple(h.shape)}, expected {(*t.shape, size)} "
+                             f"({self.rotations} rotations)")
+        if self._layout is not None:
+            h = self._layout(h)
         return torch.where(self.skeleton.editable, h, self.locked_pose.to(h.dtype))
 
     def _check_times(self, t: Tensor) -> None:
