@@ -8,6 +8,11 @@ from torchhoi.cli import main
 from torchhoi.demo import run_demo
 
 
+def iio_read(path):
+    import imageio.v3 as iio
+    return iio.imread(path)
+
+
 def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
     assert main(["demo", "kick", "--out", str(tmp_path)]) == 0
     assert "kick:" in capsys.readouterr().out
@@ -18,7 +23,10 @@ def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
     for f in kick["files"]:
         assert (tmp_path / "kick" / f.split("/")[-1]).stat().st_size > 0
     names = {Path(f).name for f in kick["files"]}
-    assert {"after.mp4", "before_after.mp4", "after.gif", "before.gif", "contacts.png", "scene.npz"} <= names
+    assert {"after.mp4", "before_after.mp4", "after.gif", "before.gif", "onion.png", "contacts.png", "scene.npz"} <= names
+    onion = iio_read(tmp_path / "kick" / "onion.png")
+    assert onion.shape[:2] == (720, 1280) and onion.std() > 5  # the still with onion-skin frames, not blank
+    assert "onion.png" in (tmp_path / "index.html").read_text()
     import imageio.v3 as iio
     for movie in ("after.mp4", "before_after.mp4"):
         meta = iio.immeta(tmp_path / "kick" / movie, plugin="pyav") if _has_pyav() else \

@@ -3,7 +3,8 @@
 For each scene: simulate the input, run its scripted edit session (``torchhoi.scenes.SCENES``),
 then write ``after.mp4`` (the edited scene, 1280x720 at 30 fps by default), ``before_after.mp4``
 (the same with a translucent ghost of the input: bodies and ball paths), small ``before.gif`` /
-``after.gif`` previews, ``contacts.png`` (the contact timeline before and after), each
+``after.gif`` previews, ``onion.png`` (a still of the first contact with onion-skin frames, for
+scenes with a shaded body), ``contacts.png`` (the contact timeline before and after), each
 character's edited motion as BVH, the balls and events as CSV, the scene as NPZ; then one
 ``report.json`` for all scenes (``n_controls``, ``n_contacts``, ``n_constraints``,
 ``max_residual``, ``edit_steps``, ``step_ms_median``, the framing of the after movie, the files)
@@ -72,6 +73,16 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
                 files.append(str(folder / file))
             viewer.show_ghost(False)
             framing = framing_of(viewer, 0.5 * (editor.scene.start_time + editor.t_end))
+            if viewer.bodies:  # a still of the action: the body at its first contact with the user
+                # around it as onion-skin frames
+                contact = next((float(e.time.detach()) for e in editor.trajectory().events
+                                if e.kind in ("collider", "catch")), 0.5 * (editor.scene.start_time + editor.t_end))
+                viewer.set_time(contact)
+                viewer.onion_skin((-0.3, -0.15, 0.15, 0.3))
+                viewer.plotter.render()
+                viewer.plotter.screenshot(str(folder / "onion.png"))
+                files.append(str(folder / "onion.png"))
+                viewer.onion_skin(())
             viewer.close()
         from .viz.timeline import contact_timeline
 
@@ -126,6 +137,10 @@ def write_index(out: Path, report: dict) -> Path:
             if found:
                 label = "after the edit" if movie == "after.mp4" else "after, with the input as a ghost"
                 parts.append(f"<h3>{label}</h3><video controls loop muted src=\"{rel(found[0])}\"></video>")
+        onion = [f for f in files if f.endswith("onion.png")]
+        if onion:
+            parts.append(f"<h3>the first contact, with onion-skin frames 0.15 and 0.3 s around it</h3>"
+                         f"<img alt=\"onion-skin still of {html.escape(name)}\" src=\"{rel(onion[0])}\">")
         timeline = [f for f in files if f.endswith("contacts.png")]
         if timeline:
             parts.append(f"<h3>contacts</h3><img alt=\"contact timeline of {html.escape(name)}\" "

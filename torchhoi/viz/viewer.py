@@ -35,6 +35,7 @@ from ..rotations import quat_to_matrix  # noqa: E402
 from .body import BodyMesh, StickMesh  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
 from .camera import _CameraControl  # noqa: E402
+from .onion import _OnionSkins  # noqa: E402
 from .geometry import box_matrix, capsule_shaft, placed, plane_patch, transform, unit_cube, unit_cylinder  # noqa: E402
 
 if TYPE_CHECKING:
@@ -48,7 +49,7 @@ _BALL_COLOURS = ["orange", "deepskyblue", "limegreen", "magenta", "gold", "tomat
 _SHADED_MIN_JOINTS = 10
 
 
-class Viewer(_CameraControl, _ViewerEdits):
+class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
     """Display and edit ``editor``'s scene (see the module docstring).
 
     Args:
@@ -199,7 +200,8 @@ class Viewer(_CameraControl, _ViewerEdits):
         """The scene at ``t`` (default: the viewer's time) as plain pyvista meshes, copies placed in
         world coordinates, for a user's own plotter or file: ``body:<character>`` (or
         ``skeleton:<character>`` with stick bodies and for prop rigs), ``ball:<name>``, ``trail:<name>`` (its whole
-        path), ``collider:<name>`` (its parts merged), ``plane:<name>``.
+        path), ``collider:<name>`` (its parts merged), ``plane:<name>``, and ``onion:<character>:<offset>``
+        with onion-skin frames on (:meth:`onion_skin`).
 
         >>> import torchhoi
         >>> scene = torchhoi.Scene()
@@ -229,6 +231,8 @@ class Viewer(_CameraControl, _ViewerEdits):
                 out[f"collider:{name}"] = pv.merge(parts)
         for name in self.scene.planes:
             out[f"plane:{name}"] = self.bone_meshes[f"plane:{name}"].copy()
+        for (name, offset), figure in getattr(self, "onion", {}).items():
+            out[f"onion:{name}:{offset:+.4f}"] = figure.mesh.copy()
         return out
 
     def show_ghost(self, visible: bool = True) -> None:
@@ -359,6 +363,7 @@ class Viewer(_CameraControl, _ViewerEdits):
                 self.bone_meshes[f"shaft:{name}"].points[:] = vertices
         for name, pts in bones.items():
             self.bone_meshes[f"character:{name}"].points[:] = pts
+        self._pose_onion()
         if self._follow is not None:
             self._follow_camera(bones[self._follow[0]][0])
         if hasattr(self, "handles"):

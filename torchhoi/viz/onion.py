@@ -1,0 +1,50 @@
+"""Onion-skin frames: translucent copies of each shaded body at times around the shown one, the
+motion's path through time in one picture (before/after figures, a throw's wind-up).
+
+:class:`_OnionSkins` (a mixin of :class:`~torchhoi.viz.Viewer`): :meth:`onion_skin` adds, per
+shaded character, one :class:`~torchhoi.viz.body.BodyMesh` per time offset, fading with its
+distance from the shown time, posed from the current (edited) motion whenever the time changes
+or an edit lands; ``onion_skin(())`` removes them.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from .body import BodyMesh
+
+__all__: list[str] = []
+
+
+class _OnionSkins:
+    """Onion-skin frames (see the module docstring)."""
+
+    def onion_skin(self, offsets: Sequence[float] = (-0.3, -0.15, 0.15, 0.3), *, opacity: float = 0.25) -> None:
+        """Draw each shaded body again at ``time + offset`` for every offset (s; none: remove
+        them), the nearest at ``opacity``, fading linearly to a third of it at the farthest."""
+        offsets = [float(o) for o in offsets]
+        if any(o == 0.0 for o in offsets):
+            raise ValueError("an onion-skin offset of 0 is the body itself")
+        if not 0.0 < opacity <= 1.0:
+            raise ValueError(f"opacity must be in (0, 1], got {opacity!r}")
+        for key in list(getattr(self, "onion", {})):
+            self.plotter.remove_actor(f"onion:{key[0]}:{key[1]:+.4f}", render=False)
+        self.onion: dict[tuple[str, float], BodyMesh] = {}
+        far = max((abs(o) for o in offsets), default=1.0)
+        for name, body in self.bodies.items():
+            for o in offsets:
+                figure = BodyMesh(self.scene.characters[name].skeleton)
+                self.onion[(name, o)] = figure
+                fade = opacity * (1.0 - (2.0 / 3.0) * (abs(o) - min(abs(x) for x in offsets)) / far)
+                self.plotter.add_mesh(figure.mesh, color="#7f95b5", opacity=fade, smooth_shading=True,
+                                      name=f"onion:{name}:{o:+.4f}", reset_camera=False)
+        self._pose_onion()
+
+    def _pose_onion(self) -> None:
+        """Pose the onion-skin bodies around the viewer's time (within the scene's horizon)."""
+        lo, hi = self.scene.start_time, self.editor.t_end
+        with torch.no_grad():
+            for (name, o), figure in getattr(self, "onion", {}).items():
+                t = torch.tensor(min(max(self.time + o, lo), hi), dtype=torch.float64)
+                figure.pose_frames(self.scene.characters[name].kinematics(t, with_velocity=False))
