@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import torchhoi
-from torchhoi.motion import JOINT_RANGES, SplineMotion, joint_motion, naturalness
+from torchhoi.motion import DATA_RANGE, JOINT_RANGES, SplineMotion, joint_motion, naturalness
 
 D = torch.float64
 ROOT = Path(__file__).resolve().parent.parent
@@ -53,7 +53,7 @@ def test_captured_clips_lie_inside_the_data(name):
                                        drop_first_frame="auto")
     report = naturalness(SplineMotion.fit(skeleton, clip))
     assert report.within_data, report.outside
-    assert report.worst[0] <= 1.0 + 1e-6
+    assert report.worst[0] <= 1.0 + 1e-6 and report.score <= DATA_RANGE + 1e-6
     assert report.foot_skate is not None and report.foot_skate.shape[0] >= 2
 
 
@@ -82,3 +82,16 @@ def test_another_rig_has_no_ranges_and_bad_times_are_refused():
         naturalness(motion, torch.tensor([0.0, 0.1, 0.3], dtype=D))
     with pytest.raises(ValueError, match="at least 3"):
         naturalness(motion, torch.tensor([0.0, 0.1], dtype=D))
+
+
+def test_a_170_degree_arm_swing_scores_above_the_data():
+    skeleton, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
+                                       drop_first_frame=True)
+    motion = SplineMotion.fit(skeleton, clip)
+    k = motion.editable_dofs.tolist().index(skeleton.dof_names.index("RightArm.Zrotation"))
+    with torch.no_grad():  # the upper arm swings 170 degrees up and back over the clip
+        swing = torch.sin(torch.linspace(0.0, math.pi, motion.control.shape[0], dtype=D)) * math.radians(170.0)
+        motion.control[:, k] += swing
+    report = naturalness(motion)
+    assert report.score > DATA_RANGE
+    assert {"RightArm"} <= {j for j, _, _ in report.outside}

@@ -5,7 +5,7 @@ from .blend import BlendMotion, align_clip
 from .body_part import BodyPart, BodyPartState, body_part_states
 from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
-from .naturalness import JOINT_RANGES, Naturalness, joint_motion, naturalness
+from .naturalness import DATA_RANGE, JOINT_RANGES, Naturalness, joint_motion, naturalness
 from .prior import DecoderMotion, TimeRangeWarning, pullback_metric
 from .rotation_outputs import RotationLayout, six_d_to_matrix
 from .rotation_orders import choose_rotation_orders, reorder_rotations
@@ -14,6 +14,7 @@ from .warp import TimeWarp
 
 __all__ = [
     "BlendMotion",
+    "DATA_RANGE",
     "JOINT_RANGES",
     "BodyPart",
     "BodyPartState",

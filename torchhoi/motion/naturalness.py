@@ -32,13 +32,16 @@ from .base import MotionModel
 from .foot_skating import foot_parts, measure_foot_skating
 from .body_part import body_part_states
 
-__all__ = ["JOINT_RANGES", "Naturalness", "joint_motion", "naturalness"]
+__all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness"]
 
 _RANGES_FILE = Path(__file__).resolve().parent.parent / "data" / "joint_ranges.json"
 #: ``{joint name: {"angle": rad, "speed": rad/s, "acceleration": rad/s^2}}`` from the shipped clips
 #: (see the module docstring; joints that never move in the data have none)
 JOINT_RANGES: dict[str, dict[str, float]] = json.loads(_RANGES_FILE.read_text())["joints"] if _RANGES_FILE.exists() else {}
 QUANTITIES = ("angle", "speed", "acceleration")
+#: the largest :attr:`Naturalness.score` among the shipped clips: 1, since each range is the most
+#: extreme clip's value
+DATA_RANGE = 1.0
 
 
 def joint_motion(skeleton: Skeleton, dofs: Tensor, dt: float) -> dict[str, Tensor]:
@@ -70,6 +73,13 @@ class Naturalness:
     worst: tuple[float, str, str]
     foot_skate: Tensor | None = None
     outside: list[tuple[str, str, float]] = field(default_factory=list)
+
+    @property
+    def score(self) -> float:
+        """One number, lower is more natural: the largest ratio of any joint's value to the data's
+        range (0 where the data has no range for any joint). :data:`DATA_RANGE` (1) is the largest
+        score of the shipped clips themselves: a motion scoring at or under it moves as the data does."""
+        return 0.0 if self.worst[0] != self.worst[0] else self.worst[0]
 
     @property
     def within_data(self) -> bool:

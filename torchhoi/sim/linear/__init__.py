@@ -86,6 +86,6 @@ def rows_on(lin: LinearTrajectory, constraints, missing=()) -> list[tuple[Tensor
     """The constraints' values and rows on an evaluated :class:`LinearTrajectory` (again: e.g.
     after a drag changed their targets, the trajectory being the same); ``missing`` names get a
     NaN value and zero rows."""
-    lin._cursor = lin.constraints_start
+    lin.rewind_constraints()
     nan = (torch.full((1,), math.nan, dtype=D), torch.zeros(1, lin.n_u, dtype=D))
     return [nan if c.name in missing else c.linearize(lin) for c in constraints]

@@ -134,6 +134,11 @@ class LinearTrajectory(_EventAlgebra, _Queries):
         self._values()
         self.constraints_start = self._cursor  # where the constraints' requests begin
 
+    def rewind_constraints(self) -> None:
+        """Hand the constraints' requested kinematics out again from the first (to evaluate the
+        constraints a second time on this trajectory, e.g. after a drag moved their targets)."""
+        self._cursor = self.constraints_start
+
     @property
     def segments(self) -> dict[str, list[_Seg]]:
         """Every ball's segments with their Jacobians (the chain runs on first use)."""
