@@ -1,4 +1,5 @@
-"""The viewer's edits: what its handles, keys and tests call (a mixin of :class:`~torchhoi.viz.Viewer`).
+"""The viewer's edits and controls: its handles, slider and keys, and what they (and tests) call
+(a mixin of :class:`~torchhoi.viz.Viewer`).
 
 A ball handle released at a place adds (once per ball and time) a :class:`~torchhoi.edit.BallTarget`
 at the current time and takes one editor step toward the place; a body-part handle does the same
@@ -22,6 +23,42 @@ D = torch.float64
 
 
 class _ViewerEdits:
+    def _add_interaction(self) -> None:
+        """The time slider, a handle per ball and per collider, and the keys."""
+        p = self.plotter
+        start, end = self.scene.start_time, self.editor.t_end
+        self.slider = p.add_slider_widget(self.set_time, [start, end], value=self.time, title="time (s)",
+                                          pointa=(0.25, 0.08), pointb=(0.95, 0.08), style="modern",
+                                          interaction_event="always")
+        self.handles = {}
+        for name, ball in self.scene.balls.items():
+            centre = self._ball_now(name)
+            self.handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_ball(n, c), center=centre,
+                                                     radius=ball.radius * 1.6, color="yellow",
+                                                     interaction_event="end", test_callback=False)
+        self.part_handles = {}
+        for name, collider in self.scene.colliders.items():  # body parts are dragged by their colliders
+            point = collider.points[0]
+            centre = point.state(torch.tensor(self.time, dtype=D)).position.detach().tolist()
+            self.part_handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_part(n, c), center=centre,
+                                                          radius=collider.radius * 1.3, color="lightgreen",
+                                                          interaction_event="end", test_callback=False)
+        for key, fn in (("u", self.undo), ("r", self.redo), ("p", self.pin_selected), ("c", self.keep_next_contact),
+                        ("g", self.grasp_next_contact), ("n", self.select_next_ball), ("space", self.toggle_play)):
+            p.add_key_event(key, fn)
+
+    def toggle_play(self) -> None:
+        """Start or stop playback (the space bar)."""
+        self.playing = not self.playing
+        if self.playing:
+            self.plotter.add_timer_event(max_steps=10_000, duration=33, callback=self._tick)
+
+    def _tick(self, _step) -> None:
+        if self.playing:
+            t = self.time + 1 / 30
+            self.set_time(self.scene.start_time if t > self.editor.t_end else t)
+            self.plotter.render()
+
     def drag_ball(self, ball: str, target: Tensor | Sequence[float]) -> None:
         """Drag ``ball`` at the current time toward ``target`` (x, y, z): one editor step."""
         name = f"drag:{ball}@{self.time:.4f}"

@@ -241,29 +241,6 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             if name.startswith(("ghost:", "ghost_trail:")):
                 self.plotter.actors[name].SetVisibility(bool(visible))
 
-    def _add_interaction(self) -> None:
-        p = self.plotter
-        start, end = self.scene.start_time, self.editor.t_end
-        self.slider = p.add_slider_widget(self.set_time, [start, end], value=self.time, title="time (s)",
-                                          pointa=(0.25, 0.08), pointb=(0.95, 0.08), style="modern",
-                                          interaction_event="always")
-        self.handles = {}
-        for name, ball in self.scene.balls.items():
-            centre = self._ball_now(name)
-            self.handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_ball(n, c), center=centre,
-                                                     radius=ball.radius * 1.6, color="yellow",
-                                                     interaction_event="end", test_callback=False)
-        self.part_handles = {}
-        for name, collider in self.scene.colliders.items():  # body parts are dragged by their colliders
-            point = collider.points[0]
-            centre = point.state(torch.tensor(self.time, dtype=D)).position.detach().tolist()
-            self.part_handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_part(n, c), center=centre,
-                                                          radius=collider.radius * 1.3, color="lightgreen",
-                                                          interaction_event="end", test_callback=False)
-        for key, fn in (("u", self.undo), ("r", self.redo), ("p", self.pin_selected), ("c", self.keep_next_contact),
-                        ("g", self.grasp_next_contact), ("n", self.select_next_ball), ("space", self.toggle_play)):
-            p.add_key_event(key, fn)
-
     # ------------------------------------------------------------------ state -> geometry
     def refresh(self) -> None:
         """Show the scene after an edit: every trail and contact marker from one batched
@@ -385,18 +362,6 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         if self.message:
             lines.append(self.message)
         self.panel.SetText(2, "\n".join(lines))
-
-    def toggle_play(self) -> None:
-        """Start or stop playback (the space bar)."""
-        self.playing = not self.playing
-        if self.playing:
-            self.plotter.add_timer_event(max_steps=10_000, duration=33, callback=self._tick)
-
-    def _tick(self, _step) -> None:
-        if self.playing:
-            t = self.time + 1 / 30
-            self.set_time(self.scene.start_time if t > self.editor.t_end else t)
-            self.plotter.render()
 
     # ------------------------------------------------------------------ output
     def render(self) -> np.ndarray:
