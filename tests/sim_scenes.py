@@ -75,3 +75,16 @@ def bouncing_ball():
     s.add_ball("b", Ball([0.0, 1.0, 0.0], [1.0, 2.0, 0.3], radius=0.1, restitution=0.8))
     s.add_plane("ground", Plane())
     return s
+
+
+def ball_dropped_on_hand(model, joint: str = "RightHand"):
+    """A scene whose only character is ``model``, a sphere on its ``joint`` and a ball dropped onto
+    it from rest so that they meet at ~0.4 s."""
+    scene = Scene()
+    scene.add_character("prior", model)
+    hand = BodyPart.on(model, joint)
+    scene.add_collider("hand", SphereCollider(hand, 0.05))
+    x = hand.state(torch.tensor(0.4, dtype=torch.float64)).position.detach()
+    scene.add_ball("ball", Ball((x + torch.tensor([0.0, 0.1 + 0.5 * 9.81 * 0.4 ** 2, 0.0], dtype=torch.float64)).tolist(),
+                                [0.0, 0.0, 0.0], radius=0.05))
+    return scene

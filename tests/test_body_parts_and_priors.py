@@ -128,21 +128,14 @@ def test_a_decoder_evaluated_outside_its_time_range_warns(pitch):
 
 def _decoder_scene(skel, pose, activation):
     """A ball dropped onto the right hand of a decoder prior whose latent is the only control."""
-    from torchhoi.sim import Ball, Scene, SphereCollider
+    from sim_scenes import ball_dropped_on_hand
     torch.manual_seed(0)
     model = DecoderMotion(skel, TinyDecoder(skel.n_dofs, activation), torch.tensor([0.1, -0.2], dtype=D),
                           time_range=(0, 1.5), locked_pose=pose)
     # small motions around the captured pose: the decoder's output scaled down, added to it
     model.decoder.net[2].weight.data.mul_(0.02)
     model.decoder.net[2].bias.data.copy_(pose)
-    scene = Scene()
-    scene.add_character("prior", model)
-    hand = BodyPart.on(model, "RightHand")
-    scene.add_collider("hand", SphereCollider(hand, 0.05))
-    x = hand.state(torch.tensor(0.4, dtype=D)).position.detach()
-    scene.add_ball("ball", Ball((x + torch.tensor([0.0, 0.1 + 0.5 * 9.81 * 0.4 ** 2, 0.0], dtype=D)).tolist(),
-                                [0.0, 0.0, 0.0], radius=0.05))
-    return scene
+    return ball_dropped_on_hand(model)
 
 
 @pytest.mark.parametrize("activation", [torch.nn.SiLU, torch.nn.Tanh])

@@ -98,19 +98,12 @@ def test_wrong_sizes_and_hinges_are_refused(walk):
 
 
 def test_an_edit_through_a_6d_decoder_prior_takes_rows_that_match_jacrev(walk):
+    from sim_scenes import ball_dropped_on_hand
     from torchhoi.edit import BallTarget, Editor
-    from torchhoi.motion import BodyPart
-    from torchhoi.sim import Ball, Scene, SphereCollider
     skeleton, clip = walk
-    model = DecoderMotion(skeleton, SixDDecoder(encode(skeleton, clip.dofs[40], "6d"), 3),
-                          torch.tensor([0.1, -0.2, 0.05], dtype=D), time_range=(0.0, 1.5), rotations="6d")
-    scene = Scene()
-    scene.add_character("prior", model)
-    hand = BodyPart.on(model, "RightHand")
-    scene.add_collider("hand", SphereCollider(hand, 0.05))
-    x = hand.state(torch.tensor(0.4, dtype=D)).position.detach()
-    scene.add_ball("ball", Ball((x + torch.tensor([0.0, 0.1 + 0.5 * 9.81 * 0.4 ** 2, 0.0], dtype=D)).tolist(),
-                                [0.0, 0.0, 0.0], radius=0.05))
+    scene = ball_dropped_on_hand(DecoderMotion(skeleton, SixDDecoder(encode(skeleton, clip.dofs[40], "6d"), 3),
+                                               torch.tensor([0.1, -0.2, 0.05], dtype=D), time_range=(0.0, 1.5),
+                                               rotations="6d"))
     editor = Editor(scene, 1.2, check_rows=True)  # every step's closed-form rows against jacrev
     assert [str(e.kind) for e in editor.trajectory().detected][:1] == ["collider"]
     y = editor.trajectory().state("ball", torch.tensor(1.0, dtype=D)).position.detach()
