@@ -13,7 +13,7 @@ from torchhoi.motion import BodyPart
 from torchhoi.rotations import quat_to_matrix
 from torchhoi.sim import CapsuleCollider, SphereCollider
 from torchhoi.sim.contact import (ball_gap, ball_impulse, ball_normal, capsule_closest, catch_offset, collider_contact,
-                                  held_state, plane_gap, plane_root, surface_impulse)
+                                  held_state, plane_gap, plane_root, plane_roots, surface_impulse)
 
 D = torch.float64
 gen = torch.Generator().manual_seed(7)
@@ -61,6 +61,27 @@ def test_plane_gap_and_the_closed_form_root_of_a_drop():
     assert up == pytest.approx(2 * 3.0 / 9.81, abs=1e-14)
     assert plane_root(x[0], torch.tensor([0.0, 1.0, 0.0], dtype=D), torch.zeros(3, dtype=D), 0.0, n, 0.0, 0.05,
                       0.0) is None  # flying away, no gravity
+
+
+def test_plane_roots_of_many_flights_are_each_flights_root():
+    rng = np.random.default_rng(5)
+    n = np.array([0.0, 0.6, 0.8])
+    K = 400
+    x0 = rng.normal(size=(K, 3)) + 2.0 * n
+    v0 = rng.normal(size=(K, 3)) * 3.0
+    a = np.where(rng.random((K, 1)) < 0.25, 0.0, 1.0) * np.array([0.0, -9.81, 0.0])  # a quarter in zero gravity
+    t0, radius, t_now = rng.random(K), rng.random(K) * 0.1, rng.random(K) + 0.5
+    roots = plane_roots(x0, v0, a, t0, n, 0.3, radius, t_now)
+    assert roots.shape == (K,) and 0 < np.isnan(roots).sum() < K  # some flights meet it, some never do
+    for k in range(K):  # the vectorised roots are the roots flight by flight, found or not
+        one = plane_root(x0[k], v0[k], a[k], t0[k], n, 0.3, radius[k], t_now[k])
+        assert (one is None and np.isnan(roots[k])) or one == roots[k]
+    hit = ~np.isnan(roots)
+    tau = (roots - t0)[hit][:, None]
+    gap = plane_gap(x0[hit] + v0[hit] * tau + 0.5 * a[hit] * tau ** 2, radius[hit], n, 0.3)
+    np.testing.assert_allclose(gap, 0.0, atol=1e-9)  # on the plane then
+    rate = ((v0[hit] + a[hit] * tau) * n).sum(-1)
+    assert (rate < 0).all() and (roots[hit] >= t_now[hit] - 1e-12).all()  # approaching, not before t_now
 
 
 def test_capsule_closest_point_inside_past_the_ends_and_its_derivative():

@@ -24,11 +24,11 @@ event maps from them and their derivatives from ``torch.func``-style batched rev
 from .ball_pair import ball_gap, ball_impulse, ball_normal
 from .collider import box_point, capsule_closest, collider_contact, segment_point
 from .grasp import catch_offset, held_position, held_state
-from .plane import plane_gap, plane_root, unit_normal
+from .plane import plane_gap, plane_root, plane_roots, unit_normal
 from .rest import rest_projection, resting_planes
 from .surface import SOLID_SPHERE, surface_impulse
 
 __all__ = ["SOLID_SPHERE", "ball_gap", "ball_impulse", "ball_normal", "box_point", "capsule_closest", "catch_offset",
-           "collider_contact", "held_position", "held_state", "plane_gap", "plane_root", "rest_projection",
+           "collider_contact", "held_position", "held_state", "plane_gap", "plane_root", "plane_roots", "rest_projection",
            "resting_planes", "segment_point",
            "surface_impulse", "unit_normal"]

@@ -8,11 +8,11 @@ root (``g_dot = 2 A tau + B < 0``) is the contact, found in closed form (the sta
 """
 from __future__ import annotations
 
-import math
+import numpy as np
 
 from .arrays import norm
 
-__all__ = ["plane_gap", "plane_root", "unit_normal"]
+__all__ = ["plane_gap", "plane_root", "plane_roots", "unit_normal"]
 
 
 def unit_normal(normal):
@@ -25,21 +25,33 @@ def plane_gap(x, radius, normal, offset):
     return (x * normal).sum(-1) - offset - radius
 
 
+def plane_roots(x0, v0, a, t0, normal, offset: float, radius, t_now, tie: float = 1e-12):
+    """For flights ``(x0, v0)`` ``(..., 3)`` starting at ``t0`` ``(...)`` under accelerations
+    ``a``, of balls of radii ``radius``: the first time ``>= t_now - tie`` at which each meets the
+    plane approaching it, NaN where it does not (NumPy, vectorised over the leading axes; see the
+    module docstring for the closed form)."""
+    x0, v0, a = np.asarray(x0, dtype=float), np.asarray(v0, dtype=float), np.asarray(a, dtype=float)
+    normal = np.asarray(normal, dtype=float)
+    A = 0.5 * (a * normal).sum(-1)
+    B = (v0 * normal).sum(-1)
+    C = plane_gap(x0, np.asarray(radius, dtype=float), normal, offset)
+    tau_now = np.asarray(t_now, dtype=float) - t0
+    linear = np.abs(A) < 1e-300
+    disc = B * B - 4 * A * C
+    with np.errstate(all="ignore"):  # (roots of vanishing coefficients: inf or nan, dropped below)
+        q = -0.5 * (B + np.copysign(np.sqrt(np.maximum(disc, 0.0)), B))
+        first = np.where(linear, -C / B, q / A)
+        second = np.where(linear, np.nan, C / q)
+
+        def good(tau):
+            return (linear | (disc >= 0)) & np.isfinite(tau) & (tau >= tau_now - tie) & (2 * A * tau + B < 0)
+
+        tau = np.minimum(np.where(good(first), first, np.inf), np.where(good(second), second, np.inf))
+    return np.where(np.isfinite(tau), t0 + tau, np.nan)
+
+
 def plane_root(x0, v0, a, t0: float, normal, offset: float, radius: float, t_now: float,
                tie: float = 1e-12) -> float | None:
-    """The first time ``>= t_now - tie`` at which the flight from ``(x0, v0)`` at ``t0`` under
-    acceleration ``a`` meets the plane approaching it, or None (3-vectors: tensors or arrays)."""
-    A = 0.5 * float((normal * a).sum())
-    B = float((normal * v0).sum())
-    C = float(plane_gap(x0, radius, normal, offset))
-    tau_now = t_now - t0
-    if abs(A) < 1e-300:
-        roots = [-C / B] if B != 0 else []
-    else:
-        disc = B * B - 4 * A * C
-        if disc < 0:
-            return None
-        q = -0.5 * (B + math.copysign(math.sqrt(disc), B))
-        roots = [q / A] + ([C / q] if q != 0 else [])
-    good = [tau for tau in roots if tau >= tau_now - tie and 2 * A * tau + B < 0]
-    return t0 + min(good) if good else None
+    """:func:`plane_roots` of one flight (3-vectors, NumPy arrays): the time, or None."""
+    t = float(plane_roots(x0, v0, a, float(t0), normal, offset, radius, t_now, tie))
+    return None if t != t else t

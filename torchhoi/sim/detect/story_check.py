@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..contact import ball_gap
+from ..contact import ball_gap, plane_roots
 from ..contact.arrays import norm
-from .events import EventKind, _INSIDE, DetectedEvent, SegmentKind
+from .events import EventKind, _INSIDE, _TIME_TIE, DetectedEvent, SegmentKind
 from .scans import _armed, _clear_intervals, _crossings, _gap_and_speed_np
-from .segments import _flight_boxes, _plane_root
+from .segments import _flight_boxes, as_numpy
 
 
 class _StoryCheck:
@@ -52,21 +52,27 @@ class _StoryCheck:
             boxes = list(zip(*_flight_boxes([q[3] for q in pieces], starts, stops)))
         else:
             boxes = []
-        for ball, t0, t1, seg, end, released in pieces:
-            for pname, (n, d, _e) in self.planes.items():
-                if not self.scene.collides(ball, pname) or pname in seg.rest_planes:
-                    continue
-                root = _plane_root(seg, n, d, seg.radius, t0 + 1e-9)
-                ends_here = end is not None and end.kind == EventKind.PLANE and end.other == pname
-                if root is not None and root < t1 - 1e-9 and not (ends_here and abs(root - t1) < 1e-9):
-                    return False
-        # colliders: every piece's samples against each collider in one interpolation
         if pieces:  # the pieces' flights as arrays (an ODE flight's are never read: refused below)
             plain = [q[3]._plain() for q in pieces]
             X0, V0, A0 = (np.array([f[i] for f in plain]) for i in (3, 4, 5))
             seg_t0 = np.array([q[3].t0 for q in pieces])
             radii = np.array([q[3].radius for q in pieces])
             lo_b, hi_b = np.array([b[0] for b in boxes]), np.array([b[1] for b in boxes])
+        # planes: every piece's first root on each plane at once; none may come before its end
+        # (but the plane event that ends it)
+        for pname, (n, d, _e) in self.planes.items() if pieces else ():
+            sel = np.array([self.scene.collides(q[0], pname) and pname not in q[3].rest_planes for q in pieces])
+            if not sel.any():
+                continue
+            roots = plane_roots(X0[sel], V0[sel], A0[sel], seg_t0[sel], as_numpy(n), d, radii[sel], starts[sel] + 1e-9,
+                                _TIME_TIE)
+            ends_here = np.array([q[4] is not None and q[4].kind == EventKind.PLANE and q[4].other == pname
+                                  for q, s in zip(pieces, sel) if s])
+            t1 = stops[sel]
+            early = np.isfinite(roots) & (roots < t1 - 1e-9) & ~(ends_here & (np.abs(roots - t1) < 1e-9))
+            if early.any():
+                return False
+        # colliders: every piece's samples against each collider in one interpolation
 
         def flights(T: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             """Centres and velocities of the pieces ``k`` at the times ``T`` (one per sample)."""
