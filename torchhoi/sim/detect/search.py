@@ -9,12 +9,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ..contact import ball_gap, ball_normal, collider_contact
+from ..contact import ball_gap, ball_normal, collider_contact, plane_roots
 from ..contact.arrays import norm
 from ..contact.rest import TOUCH
+from ..paths import as_numpy
 from .events import EventKind, _KIND_RANK, _TIME_TIE, DetectedEvent, SegmentKind, SimulationError
 from .scans import _gap_and_speed_np, _illinois
-from .segments import _Segment, _flight_boxes, _plane_root
+from .segments import _Segment, _flight_boxes
 
 
 class _Search:
@@ -262,15 +263,21 @@ class _Search:
             put((name, "release", seg.grasp), (seg.release, _KIND_RANK[EventKind.RELEASE], i, seg.grasp,
                                                EventKind.RELEASE), name)
             return
-        for pname, (n, d, _e) in self.planes.items():
-            if not scene.collides(name, pname) or pname in seg.rest_planes:
-                continue
+        planes = [(pname, n, d) for pname, (n, d, _e) in self.planes.items()
+                  if scene.collides(name, pname) and pname not in seg.rest_planes]
+        if planes and seg.plane_event is None and seg.ode is None:  # closed form: every plane's root at once
+            _, _, _, x0, v0, a = seg._plain()
+            roots = plane_roots(x0, v0, a, seg.t0, np.stack([as_numpy(n) for _, n, _ in planes]),
+                                np.array([d for _, _, d in planes]), seg.radius, t_now, _TIME_TIE).tolist()
+        else:
+            roots = [None] * len(planes)
+        for (pname, n, d), t in zip(planes, roots):
             if seg.plane_event is not None:  # an ODE flight integrated to its contact
                 t = seg.plane_event[0] if seg.plane_event[1] == pname and seg.plane_event[0] >= t_now else None
             elif seg.ode is not None:
                 t = self._sampled_plane_root(seg, n, d, t_now)
-            else:
-                t = _plane_root(seg, n, d, seg.radius, t_now)
+            elif t != t:  # NaN: no root
+                t = None
             put((name, "plane", pname), None if t is None else (t, _KIND_RANK[EventKind.PLANE], i, pname,
                                                                 EventKind.PLANE), name)
         for cname in self.colliders:
