@@ -9,6 +9,8 @@ scene as ``SCENES["juggling"].build()`` makes it (what the README opens the view
   handle dragged ten times, from release to the next rendered frame, 640x480 off-screen);
 * ``simulate_ms`` and ``simulate_backward_ms``: ``simulate`` alone and with ``backward()`` of a
   loss on every ball's positions at 67 times (a training script's step);
+  ``simulate_backward_nudged_ms`` the same with every release time moved by up to 1 ms before
+  each call (a training loop's next step: its parameters changed a little);
 * ``prior_step_ms``: an editor step on a scene whose character is a ``DecoderMotion`` with an
   ``nn.SiLU`` decoder (a learned prior), or the error it raised.
 
@@ -66,6 +68,16 @@ def train_step():
     torch.stack([traj.state(b, t).position for b in scene.balls]).square().sum().backward()
 
 out["simulate_backward_ms"] = median_ms(train_step, 3)
+nudges = torch.Generator().manual_seed(0)
+
+def nudged_step():  # a training loop's next step: the parameters moved a little since the last call
+    with torch.no_grad():
+        for g in scene.grasps.values():
+            if g.release_time is not None:
+                g.release_time.add_(2e-3 * (torch.rand((), generator=nudges, dtype=D) - 0.5))
+    train_step()
+
+out["simulate_backward_nudged_ms"] = median_ms(nudged_step, 5)
 
 class Decoder(nn.Module):
     def __init__(self, n, pose):
