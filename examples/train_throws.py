@@ -7,7 +7,9 @@ Each throw is its own Scene: an arm (a shoulder hinge on a stand) swings forward
 motion and holds a ball until ``release_time``; the ball then flies and lands on the ground. The
 loss is the squared distance between each ball's first landing point and its target; its
 gradient flows through the detected story (release, flight, landing) by the implicit-function
-steps of torchhoi.sim, into every scene's release time and spline control points.
+steps of torchhoi.sim, into every scene's release time and spline control points. Each step goes
+through ``story_safe_step`` in report mode: it says how many throws' stories (release, landing
+and the bounces after it) the optimiser's step changed.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import torch
 
 import torchhoi
 from torchhoi.motion import BodyPart, SplineMotion
-from torchhoi.sim import Ball, Grasp, Plane, Scene, SphereCollider
+from torchhoi.sim import Ball, Grasp, Plane, Scene, SphereCollider, story_safe_step
 
 D = torch.float64
 
@@ -60,18 +62,23 @@ def main(argv: list[str] | None = None) -> dict:
     params = [p for s in scenes for p in s.parameters() if p.requires_grad]
     optimiser = torch.optim.Adam(params, lr=0.02)
     history = []
+    changed = 0
     for step in range(args.steps):
         optimiser.zero_grad()
         landed = torch.stack([landing_x(s) for s in scenes])
         loss = ((landed - targets) ** 2).mean()
         loss.backward()
-        optimiser.step()
+        # optimiser.step(), checking each throw's contact story (release, landing, bounces): a
+        # changed story means the next gradient is of another story (on_change="halve" would keep it)
+        worlds = story_safe_step(optimiser, scenes, 2.5, on_change="report")
+        changed += sum(not w.story_kept for w in worlds)
         history.append(float(loss.detach()))
         if step % 10 == 0 or step == args.steps - 1:
-            print(f"step {step:3d}  loss {history[-1]:.3e} m^2  landing {[round(float(x), 3) for x in landed.detach()]}")
+            print(f"step {step:3d}  loss {history[-1]:.3e} m^2  landing {[round(float(x), 3) for x in landed.detach()]}"
+                  f"  stories changed so far {changed}")
     releases = [float(s.grasps["throw"].release_time.detach()) for s in scenes]
     print(f"targets {targets.tolist()}, learnt release times {[round(r, 3) for r in releases]}")
-    return {"loss": history, "release_times": releases}
+    return {"loss": history, "release_times": releases, "stories_changed": changed}
 
 
 if __name__ == "__main__":

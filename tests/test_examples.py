@@ -30,6 +30,9 @@ def test_pose_and_write(tmp_path, capsys):
 def test_train_throws_learns_through_the_simulator(capsys):
     result = load("train_throws").main(["--steps", "20", "--throws", "2"])
     assert result["loss"][-1] < 0.1 * result["loss"][0]
+    # plain Adam steps on the release times move bounces after the landing in or out of the horizon:
+    # the report says so (the loss, of the first landing only, does not mind)
+    assert 1 <= result["stories_changed"] < 2 * 20
     assert "learnt release times" in capsys.readouterr().out
 
 
