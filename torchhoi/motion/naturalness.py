@@ -30,7 +30,6 @@ from ..rotations import matrix_to_rotvec
 from ..skeleton import Skeleton
 from .base import MotionModel
 from .foot_skating import foot_parts, measure_foot_skating
-from .body_part import body_part_states
 
 __all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness"]
 
@@ -48,7 +47,11 @@ def joint_motion(skeleton: Skeleton, dofs: Tensor, dt: float) -> dict[str, Tenso
     """Per non-root joint, for DOFs ``(T, n_dofs)`` sampled every ``dt`` seconds: ``angle``
     ``(T, J')``, ``speed`` ``(T - 1, J')`` and ``acceleration`` ``(T - 2, J')`` (see the module
     docstring), and ``joints`` their names (``J'`` = the joints with a parent)."""
-    frames = skeleton.forward_kinematics(dofs.detach().to(torch.float64))
+    return _joint_motion(skeleton, skeleton.forward_kinematics(dofs.detach().to(torch.float64)), dt)
+
+
+def _joint_motion(skeleton: Skeleton, frames, dt: float) -> dict[str, Tensor]:
+    """:func:`joint_motion` from the poses' forward kinematics ``frames``."""
     parents = skeleton.parents.tolist()
     child = [j for j, p in enumerate(parents) if p >= 0]
     R = frames.rotations
@@ -109,19 +112,20 @@ def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float 
     if not dt > 0 or float((steps - dt).abs().max()) > 1e-9 * max(1.0, dt):
         raise ValueError("naturalness needs evenly spaced, increasing times")
     with torch.no_grad():
-        stats = joint_motion(motion.skeleton, motion(times), dt)
+        frames = motion.skeleton.forward_kinematics(motion(times).to(torch.float64))  # once, for joints and feet
+        stats = _joint_motion(motion.skeleton, frames, dt)
         value = {q: torch.quantile(stats[q], 0.99, dim=0) for q in QUANTITIES}
-        limits = {q: torch.tensor([JOINT_RANGES.get(j, {}).get(q, float("nan")) for j in stats["joints"]],
-                                  dtype=torch.float64) for q in QUANTITIES}
-        limits = {q: torch.where(v > 1e-6, v, torch.nan) for q, v in limits.items()}  # never moved: no range
-        ratio = {q: value[q] / limits[q] for q in QUANTITIES}
+        ranges = [JOINT_RANGES.get(j, {}) for j in stats["joints"]]
+        ratio = {q: value[q] / torch.tensor([r[q] if r.get(q, 0.0) > 1e-6 else float("nan") for r in ranges],
+                                            dtype=torch.float64)  # never moved in the data: no range
+                 for q in QUANTITIES}
         skate = None
         try:
             feet = foot_parts(motion)
         except ValueError:
             feet = []
         if feet:
-            positions = torch.stack([s.position for s in body_part_states(feet, times)], 1)
+            positions, _ = frames.points([p.joint for p in feet], torch.stack([p.offset for p in feet]))
             skate = measure_foot_skating(positions, dt).mean_contact_speed
     outside = [(j, q, float(ratio[q][k])) for q in QUANTITIES for k, j in enumerate(stats["joints"])
                if bool(ratio[q][k] > 1.0 + 1e-6)]  # (a joint held at the data's own value reads 1 + roundoff)
