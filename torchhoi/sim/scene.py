@@ -244,15 +244,16 @@ class Scene(nn.Module):
         instead of ``weight * |du_g|^2`` (e.g. a learned prior's
         :func:`~torchhoi.motion.pullback_metric` on its latent code). ``matrix`` ``(k, k)``
         symmetric positive definite, ``k`` the group's size; None goes back to the identity."""
-        if group not in self.groups():
-            raise KeyError(f"no group {group!r}; groups: {', '.join(self.groups())}")
+        groups = self.groups()
+        if group not in groups:
+            raise KeyError(f"no group {group!r}; groups: {', '.join(groups)}")
         blocks = self.__dict__.setdefault("_metric_blocks", {})
         if matrix is None:
             blocks.pop(group, None)
             self._changed()
             return
         M = torch.as_tensor(matrix, dtype=torch.float64)
-        size = sum(p.numel() for n, p in self.named_parameters() if n in self.groups()[group])
+        size = sum(self.get_parameter(n).numel() for n in groups[group])
         if M.shape != (size, size):
             raise ValueError(f"group {group!r} has {size} entries in u: its metric must be ({size}, {size}), "
                              f"got {tuple(M.shape)}")
@@ -269,10 +270,10 @@ class Scene(nn.Module):
         blocks = self.__dict__.get("_metric_blocks") or {}
         if not blocks:
             return []
-        slices = self.control_slices()
+        slices, groups = self.control_slices(), self.groups()
         out = []
         for group, M in blocks.items():
-            names = [n for n in self.groups().get(group, []) if n in slices]
+            names = [n for n in groups.get(group, []) if n in slices]
             if names:
                 out.append((slices[names[0]].start, slices[names[-1]].stop, self._weights.get(group, 1.0) * M))
         return out

@@ -200,8 +200,7 @@ class _Queries:
         if self.recording:
             jet = self._placeholder(1)
             return jet.position[0], jet.d_position[0]
-        if self._segments is None:
-            self._chain()
+        self._chained()
         return self._places[id(e)]
 
     @staticmethod

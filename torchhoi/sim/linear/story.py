@@ -139,18 +139,21 @@ class LinearTrajectory(_EventAlgebra, _Queries):
         constraints a second time on this trajectory, e.g. after a drag moved their targets)."""
         self._cursor = self.constraints_start
 
+    def _chained(self) -> None:
+        """Run the chain (passes two and three) if this evaluation has not yet."""
+        if self._segments is None:
+            self._chain()
+
     @property
     def segments(self) -> dict[str, list[_Seg]]:
         """Every ball's segments with their Jacobians (the chain runs on first use)."""
-        if self._segments is None:
-            self._chain()
+        self._chained()
         return self._segments
 
     @property
     def events(self) -> list[tuple[DetectedEvent, Tensor, Tensor]]:
         """Every event with its time and the time's Jacobian ``(n_u,)`` (the chain runs on first use)."""
-        if self._segments is None:
-            self._chain()
+        self._chained()
         return self._events
 
     def _take(self, n: int) -> tuple:
