@@ -31,20 +31,30 @@ class _OnionSkins:
         for key in list(getattr(self, "onion", {})):
             self.plotter.remove_actor(f"onion:{key[0]}:{key[1]:+.4f}", render=False)
         self.onion: dict[tuple[str, float], BodyMesh] = {}
-        far = max((abs(o) for o in offsets), default=1.0)
-        for name, body in self.bodies.items():
+        near, far = min((abs(o) for o in offsets), default=0.0), max((abs(o) for o in offsets), default=1.0)
+        for name in self.bodies:
             for o in offsets:
                 figure = BodyMesh(self.scene.characters[name].skeleton)
                 self.onion[(name, o)] = figure
-                fade = opacity * (1.0 - (2.0 / 3.0) * (abs(o) - min(abs(x) for x in offsets)) / far)
+                fade = opacity * (1.0 - (2.0 / 3.0) * (abs(o) - near) / far)
                 self.plotter.add_mesh(figure.mesh, color="#7f95b5", opacity=fade, smooth_shading=True,
                                       name=f"onion:{name}:{o:+.4f}", reset_camera=False)
         self._pose_onion()
 
     def _pose_onion(self) -> None:
         """Pose the onion-skin bodies around the viewer's time (within the scene's horizon)."""
+        onion = getattr(self, "onion", {})
+        if not onion:
+            return
         lo, hi = self.scene.start_time, self.editor.t_end
+        by_character: dict[str, list] = {}
+        for (name, o), figure in onion.items():
+            by_character.setdefault(name, []).append((min(max(self.time + o, lo), hi), figure))
         with torch.no_grad():
-            for (name, o), figure in getattr(self, "onion", {}).items():
-                t = torch.tensor(min(max(self.time + o, lo), hi), dtype=torch.float64)
-                figure.pose_frames(self.scene.characters[name].kinematics(t, with_velocity=False))
+            for name, copies in by_character.items():  # one kinematics pass per character for all its copies
+                frames = self.scene.characters[name].kinematics(torch.tensor([t for t, _ in copies],
+                                                                              dtype=torch.float64),
+                                                                 with_velocity=False)
+                positions, rotations = frames.positions.numpy(), frames.rotations.numpy()
+                for k, (_, figure) in enumerate(copies):
+                    figure.pose(positions[k], rotations[k])
