@@ -69,6 +69,11 @@ def _check_state_target(c) -> None:
     if c.quantity not in ("position", "velocity"):
         raise ValueError(f"quantity must be 'position' or 'velocity', got {c.quantity!r}")
     c.time = _finite([c.time], "time")[0]
+    _check_target(c)
+
+
+def _check_target(c) -> None:
+    """Validate and normalise a constraint's ``target``: finite, one value per letter of ``axes``."""
     c.target = _finite(c.target, "target")
     if len(c.target) != len(_axes(c.axes)):
         raise ValueError(f"target needs {len(c.axes)} values for axes {c.axes!r}, got {len(c.target)}")

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor
 
 from ..sim.detect import EventKind
-from .constraints import _TYPES, D, Constraint, _axes, _event, _finite
+from .constraints import _TYPES, D, Constraint, _axes, _check_target, _event
 
 if TYPE_CHECKING:
     from ..sim import Scene, Trajectory
@@ -55,9 +55,7 @@ class EventPlace(Constraint):
         self.kind = str(self.kind)
         if int(self.occurrence) != self.occurrence or self.occurrence < 0:
             raise ValueError(f"occurrence must be an integer >= 0, got {self.occurrence!r}")
-        self.target = _finite(self.target, "target")
-        if len(self.target) != len(_axes(self.axes)):
-            raise ValueError(f"target needs {len(self.axes)} values for axes {self.axes!r}, got {len(self.target)}")
+        _check_target(self)
 
     def required_event(self) -> tuple[str, str, str, int]:
         """``(kind, ball, other, occurrence)``: the event that must stay in the story."""
