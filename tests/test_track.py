@@ -234,14 +234,13 @@ def test_vectorised_broad_phase_bounds_equal_the_per_window_ones():
 
 def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
     """verify()'s second phase: _clear_intervals (all suspect intervals level by level) against
-    the recursion per interval it replaced (here, as the reference) and _Detector._clear (the
-    ball pairs' check, now on _clear_intervals) on gaps that dip near zero: near misses that
-    stay suspect for several levels, grazing ones that clear, and crossings found only at the
-    deeper levels; each interval alone and all of them together."""
+    the recursion per interval it replaced (here, as the reference) on gaps that dip near zero:
+    near misses that stay suspect for several levels, grazing ones that clear, and crossings
+    found only at the deeper levels; each interval alone and all of them together, and
+    _blocked_owners (many worlds' check) names exactly the intervals the recursion rejects."""
     import numpy as np
 
-    from torchhoi.sim.detect import _Detector
-    from torchhoi.sim.detect.scans import _clear_intervals, _crossings
+    from torchhoi.sim.detect.scans import _blocked_owners, _clear_intervals, _crossings
     rng = np.random.default_rng(1)
     M = 200
     centre = rng.uniform(0.0, 1.0, M)
@@ -269,7 +268,6 @@ def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
     for k in range(M):
         T = np.linspace(t0[k], t1[k], 9)
         one = one_by_one(lambda T, k=k: gap(T, k), T, 1)
-        assert _Detector._clear(lambda T, k=k: gap(T, k), T, 0.0, False, 1) == one, k
         verdicts.append(one)
         assert _clear_intervals(together, t0[k: k + 1], t1[k: k + 1], np.array([k])) == one, k
     verdicts = np.array(verdicts)
@@ -277,6 +275,7 @@ def test_suspect_intervals_sampled_together_give_the_one_by_one_verdicts():
     assert _clear_intervals(together, t0, t1, np.arange(M)) == verdicts.all()
     clear = np.flatnonzero(verdicts)
     assert _clear_intervals(together, t0[clear], t1[clear], clear)
+    assert _blocked_owners(together, t0, t1, np.arange(M)).tolist() == np.flatnonzero(~verdicts).tolist()
 
 
 def test_a_sampled_story_one_refinement_cannot_follow_is_tracked_not_detected_again(monkeypatch):
@@ -366,10 +365,10 @@ def test_a_rest_that_would_bounce_or_a_resting_ball_hit_is_not_tracked():
     assert track_events(scene, t_hit - 0.01, [e for e in hit if e.time < t_hit], grid_dt=1 / 60) is not None
 
 
-def test_the_batched_pair_check_agrees_with_the_pair_by_pair_one():
-    """verify's ball-pair check, all pairs at once, against the pair-by-pair loop it replaced
-    (kept for ODE flights): the box's true story passes both; without its first ball-ball
-    impact (the two balls then pass through each other) both refuse it."""
+def test_the_pair_check_refuses_balls_passing_through_each_other():
+    """verify's ball-pair check (all near pairs at once, piece_checks.pairs_blocked): the box's
+    true story passes; without its first ball-ball impact (the two balls then pass through each
+    other) it is refused, and the pair check is what refuses it, marking those two balls' pieces."""
     import torchhoi.sim.detect.story_check as story_check
     from torchhoi.scenes.worlds import ball_box
     from torchhoi.sim.detect import EventKind, detect_events
@@ -382,26 +381,21 @@ def test_the_batched_pair_check_agrees_with_the_pair_by_pair_one():
         pair = {events[first].ball, events[first].other}
         broken = [e for k, e in enumerate(events) if k < first or not ({e.ball, e.other} & pair)]
         detector = _Detector(scene, 1.0, 1 / 60, 0.02, "auto", exact=False, frame_times=[])
-        batched = story_check._StoryCheck._pairs_clear_batched
+        blocked = story_check.pairs_blocked
         seen = []
 
-        def recorded(fn):
-            def check(self, *args):
-                seen.append(fn(self, *args))
-                return seen[-1]
-            return check
+        def recorded(pieces, A, B, grid):
+            out = blocked(pieces, A, B, grid)
+            seen.append({pieces.ball[i] for i in range(out.size) if out[i]})
+            return out
 
         results = []
         for story in (events, broken):
             refined = detector.refine(story, max_shift=5e-3)
             assert refined is not None
-            try:  # (each run records what its pair check said: the pair check is what decides)
-                story_check._StoryCheck._pairs_clear_batched = recorded(batched)
-                one = detector.verify(refined)
-                story_check._StoryCheck._pairs_clear_batched = recorded(
-                    lambda self, pieces, pairs, grid, *arrays: self._pairs_clear(pieces, pairs, grid))
-                other = detector.verify(refined)
+            try:
+                story_check.pairs_blocked = recorded
+                results.append(detector.verify(refined))
             finally:
-                story_check._StoryCheck._pairs_clear_batched = batched
-            results.append((one, other))
-    assert results == [(True, True), (False, False)] and seen == [True, True, False, False]
+                story_check.pairs_blocked = blocked
+    assert results == [True, False] and seen[0] == set() and seen[1] == pair

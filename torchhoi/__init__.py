@@ -29,7 +29,7 @@ from .edit import (BallOnPart, BallTarget, Clearance, Collision, EditError, Edit
 from .motion import BlendMotion, BodyPart, DecoderMotion, MotionModel, SplineMotion, TimeWarp
 from .scenes import SCENES
 from .sim import (Ball, BallState, BoxCollider, CapsuleCollider, Event, Grasp, Plane, Scene, SimulationError,
-                  SphereCollider, Trajectory, replay, simulate)
+                  SphereCollider, Trajectory, replay, simulate, simulate_batch)
 from .skeleton import JointFrames, Skeleton
 
 __version__ = "0.1.0"
@@ -42,7 +42,7 @@ __all__ = [
     "BlendMotion", "BodyPart", "DecoderMotion", "MotionModel", "SplineMotion", "TimeWarp",
     # simulation
     "Ball", "BallState", "BoxCollider", "CapsuleCollider", "Event", "Grasp", "Plane", "Scene", "SimulationError",
-    "SphereCollider", "Trajectory", "replay", "simulate",
+    "SphereCollider", "Trajectory", "replay", "simulate", "simulate_batch",
     # editing
     "BallOnPart", "BallTarget", "Clearance", "Collision", "EditError", "Editor", "EventPlace", "FootPlant", "PartTarget",
     "SessionError", "export_balls_csv", "export_bvh", "export_events_csv", "export_npz", "load_session",

@@ -5,6 +5,7 @@ from .detect import DetectedEvent, EventKind, SimulationError, detect_events
 from .fit import FlightFit, fit_flights, flight_windows
 from .scene import Grasp, Scene
 from .simulate import BallState, Event, Story, Trajectory, detect_story, replay, simulate
+from .batch import WorldBatch, simulate_batch
 from .story_safe import WorldStep, story_safe_step
 from .trajectory import EventState
 
@@ -20,6 +21,7 @@ __all__ = [*bodies.__all__,
     "SimulationError",
     "Story",
     "Trajectory",
+    "WorldBatch",
     "WorldStep",
     "detect_events",
     "detect_story",
@@ -27,5 +29,6 @@ __all__ = [*bodies.__all__,
     "flight_windows",
     "replay",
     "simulate",
+    "simulate_batch",
     "story_safe_step",
 ]

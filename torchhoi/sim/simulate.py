@@ -44,15 +44,16 @@ _ACCEL_STEP = 1e-7  # central-difference step (s) for the detached part accelera
 # events sit on spline knots where the jerk jumps (a 1e-5 s step is ~1e-3 off there, 1e-7 ~1e-5; roundoff ~1e-8)
 
 
-def _part_states(scene, detected: Sequence[DetectedEvent]):
-    """Differentiable states of every collider point at the detected times of part events, plus
-    detached linear and angular accelerations (central differences); and each part event's slot."""
+def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor):
+    """Differentiable states of every collider point at the detected times of part events
+    (``times``: every event's), plus detached linear and angular accelerations (central
+    differences); and each part event's slot."""
     points = collider_points(list(scene.colliders.values()))
-    part_events = [e for e in detected if e.kind in ("collider", "catch", "release")]
-    times = [e.time for e in part_events]
-    if not points or not times:
+    rows = [k for k, e in enumerate(detected) if e.kind in ("collider", "catch", "release")]
+    part_events = [detected[k] for k in rows]
+    if not points or not rows:
         return {}, {}
-    T = torch.tensor(times, dtype=torch.float64)
+    T = times[rows]
     h = _ACCEL_STEP
     states = body_part_states(points, torch.cat([T, T - h, T + h]))
     n = T.shape[0]
@@ -62,7 +63,7 @@ def _part_states(scene, detected: Sequence[DetectedEvent]):
         ang_acc = ((s.angular_velocity[2 * n:] - s.angular_velocity[n:2 * n]) / (2 * h)).detach()
         out[id(p)] = (s.position[:n], s.rotation[:n], s.velocity[:n], s.angular_velocity[:n], acc, ang_acc)
     # slot of each part event (by identity) in the batched evaluation
-    return {id(e): k for k, e in enumerate(part_events)}, {"times": times, "states": out}
+    return {id(e): k for k, e in enumerate(part_events)}, {"states": out}
 
 
 class _PointAt(NamedTuple):
@@ -78,13 +79,21 @@ def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor) -> _PointA
     return _PointAt(p + v.detach() * delta, R + skew(w.detach()) @ R.detach() * delta, v + acc * delta, w + ang_acc * delta)
 
 
-def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto") -> Trajectory:
+def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto",
+           times: Tensor | None = None) -> Trajectory:
     """Pass 2: the differentiable trajectory that follows ``detected`` (pure tensor program; works
     under ``jacrev``, ``jacfwd`` and ``vmap``). Its values are exact at the parameters the events
-    were detected with; at other parameters it is one Newton step (first order) from them."""
+    were detected with; at other parameters it is one Newton step (first order) from them.
+    ``times`` ``(E,)``: the events' detected times ``t*`` instead of theirs (detached values;
+    under ``vmap`` each world's own, :func:`~torchhoi.sim.simulate_batch`)."""
     g = scene.gravity
     t_end = scene.end_time if t_end is None else t_end
-    slot_of, parts = _part_states(scene, detected)
+    if times is None:
+        times = torch.tensor([e.time for e in detected], dtype=torch.float64)
+    elif times.shape[-1:] != (len(detected),):
+        raise ValueError(f"times has shape {tuple(times.shape)}; expected ({len(detected)},), one per event")
+    times = times.detach()
+    slot_of, parts = _part_states(scene, detected, times)
     start = torch.tensor(scene.start_time, dtype=torch.float64)
     current: dict[str, _Segment] = {}
     segments: dict[str, list[_Segment]] = {}
@@ -121,6 +130,7 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
         """Begin the ball's segment after its velocity changed to ``v``: resting on the planes
         ``rest_on`` (velocity and gravity projected onto them, contact.rest) or free; returns the
         velocity it begins with."""
+        impulse_velocities[-1][ball] = v
         if not rest_on:
             begin(ball, free(ball, t0, x, v, w, q0))
             return v
@@ -129,10 +139,11 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
         return P @ v
 
     events: list[Event] = []
-    for e in detected:
+    impulse_velocities: list[dict[str, Tensor]] = []  # per event: each ball's velocity before a rest's projection
+    for e, t_star in zip(detected, times.unbind(-1)):
+        impulse_velocities.append({})
         seg = current[e.ball]
         ball = scene.balls[e.ball]
-        t_star = torch.tensor(e.time, dtype=torch.float64)
         if e.kind == "release":
             grasp = scene.grasps[e.other]
             t_r = grasp.release_time if grasp.held_from_start else catch_time[e.other] + grasp.hold
@@ -223,7 +234,9 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
             vo_new = settle(e.other, e.other_rest_on, t_c, xo, vo_new, other_seg.w, orientation_at(other_seg, t_c))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
                                 other_after=(xo, vo_new), other_before=(xo, vo)))
-    return Trajectory(scene, events, segments, list(detected), t_end)
+    trajectory = Trajectory(scene, events, segments, list(detected), t_end)
+    trajectory._impulse_velocities = impulse_velocities  # (the many-worlds story check's rest decisions)
+    return trajectory
 
 
 def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,

@@ -61,15 +61,23 @@ def _armed(g: np.ndarray, arm, piece: np.ndarray, starts: np.ndarray) -> np.ndar
 
 
 def _clear_intervals(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, levels: int = 8) -> bool:
+    """Whether no suspect interval holds a crossing (:func:`_blocked_owners` finds none)."""
+    return not _blocked_owners(gaps, t0, t1, owner, levels, first_only=True).size
+
+
+def _blocked_owners(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, levels: int = 8, *,
+                    first_only: bool = False) -> np.ndarray:
     """The gap checks' resampling (:meth:`_Detector._clear`'s rules, no arming gap, no final
     contact) on many suspect intervals ``[t0, t1]`` at once, level by level, breadth first where
     a recursion per interval went depth first: each sampled again at 9 points (``gaps(T, owner)``:
     the gaps and speed bounds at the times ``T`` ``(M, 9)`` of the intervals' owners ``(M,)``,
     flattened), an approaching crossing in any of them is a hit, and the intervals still
-    suspect go to the next level (up to ``levels``, as deep as the one-by-one recursion)."""
+    suspect go to the next level (up to ``levels``, as deep as the one-by-one recursion).
+    Returns the owners with a hit (``first_only``: stop at the first level with one)."""
+    found = np.zeros(0, dtype=np.int64)
     for _ in range(levels):
         if not t0.size:
-            return True
+            break
         T = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0.0, 1.0, 9)
         T[:, -1] = t1
         g, speed = gaps(T, owner)
@@ -77,8 +85,11 @@ def _clear_intervals(gaps, t0: np.ndarray, t1: np.ndarray, owner: np.ndarray, le
         piece = np.repeat(np.arange(M), 9)
         hit, suspect = _crossings(T.reshape(-1), g, speed, 0.0, piece, np.arange(M) * 9)
         if hit.any():
-            return False
+            found = np.union1d(found, owner[piece[:-1][hit]])
+            if first_only:
+                break
+            suspect &= ~np.isin(owner[piece[:-1]], found)  # an owner already met needs no more samples
         where = np.flatnonzero(suspect)
         T = T.reshape(-1)
         t0, t1, owner = T[where], T[where + 1], owner[piece[where]]
-    return True
+    return found

@@ -94,10 +94,17 @@ class _Segment:
 
 def _flight_boxes(segs: list[_Segment], t0: np.ndarray, t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:meth:`_Segment.box` of closed-form flights ``segs`` over ``[t0[k], t1[k]]``, vectorised:
-    ``(K, 3)`` bounds from both ends and the parabola's vertex where it lies inside."""
+    ``(K, 3)`` bounds (:func:`_flight_box_arrays`)."""
     plain = [s._plain() for s in segs]
     x0, v0, a = (np.array([q[i] for q in plain]) for i in (3, 4, 5))
-    start = np.array([s.t0 for s in segs])[:, None]
+    return _flight_box_arrays(x0, v0, a, np.array([s.t0 for s in segs]), t0, t1)
+
+
+def _flight_box_arrays(x0: np.ndarray, v0: np.ndarray, a: np.ndarray, start: np.ndarray, t0: np.ndarray,
+                       t1: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds ``(K, 3)`` of flights ``x0 + v0 tau + a tau^2 / 2`` (``tau = t - start``) over
+    ``[t0, t1]``: from both ends and the parabola's vertex where it lies inside."""
+    start = start[:, None]
     tau0, tau1 = t0[:, None] - start, t1[:, None] - start
 
     def at(tau):
