@@ -3,13 +3,15 @@ their targets, with torch.optim, the way an ML training loop would call torchhoi
 
     python examples/train_throws.py [--steps 60] [--throws 4]
 
-Each throw is its own Scene: an arm (a shoulder hinge on a stand) swings forward with a spline
-motion and holds a ball until ``release_time``; the ball then flies and lands on the ground. The
-loss is the squared distance between each ball's first landing point and its target; its
-gradient flows through the detected story (release, flight, landing) by the implicit-function
-steps of torchhoi.sim, into every scene's release time and spline control points. Each step goes
-through ``story_safe_step`` in report mode: it says how many throws' stories (release, landing
-and the bounces after it) the optimiser's step changed.
+One Scene, many worlds: an arm (a shoulder hinge on a stand) swings forward with a spline motion
+and holds a ball until ``release_time``; the ball then flies and lands on the ground. Each throw
+is a world of :func:`torchhoi.sim.simulate_batch` with its own release time and spline control
+points (tensors with a leading dimension of throws, the optimiser's parameters); every world is
+simulated on its own detected story, all at once. The loss is the squared distance between each
+ball's first landing point and its target; its gradient flows through each world's story
+(release, flight, landing) by the implicit-function steps of torchhoi.sim. Each step reports how
+many throws' stories (release, landing and the bounces after it) the optimiser's last step
+changed: a changed story means the next gradient is of another story.
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ import torch
 
 import torchhoi
 from torchhoi.motion import BodyPart, SplineMotion
-from torchhoi.sim import Ball, Grasp, Plane, Scene, SphereCollider, story_safe_step
+from torchhoi.sim import Ball, Grasp, Plane, Scene, SphereCollider, simulate_batch
 
 D = torch.float64
 
@@ -45,10 +47,10 @@ def make_throw(release_time: float) -> Scene:
     return scene
 
 
-def landing_x(scene: Scene) -> torch.Tensor:
-    traj = scene(2.5)
-    landing = next(e for e in traj.events if e.kind == "plane")
-    return landing.after[0][0]  # differentiable in every parameter through the event chain
+def first_landing_x(trajectory) -> torch.Tensor:
+    """Where the ball first lands (x, m): differentiable in every parameter through the event chain."""
+    landing = next(e for e in trajectory.events if e.kind == "plane")
+    return landing.after.position[0]
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -57,26 +59,30 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--throws", type=int, default=4)
     args = parser.parse_args(argv)
     torch.manual_seed(0)
-    scenes = [make_throw(0.45 + 0.02 * k) for k in range(args.throws)]
-    targets = torch.linspace(1.5, 2.5, args.throws, dtype=D)
-    params = [p for s in scenes for p in s.parameters() if p.requires_grad]
-    optimiser = torch.optim.Adam(params, lr=0.02)
-    history = []
-    changed = 0
+    scene = make_throw(0.45)
+    B = args.throws
+    # the worlds' parameters: one row per throw (the scene's own values are the starting point)
+    release = (0.45 + 0.02 * torch.arange(B, dtype=D)).requires_grad_()
+    control = scene.characters["arm"].control.detach().expand(B, -1, -1).clone().requires_grad_()
+    targets = torch.linspace(1.5, 2.5, B, dtype=D)
+    optimiser = torch.optim.Adam([release, control], lr=0.02)
+    history, changed, before = [], 0, None
     for step in range(args.steps):
         optimiser.zero_grad()
-        landed = torch.stack([landing_x(s) for s in scenes])
-        loss = ((landed - targets) ** 2).mean()
+        batch = simulate_batch(scene, {"grasps.throw.release_time": release, "characters.arm.control": control},
+                               first_landing_x, 2.5)
+        stories = [batch.stories[int(k)].story for k in batch.story_of]  # each throw's own (per ball) story
+        if before is not None:  # what the last optimiser step did to each throw's story
+            changed += sum(a != b for a, b in zip(before, stories))
+        before = stories
+        loss = ((batch.values - targets) ** 2).mean()
         loss.backward()
-        # optimiser.step(), checking each throw's contact story (release, landing, bounces): a
-        # changed story means the next gradient is of another story (on_change="halve" would keep it)
-        worlds = story_safe_step(optimiser, scenes, 2.5, on_change="report")
-        changed += sum(not w.story_kept for w in worlds)
+        optimiser.step()
         history.append(float(loss.detach()))
         if step % 10 == 0 or step == args.steps - 1:
-            print(f"step {step:3d}  loss {history[-1]:.3e} m^2  landing {[round(float(x), 3) for x in landed.detach()]}"
-                  f"  stories changed so far {changed}")
-    releases = [float(s.grasps["throw"].release_time.detach()) for s in scenes]
+            print(f"step {step:3d}  loss {history[-1]:.3e} m^2  landing {[round(float(x), 3) for x in batch.values.detach()]}"
+                  f"  stories changed so far {changed}  ({batch.distinct_stories} distinct now)")
+    releases = [round(float(r), 4) for r in release.detach()]
     print(f"targets {targets.tolist()}, learnt release times {[round(r, 3) for r in releases]}")
     return {"loss": history, "release_times": releases, "stories_changed": changed}
 

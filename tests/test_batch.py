@@ -212,3 +212,16 @@ def test_story_followed_in_many_worlds_matches_each_worlds_detection():
         if same:
             assert np.abs(times[w] - [e.time for e in own]).max() < 1e-12
     assert ok.any() and not ok.all()
+
+
+def test_worlds_benchmark_reports_every_key_on_a_small_batch():
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from worlds_bench import bench_worlds
+    result = bench_worlds("throw", [6], loop_worlds=2, check=6)
+    assert set(result) == {"scene", "dtype", "device", "batch", "loop_worlds_per_s_grad"}
+    row = result["batch"][0]
+    assert set(row) >= {"B", "worlds_per_s_value", "worlds_per_s_grad", "distinct_stories", "max_abs_err_vs_loop",
+                        "max_rel_grad_err_vs_loop", "peak_mib"}
+    assert row["B"] == 6 and row["max_abs_err_vs_loop"] <= 1e-9 and row["max_rel_grad_err_vs_loop"] <= 1e-7
+    with pytest.raises(SystemExit, match="float64 on the CPU"):
+        bench_worlds("throw", [2], dtype="float32")

@@ -4,6 +4,11 @@
     .venv/bin/python tools/bench.py edit [--json] [--steps 30]
     .venv/bin/python tools/bench.py perf [--json] [--plot DIR] [--quick] [--no-compile]
     .venv/bin/python tools/bench.py viewer [--json] [--scene juggling] [--drags 12]
+    .venv/bin/python tools/bench.py worlds [--json] [--scene throw|juggling] [--batches 1 16 256 4096]
+
+``worlds``: ``simulate_batch`` against the per-world loop (:mod:`worlds_bench`: the throw of
+``examples/train_throws.py`` with +-50 ms release perturbations, or the juggling scene with
+perturbed throws; worlds per second with and without gradients, stories, errors against the loop).
 
 ``viewer``: a ball handle dragged in the off-screen viewer at 640x480, from release to the next
 rendered frame (:mod:`viewer_bench`).
@@ -145,8 +150,12 @@ def bench_edit(steps: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["sim", "edit", "perf", "viewer"])
-    parser.add_argument("--scene", default="juggling", help="viewer: a built-in scene's name")
+    parser.add_argument("what", choices=["sim", "edit", "perf", "viewer", "worlds"])
+    parser.add_argument("--scene", help="viewer: a built-in scene's name (juggling); worlds: throw or juggling (throw)")
+    parser.add_argument("--batches", type=int, nargs="+", help="worlds: the batch sizes B")
+    parser.add_argument("--dtype", default="float64", choices=["float64", "float32"], help="worlds")
+    parser.add_argument("--device", default="cpu", help="worlds")
+    parser.add_argument("--loop", type=int, default=16, help="worlds: worlds in the per-world loop")
     parser.add_argument("--drags", type=int, default=12, help="viewer: number of drags")
     parser.add_argument("--steps", type=int, default=30, help="edit: number of drag steps")
     parser.add_argument("--json", action="store_true", help="print one JSON object (the default output too)")
@@ -159,7 +168,11 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     if args.what == "viewer":
         from viewer_bench import bench_viewer
-        result = bench_viewer(args.scene, drags=args.drags)
+        result = bench_viewer(args.scene or "juggling", drags=args.drags)
+    elif args.what == "worlds":
+        from worlds_bench import bench_worlds
+        result = bench_worlds(args.scene or "throw", args.batches, dtype=args.dtype, device=args.device,
+                              loop_worlds=args.loop)
     elif args.what == "perf":
         from perf_bench import bench_perf, plot
         result = bench_perf(repeats=args.repeats, quick=args.quick, compiled=not args.no_compile)

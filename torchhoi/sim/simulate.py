@@ -30,7 +30,7 @@ from ..motion import BodyPart, body_part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_points
 from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap,
-                      rest_projection, surface_impulse)
+                      plane_roots, rest_projection, surface_impulse)
 from .detect import DetectedEvent, SegmentKind, detect_events, track_events
 from .flight import AirForces, ode_flight
 from .trajectory import BallState, Event, Story, Trajectory, _Segment
@@ -80,12 +80,15 @@ def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor) -> _PointA
 
 
 def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto",
-           times: Tensor | None = None) -> Trajectory:
+           times: Tensor | None = None, exact_planes: bool = False) -> Trajectory:
     """Pass 2: the differentiable trajectory that follows ``detected`` (pure tensor program; works
     under ``jacrev``, ``jacfwd`` and ``vmap``). Its values are exact at the parameters the events
     were detected with; at other parameters it is one Newton step (first order) from them.
     ``times`` ``(E,)``: the events' detected times ``t*`` instead of theirs (detached values;
-    under ``vmap`` each world's own, :func:`~torchhoi.sim.simulate_batch`)."""
+    under ``vmap`` each world's own, :func:`~torchhoi.sim.simulate_batch`). ``exact_planes``:
+    each bounce on a plane at the closed-form root of the flight before it (``plane_roots``)
+    instead of its given time, so that a whole chain of bounces lands on its roots in one replay
+    (the many-worlds tracker's passes; at detected times it changes nothing)."""
     g = scene.gravity
     t_end = scene.end_time if t_end is None else t_end
     if times is None:
@@ -173,6 +176,11 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
             v_rest = settle(e.ball, e.rest_on, seg.t0, seg.x0, seg.v0, seg.w, seg.q0)
             events.append(Event(seg.t0, e.kind, e.ball, e.other, (seg.x0, seg.v0), (seg.x0, v_rest), True))
             continue
+        if exact_planes and e.kind == "plane" and seg.forces is None:  # t* at the flight's own root
+            plane = scene.planes[e.other]
+            root = plane_roots(seg.x0.detach(), seg.v0.detach(), seg.a.detach(), seg.t0.detach(),
+                               plane.unit_normal().detach(), plane.offset.detach(), ball.radius, seg.t0.detach() + 1e-9)
+            t_star = torch.where(torch.isfinite(root), root, t_star)
         x_s, v_s = at(seg, t_star)
         if e.kind == "plane":
             plane = scene.planes[e.other]

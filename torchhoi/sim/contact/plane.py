@@ -9,8 +9,9 @@ root (``g_dot = 2 A tau + B < 0``) is the contact, found in closed form (the sta
 from __future__ import annotations
 
 import numpy as np
+import torch
 
-from .arrays import norm
+from .arrays import minimum, norm, where
 
 __all__ = ["plane_gap", "plane_root", "plane_roots", "unit_normal"]
 
@@ -28,26 +29,30 @@ def plane_gap(x, radius, normal, offset):
 def plane_roots(x0, v0, a, t0, normal, offset: float, radius, t_now, tie: float = 1e-12):
     """For flights ``(x0, v0)`` ``(..., 3)`` starting at ``t0`` ``(...)`` under accelerations
     ``a``, of balls of radii ``radius``: the first time ``>= t_now - tie`` at which each meets the
-    plane approaching it, NaN where it does not (NumPy, vectorised over the leading axes; see the
-    module docstring for the closed form)."""
-    x0, v0, a = np.asarray(x0, dtype=float), np.asarray(v0, dtype=float), np.asarray(a, dtype=float)
-    normal = np.asarray(normal, dtype=float)
+    plane approaching it, NaN where it does not (vectorised over the leading axes; NumPy arrays,
+    or tensors, e.g. inside ``vmap``; see the module docstring for the closed form)."""
+    if isinstance(x0, torch.Tensor):
+        xp, isfinite, copysign = torch, torch.isfinite, torch.copysign
+    else:
+        x0, v0, a = np.asarray(x0, dtype=float), np.asarray(v0, dtype=float), np.asarray(a, dtype=float)
+        normal, radius = np.asarray(normal, dtype=float), np.asarray(radius, dtype=float)
+        t_now, xp, isfinite, copysign = np.asarray(t_now, dtype=float), np, np.isfinite, np.copysign
     A = 0.5 * (a * normal).sum(-1)
     B = (v0 * normal).sum(-1)
-    C = plane_gap(x0, np.asarray(radius, dtype=float), normal, offset)
-    tau_now = np.asarray(t_now, dtype=float) - t0
-    linear = np.abs(A) < 1e-300
+    C = plane_gap(x0, radius, normal, offset)
+    tau_now = t_now - t0
+    linear = abs(A) < 1e-300
     disc = B * B - 4 * A * C
     with np.errstate(all="ignore"):  # (roots of vanishing coefficients: inf or nan, dropped below)
-        q = -0.5 * (B + np.copysign(np.sqrt(np.maximum(disc, 0.0)), B))
-        first = np.where(linear, -C / B, q / A)
-        second = np.where(linear, np.nan, C / q)
+        q = -0.5 * (B + copysign(disc.clip(0.0) ** 0.5, B))
+        first = where(linear, -C / B, q / A)
+        second = where(linear, xp.nan, C / q)
 
         def good(tau):
-            return (linear | (disc >= 0)) & np.isfinite(tau) & (tau >= tau_now - tie) & (2 * A * tau + B < 0)
+            return (linear | (disc >= 0)) & isfinite(tau) & (tau >= tau_now - tie) & (2 * A * tau + B < 0)
 
-        tau = np.minimum(np.where(good(first), first, np.inf), np.where(good(second), second, np.inf))
-    return np.where(np.isfinite(tau), t0 + tau, np.nan)
+        tau = minimum(where(good(first), first, xp.inf), where(good(second), second, xp.inf))
+    return where(isfinite(tau), t0 + tau, xp.nan)
 
 
 def plane_root(x0, v0, a, t0: float, normal, offset: float, radius: float, t_now: float,

@@ -4,9 +4,10 @@ parameters replaced per world) tell a given story, and at what event times.
 For all worlds together (``torch.func.vmap`` over the worlds' parameter values, no graph):
 
 1. **Times.** The differentiable replay (:func:`~torchhoi.sim.simulate.replay`) is one Newton
-   step on every event's gap, ``t_c = t* - g / g_dot``; replaying at ``t* <- t_c`` until the
-   times settle (quadratic convergence, ~4 passes from 25 ms off) puts every event on its root in
-   every world: the physics' own definitions, no second refinement.
+   step on every event's gap, ``t_c = t* - g / g_dot``, and (``exact_planes``) puts every bounce
+   on a plane at its flight's closed-form root; replaying at ``t* <- t_c`` until the times settle
+   (quadratic convergence) puts every event on its root in every world: the physics' own
+   definitions, no second refinement.
 2. **The story check**, per world, on the replayed values: the events in story order within the
    horizon, each impact approaching (``g_dot < 0``), no bounce that would come to rest
    (``|n . v+| <= rest_speed`` on a touched plane: a resting story is detected per world), the
@@ -20,6 +21,7 @@ A world that fails is not wrong, only not this story: the caller detects it on i
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 import torch
@@ -28,17 +30,16 @@ from torch import Tensor
 from ..._functional import call_with
 from ...motion import body_part_states
 from ..bodies import collider_points
-from ..contact import collider_contact, plane_roots
+from ..contact import collider_contact
 from ..contact.rest import TOUCH
 from ..paths import _hermite
-from .events import EventKind, _TIME_TIE, DetectedEvent, SegmentKind
+from .events import EventKind, DetectedEvent, SegmentKind
 from .piece_checks import Pieces, collider_blocked, pairs_blocked, planes_blocked
 from .segments import _flight_box_arrays
 
 __all__ = ["follow_story"]
 
-_NEAR = 1e-7  # s: Newton steps this small leave ~1e-14 s after one more (the checked pass)
-_CONVERGED = 1e-10  # s: a world whose times the checked pass still moved by more is not on this story's roots
+_CONVERGED = 1e-10  # s: a world whose times a replay still moves by more (after _PASSES) is not on this story's roots
 _PASSES = 10
 
 
@@ -86,7 +87,7 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
     layout: dict = {}
 
     def arrays(T: Tensor, with_frames: bool) -> dict[str, Tensor]:
-        traj = replay(scene, story, t_end, times=T)
+        traj = replay(scene, story, t_end, times=T, exact_planes=True)
         ev = traj.events
         out = {"t": torch.stack([e.time for e in ev]) if ev else T}
         if ev:
@@ -134,58 +135,31 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
         return torch.func.vmap(lambda v, t: call_with(scene, dict(zip(names, v)), arrays, t, frames))(vals, T)
 
     T = torch.tensor([e.time for e in story], dtype=torch.float64).expand(W, E).clone()
-    lost = torch.zeros(W, dtype=torch.bool)  # worlds whose times run away: not this story
+    moved = torch.full((W,), math.inf, dtype=torch.float64)
+    store: dict[str, np.ndarray] = {}
     active = torch.arange(W)
     with torch.no_grad():
-        for _ in range(_PASSES if E else 0):  # Newton steps until the next one moves no time by more than _NEAR
-            out = run(tuple(v[active] for v in vals), T[active], False)
-            t_next = _plane_times(scene, story, out, layout["segments"])
-            moved = (t_next - T[active]).abs().amax(-1)
-            T[active] = t_next
-            lost[active] |= ~torch.isfinite(moved)
-            active = active[(moved > _NEAR) & ~lost[active]]
+        for k in range(_PASSES):  # Newton steps until they move no time by more than _CONVERGED
+            out = run(tuple(v[active] for v in vals), T[active], k == 0)  # (the part paths once)
+            step = (out["t"] - T[active]).abs().amax(-1) if E else torch.zeros(active.numel(), dtype=torch.float64)
+            moved[active] = torch.nan_to_num(step, nan=math.inf)
+            T[active] = out["t"] if E else T[active]
+            for name, value in out.items():  # every world's values at its last replay
+                if k == 0:
+                    store[name] = value.numpy().copy()
+                else:
+                    store[name][active.numpy()] = value.numpy()
+            active = active[torch.isfinite(moved[active]) & (moved[active] > _CONVERGED)]
             if not active.numel():
                 break
-        lost[active] = True  # still moving after _PASSES steps
-        keep = torch.nonzero(~lost).flatten()
-        if not keep.numel():
-            return np.zeros(W, dtype=bool), T.numpy()
-        out = run(tuple(v[keep] for v in vals), T[keep], True)  # one more (~1e-14 s left), with the part paths
-        moved = (out["t"] - T[keep]).abs().amax(-1) if E else torch.zeros(keep.numel(), dtype=torch.float64)
-        T[keep] = out["t"] if E else T[keep]
-    shift = np.nan_to_num(moved.numpy(), nan=np.inf)
-    arrays_np = {k: v.numpy() for k, v in out.items()}
-    ok = (shift < _CONVERGED) & np.isfinite(arrays_np["t"]).all(-1) if E else np.ones(keep.numel(), dtype=bool)
+    ok = (moved.numpy() < _CONVERGED) & np.isfinite(store["t"]).all(-1)
+    arrays_np = store
     ok &= _events_hold(scene, story, arrays_np, t_end, rest_speed)
     if any(n.startswith(("balls.", "planes.")) or n == "gravity" for n in values):
         ok &= _start_clear(scene, story, arrays_np, layout["segments"])
     collides = functools.lru_cache(maxsize=None)(scene.collides)
     ok &= _flights_clear(scene, story, arrays_np, layout["segments"], t_end, grid_t.numpy(), collides)
-    found = np.zeros(W, dtype=bool)
-    found[keep.numpy()] = ok
-    return found, T.numpy()
-
-
-def _plane_times(scene, story: list[DetectedEvent], out: dict, segments: list) -> Tensor:
-    """The next times to replay at: the replay's Newton steps ``t_c``, and for bounces on planes
-    the exact root on the flight before them (closed form, ``plane_roots``), which a Newton step
-    from far (a third bounce 0.13 s later) can overshoot."""
-    T = out["t"].clone()
-    planes = list(scene.planes)
-    slot = {(b, k): i for i, (b, k, _) in enumerate(segments)}
-    for ball, line in _per_ball(story).items():
-        for j, k in enumerate(line):
-            e = story[k]
-            if e.kind != EventKind.PLANE or e.ball != ball:
-                continue
-            i = slot[(ball, j)]
-            p = planes.index(e.other)
-            root = plane_roots(out["x0"][:, i].numpy(), out["v0"][:, i].numpy(), out["a"][:, i].numpy(),
-                               out["t0"][:, i].numpy(), out["normals"][:, p].numpy(), out["offsets"][:, p].numpy(),
-                               scene.balls[ball].radius, out["t0"][:, i].numpy() + 1e-9, _TIME_TIE)
-            root = torch.from_numpy(root)
-            T[:, k] = torch.where(torch.isfinite(root), root, T[:, k])
-    return T
+    return ok, T.numpy()
 
 
 def _per_ball(story: list[DetectedEvent]) -> dict[str, list[int]]:
