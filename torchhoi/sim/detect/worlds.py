@@ -84,6 +84,8 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
     n = max(2, int(round((max(t_end, scene.start_time + grid_dt) - scene.start_time) / grid_dt)) + 1)
     grid_t = torch.linspace(scene.start_time, max(t_end, scene.start_time + grid_dt), n, dtype=torch.float64)
     part_rows = [k for k, e in enumerate(story) if e.kind in (EventKind.COLLIDER, EventKind.CATCH)]
+    # the part paths are sampled only where a ball may meet a collider (a thrower's own hand is often excluded)
+    sampled = any(scene.collides(b, c) for b in scene.balls for c in scene.colliders)
     layout: dict = {}
 
     def arrays(T: Tensor, with_frames: bool) -> dict[str, Tensor]:
@@ -122,7 +124,7 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
                                                  [states[i].velocity[j] for i in slots])
                 rates.append((normal * (v - vq)).sum())
             out["rates"] = torch.stack(rates)
-        if with_frames and points:
+        if with_frames and sampled:
             states = body_part_states(points, grid_t)
             out["frame_pos"] = torch.stack([s.position for s in states], 1)
             out["frame_vel"] = torch.stack([s.velocity for s in states], 1)
