@@ -225,3 +225,32 @@ def test_worlds_benchmark_reports_every_key_on_a_small_batch():
     assert row["B"] == 6 and row["max_abs_err_vs_loop"] <= 1e-9 and row["max_rel_grad_err_vs_loop"] <= 1e-7
     with pytest.raises(SystemExit, match="float64 on the CPU"):
         bench_worlds("throw", [2], dtype="float32")
+
+
+def test_a_scenes_state_dict_rebuilds_its_edit_state_in_a_fresh_scene():
+    """state_dict carries freezes, weights, dense metric blocks and excluded pairs (no caches):
+    loaded into a freshly built scene it gives the same controls u, metric and collision pairs;
+    a state naming a group the scene lacks is refused and changes nothing."""
+    scene = SCENES["juggling"].build()
+    scene.unfreeze("grasps.throw_b1.timing", "grasps.throw_b2.offset")  # (the built scene edits the motion only)
+    scene.freeze("characters.juggler.motion")
+    scene.set_weight("grasps.throw_b1.timing", 4.0)
+    scene.set_metric("grasps.throw_b2.offset", torch.diag(torch.arange(1.0, 4.0, dtype=D)))
+    scene.exclude_pair("b1", "b2")
+    with torch.no_grad():
+        scene.grasps["throw_b1"].release_time.add_(0.01)
+    fresh = SCENES["juggling"].build()
+    assert fresh.control_names() != scene.control_names()
+    fresh.load_state_dict(scene.state_dict())
+    assert fresh.control_names() == scene.control_names()
+    assert torch.equal(fresh.flatten(), scene.flatten())
+    assert torch.equal(fresh.metric(), scene.metric())
+    assert [(a, b, M.tolist()) for a, b, M in fresh.metric_blocks()] == [(a, b, M.tolist()) for a, b, M in scene.metric_blocks()]
+    assert not fresh.collides("b1", "b2") and fresh.collides("b0", "b1")
+    assert not any("_layout" in k or "cache" in k for k in scene.state_dict())
+    bad = scene.state_dict()
+    bad["_extra_state"] = {**bad["_extra_state"], "frozen": ["balls.nowhere"]}
+    before = fresh.control_names()
+    with pytest.raises(KeyError, match="balls.nowhere"):
+        fresh.load_state_dict(bad)
+    assert fresh.control_names() == before

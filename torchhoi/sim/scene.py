@@ -278,6 +278,47 @@ class Scene(nn.Module):
                 out.append((slices[names[0]].start, slices[names[-1]].stop, self._weights.get(group, 1.0) * M))
         return out
 
+    def get_extra_state(self) -> dict:
+        """The edit state that is not a tensor of a part, carried by :meth:`state_dict` (key
+        ``_extra_state``): frozen groups, group weights, dense metric blocks, excluded pairs and
+        the release separation. No caches: loading it into a freshly built scene of the same
+        layout gives the same controls ``u``, metric and collision pairs."""
+        return {"frozen": sorted(self._frozen), "weights": dict(sorted(self._weights.items())),
+                "metric_blocks": {g: M.clone() for g, M in sorted((self.__dict__.get("_metric_blocks") or {}).items())},
+                "excluded": sorted(sorted(pair) for pair in self._excluded),
+                "release_separation": float(getattr(self, "release_separation", 1e-3))}
+
+    def set_extra_state(self, state: dict) -> None:
+        """Restore :meth:`get_extra_state` (through :meth:`load_state_dict`), checked against this
+        scene's parts: a group or name it does not have is refused, and nothing changes then."""
+        if not isinstance(state, dict) or not {"frozen", "weights", "excluded"} <= set(state):
+            raise ValueError("a scene's extra state is a dict with 'frozen', 'weights' and 'excluded' "
+                             f"(got {type(state).__name__}{' with ' + ', '.join(map(str, state)) if isinstance(state, dict) else ''})")
+        groups = self.groups()
+        names = {*self.balls, *self.planes, *self.colliders}
+        for g in [*state["frozen"], *state["weights"], *state.get("metric_blocks", {})]:
+            if g not in groups:
+                raise KeyError(f"the state names group {g!r}, which this scene does not have; groups: {', '.join(groups)}")
+        for pair in state["excluded"]:
+            if len(pair) != 2 or not set(pair) <= names:
+                raise KeyError(f"the state excludes the pair {tuple(pair)!r}, not two of this scene's bodies")
+        for g, w in state["weights"].items():
+            if not float(w) > 0:
+                raise ValueError(f"the state's weight of {g!r} must be positive, got {w!r}")
+        old = (set(self._frozen), dict(self._weights), dict(self.__dict__.get("_metric_blocks") or {}), set(self._excluded))
+        try:
+            self._frozen = set(state["frozen"])
+            self._weights = {g: float(w) for g, w in state["weights"].items()}
+            self.__dict__["_metric_blocks"] = {}
+            for g, M in state.get("metric_blocks", {}).items():
+                self.set_metric(g, M)
+            self._excluded = {frozenset(pair) for pair in state["excluded"]}
+        except Exception:
+            self._frozen, self._weights, self.__dict__["_metric_blocks"], self._excluded = old
+            raise
+        self.release_separation = float(state.get("release_separation", 1e-3))
+        self._changed()
+
     def freeze(self, *groups: str) -> None:
         """Take parameter groups out of the controls (``"balls.b1"``, ``"characters.juggler.control"``,
         ...; :meth:`groups` lists them): the editor then leaves them as they are.
