@@ -32,7 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 from torch.utils import _pytree
-from tqdm.auto import tqdm
+from tqdm import tqdm
 
 from .._functional import call_with, current_tensors
 from .detect import DetectedEvent, detect_events

@@ -110,7 +110,7 @@ def _flight_box_arrays(x0: np.ndarray, v0: np.ndarray, a: np.ndarray, start: np.
     def at(tau):
         return x0 + v0 * tau + 0.5 * a * tau * tau
 
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # (a ~1e-300: the vertex is at infinity)
         vertex = np.where(a != 0, -v0 / a, np.nan)
     inside = (tau0 < vertex) & (vertex < tau1)
     ends = np.stack([at(tau0), at(tau1)])
