@@ -142,9 +142,13 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
         return P @ v
 
     events: list[Event] = []
-    impulse_velocities: list[dict[str, Tensor]] = []  # per event: each ball's velocity before a rest's projection
+    # per event, for the many-worlds story check: each ball's velocity before a rest's projection
+    # (the rest decisions) and the gap's rate at t* (approaching impacts: < 0; 0 where no gap)
+    impulse_velocities: list[dict[str, Tensor]] = []
+    gap_rates: list[Tensor] = []
     for e, t_star in zip(detected, times.unbind(-1)):
         impulse_velocities.append({})
+        gap_rates.append(torch.zeros_like(t_star))
         seg = current[e.ball]
         ball = scene.balls[e.ball]
         if e.kind == "release":
@@ -207,6 +211,7 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
         else:
             raise AssertionError(e.kind)
 
+        gap_rates[-1] = gap_dot.detach()
         t_c = t_star - gap / gap_dot.detach()  # the implicit-function Newton step
         x, v = at_contact(seg, x_s, v_s, t_c)
         e_ball = ball.restitution
@@ -243,7 +248,7 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
                                 other_after=(xo, vo_new), other_before=(xo, vo)))
     trajectory = Trajectory(scene, events, segments, list(detected), t_end)
-    trajectory._impulse_velocities = impulse_velocities  # (the many-worlds story check's rest decisions)
+    trajectory._impulse_velocities, trajectory._gap_rates = impulse_velocities, gap_rates
     return trajectory
 
 

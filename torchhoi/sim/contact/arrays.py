@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["concat", "constant", "cross", "where", "minimum", "norm", "rows_of", "skew"]
+__all__ = ["concat", "constant", "copysign", "cross", "isfinite", "where", "minimum", "norm", "rows_of", "skew"]
 
 
 def cross(a, b):
@@ -25,6 +25,20 @@ def where(condition, a, b):
     if isinstance(condition, torch.Tensor):
         return torch.where(condition, a, b)
     return np.where(condition, a, b)
+
+
+def isfinite(a):
+    """Elementwise: neither infinite nor NaN."""
+    if isinstance(a, torch.Tensor):
+        return torch.isfinite(a)
+    return np.isfinite(a)
+
+
+def copysign(a, b):
+    """``|a|`` with the sign of ``b``, elementwise."""
+    if isinstance(a, torch.Tensor):
+        return torch.copysign(a, b)
+    return np.copysign(a, b)
 
 
 def minimum(a, b):

@@ -8,10 +8,12 @@ root (``g_dot = 2 A tau + B < 0``) is the contact, found in closed form (the sta
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
-from .arrays import minimum, norm, where
+from .arrays import copysign, isfinite, minimum, norm, where
 
 __all__ = ["plane_gap", "plane_root", "plane_roots", "unit_normal"]
 
@@ -31,12 +33,9 @@ def plane_roots(x0, v0, a, t0, normal, offset: float, radius, t_now, tie: float 
     ``a``, of balls of radii ``radius``: the first time ``>= t_now - tie`` at which each meets the
     plane approaching it, NaN where it does not (vectorised over the leading axes; NumPy arrays,
     or tensors, e.g. inside ``vmap``; see the module docstring for the closed form)."""
-    if isinstance(x0, torch.Tensor):
-        xp, isfinite, copysign = torch, torch.isfinite, torch.copysign
-    else:
+    if not isinstance(x0, torch.Tensor):
         x0, v0, a = np.asarray(x0, dtype=float), np.asarray(v0, dtype=float), np.asarray(a, dtype=float)
-        normal, radius = np.asarray(normal, dtype=float), np.asarray(radius, dtype=float)
-        t_now, xp, isfinite, copysign = np.asarray(t_now, dtype=float), np, np.isfinite, np.copysign
+        normal, radius, t_now = np.asarray(normal, dtype=float), np.asarray(radius, dtype=float), np.asarray(t_now, dtype=float)
     A = 0.5 * (a * normal).sum(-1)
     B = (v0 * normal).sum(-1)
     C = plane_gap(x0, radius, normal, offset)
@@ -46,13 +45,13 @@ def plane_roots(x0, v0, a, t0, normal, offset: float, radius, t_now, tie: float 
     with np.errstate(all="ignore"):  # (roots of vanishing coefficients: inf or nan, dropped below)
         q = -0.5 * (B + copysign(disc.clip(0.0) ** 0.5, B))
         first = where(linear, -C / B, q / A)
-        second = where(linear, xp.nan, C / q)
+        second = where(linear, math.nan, C / q)
 
         def good(tau):
             return (linear | (disc >= 0)) & isfinite(tau) & (tau >= tau_now - tie) & (2 * A * tau + B < 0)
 
-        tau = minimum(where(good(first), first, xp.inf), where(good(second), second, xp.inf))
-    return where(isfinite(tau), t0 + tau, xp.nan)
+        tau = minimum(where(good(first), first, math.inf), where(good(second), second, math.inf))
+    return where(isfinite(tau), t0 + tau, math.nan)
 
 
 def plane_root(x0, v0, a, t0: float, normal, offset: float, radius: float, t_now: float,

@@ -28,7 +28,7 @@ import torch
 
 from .arrays import cross, norm
 
-__all__ = ["rest_projection", "resting_planes"]
+__all__ = ["joins_rest", "rest_projection", "resting_planes"]
 
 #: planes closer than this (m) to the ball's surface are touched
 TOUCH = 1e-9
@@ -51,6 +51,13 @@ def rest_projection(normals):
     return eye - n0[:, None] * n0[None, :]
 
 
+def joins_rest(vn: float | np.ndarray, gn: float | np.ndarray, rest_speed: float) -> bool | np.ndarray:
+    """Whether a plane joins the ones a ball rests on, from the ball's motion along its normal
+    ``vn = n . P v`` and gravity's ``gn = n . P g`` (projected onto the planes already chosen):
+    it moves into it slowly and approaches it (floats or arrays, elementwise)."""
+    return (abs(vn) <= rest_speed) & ((gn < 0) | (vn < 0))
+
+
 def resting_planes(v, gravity, touching: list[tuple[str, object]], rest_speed: float) -> tuple[str, ...]:
     """Which of the ``touching`` planes ``[(name, unit normal), ...]`` a ball with velocity ``v``
     (after its impulse) rests on, under ``gravity`` (all 3-vectors, detached: NumPy or tensors).
@@ -71,8 +78,7 @@ def resting_planes(v, gravity, touching: list[tuple[str, object]], rest_speed: f
         for name, n in normals.items():
             if name in on or any(abs(n @ normals[o]) >= 1 - 1e-9 for o in on):
                 continue
-            vn, gn = n @ (P @ v), n @ (P @ g)
-            if abs(vn) <= rest_speed and (gn < 0 or vn < 0):
+            if joins_rest(n @ (P @ v), n @ (P @ g), rest_speed):
                 on.append(name)
                 grew = True
                 break

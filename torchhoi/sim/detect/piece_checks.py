@@ -145,15 +145,26 @@ def collider_blocked(p: Pieces, cname: str, collider, points: list[int], sel: np
     return blocked
 
 
-def near_pairs(p: Pieces, lo: np.ndarray, hi: np.ndarray, collides) -> tuple[np.ndarray, np.ndarray]:
+def near_pairs(p: Pieces, lo: np.ndarray, hi: np.ndarray, places: np.ndarray, collides) -> tuple[np.ndarray, np.ndarray]:
     """The pairs ``(A, B)`` of pieces (of different balls of one world that collide) whose bounds
-    ``lo``/``hi`` ``(K, 3)`` over overlapping windows come within their radii (the broad phase)."""
-    r = p.radius[:, None] + p.radius[None, :]
-    apart = ((lo[:, None] - hi[None, :] > r[..., None]).any(-1) | (lo[None, :] - hi[:, None] > r[..., None]).any(-1))
-    near = ~apart & (np.maximum(p.t0[:, None], p.t0[None, :]) < np.minimum(p.t1[:, None], p.t1[None, :])) & \
-        (p.world[:, None] == p.world[None, :])
-    pairs = [(i, j) for i, j in zip(*np.nonzero(np.triu(near, 1))) if p.ball[i] != p.ball[j] and collides(p.ball[i], p.ball[j])]
-    return np.array([i for i, _ in pairs], dtype=np.int64), np.array([j for _, j in pairs], dtype=np.int64)
+    ``lo``/``hi`` ``(K, 3)`` over overlapping windows come within their radii (the broad phase).
+    ``places`` ``(W, P)``: each world's pieces in one layout (a place holds the same ball in
+    every world; -1: none there), so that the worlds are compared place by place at once (one
+    scene: ``arange(K)[None]``)."""
+    W, P = places.shape
+    there = places >= 0
+    at = np.where(there, places, 0)
+    L, H, t0, t1, r = lo[at], hi[at], p.t0[at], p.t1[at], p.radius[at]
+    reach = (r[:, :, None] + r[:, None, :])[..., None]
+    apart = ((L[:, :, None] - H[:, None, :] > reach) | (L[:, None, :] - H[:, :, None] > reach)).any(-1)
+    near = ~apart & (np.maximum(t0[:, :, None], t0[:, None, :]) < np.minimum(t1[:, :, None], t1[:, None, :])) & \
+        there[:, :, None] & there[:, None, :]
+    ball = [p.ball[at[np.argmax(there[:, i]), i]] for i in range(P)]
+    meet = np.zeros((P, P), dtype=bool)
+    for i, j in zip(*np.nonzero(np.triu(near.any(0), 1))):
+        meet[i, j] = ball[i] != ball[j] and collides(ball[i], ball[j])
+    w, i, j = np.nonzero(near & meet[None])
+    return places[w, i], places[w, j]
 
 
 def pairs_blocked(p: Pieces, A: np.ndarray, B: np.ndarray, grid: np.ndarray) -> np.ndarray:

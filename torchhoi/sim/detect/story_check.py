@@ -82,5 +82,5 @@ class _StoryCheck:
                                 self.release_separation).any():
                 return False
         # ball pairs: each piece's bounds over its own window, all pairs compared at once
-        A, B = near_pairs(arrays, lo_b, hi_b, self.scene.collides)
+        A, B = near_pairs(arrays, lo_b, hi_b, np.arange(len(pieces))[None], self.scene.collides)
         return not pairs_blocked(arrays, A, B, grid).any()

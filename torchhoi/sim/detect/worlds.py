@@ -30,11 +30,11 @@ from torch import Tensor
 from ..._functional import call_with
 from ...motion import body_part_states
 from ..bodies import collider_points
-from ..contact import collider_contact
-from ..contact.rest import TOUCH
+from ..contact import resting_planes
+from ..contact.rest import TOUCH, joins_rest
 from ..paths import _hermite
 from .events import EventKind, DetectedEvent, SegmentKind
-from .piece_checks import Pieces, collider_blocked, pairs_blocked, planes_blocked
+from .piece_checks import Pieces, collider_blocked, near_pairs, pairs_blocked, planes_blocked
 from .segments import _flight_box_arrays
 
 __all__ = ["follow_story"]
@@ -63,12 +63,16 @@ class _WorldFrames:
                         self.dt)
 
 
+def _moves_starts(names) -> bool:
+    """Whether worlds with these parameters differ in how balls start against planes."""
+    return any(n.startswith(("balls.", "planes.")) or n == "gravity" for n in names)
+
+
 def _supported(scene, story: list[DetectedEvent], names) -> bool:
     """Stories this follows (others are detected per world): closed-form flights; balls at rest
     from the start only where no world moves a ball, a plane or gravity."""
-    starts_vary = any(n.startswith(("balls.", "planes.")) or n == "gravity" for n in names)
     return not any(b.has_air_forces for b in scene.balls.values()) and \
-        not (starts_vary and any(e.kind == EventKind.REST for e in story))
+        not (_moves_starts(names) and any(e.kind == EventKind.REST for e in story))
 
 
 def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t_end: float, *,
@@ -83,7 +87,6 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
     points = collider_points(list(scene.colliders.values()))
     n = max(2, int(round((max(t_end, scene.start_time + grid_dt) - scene.start_time) / grid_dt)) + 1)
     grid_t = torch.linspace(scene.start_time, max(t_end, scene.start_time + grid_dt), n, dtype=torch.float64)
-    part_rows = [k for k, e in enumerate(story) if e.kind in (EventKind.COLLIDER, EventKind.CATCH)]
     # the part paths are sampled only where a ball may meet a collider (a thrower's own hand is often excluded)
     sampled = any(scene.collides(b, c) for b in scene.balls for c in scene.colliders)
     layout: dict = {}
@@ -93,16 +96,14 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
         ev = traj.events
         out = {"t": torch.stack([e.time for e in ev]) if ev else T}
         if ev:
-            for name, field in (("xb", "before"), ("xa", "after")):
-                out[name] = torch.stack([getattr(e, field).position for e in ev])
-                out["v" + name[1]] = torch.stack([getattr(e, field).velocity for e in ev])
+            out["xa"] = torch.stack([e.after.position for e in ev])
             zero = torch.zeros_like(ev[0].before.position)
             out["ox"] = torch.stack([e.other_before.position if e.other_before is not None else zero for e in ev])
-            out["ov"] = torch.stack([e.other_before.velocity if e.other_before is not None else zero for e in ev])
             # the velocities the impulses gave (before a rest's projection): the rest decisions'
             impulses = traj._impulse_velocities
             out["vi"] = torch.stack([impulses[k].get(e.ball, zero) for k, e in enumerate(ev)])
             out["ovi"] = torch.stack([impulses[k].get(e.other, zero) for k, e in enumerate(ev)])
+            out["rates"] = torch.stack(traj._gap_rates)  # the replay's own g_dot at each event
         segs = [(b, k, s) for b, line in traj.segments.items() for k, s in enumerate(line)]
         layout["segments"] = [(b, k, s.kind) for b, k, s in segs]
         out["t0"] = torch.stack([s.t0 for _, _, s in segs])
@@ -111,19 +112,6 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
         if scene.planes:
             out["normals"] = torch.stack([p.unit_normal() for p in scene.planes.values()])
             out["offsets"] = torch.stack([p.offset for p in scene.planes.values()])
-        if part_rows:  # each part impact's gap rate n . (v - v_q) at its time
-            states = body_part_states(points, out["t"][part_rows])
-            rates = []
-            for j, k in enumerate(part_rows):
-                e = story[k]
-                cname = e.other if e.kind == EventKind.COLLIDER else scene.grasps[e.other].collider
-                collider = scene.colliders[cname]
-                slots = [next(i for i, p in enumerate(points) if p is q) for q in collider.points]
-                x, v = out["xb"][k], out["vb"][k]
-                _, normal, vq = collider_contact(collider, x, [states[i].position[j] for i in slots],
-                                                 [states[i].velocity[j] for i in slots])
-                rates.append((normal * (v - vq)).sum())
-            out["rates"] = torch.stack(rates)
         if with_frames and sampled:
             states = body_part_states(points, grid_t)
             out["frame_pos"] = torch.stack([s.position for s in states], 1)
@@ -155,12 +143,11 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
             if not active.numel():
                 break
     ok = (moved.numpy() < _CONVERGED) & np.isfinite(store["t"]).all(-1)
-    arrays_np = store
-    ok &= _events_hold(scene, story, arrays_np, t_end, rest_speed)
-    if any(n.startswith(("balls.", "planes.")) or n == "gravity" for n in values):
-        ok &= _start_clear(scene, story, arrays_np, layout["segments"])
+    ok &= _events_hold(scene, story, store, t_end, rest_speed)
+    if _moves_starts(values):
+        ok &= _start_clear(scene, story, store, layout["segments"])
     collides = functools.lru_cache(maxsize=None)(scene.collides)
-    ok &= _flights_clear(scene, story, arrays_np, layout["segments"], t_end, grid_t.numpy(), collides)
+    ok &= _flights_clear(scene, story, store, layout["segments"], t_end, grid_t.numpy(), collides)
     return ok, T.numpy()
 
 
@@ -189,20 +176,14 @@ def _events_hold(scene, story: list[DetectedEvent], a: dict, t_end: float, rest_
             tied = np.array([story[i].simultaneous and story[j].simultaneous for i, j in zip(line, line[1:])])
             ok &= ((gaps >= -1e-12) & (tied | (gaps > 1e-9))).all(-1)  # a new tie: detected on its own
     planes = list(scene.planes)
-    rate_of = iter(range(a["rates"].shape[1])) if "rates" in a else iter(())
     pending = {}
     for gname, g in sorted(scene.grasps.items(), key=lambda item: item[1].catch_after):
         if not g.held_from_start:
             pending.setdefault((g.ball, g.collider), []).append(gname)
     for k, e in enumerate(story):
-        x, v = a["xb"][:, k], a["vb"][:, k]
-        if e.kind == EventKind.PLANE:
-            n = a["normals"][:, planes.index(e.other)]
-            ok &= (n * v).sum(-1) < 0
-        elif e.kind == EventKind.BALL:
-            ok &= ((v - a["ov"][:, k]) * (x - a["ox"][:, k])).sum(-1) < 0
-        elif e.kind in (EventKind.COLLIDER, EventKind.CATCH):
-            ok &= a["rates"][:, next(rate_of)] < 0
+        if e.kind in (EventKind.PLANE, EventKind.BALL, EventKind.COLLIDER, EventKind.CATCH):
+            ok &= a["rates"][:, k] < 0  # an impact approaching (the replay's g_dot at the settled time)
+        if e.kind in (EventKind.COLLIDER, EventKind.CATCH):
             cname = e.other if e.kind == EventKind.COLLIDER else scene.grasps[e.other].collider
             queue = pending.get((e.ball, cname), [])
             due = np.zeros(W, dtype=bool)  # a grasp earlier in the queue is already due
@@ -245,12 +226,10 @@ def _rests_as_told(scene, planes: list[str], a: dict, ball: str, rest_on: tuple,
     if one.size:
         j = touching[one].argmax(-1)
         n = a["normals"][one, j]
-        vn, gn = (n * v[one]).sum(-1), n @ g
-        rests = (np.abs(vn) <= rest_speed) & ((gn < 0) | (vn < 0))
+        rests = joins_rest((n * v[one]).sum(-1), n @ g, rest_speed)
         told = np.array([rest_on == (planes[i],) for i in j]) if rest_on else np.zeros(one.size, dtype=bool)
         ok[one] = rests == told
     for w in np.flatnonzero(count > 1):  # a wedge: the rule's own loop
-        from ..contact import resting_planes
         found = resting_planes(v[w], g, [(p, a["normals"][w, j]) for j, p in enumerate(planes) if touching[w, j]],
                                rest_speed)
         ok[w] = tuple(found) == tuple(rest_on)
@@ -326,33 +305,11 @@ def _flights_clear(scene, story: list[DetectedEvent], a: dict, segments: list, t
             blocked |= collider_blocked(pieces, cname, collider, ids, sel, frames, grid, float(grid[1] - grid[0]),
                                         collider_of, float(getattr(scene, "release_separation", 1e-3)))
     if len(scene.balls) > 1:
-        A, B = _near_pairs(pieces, world, idx, W, K, collides)
+        places = np.full((W, K), -1)
+        places[world, idx] = np.arange(world.size)
+        lo, hi = _flight_box_arrays(pieces.x0, pieces.v0, pieces.a, pieces.seg_t0, pieces.t0, pieces.t1)
+        A, B = near_pairs(pieces, lo, hi, places, collides)
         blocked |= pairs_blocked(pieces, A, B, grid)
     ok = np.ones(W, dtype=bool)
     ok[world[blocked]] = False
     return ok
-
-
-def _near_pairs(p: Pieces, world: np.ndarray, idx: np.ndarray, W: int, K: int, collides) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`~.piece_checks.near_pairs` of many worlds' pieces, the same layout ``K`` per world
-    (``idx``: each piece's place in it): the broad phase per pair of places, over all worlds at once."""
-    row = np.full((W, K), -1)
-    row[world, idx] = np.arange(world.size)
-    lo, hi = _flight_box_arrays(p.x0, p.v0, p.a, p.seg_t0, p.t0, p.t1)
-    ball = {i: p.ball[r] for i, r in zip(idx.tolist(), range(idx.size))}
-    A, B = [], []
-    for i in range(K):
-        for j in range(i + 1, K):
-            if i not in ball or j not in ball or ball[i] == ball[j] or not collides(ball[i], ball[j]):
-                continue
-            a, b = row[:, i], row[:, j]
-            both = (a >= 0) & (b >= 0)
-            a, b = a[both], b[both]
-            r = (p.radius[a] + p.radius[b])[:, None]
-            near = ~((lo[a] - hi[b] > r).any(-1) | (lo[b] - hi[a] > r).any(-1)) & \
-                (np.maximum(p.t0[a], p.t0[b]) < np.minimum(p.t1[a], p.t1[b]))
-            A.append(a[near])
-            B.append(b[near])
-    if not A:
-        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    return np.concatenate(A), np.concatenate(B)
