@@ -223,8 +223,12 @@ def test_worlds_benchmark_reports_every_key_on_a_small_batch():
     assert set(row) >= {"B", "worlds_per_s_value", "worlds_per_s_grad", "distinct_stories", "max_abs_err_vs_loop",
                         "max_rel_grad_err_vs_loop", "peak_mib"}
     assert row["B"] == 6 and row["max_abs_err_vs_loop"] <= 1e-9 and row["max_rel_grad_err_vs_loop"] <= 1e-7
-    with pytest.raises(SystemExit, match="float64 on the CPU"):
-        bench_worlds("throw", [2], dtype="float32")
+    result = bench_worlds("throw", [4], dtype="float32", loop_worlds=2, check=4)
+    row = result["batch"][0]
+    assert result["dtype"] == "float32" and row["max_abs_err_vs_loop"] <= 1e-5
+    assert row["max_abs_err_vs_float64"] <= 1e-4 and row["max_rel_grad_err_vs_float64"] <= 1e-4
+    with pytest.raises(SystemExit, match="float64 or float32"):
+        bench_worlds("throw", [2], dtype="float16")
 
 
 def test_a_scenes_state_dict_rebuilds_its_edit_state_in_a_fresh_scene():

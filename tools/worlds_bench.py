@@ -17,6 +17,10 @@ positions at seven times. For each batch size ``B``:
 
 ``loop_worlds_per_s_grad``: the per-world loop (``simulate`` + ``backward()`` per world, the
 scene's parameters written in place), measured in the same run.
+
+``--dtype float32`` (``--device cuda``): the scene and the world tensors in that dtype on that
+device, the loop too; each row adds ``max_abs_err_vs_float64`` and ``max_rel_grad_err_vs_float64``,
+the batch's differences from the float64 loop at the same (rounded) values.
 """
 from __future__ import annotations
 
@@ -96,16 +100,20 @@ def _loop(scene, worlds: dict, readout, t_end: float):
 def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, dtype: str = "float64",
                  device: str = "cpu", loop_worlds: int = 16, check: int = 16, seed: int = 0) -> dict:
     """The rows described in the module docstring for one workload."""
-    if dtype != "float64" or device != "cpu":
-        raise SystemExit(f"simulate_batch runs in float64 on the CPU for now (asked: {dtype} on {device}); "
-                         "float32 and CUDA are not supported yet")
+    if dtype not in ("float64", "float32"):
+        raise SystemExit(f"dtype must be float64 or float32, got {dtype!r}")
+    kind = getattr(torch, dtype)
     scene, t_end, readout, make = WORKLOADS[workload]()
+    reference = scene if kind == D and device == "cpu" else None
+    if reference is None:  # the float64 loop on the CPU at the same (rounded) values: the oracle
+        reference = scene.to(kind).to(D)
+        scene = WORKLOADS[workload]()[0].to(device=device, dtype=kind)
     generator = torch.Generator().manual_seed(seed)
     rows = []
-    loop_worlds_data = make(loop_worlds, generator)
+    loop_worlds_data = {k: v.to(device=device, dtype=kind) for k, v in make(loop_worlds, generator).items()}
     _, _, loop_s = _loop(scene, loop_worlds_data, readout, t_end)
     for B in batches or DEFAULT_BATCHES[workload]:
-        worlds = make(B, generator)
+        worlds = {k: v.to(device=device, dtype=kind) for k, v in make(B, generator).items()}
         start = time.perf_counter()
         with torch.no_grad():
             simulate_batch(scene, worlds, readout, t_end)
@@ -118,11 +126,18 @@ def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, d
         n = min(B, check)
         values, grads, _ = _loop(scene, {k: v[:n] for k, v in worlds.items()}, readout, t_end)
         err = float((batch.values.detach()[:n] - values).abs().max())
-        rel = max(float((leaves[k].grad[:n] - grads[k]).abs().max() / grads[k].abs().max().clamp(min=1e-300))
+        rel = max(float((leaves[k].grad[:n] - grads[k]).abs().max() / grads[k].abs().max().clamp(min=1e-30))
                   for k in worlds)
-        rows.append({"B": B, "worlds_per_s_value": round(B / value_s, 1), "worlds_per_s_grad": round(B / grad_s, 1),
-                     "distinct_stories": batch.distinct_stories, "detections": batch.detections,
-                     "max_abs_err_vs_loop": err, "max_rel_grad_err_vs_loop": rel,
-                     "peak_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)})
+        row = {"B": B, "worlds_per_s_value": round(B / value_s, 1), "worlds_per_s_grad": round(B / grad_s, 1),
+               "distinct_stories": batch.distinct_stories, "detections": batch.detections,
+               "max_abs_err_vs_loop": err, "max_rel_grad_err_vs_loop": rel}
+        if reference is not scene:
+            values, grads, _ = _loop(reference, {k: v[:n].to("cpu", D) for k, v in worlds.items()}, readout, t_end)
+            row["max_abs_err_vs_float64"] = float((batch.values.detach()[:n].to("cpu", D) - values).abs().max())
+            row["max_rel_grad_err_vs_float64"] = max(
+                float((leaves[k].grad[:n].to("cpu", D) - grads[k]).abs().max() / grads[k].abs().max().clamp(min=1e-300))
+                for k in worlds)
+        row["peak_mib"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+        rows.append(row)
     return {"scene": workload, "dtype": dtype, "device": device, "batch": rows,
             "loop_worlds_per_s_grad": round(loop_worlds / loop_s, 2)}

@@ -30,3 +30,15 @@ def current_tensors(module: nn.Module) -> dict[str, Tensor]:
     out = dict(module.named_parameters(remove_duplicate=False))
     out.update(dict(module.named_buffers(remove_duplicate=False)))
     return out
+
+
+def float64_copies(module: nn.Module) -> dict[str, Tensor] | None:
+    """Detached float64 CPU copies of the module's floating parameters and buffers (the others
+    detached, on the CPU), or None where every one already is float64 on the CPU: what
+    :func:`call_with` evaluates a float32 (or CUDA) module's detached quantities with, at
+    float64 precision (event detection, finite-difference accelerations)."""
+    tensors = current_tensors(module)
+    if all(t.dtype == torch.float64 and t.device.type == "cpu" for t in tensors.values() if t.is_floating_point()):
+        return None
+    return {k: t.detach().to("cpu", torch.float64) if t.is_floating_point() else t.detach().cpu()
+            for k, t in tensors.items()}

@@ -32,6 +32,8 @@ from .history import _History, _Record
 from .kkt import Metric, solve_kkt
 from .report import EditError, StepReport
 
+_FLOAT32_HOLD = 1e-5  # the residual a step on controls stored in float32 is held to (their rounding: up to ~5e-6)
+
 if TYPE_CHECKING:
     from torch import Tensor
 
@@ -61,7 +63,9 @@ class Editor(_History, _Evaluation):
             the ``O(|du|^2)`` a Gauss-Newton step leaves (re-satisfied by the next step).
         hold_tol: with corrections, an accepted step leaves every preserved constraint within this
             (max ``|C|``); a step length the corrections cannot bring there is halved, and a step
-            no length of which can is refused.
+            no length of which can is refused. A scene whose controls are stored in float32 holds
+            them to at least :attr:`storage_tolerance` (the editor computes in float64 and
+            evaluates each trial at the values it stores).
         fast_grid_dt: spacing of the sampled body-part paths on which the closed-form path
             detects a story afresh (its times are then refined on exact kinematics; a coarser grid
             meets more near misses that send detection to the exact search: soccer's at 1/60 s).
@@ -279,7 +283,7 @@ class Editor(_History, _Evaluation):
         # a trial whose detected story differs is refused before its rows are taken
         same_as = None if isinstance(signature, Trajectory) else (signature, self.story_guard)
         for tries in range(1, self.max_halvings + 2):
-            u1 = u0 + eps * sol.du
+            u1 = self._stored(u0 + eps * sol.du)
             try:
                 traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as)
             except (ValueError, SimulationError) as exc:  # the simulator refuses the trial's scene (a
@@ -297,7 +301,7 @@ class Editor(_History, _Evaluation):
                     u1, values, held = self._correct(u0, u1, values, J, C, keep, goal, held_rows, constraints,
                                                      signature, D)
                     residuals = self._split(values, constraints, sizes)
-                    if reach or held <= self.hold_tol:  # (a reach is accepted wherever its corrections stopped)
+                    if reach or held <= self._hold_tol():  # (a reach is accepted wherever its corrections stopped)
                         break
                     drifting = held  # the corrections cannot hold the rows at this length: shorter
                     eps *= 0.5
@@ -308,7 +312,7 @@ class Editor(_History, _Evaluation):
             if drifting is not None and not changed and refusal is None:
                 return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                                   int(keep.sum()), f"at every step length the constraints stay {drifting:.2g} off "
-                                  f"where the step means them (more than {self.hold_tol:g}); nothing was changed")
+                                  f"where the step means them (more than {self._hold_tol():g}); nothing was changed")
             if refusal is not None and not changed:
                 return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                                   int(keep.sum()), f"every step length makes a scene the simulator refuses: {refusal}")
@@ -333,7 +337,7 @@ class Editor(_History, _Evaluation):
         reused (chords). Each try costs one evaluation; a try that changes the story, makes a scene
         the simulator refuses or does not get closer is dropped. Returns ``u``, the constraints'
         values there and the largest miss of a held row."""
-        tol = 0.5 * self.hold_tol if tol is None else tol  # (a margin below the acceptance bound, no more:
+        tol = 0.5 * self._hold_tol() if tol is None else tol  # (a margin below the acceptance bound, no more:
         n_c = values.numel()  # each correction is one evaluation, and rows re-aim at 0 every step)
         idx = torch.nonzero(keep).flatten()
         measured = held_rows[idx]
@@ -349,7 +353,7 @@ class Editor(_History, _Evaluation):
         for _ in range(self.corrections):
             if worst(off) <= tol:
                 break
-            u2 = u1 + solve_kkt(J[idx], off, D).du
+            u2 = self._stored(u1 + solve_kkt(J[idx], off, D).du)
             try:
                 fast = self._fast_rows(u2, constraints, True)
                 if fast is not None and fast[1] is not None:
@@ -369,11 +373,33 @@ class Editor(_History, _Evaluation):
 
     def drag(self, name: str, target: Tensor | Sequence[float], *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again
-        (max ``|C|`` within ``tol``) or ``max_steps`` pass; stops at the first refused step."""
+        (max ``|C|`` within ``tol``, at least :attr:`storage_tolerance`)
+        or ``max_steps`` pass; stops at the first refused step."""
         reports = [self.step({name: target}, label=f"drag {name}")]
+        tol = max(tol, self.storage_tolerance)
         while reports[-1].accepted and max(reports[-1].residuals.values()) > tol and len(reports) < max_steps:
             reports.append(self.step(label=f"drag {name}"))
         return reports
+
+    @property
+    def storage_tolerance(self) -> float:
+        """The smallest residual the scene's stored controls can keep (m, s, ... as each
+        constraint reads): 0.0 where every control is float64, else 1e-5 (rounding controls to
+        float32 alone moves constraints by up to ~5e-6). Steps hold preserved constraints to at
+        least this, and :meth:`drag` (and a script's own convergence test) stops there."""
+        dtypes = {self.scene.get_parameter(n).dtype for n in self.scene.control_names()}
+        return 0.0 if dtypes <= {torch.float64} else _FLOAT32_HOLD
+
+    def _hold_tol(self) -> float:
+        return max(self.hold_tol, self.storage_tolerance)
+
+    def _stored(self, u: Tensor) -> Tensor:
+        """``u`` as the scene will store it: each control rounded to its parameter's dtype (a
+        float32 scene's trial is evaluated at the values a step leaves in it)."""
+        if not self.storage_tolerance:
+            return u
+        values = self.scene.unflatten(u)
+        return torch.cat([v.to(self.scene.get_parameter(n).dtype).to(u.dtype).reshape(-1) for n, v in values.items()])
 
     def add_grasp_at(self, name: str, ball: str, collider: str, *, hold: float, occurrence: int = 0) -> None:
         """Turn the ``occurrence``-th contact of ``ball`` with ``collider`` into a catch, held

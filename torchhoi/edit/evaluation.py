@@ -10,7 +10,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from .._functional import call_with
+from .._functional import call_with, float64_copies
 from ..sim import detect_events, replay, simulate
 from ..sim.detect import track_events
 from ..sim.trajectory import Story, Trajectory
@@ -136,7 +136,7 @@ class _Evaluation:
             if flat is None:
                 return story, None
             return story, (self._split(flat, constraints, sizes) if split else flat)
-        params = self.scene.unflatten(u)
+        params = self._at(u)
 
         def value(c: Constraint, traj) -> Tensor:
             try:
@@ -171,7 +171,7 @@ class _Evaluation:
         detected = self._cached_events(u)
 
         def f(x: Tensor):
-            traj, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints, detected))
+            traj, values = call_with(self.scene, self._at(x), lambda: self._run(constraints, detected))
             box["signature"] = traj
             box["sizes"] = [v.numel() for v in values]
             flat = torch.cat(values) if values else x[:0]
@@ -187,7 +187,7 @@ class _Evaluation:
         detected = list(story.detected)
 
         def f(x: Tensor):
-            _, values = call_with(self.scene, self.scene.unflatten(x), lambda: self._run(constraints, detected))
+            _, values = call_with(self.scene, self._at(x), lambda: self._run(constraints, detected))
             flat = torch.cat(values) if values else x[:0]
             return flat, flat.detach()
 
@@ -259,9 +259,12 @@ class _Evaluation:
             return Story(self.scene.balls, lin.refined(), self.t_end), rows, dT, lin
 
         # The closed-form path reads the scene's parameters themselves (it takes no autograd
-        # transform): put u in place for the evaluation and always restore what was there.
+        # transform): put u in place for the evaluation and always restore what was there. A
+        # scene not in float64 is read through float64 copies with u's values instead (the
+        # editor's arithmetic is float64 whatever the scene stores).
         saved = self.scene.flatten()
-        swap = not torch.equal(saved, u)  # a step's start point is the scene itself
+        view = self._at(u) if float64_copies(self.scene) is not None else None
+        swap = view is None and not torch.equal(saved, u)  # a step's start point is the scene itself
         try:
             if swap:
                 self._apply(u)
@@ -269,7 +272,7 @@ class _Evaluation:
             # ~2500 small ops of this path (0.92-0.96x the step, side by side); J and C are
             # concatenated below, outside it, as ordinary tensors
             with torch.inference_mode():
-                story, rows, dT, lin = run()
+                story, rows, dT, lin = run() if view is None else call_with(self.scene, view, run)
         except Unsupported:
             if self.fast:
                 raise
@@ -329,6 +332,14 @@ class _Evaluation:
         value = torch.cat(parts) if parts else torch.zeros(0, dtype=torch.float64)
         self._context_value = (cached[1], versions, value)
         return value
+
+    def _at(self, u: Tensor) -> dict[str, Tensor]:
+        """The tensors an evaluation at ``u`` swaps into the scene: ``u``'s controls; for a scene
+        not in float64 on the CPU, every other parameter and buffer too, as float64 CPU copies
+        (the editor computes in float64 and writes its steps back in the scene's dtype)."""
+        params = self.scene.unflatten(u)
+        shadow = float64_copies(self.scene)
+        return params if shadow is None else {**shadow, **params}
 
     def _run(self, constraints, detected=None):
         if detected is None:

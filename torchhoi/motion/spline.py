@@ -140,7 +140,7 @@ class SplineMotion(MotionModel):
         u, u_in = self._parameter(t)
         n_segments = self.n_control - 3
         i, s = bspline.segment(u_in, n_segments)
-        rows = i[:, None] + torch.arange(4)
+        rows = i[:, None] + torch.arange(4, device=i.device)
         w_h, w_d = bspline.basis_and_derivative(s)
         if self.extrapolation == "linear":
             return rows, w_h + (u - u_in)[:, None] * w_d, w_d / self.knot_interval

@@ -16,10 +16,12 @@ GAP = 0.002
 
 
 def solve(editor, label: str, *, max_steps: int = 15, tolerance: float = 1e-10) -> list:
-    """Editor steps until every residual is below ``tolerance`` (or a step is refused), each a
+    """Editor steps until every residual is below ``tolerance`` (at least the editor's
+    :attr:`~torchhoi.edit.Editor.storage_tolerance`) or a step is refused, each a
     ``reach`` (:meth:`~torchhoi.edit.Editor.step`): authoring solves for constraints placed metres
     away rather than dragging towards them."""
     reports = []
+    tolerance = max(tolerance, editor.storage_tolerance)
     for _ in range(max_steps):
         reports.append(editor.step(label=label, reach=True))
         if not reports[-1].accepted or max(reports[-1].residuals.values(), default=0.0) < tolerance:

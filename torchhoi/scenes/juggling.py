@@ -94,7 +94,7 @@ def author_catches(editor, plan, flight: float, *, max_steps: int = 30) -> list:
     reports = []
     for _ in range(max_steps):
         reports.append(editor.step(label="throw to the catching hand"))
-        if not reports[-1].accepted or max(reports[-1].residuals.values()) < 1e-10:
+        if not reports[-1].accepted or max(reports[-1].residuals.values()) < max(1e-10, editor.storage_tolerance):
             break
     for ball, _, _, (_, _, catcher) in plan:
         scene.allow_pair(ball, catcher)

@@ -21,6 +21,10 @@ tensors of shape ``(B, *shape)``; the others are shared. :func:`simulate_batch`
 world; it sees a :class:`~torchhoi.sim.Trajectory` whose events and states are that world's
 (read ``trajectory.events``' tensors, not the detected records' float times, which are the
 story's first world's).
+
+Stories are found in float64 on the CPU whatever the scene's dtype and device (float64 copies of
+its tensors and the worlds'); the replays, values and gradients are in the scene's dtype, on its
+device (a float32 scene takes float32 world tensors).
 """
 from __future__ import annotations
 
@@ -34,7 +38,7 @@ from torch import Tensor
 from torch.utils import _pytree
 from tqdm import tqdm
 
-from .._functional import call_with, current_tensors
+from .._functional import call_with, current_tensors, float64_copies
 from .detect import DetectedEvent, detect_events
 from .detect.detector import _SLACK, check_scene
 from .detect.worlds import follow_story
@@ -128,7 +132,8 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
         raise ValueError(f"chunk must be a positive integer, got {chunk!r}")
     t_end = scene.end_time if t_end is None else float(t_end)
     check_scene(scene, t_end)
-    detached = {k: v.detach() for k, v in worlds.items()}
+    shadow = float64_copies(scene)  # stories are found in float64 on the CPU (as simulate's)
+    detached = {k: v.detach() if shadow is None else v.detach().to("cpu", torch.float64) for k, v in worlds.items()}
     exact = any(b.has_air_forces for b in scene.balls.values())  # as simulate's detection
     story_of = np.full(B, -1)
     stories: list[list[DetectedEvent]] = []
@@ -143,30 +148,37 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
         story_of[pending[ok]] = index
         return pending[~ok]
 
-    bar = tqdm(total=B, unit="world", disable=not progress, desc="worlds")
-    for start in range(0, B, chunk):
-        pending = np.arange(start, min(start + chunk, B))
-        counts = np.bincount(story_of[story_of >= 0], minlength=len(stories))
-        for index in np.argsort(-counts, kind="stable")[:_KNOWN_TRIES]:  # the stories found so far, most told first
-            if pending.size:
-                pending = follow(int(index), pending)
-        while pending.size:  # the first world no story holds for: detected on its own, its story followed in the rest
-            first = int(pending[0])
-            own = {k: v[first] for k, v in detached.items()}
-            story = call_with(scene, own, lambda: detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed,
-                                                                max_events=max_events, exact=exact))
-            stories.append(story)
-            world_times[first] = np.array([e.time for e in story])
-            story_of[first] = len(stories) - 1
-            pending = follow(len(stories) - 1, pending[1:]) if pending.size > 1 else pending[1:]
-        bar.update(min(start + chunk, B) - start)
-    bar.close()
+    def find() -> None:
+        bar = tqdm(total=B, unit="world", disable=not progress, desc="worlds")
+        for start in range(0, B, chunk):
+            pending = np.arange(start, min(start + chunk, B))
+            counts = np.bincount(story_of[story_of >= 0], minlength=len(stories))
+            for index in np.argsort(-counts, kind="stable")[:_KNOWN_TRIES]:  # the stories found so far, most told first
+                if pending.size:
+                    pending = follow(int(index), pending)
+            while pending.size:  # the first world no story holds for: detected on its own, its story followed in the rest
+                first = int(pending[0])
+                own = {k: v[first] for k, v in detached.items()}
+                story = call_with(scene, own, lambda: detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed,
+                                                                    max_events=max_events, exact=exact))
+                stories.append(story)
+                world_times[first] = np.array([e.time for e in story])
+                story_of[first] = len(stories) - 1
+                pending = follow(len(stories) - 1, pending[1:]) if pending.size > 1 else pending[1:]
+            bar.update(min(start + chunk, B) - start)
+        bar.close()
+
+    if shadow is None:
+        find()
+    else:
+        call_with(scene, shadow, find)
     groups = [np.flatnonzero(story_of == s) for s in range(len(stories))]
     outputs, spec = [], None
     for story, members in zip(stories, groups):
-        index = torch.as_tensor(members)
+        like = scene.gravity  # the replays run in the scene's dtype, on its device
+        index = torch.as_tensor(members, device=like.device)
         values = tuple(worlds[k][index] for k in worlds)
-        T = torch.tensor(np.stack([world_times[w] for w in members]), dtype=torch.float64)
+        T = torch.tensor(np.stack([world_times[w] for w in members]), dtype=like.dtype, device=like.device)
         names = list(worlds)
 
         def one(vals: tuple, t: Tensor, story=story):
@@ -179,7 +191,7 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
             raise ValueError("readout returned different structures or shapes for worlds with different stories "
                              f"({spec[1]} and {[leaf.shape[1:] for leaf in leaves]}): return one shape for every world")
         outputs.append(leaves)
-    order = torch.as_tensor(np.argsort(np.concatenate(groups), kind="stable"))
+    order = torch.as_tensor(np.argsort(np.concatenate(groups), kind="stable"), device=scene.gravity.device)
     stacked = [torch.cat([o[i] for o in outputs])[order] for i in range(len(outputs[0]))]
     # detections that found the same story (a world that missed another's by a tie) are one story
     distinct: dict[tuple, int] = {}

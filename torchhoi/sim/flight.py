@@ -52,8 +52,10 @@ def ode_flight(forces: AirForces, x0: Tensor, v0: Tensor, t0: Tensor | float, ti
     """Positions and velocities ``(N, 3)`` at increasing ``times`` ``(N,)`` (all >= ``t0``)."""
     import torchdiffeq  # only the ODE flight needs it (DESIGN.md section 3)
 
-    t0 = torch.as_tensor(t0, dtype=torch.float64).reshape(1)
-    times = times.reshape(-1)
+    t0 = torch.as_tensor(t0, dtype=x0.dtype, device=x0.device).reshape(1)
+    times = times.reshape(-1).to(x0.dtype)
+    if x0.dtype != torch.float64:  # tolerances float32 can meet (else dopri5 steps to its floor)
+        rtol, atol = max(rtol, 1e-6), max(atol, 1e-7)
     later = (times.detach() > t0.detach()).tolist()
     n_at_start = later.index(True) if True in later else len(later)
     if not all(later[n_at_start:]):

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, NamedTuple, Sequence
 import torch
 from torch import Tensor
 
+from .._functional import call_with, float64_copies
 from ..motion import BodyPart, body_part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_points
@@ -55,12 +56,21 @@ def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor):
         return {}, {}
     T = times[rows]
     h = _ACCEL_STEP
-    states = body_part_states(points, torch.cat([T, T - h, T + h]))
     n = T.shape[0]
+    shadow = float64_copies(scene)
+    if shadow is None:
+        states = body_part_states(points, torch.cat([T, T - h, T + h]))
+        around = [(s.velocity[n:], s.angular_velocity[n:]) for s in states]
+    else:  # a float32 (or CUDA) scene: the differences in float64 (a 1e-7 s step is below float32's resolution)
+        states = body_part_states(points, T)
+        T64 = T.detach().to("cpu", torch.float64)
+        with torch.no_grad():
+            found = call_with(scene, shadow, body_part_states, points, torch.cat([T64 - h, T64 + h]))
+        around = [(s.velocity, s.angular_velocity) for s in found]
     out = {}
-    for p, s in zip(points, states):
-        acc = ((s.velocity[2 * n:] - s.velocity[n:2 * n]) / (2 * h)).detach()
-        ang_acc = ((s.angular_velocity[2 * n:] - s.angular_velocity[n:2 * n]) / (2 * h)).detach()
+    for p, s, (v, w) in zip(points, states, around):
+        acc = ((v[n:] - v[:n]) / (2 * h)).detach().to(T)
+        ang_acc = ((w[n:] - w[:n]) / (2 * h)).detach().to(T)
         out[id(p)] = (s.position[:n], s.rotation[:n], s.velocity[:n], s.angular_velocity[:n], acc, ang_acc)
     # slot of each part event (by identity) in the batched evaluation
     return {id(e): k for k, e in enumerate(part_events)}, {"states": out}
@@ -92,12 +102,12 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     g = scene.gravity
     t_end = scene.end_time if t_end is None else t_end
     if times is None:
-        times = torch.tensor([e.time for e in detected], dtype=torch.float64)
+        times = g.new_tensor([e.time for e in detected])  # the scene's dtype and device (so is all below)
     elif times.shape[-1:] != (len(detected),):
         raise ValueError(f"times has shape {tuple(times.shape)}; expected ({len(detected)},), one per event")
-    times = times.detach()
+    times = times.detach().to(g.dtype)
     slot_of, parts = _part_states(scene, detected, times)
-    start = torch.tensor(scene.start_time, dtype=torch.float64)
+    start = g.new_tensor(scene.start_time)
     current: dict[str, _Segment] = {}
     segments: dict[str, list[_Segment]] = {}
     catch_time: dict[str, Tensor] = {}
@@ -195,7 +205,7 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
             cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
             collider = scene.colliders[cname]
             slot = slot_of[id(e)]
-            pts = [_point_at(parts, p, slot, torch.zeros((), dtype=torch.float64)) for p in collider.points]
+            pts = [_point_at(parts, p, slot, g.new_zeros(())) for p in collider.points]
 
             def contact(x: Tensor, pts: list[_PointAt]):
                 gap, n, vq = collider_contact(collider, x, [p.position for p in pts], [p.velocity for p in pts])

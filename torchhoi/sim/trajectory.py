@@ -159,7 +159,7 @@ class Trajectory(Story):
     def contact_times(self) -> Tensor:
         """``(E,)`` differentiable event times."""
         if not self.events:
-            return torch.zeros(0, dtype=torch.float64)
+            return self._tensors["gravity"].new_zeros(0)
         return torch.stack([e.time for e in self.events])
 
     def state(self, ball: str, t: Tensor) -> BallState:
@@ -178,7 +178,8 @@ class Trajectory(Story):
         for ball in balls:
             if ball not in self.segments:
                 raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
-        t = torch.as_tensor(t, dtype=torch.float64)
+        like = self._tensors["gravity"]  # times in the scene's dtype and on its device
+        t = torch.as_tensor(t, dtype=like.dtype, device=like.device)
         held_points = list({id(s.point): s.point for b in balls for s in self.segments[b] if s.kind == SegmentKind.HELD}.values())
         with torch.no_grad() if detached else contextlib.nullcontext():
             parts = {}
@@ -212,9 +213,9 @@ class Trajectory(Story):
                 order = torch.argsort(flat.detach()[chosen])
                 xs, vs = ode_flight(s.forces, s.x0, s.v0, s.t0, flat[chosen][order])
                 rank = torch.empty_like(order)
-                rank[order] = torch.arange(order.numel())
-                full_x = torch.zeros(flat.shape[0], 3, dtype=torch.float64).index_put((chosen,), xs[rank])
-                full_v = torch.zeros(flat.shape[0], 3, dtype=torch.float64).index_put((chosen,), vs[rank])
+                rank[order] = torch.arange(order.numel(), device=order.device)
+                full_x = xs.new_zeros(flat.shape[0], 3).index_put((chosen,), xs[rank])
+                full_v = vs.new_zeros(flat.shape[0], 3).index_put((chosen,), vs[rank])
                 mask = inside.reshape(*t.shape, 1)
                 position = torch.where(mask, full_x.reshape(*t.shape, 3), position)
                 velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)

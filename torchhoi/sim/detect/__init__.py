@@ -15,11 +15,19 @@ a free or resting ball is the earliest approaching root of a gap:
 Only crossings from positive to non-positive gap count (approaching only; a pair that just
 touched separates first), positions are never nudged, and ties are broken by (time, kind, ball,
 other) and reported as ``simultaneous``.
+
+Detection always runs in float64 on the CPU: a scene in float32, or on another device, is read
+through float64 CPU copies of its parameters and buffers (:func:`in_float64`; the story is plain
+floats), and only the differentiable replay runs in the scene's own dtype and device.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+import functools
+from typing import TYPE_CHECKING, Callable
 
+import torch
+
+from ..._functional import call_with, current_tensors, float64_copies
 from .detector import _Detector
 from .events import DetectedEvent, EventKind, SegmentKind, SimulationError
 
@@ -29,6 +37,36 @@ if TYPE_CHECKING:
 __all__ = ["DetectedEvent", "EventKind", "SegmentKind", "SimulationError", "detect_events", "track_events"]
 
 
+def check_dtypes(scene) -> None:
+    """Refuse a scene whose floating tensors are not all float64 or all float32 (a float32
+    decoder in a float64 scene, a float16 part), naming one tensor of each dtype."""
+    first: dict = {}
+    for name, t in current_tensors(scene).items():
+        if t.is_floating_point():
+            first.setdefault(t.dtype, name)
+    if len(first) > 1 or not set(first) <= {torch.float64, torch.float32}:
+        found = ", ".join(f"{name} is {str(dtype).replace('torch.', '')}" for dtype, name in first.items())
+        raise ValueError(f"a scene simulates in float64 or float32, all of its tensors in one of them ({found}): "
+                         "call scene.double() or scene.float() (the whole scene, its motions and decoders too)")
+
+
+def in_float64(detect: Callable) -> Callable:
+    """``detect(scene, ...)`` on float64 CPU copies of the scene's parameters and buffers where
+    any is not float64 on the CPU (a float32 scene, a float32 decoder in a float64 scene, a
+    scene on CUDA): the search's tolerances are float64 ones, and its NumPy is on the CPU."""
+
+    @functools.wraps(detect)
+    def on_float64(scene, *args, **kwargs):
+        check_dtypes(scene)
+        shadow = float64_copies(scene)
+        if shadow is None:
+            return detect(scene, *args, **kwargs)
+        return call_with(scene, shadow, lambda: detect(scene, *args, **kwargs))
+
+    return on_float64
+
+
+@in_float64
 def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt: float = 1 / 60,
                  rest_speed: float = 0.02, refinements: int = 4) -> list[DetectedEvent] | None:
     """The story ``predicted`` (an earlier story with its times moved to first order, e.g. by
@@ -61,6 +99,7 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
     return events if detector.verify(events) else None
 
 
+@in_float64
 def detect_events(scene: Scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
                   max_events: int = 10_000, flight: str = "auto", exact: bool = True) -> list[DetectedEvent]:
     """The ordered event sequence of ``scene`` up to ``t_end`` (detached values only).

@@ -74,8 +74,9 @@ class _ParameterLookup:
     def __getitem__(self, name: str) -> Tensor:
         hit = self.found.get(name)
         if hit is None:
-            try:
-                hit = self.found[name] = self.scene.get_parameter(name)
+            module, _, attribute = name.rpartition(".")
+            try:  # an attribute (not get_parameter: inside a functional call it is a plain tensor)
+                hit = self.found[name] = getattr(self.scene.get_submodule(module), attribute)
             except AttributeError:
                 raise KeyError(name) from None
         return hit
