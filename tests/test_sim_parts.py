@@ -140,8 +140,21 @@ def test_all_balls_states_take_one_kinematics_pass_and_match_each_ball_alone(mon
     calls = []
     original = type(motion).kinematics
     monkeypatch.setattr(type(motion), "kinematics", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
-    together = traj.states(t)
+    together = traj.states(t.clone())
     assert len(calls) == 1  # every held segment of every ball from one forward-kinematics pass
+    # a loss reading the balls one by one at the same times pays for that one pass too
+    again = t.clone()
+    ones = {b: traj.state(b, again) for b in scene.balls}
+    assert len(calls) == 2
+    for b in scene.balls:
+        torch.testing.assert_close(ones[b].position, alone[b].position, atol=0, rtol=0)
+    # ... but not across a change of grad mode (no graph kept for a later backward) or of t
+    with torch.no_grad():
+        traj.state("b0", again)
+    assert len(calls) == 3
+    again.add_(0.0)  # written in place: its version changed
+    traj.state("b0", again)
+    assert len(calls) == 4
     for b in scene.balls:
         for x, y in zip(together[b], alone[b]):
             torch.testing.assert_close(x, y, atol=0, rtol=0)

@@ -5,6 +5,10 @@
     .venv/bin/python tools/bench.py perf [--json] [--plot DIR] [--quick] [--no-compile]
     .venv/bin/python tools/bench.py viewer [--json] [--scene juggling] [--drags 12]
     .venv/bin/python tools/bench.py worlds [--json] [--scene throw|juggling] [--batches 1 16 256 4096]
+    .venv/bin/python tools/bench.py train [--json] [--scene juggling] [--repeats 7]
+
+``train``: a training script's ``simulate`` + ``backward()`` against the editor's step on the same
+finished scene, in alternating rounds (:mod:`train_bench`).
 
 ``worlds``: ``simulate_batch`` against the per-world loop (:mod:`worlds_bench`: the throw of
 ``examples/train_throws.py`` with +-50 ms release perturbations, or the juggling scene with
@@ -150,7 +154,7 @@ def bench_edit(steps: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["sim", "edit", "perf", "viewer", "worlds"])
+    parser.add_argument("what", choices=["sim", "edit", "perf", "viewer", "worlds", "train"])
     parser.add_argument("--scene", help="viewer: a built-in scene's name (juggling); worlds: throw or juggling (throw)")
     parser.add_argument("--batches", type=int, nargs="+", help="worlds: the batch sizes B")
     parser.add_argument("--dtype", default="float64", choices=["float64", "float32"], help="worlds")
@@ -169,6 +173,9 @@ def main(argv: list[str] | None = None) -> dict:
     if args.what == "viewer":
         from viewer_bench import bench_viewer
         result = bench_viewer(args.scene or "juggling", drags=args.drags)
+    elif args.what == "train":
+        from train_bench import bench_train
+        result = bench_train(args.scene or "juggling", rounds=args.repeats)
     elif args.what == "worlds":
         from worlds_bench import bench_worlds
         result = bench_worlds(args.scene or "throw", args.batches, dtype=args.dtype, device=args.device,

@@ -107,22 +107,53 @@ def quat_normalize(q: Tensor) -> Tensor:
     return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
 
 
+def _table(rows: list[list[float]], like: Tensor) -> Tensor:
+    """A constant matrix in ``like``'s dtype and on its device (made once per dtype and device)."""
+    key = (id(rows), like.dtype, like.device)
+    hit = _TABLES.get(key)
+    if hit is None:
+        with torch.inference_mode(False):  # an ordinary tensor, whichever mode asks first (autograd saves it)
+            hit = _TABLES[key] = torch.tensor(rows, dtype=like.dtype, device=like.device)
+    return hit
+
+
+_TABLES: dict = {}
+
+# The Hamilton product as one bilinear map: (a * b)_i = sum_jk H[i, 4 j + k] a_j b_k (one outer
+# product and one matrix product instead of ~30 scalar ops: what a replay's orientation updates cost).
+_HAMILTON = [[0.0] * 16 for _ in range(4)]
+for _i, _terms in enumerate([[(1, 0, 0), (-1, 1, 1), (-1, 2, 2), (-1, 3, 3)],
+                             [(1, 0, 1), (1, 1, 0), (1, 2, 3), (-1, 3, 2)],
+                             [(1, 0, 2), (-1, 1, 3), (1, 2, 0), (1, 3, 1)],
+                             [(1, 0, 3), (1, 1, 2), (-1, 2, 1), (1, 3, 0)]]):
+    for _sign, _j, _k in _terms:
+        _HAMILTON[_i][4 * _j + _k] = float(_sign)
+
+
+# Shepperd's candidates for matrix_to_quat: candidate c, component k = sum_ij S[4 c + k, 3 i + j] m_ij
+# (+ 1 on the diagonal). Candidate k is 4 q_k q: the diagonal entries are 4 q_k^2 (1 +- m00 +- m11
+# +- m22), the others the sums and differences of the off-diagonal pairs.
+_SHEPPERD = [[0.0] * 9 for _ in range(16)]
+_SHEPPERD_ONES = [1.0 if r % 5 == 0 else 0.0 for r in range(16)]
+for _c, _signs in enumerate([(1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1)]):
+    for _d, _sign in enumerate(_signs):
+        _SHEPPERD[5 * _c][4 * _d] = float(_sign)
+for (_a, _b), _pair in {(0, 1): ((2, 1), (1, 2), -1), (0, 2): ((0, 2), (2, 0), -1), (0, 3): ((1, 0), (0, 1), -1),
+                        (1, 2): ((1, 0), (0, 1), 1), (1, 3): ((0, 2), (2, 0), 1), (2, 3): ((2, 1), (1, 2), 1)}.items():
+    (_i, _j), (_k, _l), _sign = _pair
+    for _row in (4 * _a + _b, 4 * _b + _a):  # symmetric: candidate a's component b is candidate b's component a
+        _SHEPPERD[_row][3 * _i + _j] = 1.0
+        _SHEPPERD[_row][3 * _k + _l] = float(_sign)
+
+
 def quat_mul(a: Tensor, b: Tensor) -> Tensor:
     """Hamilton product ``a * b`` of quaternions ``(..., 4)`` (w, x, y, z); broadcasts.
 
     As rotations, ``quat_to_matrix(quat_mul(a, b)) == quat_to_matrix(a) @ quat_to_matrix(b)``.
     """
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        dim=-1,
-    )
+    a, b = torch.broadcast_tensors(a, b)
+    outer = (a[..., :, None] * b[..., None, :]).flatten(-2)  # (..., 16): a_j b_k
+    return outer @ _table(_HAMILTON, outer).T
 
 
 def quat_conjugate(q: Tensor) -> Tensor:
@@ -164,22 +195,10 @@ def matrix_to_quat(R: Tensor) -> Tensor:
     |z|`` it assumes) and gathers the best-conditioned one per matrix, so there is no branch on
     tensor values and the result is accurate near 180 degrees as well.
     """
-    m = R
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    # 4 * w^2, 4 * x^2, 4 * y^2, 4 * z^2 (clamped: rounding can make them slightly negative).
-    four_sq = torch.stack(
-        [1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], dim=-1
-    )
-    # Candidate k assumes component k is the largest and computes 4 * q_k * q.
-    s_w = torch.stack([four_sq[..., 0], m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                       m[..., 1, 0] - m[..., 0, 1]], dim=-1)
-    s_x = torch.stack([m[..., 2, 1] - m[..., 1, 2], four_sq[..., 1], m[..., 1, 0] + m[..., 0, 1],
-                       m[..., 0, 2] + m[..., 2, 0]], dim=-1)
-    s_y = torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1], four_sq[..., 2],
-                       m[..., 2, 1] + m[..., 1, 2]], dim=-1)
-    s_z = torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
-                       m[..., 2, 1] + m[..., 1, 2], four_sq[..., 3]], dim=-1)
-    candidates = torch.stack([s_w, s_x, s_y, s_z], dim=-2)  # (..., 4 candidates, 4)
+    # every candidate's entries are linear in R's: one matrix product (and a constant) for all 16
+    flat = R.flatten(-2) @ _table(_SHEPPERD, R).T + _table(_SHEPPERD_ONES, R)
+    candidates = flat.unflatten(-1, (4, 4))  # (..., 4 candidates, 4)
+    four_sq = torch.diagonal(candidates, dim1=-2, dim2=-1)
     best = four_sq.detach().argmax(dim=-1)
     index = best[..., None, None].expand(*best.shape, 1, 4)
     chosen = torch.gather(candidates, -2, index).squeeze(-2)

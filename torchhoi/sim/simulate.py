@@ -45,35 +45,37 @@ _ACCEL_STEP = 1e-7  # central-difference step (s) for the detached part accelera
 # events sit on spline knots where the jerk jumps (a 1e-5 s step is ~1e-3 off there, 1e-7 ~1e-5; roundoff ~1e-8)
 
 
-def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor):
+def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start: Tensor):
     """Differentiable states of every collider point at the detected times of part events
-    (``times``: every event's), plus detached linear and angular accelerations (central
-    differences); and each part event's slot."""
+    (``times``: every event's) and at the ``start`` (for balls held from it), in one
+    forward-kinematics pass, plus detached linear and angular accelerations (central
+    differences); each part event's slot; and each point's state at the start."""
     points = collider_points(list(scene.colliders.values()))
     rows = [k for k, e in enumerate(detected) if e.kind in ("collider", "catch", "release")]
     part_events = [detected[k] for k in rows]
-    if not points or not rows:
-        return {}, {}
+    if not points or not (rows or any(g.held_from_start for g in scene.grasps.values())):
+        return {}, {}, {}
     T = times[rows]
     h = _ACCEL_STEP
     n = T.shape[0]
     shadow = float64_copies(scene)
-    if shadow is None:
-        states = body_part_states(points, torch.cat([T, T - h, T + h]))
-        around = [(s.velocity[n:], s.angular_velocity[n:]) for s in states]
+    if shadow is None:  # rows: the part events, the start (its slot n), then the events -h and +h
+        states = body_part_states(points, torch.cat([T, start.reshape(1), T - h, T + h]))
+        around = [(s.velocity[n + 1:], s.angular_velocity[n + 1:]) for s in states]
     else:  # a float32 (or CUDA) scene: the differences in float64 (a 1e-7 s step is below float32's resolution)
-        states = body_part_states(points, T)
+        states = body_part_states(points, torch.cat([T, start.reshape(1)]))
         T64 = T.detach().to("cpu", torch.float64)
         with torch.no_grad():
             found = call_with(scene, shadow, body_part_states, points, torch.cat([T64 - h, T64 + h]))
         around = [(s.velocity, s.angular_velocity) for s in found]
-    out = {}
+    out, at_start = {}, {}
     for p, s, (v, w) in zip(points, states, around):
         acc = ((v[n:] - v[:n]) / (2 * h)).detach().to(T)
         ang_acc = ((w[n:] - w[:n]) / (2 * h)).detach().to(T)
         out[id(p)] = (s.position[:n], s.rotation[:n], s.velocity[:n], s.angular_velocity[:n], acc, ang_acc)
+        at_start[id(p)] = _PointAt(s.position[n], s.rotation[n], s.velocity[n], s.angular_velocity[n])
     # slot of each part event (by identity) in the batched evaluation
-    return {id(e): k for k, e in enumerate(part_events)}, {"states": out}
+    return {id(e): k for k, e in enumerate(part_events)}, {"states": out}, at_start
 
 
 class _PointAt(NamedTuple):
@@ -106,8 +108,8 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     elif times.shape[-1:] != (len(detected),):
         raise ValueError(f"times has shape {tuple(times.shape)}; expected ({len(detected)},), one per event")
     times = times.detach().to(g.dtype)
-    slot_of, parts = _part_states(scene, detected, times)
     start = g.new_tensor(scene.start_time)
+    slot_of, parts, at_start = _part_states(scene, detected, times, start)
     current: dict[str, _Segment] = {}
     segments: dict[str, list[_Segment]] = {}
     catch_time: dict[str, Tensor] = {}
@@ -125,8 +127,8 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     for name, b in scene.balls.items():
         current[name] = free(name, start, b.position, b.velocity, b.spin, b.orientation)
     held = [(gname, grasp) for gname, grasp in scene.grasps.items() if grasp.held_from_start]
-    at_start = body_part_states([scene.colliders[g.collider].points[0] for _, g in held], start)  # one pass
-    for (gname, grasp), s in zip(held, at_start):
+    for gname, grasp in held:
+        s = at_start[id(scene.colliders[grasp.collider].points[0])]
         current[grasp.ball] = _Segment(SegmentKind.HELD, start, *held_state(s.position, s.rotation, s.velocity,
                                                                   s.angular_velocity, grasp.offset),
                                        g, s.angular_velocity, scene.balls[grasp.ball].orientation,

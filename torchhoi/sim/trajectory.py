@@ -180,15 +180,33 @@ class Trajectory(Story):
                 raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
         like = self._tensors["gravity"]  # times in the scene's dtype and on its device
         t = torch.as_tensor(t, dtype=like.dtype, device=like.device)
-        held_points = list({id(s.point): s.point for b in balls for s in self.segments[b] if s.kind == SegmentKind.HELD}.values())
         with torch.no_grad() if detached else contextlib.nullcontext():
-            parts = {}
-            if held_points:
-                evaluate = part_values if detached else body_part_states
-                found = call_with(self.scene, self._tensors, evaluate, held_points, t)
-                parts = {id(p): s for p, s in zip(held_points, found)}
+            parts = self._held_parts(t, detached)
             out = {b: self._ball_state(self.segments[b], t, parts) for b in balls}
         return {b: BallState(*(x.detach() for x in s)) for b, s in out.items()} if detached else out
+
+    def _held_parts(self, t: Tensor, detached: bool) -> dict[int, BodyPartState]:
+        """The states at ``t`` of every part that holds any ball in some segment, by one
+        forward-kinematics pass per motion; the last pass is kept for the same ``t`` (a loss
+        that reads the balls one by one at the same times pays for one pass, not one per ball;
+        the parts holding any ball are usually the same two hands)."""
+        held = list({id(s.point): s.point for segs in self.segments.values() for s in segs
+                     if s.kind == SegmentKind.HELD}.values())
+        if not held:
+            return {}
+        try:  # what the kept pass was made under (a graph or not), and t's own version
+            key = (t._version, detached, torch.is_grad_enabled())
+        except RuntimeError:  # (an inference tensor has no version: not kept)
+            key = None
+        last = self.__dict__.get("_parts_at")
+        if key is not None and last is not None and last[0] is t and last[1] == key:
+            return last[2]
+        evaluate = part_values if detached else body_part_states
+        found = call_with(self.scene, self._tensors, evaluate, held, t)
+        parts = {id(p): s for p, s in zip(held, found)}
+        if key is not None and not torch._C._functorch.is_functorch_wrapped_tensor(t):  # (nor a transform's wrapper)
+            self._parts_at = (t, key, parts)
+        return parts
 
     @staticmethod
     def _ball_state(segs: list[_Segment], t: Tensor, parts: dict[int, BodyPartState]) -> BallState:
