@@ -77,3 +77,36 @@ def test_a_story_no_halving_keeps_is_left_unstepped_and_bad_input_is_refused():
     with pytest.raises(ValueError, match="shared by worlds 0 and 1"):
         story_safe_step(opt, [scene, other], 0.5)
     assert torch.equal(scene.balls["ball"].position.detach(), x0)  # refused before the step
+
+
+def test_a_held_graph_survives_in_place_steps_and_gives_the_gradient_at_its_own_parameters():
+    """A loss built on a trajectory, then an optimiser's step and an editor's step write the
+    scene's parameters in place: the trajectory is a snapshot (its states and its backward are
+    those of the parameters it was made with), where before backward() raised 'modified by an
+    inplace operation'."""
+    from sim_scenes import catching_scene
+    from torchhoi.edit import BallTarget, Editor
+    scene = catching_scene(hold=0.2)  # a held segment: its states are read lazily, from the snapshot
+    trajectory = simulate(scene, 1.2)
+    assert [str(e.kind) for e in trajectory.events][:2] == ["catch", "release"]
+    t = torch.tensor([0.3, 0.6, 1.1], dtype=D)
+    before = trajectory.positions(t).detach()
+    loss = trajectory.positions(t).square().sum() + trajectory.contact_times().sum()
+    params = [p for p in scene.parameters() if p.requires_grad]
+    expected = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+    optimiser = torch.optim.SGD(params, lr=1e-4)
+    loss.backward(retain_graph=True)
+    optimiser.step()
+    editor = Editor(scene, 1.2)
+    x = editor.trajectory().state("ball", torch.tensor(1.1, dtype=D)).position.detach()
+    editor.add(BallTarget("drag", ball="ball", time=1.1, target=(x + torch.tensor([0.0, 0.01, 0.0], dtype=D)).tolist()))
+    assert editor.step().accepted
+    assert not torch.equal(simulate(scene, 1.2).positions(t).detach(), before)  # the scene did move
+    torch.testing.assert_close(trajectory.positions(t).detach(), before, atol=0, rtol=0)
+    scene.zero_grad()
+    loss.backward()
+    for p, g in zip(params, expected):
+        if g is None:
+            assert p.grad is None
+        else:
+            torch.testing.assert_close(p.grad, g, atol=0, rtol=0)

@@ -1,7 +1,8 @@
 """A training script's step against the editor's, side by side in one process (``tools/bench.py train``).
 
 On a finished paper scene (``juggling`` by default: the built-in scene after its scripted
-session, as the editor leaves it), in alternating rounds:
+session, as the editor leaves it; ``juggling_cascade``: ``perf_bench``'s ten-throw cascade), in
+alternating rounds:
 
 * ``edit_step_ms``: the editor's step dragging one flying ball by 1 mm (``perf_bench``'s drag,
   no corrections: what a viewer's mouse move costs);
@@ -22,7 +23,7 @@ import time
 
 import torch
 
-from perf_bench import _add_drag, _drag_steps
+from perf_bench import _add_drag, _cascade, _drag_steps
 from torchhoi.edit import Editor
 from torchhoi.scenes import SCENES
 from torchhoi.sim import simulate
@@ -32,10 +33,13 @@ D = torch.float64
 
 def bench_train(scene_name: str = "juggling", rounds: int = 7) -> dict:
     """The figures of the module docstring on the finished ``scene_name``."""
-    entry = SCENES[scene_name]
-    scene = entry.build()
-    editor = Editor(scene, entry.horizon)
-    entry.script(editor)
+    if scene_name == "juggling_cascade":  # perf_bench's ten-throw cascade (10 catches, 10 releases)
+        build, horizon, script = _cascade()
+    else:
+        build, horizon, script = SCENES[scene_name].build, SCENES[scene_name].horizon, SCENES[scene_name].script
+    scene = build()
+    editor = Editor(scene, horizon)
+    script(editor)
     editor.corrections = 0
     drag = _add_drag(editor)
     editing, scene = scene, copy.deepcopy(scene)  # the training loop's own copy (the nudges move it)

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, NamedTuple, Sequence
 import torch
 from torch import Tensor
 
-from .._functional import call_with, float64_copies
+from .._functional import call_with, current_tensors, float64_copies
 from ..motion import BodyPart, body_part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_points
@@ -100,7 +100,20 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     under ``vmap`` each world's own, :func:`~torchhoi.sim.simulate_batch`). ``exact_planes``:
     each bounce on a plane at the closed-form root of the flight before it (``plane_roots``)
     instead of its given time, so that a whole chain of bounces lands on its roots in one replay
-    (the many-worlds tracker's passes; at detected times it changes nothing)."""
+    (the many-worlds tracker's passes; at detected times it changes nothing).
+
+    The trajectory is a snapshot: it reads copies of the scene's parameters (``clone``, through
+    which gradients flow to them), so a graph built on it stays valid when the parameters are
+    written in place afterwards (an optimiser's or an editor's step): ``backward()`` gives the
+    gradient at the parameters it was made with, and its states read them too."""
+    snapshot = {k: t.clone() for k, t in current_tensors(scene).items() if t.requires_grad}
+    if snapshot:
+        return call_with(scene, snapshot, _replay, scene, detected, t_end, flight, times, exact_planes)
+    return _replay(scene, detected, t_end, flight, times, exact_planes)
+
+
+def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None, flight: str, times: Tensor | None,
+            exact_planes: bool) -> Trajectory:
     g = scene.gravity
     t_end = scene.end_time if t_end is None else t_end
     if times is None:
