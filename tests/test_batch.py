@@ -258,3 +258,22 @@ def test_a_scenes_state_dict_rebuilds_its_edit_state_in_a_fresh_scene():
     with pytest.raises(KeyError, match="balls.nowhere"):
         fresh.load_state_dict(bad)
     assert fresh.control_names() == before
+
+
+def test_a_training_loops_next_batch_follows_the_last_batchs_stories_without_detecting():
+    """The stories a batch told are the next call's first candidates (a training loop's next
+    step): at nearby release times no world is detected on its own and the values still equal
+    the loop's; a story no world tells any more is not reported."""
+    scene = make_throw(0.45)
+
+    def readout(trajectory):
+        return next(e for e in trajectory.events if e.kind == "plane").after.position
+
+    rel = 0.45 + torch.linspace(-0.05, 0.05, 9, dtype=D)
+    first = simulate_batch(scene, {"grasps.throw.release_time": rel}, readout, 2.5)
+    assert first.detections == 2 and first.distinct_stories == 2
+    nearby = rel + 1e-4
+    again = _compare(scene, {"grasps.throw.release_time": nearby}, readout, 2.5)
+    assert again.detections == 0 and again.distinct_stories == 2
+    one_story = simulate_batch(scene, {"grasps.throw.release_time": nearby[:2]}, readout, 2.5)
+    assert one_story.detections == 0 and one_story.distinct_stories == 1 and one_story.story_of.tolist() == [0, 0]

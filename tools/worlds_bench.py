@@ -8,7 +8,9 @@ positions at seven times. For each batch size ``B``:
 
 * ``worlds_per_s_value``: ``B`` / the time of :func:`~torchhoi.sim.simulate_batch` without
   gradients; ``worlds_per_s_grad``: with the readouts' sum's ``backward()`` into the world
-  tensors (and the scene's shared parameters);
+  tensors (and the scene's shared parameters); both as a training loop's next step calls it (the
+  scene's last batch's stories tried first); ``worlds_per_s_grad_cold``: the same with no
+  stories remembered (every story detected afresh: the first step);
 * ``distinct_stories``; ``max_abs_err_vs_loop`` and ``max_rel_grad_err_vs_loop``: the largest
   difference of the batch's readouts and world-tensor gradients from ``simulate`` + ``backward()``
   per world (on the first ``--check`` worlds; relative to the largest gradient);
@@ -36,6 +38,7 @@ sys.path.insert(0, str(ROOT / "examples"))
 
 from torchhoi.scenes import SCENES  # noqa: E402
 from torchhoi.sim import simulate, simulate_batch  # noqa: E402
+from torchhoi.sim.batch import _LAST_STORIES  # noqa: E402
 
 D = torch.float64
 
@@ -114,6 +117,11 @@ def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, d
     _, _, loop_s = _loop(scene, loop_worlds_data, readout, t_end)
     for B in batches or DEFAULT_BATCHES[workload]:
         worlds = {k: v.to(device=device, dtype=kind) for k, v in make(B, generator).items()}
+        _LAST_STORIES.clear()  # cold: no stories from an earlier call to try first
+        leaves = {k: v.clone().requires_grad_() for k, v in worlds.items()}
+        start = time.perf_counter()
+        simulate_batch(scene, leaves, readout, t_end).values.sum().backward()
+        cold_s = time.perf_counter() - start
         start = time.perf_counter()
         with torch.no_grad():
             simulate_batch(scene, worlds, readout, t_end)
@@ -129,6 +137,7 @@ def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, d
         rel = max(float((leaves[k].grad[:n] - grads[k]).abs().max() / grads[k].abs().max().clamp(min=1e-30))
                   for k in worlds)
         row = {"B": B, "worlds_per_s_value": round(B / value_s, 1), "worlds_per_s_grad": round(B / grad_s, 1),
+               "worlds_per_s_grad_cold": round(B / cold_s, 1),
                "distinct_stories": batch.distinct_stories, "detections": batch.detections,
                "max_abs_err_vs_loop": err, "max_rel_grad_err_vs_loop": rel}
         if reference is not scene:

@@ -29,6 +29,7 @@ device (a float32 scene takes float32 world tensors).
 from __future__ import annotations
 
 import difflib
+import weakref
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping
 
@@ -43,12 +44,16 @@ from .detect import DetectedEvent, detect_events
 from .detect.detector import _SLACK, check_scene
 from .detect.worlds import follow_story
 from .scene import Scene
-from .simulate import replay
+from .simulate import _identities, replay
 from .trajectory import Story, Trajectory
 
 __all__ = ["WorldBatch", "simulate_batch"]
 
 _KNOWN_TRIES = 4  # stories found so far that a new chunk of worlds tries before detecting its own
+
+#: each scene's last batch's stories (with what they were found for), tried first by the next
+#: call on the same scene
+_LAST_STORIES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True)
@@ -136,7 +141,12 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
     detached = {k: v.detach() if shadow is None else v.detach().to("cpu", torch.float64) for k, v in worlds.items()}
     exact = any(b.has_air_forces for b in scene.balls.values())  # as simulate's detection
     story_of = np.full(B, -1)
-    stories: list[list[DetectedEvent]] = []
+    # the stories the scene's last batch told are tried first (a training loop's next step tells
+    # them again): only candidates, each world is checked on its own
+    key = (t_end, grid_dt, rest_speed, max_events, scene.start_time, scene.structure(), _identities(scene))
+    remembered = _LAST_STORIES.get(scene)
+    stories: list[list[DetectedEvent]] = list(remembered[1]) if remembered is not None and remembered[0] == key else []
+    detections = 0
     world_times: list[np.ndarray | None] = [None] * B
 
     def follow(index: int, pending: np.ndarray) -> np.ndarray:
@@ -161,6 +171,8 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
                 own = {k: v[first] for k, v in detached.items()}
                 story = call_with(scene, own, lambda: detect_events(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed,
                                                                     max_events=max_events, exact=exact))
+                nonlocal detections
+                detections += 1
                 stories.append(story)
                 world_times[first] = np.array([e.time for e in story])
                 story_of[first] = len(stories) - 1
@@ -172,6 +184,12 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
         find()
     else:
         call_with(scene, shadow, find)
+    told = np.bincount(story_of, minlength=len(stories))
+    used = np.flatnonzero(told)  # the stories some world tells (a remembered one may be told by none)
+    remap = np.full(len(stories), -1)
+    remap[used] = np.arange(used.size)
+    stories, story_of = [stories[i] for i in used], remap[story_of]
+    _LAST_STORIES[scene] = (key, [stories[i] for i in np.argsort(-told[used], kind="stable")[:_KNOWN_TRIES]])
     groups = [np.flatnonzero(story_of == s) for s in range(len(stories))]
     outputs, spec = [], None
     for story, members in zip(stories, groups):
@@ -199,6 +217,6 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
             for s in stories]
     records = [Story(scene.balls, stories[same.index(k)], t_end) for k in range(len(distinct))]
     return WorldBatch(_pytree.tree_unflatten(stacked, spec[0]), torch.as_tensor(np.array(same)[story_of]), records,
-                      world_times, len(stories))
+                      world_times, detections)
 
 

@@ -106,14 +106,17 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     which gradients flow to them), so a graph built on it stays valid when the parameters are
     written in place afterwards (an optimiser's or an editor's step): ``backward()`` gives the
     gradient at the parameters it was made with, and its states read them too."""
-    snapshot = {k: t.clone() for k, t in current_tensors(scene).items() if t.requires_grad}
+    snapshot = {k: t.clone() for k, t in current_tensors(scene).items() if t.requires_grad} \
+        if torch.is_grad_enabled() else None  # (no graph, nothing to keep valid)
     if snapshot:
         return call_with(scene, snapshot, _replay, scene, detected, t_end, flight, times, exact_planes)
     return _replay(scene, detected, t_end, flight, times, exact_planes)
 
 
 def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None, flight: str, times: Tensor | None,
-            exact_planes: bool) -> Trajectory:
+            exact_planes: bool, orientations: bool = True) -> Trajectory:
+    """:func:`replay` on the scene's tensors as they are; ``orientations=False`` leaves every
+    ball's orientation at its start value (the many-worlds story check reads none of them)."""
     g = scene.gravity
     t_end = scene.end_time if t_end is None else t_end
     if times is None:
@@ -133,6 +136,8 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
 
     def orientation_at(seg: _Segment, t: Tensor, hand_rotation: Tensor | None = None) -> Tensor:
         """The ball's orientation at ``t`` within ``seg`` (held: turning with the hand)."""
+        if not orientations:
+            return seg.q0
         if seg.kind == SegmentKind.HELD:
             return quat_mul(matrix_to_quat(hand_rotation), quat_mul(quat_conjugate(seg.point_q0), seg.q0))
         return quat_integrate(seg.q0, seg.w, t - seg.t0)

@@ -79,7 +79,7 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
                  grid_dt: float, rest_speed: float) -> tuple[np.ndarray, np.ndarray]:
     """Which of the worlds ``values`` (parameter name -> ``(W, ...)`` detached values) tell
     ``story`` (see the module docstring), and their event times: ``(ok (W,), times (W, E))``."""
-    from ..simulate import replay
+    from ..simulate import _replay
     W = next(iter(values.values())).shape[0]
     E = len(story)
     if not _supported(scene, story, values):
@@ -92,7 +92,7 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
     layout: dict = {}
 
     def arrays(T: Tensor, with_frames: bool) -> dict[str, Tensor]:
-        traj = replay(scene, story, t_end, times=T, exact_planes=True)
+        traj = _replay(scene, story, t_end, "auto", T, True, orientations=False)  # (no graph: no snapshot)
         ev = traj.events
         out = {"t": torch.stack([e.time for e in ev]) if ev else T}
         if ev:
