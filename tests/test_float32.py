@@ -169,3 +169,31 @@ def test_the_gpu_check_says_it_skipped_where_there_is_no_cuda():
     assert run.returncode == 0, run.stderr
     result = json.loads(run.stdout)
     assert result["cuda"] is False and "no CUDA device" in result["skipped"]
+
+
+def test_a_float32_scene_stays_float32_through_detection_editing_and_the_viewer():
+    """The juggling scene's skeleton is shared by its blend and one of its clips: swapping float64
+    copies in under both names used to leave one of them float64 after a detection. Every floating
+    tensor stays float32 after simulating, an edit step and a viewer's render and drag (trails from
+    the closed-form evaluation, body parts by the chain-only kinematics)."""
+    from torchhoi import viz
+    entry = SCENES["juggling"]
+    scene = entry.build().float()
+
+    def dtypes():
+        named = list(scene.named_parameters(remove_duplicate=False)) + list(scene.named_buffers(remove_duplicate=False))
+        return {t.dtype for _, t in named if t.is_floating_point()}
+
+    simulate(scene, entry.horizon)
+    assert dtypes() == {F}
+    viewer = viz.Viewer(Editor(scene, entry.horizon), off_screen=True)
+    try:
+        viewer.set_time(1.0)
+        assert viewer.render().std() > 10
+        x = viewer.trajectory.state("b0", torch.tensor(1.0)).position.detach().double()
+        viewer.drag_ball("b0", (x + torch.tensor([0.0, 0.02, 0.0], dtype=D)).tolist())
+        assert viewer.last_report.accepted
+        viewer.render()
+    finally:
+        viewer.close()
+    assert dtypes() == {F}

@@ -32,12 +32,22 @@ def current_tensors(module: nn.Module) -> dict[str, Tensor]:
     return out
 
 
+def unique_tensors(module: nn.Module) -> dict[str, Tensor]:
+    """The module's parameters and buffers, each under one name (a module shared by two owners,
+    e.g. a skeleton, once): what a dict of *replacements* for :func:`call_with` must be keyed by.
+    Two names of one tensor, each given its own replacement, would be swapped in one after the
+    other and restored in the same way, leaving the second replacement in place."""
+    out = dict(module.named_parameters())
+    out.update(dict(module.named_buffers()))
+    return out
+
+
 def float64_copies(module: nn.Module) -> dict[str, Tensor] | None:
     """Detached float64 CPU copies of the module's floating parameters and buffers (the others
     detached, on the CPU), or None where every one already is float64 on the CPU: what
     :func:`call_with` evaluates a float32 (or CUDA) module's detached quantities with, at
     float64 precision (event detection, finite-difference accelerations)."""
-    tensors = current_tensors(module)
+    tensors = unique_tensors(module)
     if all(t.dtype == torch.float64 and t.device.type == "cpu" for t in tensors.values() if t.is_floating_point()):
         return None
     return {k: t.detach().to("cpu", torch.float64) if t.is_floating_point() else t.detach().cpu()

@@ -103,8 +103,8 @@ class _Evaluation:
         u, here = self.scene.flatten(), self._here()
         entry = self._entry_now(u, here)
         with torch.no_grad():
-            if entry is not None:
-                return entry.lin.positions(times)
+            if entry is not None:  # (a scene not in float64: the closed form was made on float64 copies)
+                return self._on_view(u, lambda: entry.lin.positions(times))
             shown = getattr(self, "_shown", None)  # (here, u, trajectory): the last one made for a display
             if shown is None or not torch.equal(shown[1], u) or not self._same_here(shown[0], here):
                 shown = self._shown = (here, u, self.trajectory())
@@ -226,7 +226,7 @@ class _Evaluation:
                     shifted = self._shifted(C, sizes, constraints, entry.targets, targets)
                     if shifted is None:
                         with torch.inference_mode():
-                            values = [r[0] for r in rows_on(entry.lin, constraints)]
+                            values = [r[0] for r in self._on_view(u, lambda: rows_on(entry.lin, constraints))]
                         shifted = torch.cat(values)
                     moved = entry._replace(targets=targets, result=(J, shifted, sizes, story))
                     self._fast_cache = [moved] + [e for e in self._fast_cache if e is not entry]
@@ -263,8 +263,8 @@ class _Evaluation:
         # scene not in float64 is read through float64 copies with u's values instead (the
         # editor's arithmetic is float64 whatever the scene stores).
         saved = self.scene.flatten()
-        view = self._at(u) if float64_copies(self.scene) is not None else None
-        swap = view is None and not torch.equal(saved, u)  # a step's start point is the scene itself
+        shadowed = float64_copies(self.scene) is not None
+        swap = not shadowed and not torch.equal(saved, u)  # a step's start point is the scene itself
         try:
             if swap:
                 self._apply(u)
@@ -272,7 +272,7 @@ class _Evaluation:
             # ~2500 small ops of this path (0.92-0.96x the step, side by side); J and C are
             # concatenated below, outside it, as ordinary tensors
             with torch.inference_mode():
-                story, rows, dT, lin = run() if view is None else call_with(self.scene, view, run)
+                story, rows, dT, lin = self._on_view(u, run) if shadowed else run()
         except Unsupported:
             if self.fast:
                 raise
@@ -340,6 +340,11 @@ class _Evaluation:
         params = self.scene.unflatten(u)
         shadow = float64_copies(self.scene)
         return params if shadow is None else {**shadow, **params}
+
+    def _on_view(self, u: Tensor, fn):
+        """``fn()`` on the closed-form path's view of the scene at ``u``: the scene itself (u in
+        place, float64), else its float64 copies with u's values (:meth:`_at`)."""
+        return fn() if float64_copies(self.scene) is None else call_with(self.scene, self._at(u), fn)
 
     def _run(self, constraints, detected=None):
         if detected is None:

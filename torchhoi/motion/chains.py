@@ -33,8 +33,9 @@ _CACHE: dict = {}
 
 
 def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _Chains:
-    offsets = torch.stack([q.offset for q in points]).to(torch.float64)
-    rotations = torch.stack([q.rotation for q in points]).to(torch.float64)
+    dtype = skeleton.offsets.dtype  # the motion's (float64, or float32 in a float32 scene)
+    offsets = torch.stack([q.offset for q in points]).to(dtype)
+    rotations = torch.stack([q.rotation for q in points]).to(dtype)
     key = (id(skeleton), joints)
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is skeleton:
@@ -305,6 +306,7 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
     kinematics pass (the sampled paths of event detection)."""
     motion = points[0].motion
     chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
+    times = times.to(motion.skeleton.offsets.dtype)  # in the motion's dtype (a display's float64 times on a float32 scene)
     with torch.no_grad():
         h, hd = motion.dofs_and_rates(times, chains.dofs)  # the chains' columns (~40 of ~100 on a body)
         return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)

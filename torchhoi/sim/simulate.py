@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, NamedTuple, Sequence
 import torch
 from torch import Tensor
 
-from .._functional import call_with, current_tensors, float64_copies
+from .._functional import call_with, float64_copies, unique_tensors
 from ..motion import BodyPart, body_part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_points
@@ -106,7 +106,7 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     which gradients flow to them), so a graph built on it stays valid when the parameters are
     written in place afterwards (an optimiser's or an editor's step): ``backward()`` gives the
     gradient at the parameters it was made with, and its states read them too."""
-    snapshot = {k: t.clone() for k, t in current_tensors(scene).items() if t.requires_grad} \
+    snapshot = {k: t.clone() for k, t in unique_tensors(scene).items() if t.requires_grad} \
         if torch.is_grad_enabled() else None  # (no graph, nothing to keep valid)
     if snapshot:
         return call_with(scene, snapshot, _replay, scene, detected, t_end, flight, times, exact_planes)
