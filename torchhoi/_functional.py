@@ -42,13 +42,19 @@ def unique_tensors(module: nn.Module) -> dict[str, Tensor]:
     return out
 
 
-def float64_copies(module: nn.Module) -> dict[str, Tensor] | None:
+def stored_in_float64(tensors: dict[str, Tensor]) -> bool:
+    """Whether every floating tensor of ``tensors`` (:func:`unique_tensors`) is float64 on the CPU."""
+    return all(t.dtype == torch.float64 and t.device.type == "cpu" for t in tensors.values() if t.is_floating_point())
+
+
+def float64_copies(module: nn.Module, tensors: dict[str, Tensor] | None = None) -> dict[str, Tensor] | None:
     """Detached float64 CPU copies of the module's floating parameters and buffers (the others
     detached, on the CPU), or None where every one already is float64 on the CPU: what
     :func:`call_with` evaluates a float32 (or CUDA) module's detached quantities with, at
-    float64 precision (event detection, finite-difference accelerations)."""
-    tensors = unique_tensors(module)
-    if all(t.dtype == torch.float64 and t.device.type == "cpu" for t in tensors.values() if t.is_floating_point()):
+    float64 precision (event detection, finite-difference accelerations). ``tensors``: the
+    module's :func:`unique_tensors`, where the caller has them already."""
+    tensors = unique_tensors(module) if tensors is None else tensors
+    if stored_in_float64(tensors):
         return None
     return {k: t.detach().to("cpu", torch.float64) if t.is_floating_point() else t.detach().cpu()
             for k, t in tensors.items()}

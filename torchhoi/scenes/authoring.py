@@ -15,15 +15,15 @@ __all__ = ["solve", "reach", "contacts", "GAP"]
 GAP = 0.002
 
 
-def solve(editor, label: str, *, max_steps: int = 15, tolerance: float = 1e-10) -> list:
+def solve(editor, label: str, *, max_steps: int = 15, tolerance: float = 1e-10, reach: bool = True) -> list:
     """Editor steps until every residual is below ``tolerance`` (at least the editor's
     :attr:`~torchhoi.edit.Editor.storage_tolerance`) or a step is refused, each a
-    ``reach`` (:meth:`~torchhoi.edit.Editor.step`): authoring solves for constraints placed metres
-    away rather than dragging towards them."""
+    ``reach`` (:meth:`~torchhoi.edit.Editor.step`; ``reach=False``: plain steps): authoring
+    solves for constraints placed metres away rather than dragging towards them."""
     reports = []
     tolerance = max(tolerance, editor.storage_tolerance)
     for _ in range(max_steps):
-        reports.append(editor.step(label=label, reach=True))
+        reports.append(editor.step(label=label, reach=reach))
         if not reports[-1].accepted or max(reports[-1].residuals.values(), default=0.0) < tolerance:
             break
     return reports

@@ -81,6 +81,7 @@ def author_catches(editor, plan, flight: float, *, max_steps: int = 30) -> list:
     asked to sit on its catching palm ``flight`` s after release; then hands and ground come back
     and every landing contact becomes a catch."""
     from ..edit import BallOnPart
+    from .authoring import solve
 
     scene = editor.scene
     editor.max_drag = max(editor.max_drag, 0.3)  # authoring asks for moves of metres, not millimetres
@@ -91,11 +92,7 @@ def author_catches(editor, plan, flight: float, *, max_steps: int = 30) -> list:
     for ball, _, release, (character, joint, _) in plan:
         editor.add(BallOnPart(f"land_{ball}", ball=ball, character=character, joint=joint, time=release + flight,
                               separation=[0.0, BALL_RADIUS + HAND_RADIUS, 0.0]))
-    reports = []
-    for _ in range(max_steps):
-        reports.append(editor.step(label="throw to the catching hand"))
-        if not reports[-1].accepted or max(reports[-1].residuals.values()) < max(1e-10, editor.storage_tolerance):
-            break
+    reports = solve(editor, "throw to the catching hand", max_steps=max_steps, reach=False)
     for ball, _, _, (_, _, catcher) in plan:
         scene.allow_pair(ball, catcher)
         scene.allow_pair(ball, "ground")

@@ -192,8 +192,8 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
     _LAST_STORIES[scene] = (key, [stories[i] for i in np.argsort(-told[used], kind="stable")[:_KNOWN_TRIES]])
     groups = [np.flatnonzero(story_of == s) for s in range(len(stories))]
     outputs, spec = [], None
+    like = scene.gravity  # the replays run in the scene's dtype, on its device
     for story, members in zip(stories, groups):
-        like = scene.gravity  # the replays run in the scene's dtype, on its device
         index = torch.as_tensor(members, device=like.device)
         values = tuple(worlds[k][index] for k in worlds)
         T = torch.tensor(np.stack([world_times[w] for w in members]), dtype=like.dtype, device=like.device)
@@ -209,7 +209,7 @@ def simulate_batch(scene: Scene, worlds: Mapping[str, Tensor], readout: Callable
             raise ValueError("readout returned different structures or shapes for worlds with different stories "
                              f"({spec[1]} and {[leaf.shape[1:] for leaf in leaves]}): return one shape for every world")
         outputs.append(leaves)
-    order = torch.as_tensor(np.argsort(np.concatenate(groups), kind="stable"), device=scene.gravity.device)
+    order = torch.as_tensor(np.argsort(np.concatenate(groups), kind="stable"), device=like.device)
     stacked = [torch.cat([o[i] for o in outputs])[order] for i in range(len(outputs[0]))]
     # detections that found the same story (a world that missed another's by a tie) are one story
     distinct: dict[tuple, int] = {}

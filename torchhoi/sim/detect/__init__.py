@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Callable
 
 import torch
 
-from ..._functional import call_with, current_tensors, float64_copies
+from ..._functional import call_with, float64_copies, unique_tensors
 from .detector import _Detector
 from .events import DetectedEvent, EventKind, SegmentKind, SimulationError
 
@@ -37,11 +37,12 @@ if TYPE_CHECKING:
 __all__ = ["DetectedEvent", "EventKind", "SegmentKind", "SimulationError", "detect_events", "track_events"]
 
 
-def check_dtypes(scene) -> None:
-    """Refuse a scene whose floating tensors are not all float64 or all float32 (a float32
-    decoder in a float64 scene, a float16 part), naming one tensor of each dtype."""
+def check_dtypes(tensors: dict) -> None:
+    """Refuse a scene whose floating tensors (``tensors``: its :func:`unique_tensors`) are not all
+    float64 or all float32 (a float32 decoder in a float64 scene, a float16 part), naming one
+    tensor of each dtype."""
     first: dict = {}
-    for name, t in current_tensors(scene).items():
+    for name, t in tensors.items():
         if t.is_floating_point():
             first.setdefault(t.dtype, name)
     if len(first) > 1 or not set(first) <= {torch.float64, torch.float32}:
@@ -57,8 +58,9 @@ def in_float64(detect: Callable) -> Callable:
 
     @functools.wraps(detect)
     def on_float64(scene, *args, **kwargs):
-        check_dtypes(scene)
-        shadow = float64_copies(scene)
+        tensors = unique_tensors(scene)
+        check_dtypes(tensors)
+        shadow = float64_copies(scene, tensors)
         if shadow is None:
             return detect(scene, *args, **kwargs)
         return call_with(scene, shadow, lambda: detect(scene, *args, **kwargs))
