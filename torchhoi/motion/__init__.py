@@ -5,8 +5,11 @@ from .blend import BlendMotion, align_clip
 from .body_part import BodyPart, BodyPartState, body_part_states
 from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
+from .latent_motion import LatentMotion, fit_latent
 from .naturalness import DATA_RANGE, JOINT_RANGES, Naturalness, joint_motion, naturalness
+from .pose_prior import PosePrior, load_prior
 from .prior import DecoderMotion, TimeRangeWarning, pullback_metric
+from .prior_training import PoseData, heldout_error, pose_data, train_pose_prior
 from .rotation_outputs import RotationLayout, six_d_to_matrix
 from .rotation_orders import choose_rotation_orders, reorder_rotations
 from .spline import SplineMotion
@@ -21,8 +24,11 @@ __all__ = [
     "DecoderMotion",
     "FootSkating",
     "FootSkatingCleanup",
+    "LatentMotion",
     "MotionModel",
     "Naturalness",
+    "PoseData",
+    "PosePrior",
     "RotationLayout",
     "SplineMotion",
     "TimeRangeWarning",
@@ -31,16 +37,21 @@ __all__ = [
     "body_part_states",
     "choose_rotation_orders",
     "euler_filter",
+    "fit_latent",
     "foot_parts",
+    "heldout_error",
     "joint_motion",
     "key_pose_clip",
     "key_pose_motion",
+    "load_prior",
     "match_branches",
     "measure_foot_skating",
     "naturalness",
+    "pose_data",
     "pullback_metric",
     "remove_foot_skating",
     "reorder_rotations",
     "six_d_to_matrix",
+    "train_pose_prior",
     "unwrap_angles",
 ]

@@ -60,8 +60,9 @@ class MotionModel(nn.Module):
         of ``(parameter name, dofs (E,), rows (N, R), W_h (N, R), W_hd (N, R))`` meaning that the
         parameter is a ``(K, E)`` matrix ``c`` with ``dh[n, dofs[e]] / dc[rows[n, r], e] =
         W_h[n, r]`` and ``dhd[n, dofs[e]] / dc[rows[n, r], e] = W_hd[n, r]`` at times ``t`` ``(N,)``
-        (no other row or DOF depends on it: a B-spline has ``R = 4``). Parameters not listed get
-        their Jacobians by forward mode. Default: none."""
+        (no other row or DOF depends on it: a B-spline has ``R = 4``); a DOF index ``-1`` marks a
+        column that moves no DOF. Parameters not listed get their Jacobians by forward mode.
+        Default: none."""
         return []
 
     def kinematics(self, t: Tensor, with_velocity: bool = True) -> JointFrames:

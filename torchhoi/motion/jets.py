@@ -175,10 +175,27 @@ def _entry_map(chains: _Chains, dofs: Tensor) -> Tensor:
 
 
 def _dense_dof_jacobians(motion, names: list[str], times: Tensor) -> tuple[Tensor, Tensor]:
-    """``dh/dp`` and ``dhd/dp`` ``(N, n_dofs, P)`` for the motion's parameters ``names``: by forward
-    mode, or by reverse mode for a motion with an op that has no forward-mode rule for its
-    derivative (``dhd/dp`` is forward over forward: ``nn.SiLU``'s ``silu_backward`` has none), with
-    a warning the first time."""
+    """``dh/dp`` and ``dhd/dp`` ``(N, n_dofs, P)`` for the motion's parameters ``names``: from the
+    motion's own ``parameter_jacobians([name], times)`` where it gives them (a local form, e.g.
+    :class:`~torchhoi.motion.LatentMotion`'s codes), the others by forward mode, or by reverse mode
+    for a motion with an op that has no forward-mode rule for its derivative (``dhd/dp`` is
+    forward over forward: ``nn.SiLU``'s ``silu_backward`` has none), with a warning the first time."""
+    local = getattr(motion, "parameter_jacobians", None)
+    own = {} if local is None else {n: local([n], times) for n in names}
+    own = {n: v for n, v in own.items() if v is not None}
+    if own:
+        rest = [n for n in names if n not in own]
+        if rest:
+            generic = _forward_mode_jacobians(motion, rest, times)
+            sizes = [dict(motion.named_parameters())[n].numel() for n in rest]
+            for n, d_h, d_hd in zip(rest, generic[0].split(sizes, -1), generic[1].split(sizes, -1)):
+                own[n] = (d_h, d_hd)
+        return torch.cat([own[n][0] for n in names], -1), torch.cat([own[n][1] for n in names], -1)
+    return _forward_mode_jacobians(motion, names, times)
+
+
+def _forward_mode_jacobians(motion, names: list[str], times: Tensor) -> tuple[Tensor, Tensor]:
+    """:func:`_dense_dof_jacobians` by ``torch.func.jacfwd`` (or ``jacrev``)."""
     params = dict(motion.named_parameters())
     shapes = [params[n].shape for n in names]
     flat = torch.cat([params[n].detach().reshape(-1) for n in names])

@@ -212,6 +212,8 @@ class Scene(nn.Module):
                 return f"characters.{owner}.blend"
             if "warps" in parts or leaf in ("target_start", "log_increments"):
                 return f"characters.{owner}.timing"
+            if leaf == "codes":
+                return f"characters.{owner}.prior"
             return f"characters.{owner}.motion"
         if kind == "balls":
             return f"balls.{owner}.{'restitution' if leaf == 'restitution' else 'state'}"
