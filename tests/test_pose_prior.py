@@ -156,3 +156,53 @@ def test_bad_codes_are_refused(prior, walk):
         LatentMotion(prior, base, torch.zeros(5, prior.latent_size, dtype=D), 0.0)
     with pytest.raises(TypeError, match="MotionModel"):
         fit_latent(prior, "walk")
+
+
+def test_naturalness_reports_the_priors_likelihood_of_captured_and_broken_poses(prior, walk):
+    from torchhoi.motion import naturalness
+
+    skeleton, clip = walk
+    motion = SplineMotion.fit(skeleton, clip)
+    captured = naturalness(motion, prior=prior)
+    assert captured.prior_nll_ratio is not None and captured.prior_nll_ratio < 1.5  # a clip it trained on
+    dofs = clip.dofs.clone()
+    dofs[:, skeleton.dof_index("LeftArm", "Xrotation")] += 2.5  # an arm turned ~145 degrees
+    broken = naturalness(SplineMotion.fit(skeleton, type(clip)(dofs, clip.frame_time)), prior=prior)
+    assert broken.prior_nll_ratio > 3 * captured.prior_nll_ratio
+    assert naturalness(motion).prior_nll is None
+
+
+def test_through_prior_keeps_a_built_in_scenes_input_and_sets_an_spd_code_metric(prior):
+    from torchhoi.motion import code_metric
+    from torchhoi.scenes import SCENES, through_prior
+
+    scene = SCENES["soccer"].build()
+    before = scene.characters["player"]
+    t = before.times(60.0)
+    with torch.no_grad():
+        h = before(t)
+    assert through_prior(scene, prior) == ["player"]
+    after = scene.characters["player"]
+    assert isinstance(after, LatentMotion) and after.residual
+    with torch.no_grad():
+        torch.testing.assert_close(after(t), h, rtol=0, atol=1e-12)  # the crude input, exactly
+    assert "characters.player.prior" in scene.groups()
+    M = code_metric(after)
+    assert M.shape == (after.codes.numel(),) * 2 and int(torch.linalg.cholesky_ex(M).info) == 0
+    # the acceleration term makes a code change that jerks cost more than one that is smooth
+    P = code_metric(after, acceleration=0.0)
+    jerk = torch.zeros_like(after.codes)
+    jerk[5::2] = 1.0
+    jerk = jerk.reshape(-1)
+    assert float(jerk @ M @ jerk) > 2 * float(jerk @ P @ jerk)
+    kick = SCENES["kick"].build()
+    assert through_prior(kick, prior) == []  # the DAZ rig: not the prior's
+
+
+def test_the_hand_written_decoder_rate_is_torch_func_jvp(prior):
+    z = torch.linspace(-2, 2, 5 * prior.latent_size, dtype=D).reshape(5, -1)
+    z_dot = torch.cos(torch.arange(5 * prior.latent_size, dtype=D)).reshape(5, -1)
+    y, y_dot = prior.decode_with_rate(z, z_dot)
+    y_ref, y_dot_ref = torch.func.jvp(prior.decode, (z,), (z_dot,))
+    torch.testing.assert_close(y, y_ref, rtol=0, atol=1e-13)
+    torch.testing.assert_close(y_dot, y_dot_ref, rtol=1e-12, atol=1e-12)

@@ -6,6 +6,11 @@
     .venv/bin/python tools/bench.py viewer [--json] [--scene juggling] [--drags 12]
     .venv/bin/python tools/bench.py worlds [--json] [--scene throw|juggling] [--batches 1 16 256 4096]
     .venv/bin/python tools/bench.py train [--json] [--scene juggling] [--repeats 7]
+    .venv/bin/python tools/bench.py prior [--json] [--repeats 5]
+
+``prior``: the shipped pose prior against the spline (:mod:`prior_bench`): its training report, the
+editor's step on the same scene and drag side by side, and the scripted sessions run both ways
+(joint change from the input, naturalness, residuals).
 
 ``train``: a training script's ``simulate`` + ``backward()`` against the editor's step on the same
 finished scene, in alternating rounds (:mod:`train_bench`).
@@ -154,7 +159,7 @@ def bench_edit(steps: int) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["sim", "edit", "perf", "viewer", "worlds", "train"])
+    parser.add_argument("what", choices=["sim", "edit", "perf", "viewer", "worlds", "train", "prior"])
     parser.add_argument("--scene", help="viewer: a built-in scene's name (juggling); worlds: throw or juggling (throw)")
     parser.add_argument("--batches", type=int, nargs="+", help="worlds: the batch sizes B")
     parser.add_argument("--dtype", default="float64", choices=["float64", "float32"], help="worlds")
@@ -173,6 +178,9 @@ def main(argv: list[str] | None = None) -> dict:
     if args.what == "viewer":
         from viewer_bench import bench_viewer
         result = bench_viewer(args.scene or "juggling", drags=args.drags)
+    elif args.what == "prior":
+        from prior_bench import bench_prior
+        result = bench_prior(rounds=args.repeats)
     elif args.what == "train":
         from train_bench import bench_train
         result = bench_train(args.scene or "juggling", rounds=args.repeats)

@@ -5,7 +5,7 @@ from .blend import BlendMotion, align_clip
 from .body_part import BodyPart, BodyPartState, body_part_states
 from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
-from .latent_motion import LatentMotion, fit_latent
+from .latent_motion import LatentMotion, code_metric, fit_latent
 from .naturalness import DATA_RANGE, JOINT_RANGES, Naturalness, joint_motion, naturalness
 from .pose_prior import PosePrior, load_prior
 from .prior import DecoderMotion, TimeRangeWarning, pullback_metric
@@ -36,6 +36,7 @@ __all__ = [
     "align_clip",
     "body_part_states",
     "choose_rotation_orders",
+    "code_metric",
     "euler_filter",
     "fit_latent",
     "foot_parts",

@@ -7,7 +7,7 @@ prior's decoder ``y = d(z)`` (:class:`~torchhoi.motion.PosePrior`), and a ``base
 
     h(t)[m]  = d(z(t))[m]           for the driven DOFs m: modelled by the prior and editable
     h(t)[o]  = base(t)[o]           every other DOF (the root's path, locked joints)
-    dh/dt[m] = d'(z(t)) z'(t)       (``torch.func.jvp``)
+    dh/dt[m] = d'(z(t)) z'(t)       (forward mode: :meth:`~torchhoi.motion.PosePrior.decode_with_rate`)
 
 so every pose the edit reaches is one the prior decodes: joints move together as in the data,
 inside its ranges, and the codes are penalised by the prior's own density (``|c|^2`` under the
@@ -40,7 +40,7 @@ from .base import MotionModel
 from .pose_prior import PosePrior
 from .spline import SplineMotion
 
-__all__ = ["LatentMotion", "fit_latent"]
+__all__ = ["LatentMotion", "code_metric", "fit_latent"]
 
 
 class LatentMotion(MotionModel):
@@ -112,13 +112,14 @@ class LatentMotion(MotionModel):
 
     def _decoded(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """The driven DOFs' values and rates ``(*t.shape, M)``."""
-        z, z_dot = self.latent_path(t)
-        y, y_dot = torch.func.jvp(self.prior.decode, (z,), (z_dot,))
+        rows, w_h, w_d = self._weights(t)
+        c = self.codes[rows]  # (..., 4, L)
+        if self.residual:  # the reference path in the same decoder pass
+            c = torch.stack([c, self.reference_codes.to(c.dtype)[rows]])
+        z, z_dot = (w_h[..., None] * c).sum(-2), (w_d[..., None] * c).sum(-2)
+        y, y_dot = self.prior.decode_with_rate(z, z_dot)
         if self.residual:
-            rows, w_h, w_d = self._weights(t)
-            c = self.reference_codes.to(z.dtype)[rows]
-            y0, y0_dot = torch.func.jvp(self.prior.decode, ((w_h[..., None] * c).sum(-2),), ((w_d[..., None] * c).sum(-2),))
-            y, y_dot = y - y0, y_dot - y0_dot
+            y, y_dot = y[0] - y[1], y_dot[0] - y_dot[1]
         return y[..., self._outputs], y_dot[..., self._outputs]
 
     def forward(self, t: Tensor) -> Tensor:
@@ -215,6 +216,8 @@ def fit_latent(prior: PosePrior, motion: MotionModel | tuple, *, knot_spacing: i
     n_segments = max(1, math.ceil((times.numel() - 1) / knot_spacing))
     interval = (end - start) / n_segments if end > start else 1.0 / fps
     modelled = prior.modelled_dofs(motion.skeleton)
+    if not bool(motion.skeleton.editable.to(modelled.device)[modelled].any()):
+        raise ValueError("no DOF of this motion is both modelled by the prior and editable: a latent motion would move nothing")
     with torch.no_grad():
         target = motion(times).to(torch.float64)[:, modelled]
         mu, _ = prior.encode(target)
@@ -229,6 +232,29 @@ def fit_latent(prior: PosePrior, motion: MotionModel | tuple, *, knot_spacing: i
             if dofs.numel() and bool((fitted._keep[dofs] == 0).all()):
                 fitted.base.get_parameter(name).requires_grad_(False)
     return fitted
+
+
+def code_metric(model: LatentMotion, *, fps: float = 30.0, acceleration: float = 10.0, ridge: float = 1e-3) -> Tensor:
+    """An SPD metric ``(K L, K L)`` for ``model``'s codes (``scene.set_metric(<its prior group>, M)``)::
+
+        M = sum_t J(t)^T J(t)  +  a s sum_t A(t)^T A(t)  +  r tr(.)/n I
+
+    ``J(t) = dh_driven(t)/dc`` at ``fps`` over the time range (the pull-back of the driven DOFs:
+    the smallest change of the motion), ``A(t)`` its second difference in time (``a`` =
+    ``acceleration`` weighs how much smoother than small the change should be, ``s`` scales the
+    term to the first's trace), ``r`` = ``ridge`` (the codes' own prior ``|c|^2``, keeping ``M``
+    definite where the decoder is flat). Taken at the current codes."""
+    times = model.times(fps)
+    if times.numel() < 3:
+        raise ValueError("code_metric needs a time range of at least 3 samples at fps")
+    J = model.parameter_jacobians(["codes"], times)[0][:, model.driven_dofs]  # (T, M, P)
+    G = torch.einsum("tdp,tdq->pq", J, J)
+    if acceleration:
+        A = (J[2:] - 2 * J[1:-1] + J[:-2]) * fps ** 2
+        Ga = torch.einsum("tdp,tdq->pq", A, A)
+        G = G + acceleration * Ga * (G.trace() / Ga.trace().clamp(min=1e-300))
+    n = G.shape[0]
+    return G + ridge * (G.trace() / n) * torch.eye(n, dtype=G.dtype, device=G.device)
 
 
 def _refine(model: LatentMotion, times: Tensor, target: Tensor, iterations: int) -> None:

@@ -15,7 +15,12 @@ by ``python tools/joint_ranges.py`` from ``torchhoi.data.CLIPS``; 120 fps, the r
 of the cgspeed files left out): the most extreme captured clip's. :func:`naturalness` measures a
 motion model the same way and reports each joint's value over its data range, with the feet's
 skate (:func:`~torchhoi.motion.measure_foot_skating`). Joints the data does not name (another rig)
-are reported without a range. A learned prior's likelihood is not part of it (no prior ships).
+are reported without a range. With ``prior=`` (a :class:`~torchhoi.motion.PosePrior`, e.g.
+:func:`~torchhoi.motion.load_prior`) the report adds the prior's negative log-likelihood of the
+poses (:meth:`~torchhoi.motion.PosePrior.nll`, its 99th percentile over the frames) over the
+training poses' own 99th percentile (``report["nll_p99"]``): a ratio above 1 means poses less
+likely than nearly all the data's. It is reported beside :attr:`Naturalness.score`, not folded
+into it (a pose prior trained on five clips finds poses of any other activity unlikely).
 """
 from __future__ import annotations
 
@@ -30,6 +35,7 @@ from ..rotations import matrix_to_rotvec
 from ..skeleton import Skeleton
 from .base import MotionModel
 from .foot_skating import foot_parts, measure_foot_skating
+from .pose_prior import PosePrior
 
 __all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness"]
 
@@ -76,6 +82,8 @@ class Naturalness:
     worst: tuple[float, str, str]
     foot_skate: Tensor | None = None
     outside: list[tuple[str, str, float]] = field(default_factory=list)
+    prior_nll: float | None = None
+    prior_nll_ratio: float | None = None
 
     @property
     def score(self) -> float:
@@ -90,9 +98,10 @@ class Naturalness:
         return not self.outside
 
 
-def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float = 120.0) -> Naturalness:
+def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float = 120.0,
+                prior: PosePrior | None = None) -> Naturalness:
     """:class:`Naturalness` of ``motion`` sampled at ``times`` (evenly spaced; default its
-    :attr:`~torchhoi.motion.MotionModel.time_range` at ``fps``).
+    :attr:`~torchhoi.motion.MotionModel.time_range` at ``fps``); ``prior`` adds its likelihood.
 
     >>> import torchhoi
     >>> from torchhoi.motion import SplineMotion
@@ -112,7 +121,8 @@ def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float 
     if not dt > 0 or float((steps - dt).abs().max()) > 1e-9 * max(1.0, dt):
         raise ValueError("naturalness needs evenly spaced, increasing times")
     with torch.no_grad():
-        frames = motion.skeleton.forward_kinematics(motion(times).to(torch.float64))  # once, for joints and feet
+        dofs = motion(times).to(torch.float64)
+        frames = motion.skeleton.forward_kinematics(dofs)  # once, for joints and feet
         stats = _joint_motion(motion.skeleton, frames, dt)
         value = {q: torch.quantile(stats[q], 0.99, dim=0) for q in QUANTITIES}
         ranges = [JOINT_RANGES.get(j, {}) for j in stats["joints"]]
@@ -132,4 +142,9 @@ def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float 
     candidates = [(float(ratio[q][k]), j, q) for q in QUANTITIES for k, j in enumerate(stats["joints"])
                   if bool(torch.isfinite(ratio[q][k]))]
     worst = max(candidates) if candidates else (float("nan"), "", "")
-    return Naturalness(stats["joints"], value, ratio, worst, skate, outside)
+    nll = ratio_nll = None
+    if prior is not None:
+        with torch.no_grad():
+            nll = float(torch.quantile(prior.nll(dofs[:, prior.modelled_dofs(motion.skeleton)]), 0.99))
+        ratio_nll = nll / prior.report["nll_p99"] if prior.report.get("nll_p99") else None
+    return Naturalness(stats["joints"], value, ratio, worst, skate, outside, nll, ratio_nll)

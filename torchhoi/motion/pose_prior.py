@@ -9,7 +9,7 @@ the decoder ``y = mean + std * f(z)`` and the prior ``p(z) = N(0, I)`` on the co
 continuous accelerations, and it has forward-mode rules to any order, which the editor's rows
 take). :meth:`PosePrior.nll` is the pose's negative log-density under the model at its encoded
 code, up to a constant: ``0.5 |(y - decode(mu)) / (sigma std)|^2 + 0.5 |mu|^2`` with the
-reconstruction's ``sigma`` from training.
+reconstruction's ``sigma`` measured on held-out poses.
 
 :func:`load_prior` loads the shipped checkpoint (``torchhoi/data/prior_cmu.pt``, trained by
 ``python tools/train_prior.py`` on the shipped CMU clips of the 31-joint rig; its ``report`` says
@@ -90,9 +90,25 @@ class PosePrior(nn.Module):
         """Body DOFs ``(..., D)`` of codes ``z`` ``(..., L)``."""
         return self.mean.to(z.dtype) + self.std.to(z.dtype) * self.decoder(z)
 
+    def decode_with_rate(self, z: Tensor, z_dot: Tensor) -> tuple[Tensor, Tensor]:
+        """``(decode(z), d decode(z)[z_dot])``: the body DOFs and their rate along a latent path
+        with rate ``z_dot``, forward mode by hand through the tanh layers
+        (``a = W x + b``, ``x' = tanh(a)``, ``dx' = (1 - x'^2) W dx``; the same numbers as
+        ``torch.func.jvp`` to roundoff, tested, without its per-call cost)."""
+        layers = list(self.decoder)
+        x, dx = z, z_dot
+        for k in range(0, len(layers), 2):
+            linear = layers[k]
+            x, dx = linear(x), dx @ linear.weight.T.to(dx.dtype)
+            if k + 1 < len(layers):
+                x = torch.tanh(x)
+                dx = (1 - x * x) * dx
+        std = self.std.to(z.dtype)
+        return self.mean.to(z.dtype) + std * x, std * dx
+
     def nll(self, y: Tensor) -> Tensor:
         """Per pose ``(...)``: its negative log-density at its encoded code, up to a constant (see
-        the module docstring); the training poses' 99th percentile is ``report["nll_p99"]``."""
+        the module docstring); the data's poses' 99th percentile is ``report["nll_p99"]``."""
         mu, _ = self.encode(y)
         r = (y - self.decode(mu)) / (self.std.to(y.dtype) * self.sigma)
         return 0.5 * r.pow(2).sum(-1) + 0.5 * mu.pow(2).sum(-1)

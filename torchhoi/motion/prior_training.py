@@ -30,7 +30,7 @@ from ..skeleton import Skeleton
 from .angles import euler_filter
 from .pose_prior import PosePrior
 
-__all__ = ["PoseData", "pose_data", "train_pose_prior", "heldout_error"]
+__all__ = ["PoseData", "calibrate", "pose_data", "train_pose_prior", "heldout_error"]
 
 
 @dataclass
@@ -91,7 +91,7 @@ def train_pose_prior(data: PoseData, *, latent: int = 16, width: int = 256, step
                      progress: bool = True) -> PosePrior:
     """Train a prior on ``data``'s training poses (module docstring); Ctrl-C stops early and
     returns the prior as trained so far (its report says so). The report holds the settings,
-    ``train_s``, ``heldout_recon_mm``, ``train_recon_mm`` and ``nll_p99``."""
+    ``train_s``, ``heldout_recon_mm``, ``train_recon_mm`` and ``nll_p99`` (:func:`calibrate`)."""
     from tqdm.auto import tqdm
 
     generator = torch.Generator().manual_seed(seed)
@@ -134,18 +134,29 @@ def train_pose_prior(data: PoseData, *, latent: int = 16, width: int = 256, step
         bar.close()
     seconds = time.perf_counter() - began
     prior.requires_grad_(False)
-    with torch.no_grad():
-        mu, _ = prior.encode(y_train)
-        prior.sigma = float(((prior.decoder(mu) - (y_train - mean) / std).pow(2).mean()).sqrt())
-        nll = prior.nll(y_train)
+    calibrate(prior, data)
     prior.report = {"clips": data.names, "latent": latent, "width": width, "steps": done, "batch": batch, "lr": lr,
                     "beta": beta, "position_weight": position_weight, "seed": seed, "interrupted": interrupted,
                     "train_s": seconds, "torch": str(torch.__version__),
                     "train_frames": int(data.train.sum()), "heldout_frames": int(data.heldout.sum()),
                     "train_recon_mm": heldout_error(prior, data, data.train),
                     "heldout_recon_mm": heldout_error(prior, data),
-                    "nll_p99": float(torch.quantile(nll, 0.99))}
+                    "nll_p99": prior.report["nll_p99"]}
     return prior
+
+
+def calibrate(prior: PosePrior, data: PoseData) -> None:
+    """Set the prior's reconstruction ``sigma`` to its held-out poses' RMS (normalised units: the
+    likelihood's noise as measured on poses it did not train on) and ``report["nll_p99"]`` to the
+    99th percentile of :meth:`~torchhoi.motion.PosePrior.nll` over every pose of ``data``."""
+    body = data.body
+    held = data.dofs[data.heldout][:, body]
+    with torch.no_grad():
+        if held.shape[0]:
+            mu, _ = prior.encode(held)
+            prior.sigma = float(((prior.decoder(mu) - (held - prior.mean) / prior.std).pow(2).mean()).sqrt())
+        nll = prior.nll(data.dofs[:, body])
+    prior.report = dict(prior.report, nll_p99=float(torch.quantile(nll, 0.99)))
 
 
 def heldout_error(prior: PosePrior, data: PoseData, mask: Tensor | None = None) -> float:

@@ -15,6 +15,7 @@ from .kick import kick_higher, soccer_kick
 from .paddles import keep_juggling, three_paddles
 from .passing import make_them_pass, two_jugglers
 from .soccer import keep_it_up, soccer_juggling
+from .through_prior import through_prior
 
 
 def with_motions(builder: Callable) -> Callable:
@@ -65,4 +66,5 @@ SCENES = {
 }
 
 __all__ = ["SCENES", "BuiltinScene", "with_motions", "baseball", "keep_juggling", "pitch_to_the_bat", "kick_higher", "make_it_juggle", "soccer_kick",
-           "three_ball_juggling", "three_paddles", "keep_it_up", "soccer_juggling", "make_them_pass", "two_jugglers"]
+           "three_ball_juggling", "three_paddles", "keep_it_up", "soccer_juggling", "make_them_pass", "two_jugglers",
+           "through_prior"]
