@@ -114,12 +114,12 @@ def test_rates_and_local_jacobians_match_autograd_and_central_differences(walk_f
     def model_velocity(c):
         return call_with(model, {"codes": c}, model.velocity, t)
 
-    d_h, d_hd = model.parameter_jacobians(["codes"], t)
+    d_h, d_hd = model.parameter_jacobians("codes", t)
     torch.testing.assert_close(d_h, torch.func.jacrev(values)(codes).reshape(len(t), model.n_dofs, -1),
                                rtol=1e-9, atol=1e-11)
     torch.testing.assert_close(d_hd, torch.func.jacrev(model_velocity)(codes).reshape(len(t), model.n_dofs, -1),
                                rtol=1e-8, atol=1e-9)
-    assert model.parameter_jacobians(["base.control"], t) is None
+    assert model.parameter_jacobians("base.control", t) is None
     # vmap over worlds of codes and jacrev through a loss: the gradient path works
     batch = codes + 0.01 * torch.arange(3, dtype=D)[:, None, None]
     out = torch.func.vmap(values)(batch)

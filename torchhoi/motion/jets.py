@@ -176,12 +176,12 @@ def _entry_map(chains: _Chains, dofs: Tensor) -> Tensor:
 
 def _dense_dof_jacobians(motion, names: list[str], times: Tensor) -> tuple[Tensor, Tensor]:
     """``dh/dp`` and ``dhd/dp`` ``(N, n_dofs, P)`` for the motion's parameters ``names``: from the
-    motion's own ``parameter_jacobians([name], times)`` where it gives them (a local form, e.g.
+    motion's own ``parameter_jacobians(name, times)`` where it gives them (a local form, e.g.
     :class:`~torchhoi.motion.LatentMotion`'s codes), the others by forward mode, or by reverse mode
     for a motion with an op that has no forward-mode rule for its derivative (``dhd/dp`` is
     forward over forward: ``nn.SiLU``'s ``silu_backward`` has none), with a warning the first time."""
     local = getattr(motion, "parameter_jacobians", None)
-    own = {} if local is None else {n: local([n], times) for n in names}
+    own = {} if local is None else {n: local(n, times) for n in names}
     own = {n: v for n, v in own.items() if v is not None}
     if own:
         rest = [n for n in names if n not in own]

@@ -71,11 +71,10 @@ class LatentMotion(MotionModel):
         self.register_buffer("reference_codes", codes.detach().clone())
         self.knot_interval = float(knot_interval)
         self.start_time = float(base.time_range[0])
-        modelled = prior.modelled_dofs(self.skeleton)
-        editable = self.skeleton.editable.to(modelled.device)[modelled]
+        outputs, driven = prior.driven(self.skeleton)
         # decoder outputs that drive a DOF, and the one-hot map putting them in the DOF layout
-        self.register_buffer("_outputs", torch.nonzero(editable).flatten(), persistent=False)
-        self.register_buffer("driven_dofs", modelled[editable], persistent=False)
+        self.register_buffer("_outputs", outputs, persistent=False)
+        self.register_buffer("driven_dofs", driven, persistent=False)
         place = torch.zeros(len(self.driven_dofs), self.n_dofs, dtype=codes.dtype)
         place[torch.arange(len(self.driven_dofs)), self.driven_dofs] = 1.0
         self.register_buffer("_place", place, persistent=False)
@@ -107,8 +106,7 @@ class LatentMotion(MotionModel):
     def latent_path(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """``(z(t), dz/dt)`` ``(*t.shape, L)``."""
         rows, w_h, w_d = self._weights(t)
-        c = self.codes[rows]  # (..., 4, L)
-        return (w_h[..., None] * c).sum(-2), (w_d[..., None] * c).sum(-2)
+        return _mix(self.codes[rows], w_h, w_d)
 
     def _decoded(self, t: Tensor) -> tuple[Tensor, Tensor]:
         """The driven DOFs' values and rates ``(*t.shape, M)``."""
@@ -116,7 +114,7 @@ class LatentMotion(MotionModel):
         c = self.codes[rows]  # (..., 4, L)
         if self.residual:  # the reference path in the same decoder pass
             c = torch.stack([c, self.reference_codes.to(c.dtype)[rows]])
-        z, z_dot = (w_h[..., None] * c).sum(-2), (w_d[..., None] * c).sum(-2)
+        z, z_dot = _mix(c, w_h, w_d)
         y, y_dot = self.prior.decode_with_rate(z, z_dot)
         if self.residual:
             y, y_dot = y[0] - y[1], y_dot[0] - y_dot[1]
@@ -143,38 +141,47 @@ class LatentMotion(MotionModel):
         return [(f"base.{name}", torch.where(driven[dofs], torch.full_like(dofs, -1), dofs), rows, W_h, W_hd)
                 for name, dofs, rows, W_h, W_hd in self.base.dof_blocks(t)]
 
-    def parameter_jacobians(self, names: list[str], t: Tensor) -> tuple[Tensor, Tensor] | None:
-        """``(dh/dp, d(dh/dt)/dp)`` ``(N, n_dofs, P)`` for ``names == ["codes"]`` at times ``t``
-        ``(N,)`` from the local support (module docstring); None for other names (the generic
-        forward-mode path)."""
-        if names != ["codes"]:
+    def parameter_jacobians(self, name: str, t: Tensor) -> tuple[Tensor, Tensor] | None:
+        """``(dh/dp, d(dh/dt)/dp)`` ``(N, n_dofs, P)`` for the parameter ``name == "codes"`` at
+        times ``t`` ``(N,)`` from the local support (module docstring); None for any other
+        parameter (the generic forward-mode path)."""
+        if name != "codes":
             return None
         t = t.reshape(-1)
+        d_h, d_hd = self._code_jacobians(t, rates=True)
+        out_h = torch.zeros(t.shape[0], self.n_dofs, d_h.shape[-1], dtype=d_h.dtype, device=d_h.device)
+        out_hd = torch.zeros_like(out_h)
+        out_h[:, self.driven_dofs] = d_h
+        out_hd[:, self.driven_dofs] = d_hd
+        return out_h, out_hd
+
+    def _code_jacobians(self, t: Tensor, *, rates: bool) -> tuple[Tensor, Tensor | None]:
+        """The driven DOFs' ``dh/dc`` ``(N, M, K L)`` at times ``t`` ``(N,)`` and, with ``rates``,
+        ``d(dh/dt)/dc`` (else None): ``J`` (and ``H``) at each time by forward mode over the
+        decoder's value and rate, spread over the time's 4 knots."""
         N, (K, L) = t.shape[0], self.codes.shape
+        outputs = self._outputs
         with torch.no_grad():
             rows, w_h, w_d = self._weights(t)
-            c = self.codes.detach()[rows]
-            z, z_dot = (w_h[..., None] * c).sum(-2), (w_d[..., None] * c).sum(-2)
-            outputs = self._outputs
+            z, z_dot = _mix(self.codes.detach()[rows], w_h, w_d)
+            index = rows[:, None, :, None].expand(N, len(outputs), 4, L)
+
+            def spread(per_time: Tensor) -> Tensor:  # (N, M, 4, L) -> (N, M, K L)
+                full = torch.zeros(N, len(outputs), K, L, dtype=per_time.dtype, device=per_time.device)
+                return full.scatter_add_(2, index, per_time).reshape(N, len(outputs), K * L)
+
+            if not rates:
+                J = torch.func.vmap(torch.func.jacfwd(lambda zz: self.prior.decode(zz)[outputs]))(z)  # (N, M, L)
+                return spread(J[:, :, None, :] * w_h[:, None, :, None]), None
 
             def value_and_rate(zz: Tensor, zd: Tensor) -> tuple[Tensor, Tensor]:
-                y, y_dot = torch.func.jvp(self.prior.decode, (zz,), (zd,))
+                y, y_dot = self.prior.decode_with_rate(zz, zd)
                 return y[outputs], y_dot[outputs]
 
-            J, H = torch.func.vmap(torch.func.jacfwd(value_and_rate), in_dims=(0, 0))(z, z_dot)  # (N, M, L)
-            d_h = J[:, :, None, :] * w_h[:, None, :, None]  # (N, M, 4, L)
+            J, H = torch.func.vmap(torch.func.jacfwd(value_and_rate))(z, z_dot)  # (N, M, L) each
+            d_h = J[:, :, None, :] * w_h[:, None, :, None]
             d_hd = H[:, :, None, :] * w_h[:, None, :, None] + J[:, :, None, :] * w_d[:, None, :, None]
-            M = J.shape[1]
-            full_h = torch.zeros(N, M, K, L, dtype=J.dtype, device=J.device)
-            full_hd = torch.zeros_like(full_h)
-            index = rows[:, None, :, None].expand(N, M, 4, L)
-            full_h.scatter_add_(2, index, d_h)
-            full_hd.scatter_add_(2, index, d_hd)
-            out_h = torch.zeros(N, self.n_dofs, K * L, dtype=J.dtype, device=J.device)
-            out_hd = torch.zeros_like(out_h)
-            out_h[:, self.driven_dofs] = full_h.reshape(N, M, K * L)
-            out_hd[:, self.driven_dofs] = full_hd.reshape(N, M, K * L)
-        return out_h, out_hd
+            return spread(d_h), spread(d_hd)
 
     def extra_repr(self) -> str:
         start, end = self.time_range
@@ -216,7 +223,7 @@ def fit_latent(prior: PosePrior, motion: MotionModel | tuple, *, knot_spacing: i
     n_segments = max(1, math.ceil((times.numel() - 1) / knot_spacing))
     interval = (end - start) / n_segments if end > start else 1.0 / fps
     modelled = prior.modelled_dofs(motion.skeleton)
-    if not bool(motion.skeleton.editable.to(modelled.device)[modelled].any()):
+    if prior.driven(motion.skeleton)[0].numel() == 0:
         raise ValueError("no DOF of this motion is both modelled by the prior and editable: a latent motion would move nothing")
     with torch.no_grad():
         target = motion(times).to(torch.float64)[:, modelled]
@@ -247,7 +254,7 @@ def code_metric(model: LatentMotion, *, fps: float = 30.0, acceleration: float =
     times = model.times(fps)
     if times.numel() < 3:
         raise ValueError("code_metric needs a time range of at least 3 samples at fps")
-    J = model.parameter_jacobians(["codes"], times)[0][:, model.driven_dofs]  # (T, M, P)
+    J = model._code_jacobians(times, rates=False)[0]  # (T, M, P)
     G = torch.einsum("tdp,tdq->pq", J, J)
     if acceleration:
         A = (J[2:] - 2 * J[1:-1] + J[:-2]) * fps ** 2
@@ -259,7 +266,7 @@ def code_metric(model: LatentMotion, *, fps: float = 30.0, acceleration: float =
 
 def _refine(model: LatentMotion, times: Tensor, target: Tensor, iterations: int) -> None:
     """Damped Gauss-Newton on ``codes`` for ``min |(h_driven(t) - target_driven) / std|^2``, the
-    Jacobian from :meth:`LatentMotion.parameter_jacobians`."""
+    Jacobian from the local support (``LatentMotion._code_jacobians``)."""
     outputs = model._outputs
     scale = model.prior.std[outputs]
     goal = target[:, outputs]
@@ -272,7 +279,7 @@ def _refine(model: LatentMotion, times: Tensor, target: Tensor, iterations: int)
     cost = residual().pow(2).sum()
     for _ in range(iterations):
         r = residual()
-        J = (model.parameter_jacobians(["codes"], times)[0][:, model.driven_dofs] / scale[:, None]).reshape(r.shape[0], -1)
+        J = (model._code_jacobians(times, rates=False)[0] / scale[:, None]).reshape(r.shape[0], -1)
         JtJ, g = J.T @ J, J.T @ r
         start = model.codes.detach().clone()
         while damping <= 1e8:
@@ -288,3 +295,8 @@ def _refine(model: LatentMotion, times: Tensor, target: Tensor, iterations: int)
             with torch.no_grad():
                 model.codes.copy_(start)
             return
+
+
+def _mix(c: Tensor, w_h: Tensor, w_d: Tensor) -> tuple[Tensor, Tensor]:
+    """``(z, dz/dt)`` from each time's 4 codes ``c`` ``(..., 4, L)`` and their weights ``(..., 4)``."""
+    return (w_h[..., None] * c).sum(-2), (w_d[..., None] * c).sum(-2)

@@ -18,7 +18,7 @@ skate (:func:`~torchhoi.motion.measure_foot_skating`). Joints the data does not 
 are reported without a range. With ``prior=`` (a :class:`~torchhoi.motion.PosePrior`, e.g.
 :func:`~torchhoi.motion.load_prior`) the report adds the prior's negative log-likelihood of the
 poses (:meth:`~torchhoi.motion.PosePrior.nll`, its 99th percentile over the frames) over the
-training poses' own 99th percentile (``report["nll_p99"]``): a ratio above 1 means poses less
+data's own 99th percentile (``report["nll_p99"]``, every pose of the clips it was trained on): a ratio above 1 means poses less
 likely than nearly all the data's. It is reported beside :attr:`Naturalness.score`, not folded
 into it (a pose prior trained on five clips finds poses of any other activity unlikely).
 """

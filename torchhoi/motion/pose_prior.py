@@ -81,6 +81,13 @@ class PosePrior(nn.Module):
                              "it was trained on another rig")
         return torch.tensor([index[n] for n in self.dof_names], dtype=torch.long, device=skeleton.editable.device)
 
+    def driven(self, skeleton: Skeleton) -> tuple[Tensor, Tensor]:
+        """The modelled DOFs an edit may move: their decoder outputs ``(M,)`` and their indices in
+        ``skeleton``'s layout ``(M,)`` (modelled and editable; ``ValueError`` for another rig)."""
+        modelled = self.modelled_dofs(skeleton)
+        outputs = torch.nonzero(skeleton.editable.to(modelled.device)[modelled]).flatten()
+        return outputs, modelled[outputs]
+
     def encode(self, y: Tensor) -> tuple[Tensor, Tensor]:
         """``(mu, logvar)`` ``(..., L)`` of body DOFs ``y`` ``(..., D)``."""
         out = self.encoder((y - self.mean.to(y.dtype)) / self.std.to(y.dtype))

@@ -24,11 +24,10 @@ def through_prior(scene: Scene, prior: PosePrior | None = None, *, spline_weight
     moved = []
     for name, motion in list(scene.characters.items()):
         try:
-            modelled = prior.modelled_dofs(motion.skeleton)
+            if prior.driven(motion.skeleton)[0].numel() == 0:
+                continue  # nothing of it is the prior's to move
         except ValueError:
             continue  # another rig
-        if not bool(motion.skeleton.editable.to(modelled.device)[modelled].any()):
-            continue  # nothing of it is the prior's to move
         latent = fit_latent(prior, motion, knot_spacing=knot_spacing, residual=True)
         scene.replace_motion(name, latent)
         group = f"characters.{name}.motion"
