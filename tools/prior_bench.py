@@ -25,6 +25,7 @@ import torch
 
 from torchhoi.edit import Editor, PartTarget
 from torchhoi.motion import DATA_RANGE, BodyPart, load_prior, naturalness
+from torchhoi.motion.naturalness import relative_rotations
 from torchhoi.rotations import matrix_to_rotvec
 from torchhoi.scenes import SCENES
 from torchhoi.scenes.through_prior import through_prior
@@ -35,10 +36,7 @@ SESSIONS = ("juggling", "soccer", "baseball")
 
 def _relative_rotations(motion, times):
     with torch.no_grad():
-        R = motion.skeleton.forward_kinematics(motion(times).to(D)).rotations
-    parents = motion.skeleton.parents.tolist()
-    child = [j for j, p in enumerate(parents) if p >= 0]
-    return R[:, [parents[j] for j in child]].transpose(-1, -2) @ R[:, child]
+        return relative_rotations(motion.skeleton, motion.skeleton.forward_kinematics(motion(times).to(D)))[1]
 
 
 def max_joint_change_deg(before, after) -> float:

@@ -37,7 +37,7 @@ from .base import MotionModel
 from .foot_skating import foot_parts, measure_foot_skating
 from .pose_prior import PosePrior
 
-__all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness"]
+__all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness", "relative_rotations"]
 
 _RANGES_FILE = Path(__file__).resolve().parent.parent / "data" / "joint_ranges.json"
 #: ``{joint name: {"angle": rad, "speed": rad/s, "acceleration": rad/s^2}}`` from the shipped clips
@@ -58,14 +58,20 @@ def joint_motion(skeleton: Skeleton, dofs: Tensor, dt: float) -> dict[str, Tenso
 
 def _joint_motion(skeleton: Skeleton, frames, dt: float) -> dict[str, Tensor]:
     """:func:`joint_motion` from the poses' forward kinematics ``frames``."""
-    parents = skeleton.parents.tolist()
-    child = [j for j, p in enumerate(parents) if p >= 0]
-    R = frames.rotations
-    rel = R[:, [parents[j] for j in child]].transpose(-1, -2) @ R[:, child]  # (T, J', 3, 3)
+    child, rel = relative_rotations(skeleton, frames)
     angle = matrix_to_rotvec(rel).norm(dim=-1)
     rate = matrix_to_rotvec(rel[:-1].transpose(-1, -2) @ rel[1:]) / dt  # body-frame rotation rates
     return {"joints": [skeleton.joint_names[j] for j in child], "angle": angle, "speed": rate.norm(dim=-1),
             "acceleration": ((rate[1:] - rate[:-1]) / dt).norm(dim=-1)}
+
+
+def relative_rotations(skeleton: Skeleton, frames) -> tuple[list[int], Tensor]:
+    """The joints with a parent and their rotations relative to it, ``R_parent^T R_joint``
+    ``(T, J', 3, 3)``, from forward kinematics ``frames``."""
+    parents = skeleton.parents.tolist()
+    child = [j for j, p in enumerate(parents) if p >= 0]
+    R = frames.rotations
+    return child, R[:, [parents[j] for j in child]].transpose(-1, -2) @ R[:, child]
 
 
 @dataclass(frozen=True)
