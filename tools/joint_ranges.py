@@ -6,8 +6,10 @@ For every clip of ``torchhoi.data.CLIPS`` (read at its unit, the rest-pose frame
 the file has one, resampled to 120 fps by its spline fit): each non-root joint's angle from the
 rest pose, angular speed and angular acceleration (:func:`~torchhoi.motion.naturalness.joint_motion`),
 their 99th percentile over the clip's frames; per joint name, the largest of those over the
-clips that have the joint (the most extreme captured clip's). Joints that never move in the data
-(locked channels) get no range. ``--check``
+clips that have the joint (the most extreme captured clip's), each clip counted with its mirror
+image too (a left-handed pitch: :func:`mirrored`), the DAZ-rig kicks' bones for speed and
+acceleration under the CMU names of the same bones (:func:`same_bones`). Joints that never move
+in the data (locked channels) get no range. ``--check``
 compares a fresh computation with the shipped file instead of writing it (deterministic: same
 numbers to 1e-9).
 """
@@ -26,6 +28,42 @@ from torchhoi.motion.naturalness import _RANGES_FILE, QUANTITIES, joint_motion
 
 FPS = 120.0
 PERCENTILE = 0.99  # of a clip's frames: a captured clip's few glitches stay out of the range
+#: the DAZ-rig kicks' bones under the CMU rig's names: their speed and acceleration count for the
+#: same bone (rest-pose independent: a constant offset of the rest frame leaves |w| and |dw/dt|
+#: alone); their angle from the rest pose does not (the rigs' rest poses differ)
+DAZ_TO_CMU = {"Thigh": "UpLeg", "Shin": "Leg", "Foot": "Foot", "Collar": "Shoulder", "Shldr": "Arm",
+              "ForeArm": "ForeArm", "Hand": "Hand"}
+DAZ_CENTRE = {"neck": "Neck", "head": "Head"}
+REST_INDEPENDENT = ("speed", "acceleration")
+
+
+def mirrored(joint: str) -> str | None:
+    """The joint's name on the body's other side (``LeftArm`` / ``RightArm``, ``LHipJoint`` /
+    ``RHipJoint``, DAZ ``lThigh`` / ``rThigh``), or None for a joint on the midline. A mirrored
+    clip (a left-handed pitch) moves each joint as the original moves its mirror: the angle of a
+    rotation, its speed and acceleration are unchanged by the reflection."""
+    for a, b in (("Left", "Right"), ("Right", "Left")):
+        if joint.startswith(a):
+            return b + joint[len(a):]
+    if len(joint) > 1 and joint[0] in "LRlr" and joint[1].isupper():
+        return {"L": "R", "R": "L", "l": "r", "r": "l"}[joint[0]] + joint[1:]
+    return None
+
+
+def same_bones(joint: str) -> list[tuple[str, tuple[str, ...]]]:
+    """``(name, quantities)``: the names (and quantities) that a clip's value for ``joint``
+    counts for: its own, its mirror's, and for a DAZ-rig bone the CMU rig's name of the same bone
+    (speed and acceleration only)."""
+    names = [(joint, QUANTITIES)]
+    if mirrored(joint):
+        names.append((mirrored(joint), QUANTITIES))
+    if joint in DAZ_CENTRE:
+        names.append((DAZ_CENTRE[joint], REST_INDEPENDENT))
+    elif len(joint) > 1 and joint[0] in "lr" and joint[1:] in DAZ_TO_CMU:
+        side = "Left" if joint[0] == "l" else "Right"
+        for s in (side, "Right" if side == "Left" else "Left"):
+            names.append((s + DAZ_TO_CMU[joint[1:]], REST_INDEPENDENT))
+    return names
 
 
 def compute() -> dict:
@@ -38,11 +76,16 @@ def compute() -> dict:
         for k, joint in enumerate(stats["joints"]):
             for q in QUANTITIES:
                 value = float(torch.quantile(stats[q][:, k], PERCENTILE))
-                ranges.setdefault(joint, {})[q] = max(ranges.get(joint, {}).get(q, 0.0), value)
+                for name, quantities in same_bones(joint):
+                    if q in quantities:
+                        ranges.setdefault(name, {q: 0.0 for q in QUANTITIES})
+                        ranges[name][q] = max(ranges[name][q], value)
     joints = {j: {q: round(v[q], 9) for q in QUANTITIES} for j, v in sorted(ranges.items()) if v["angle"] > 1e-6}
-    return {"about": f"per joint name: the largest over the shipped clips of the {PERCENTILE:.0%} percentile over a "
-                     "clip's frames of the joint's angle from the rest pose (rad), angular speed (rad/s) and angular "
-                     f"acceleration (rad/s^2), at {FPS:g} fps (tools/joint_ranges.py)", "clips": sorted(CLIPS),
+    return {"about": f"per joint name: the largest over the shipped clips and their mirror images of the "
+                     f"{PERCENTILE:.0%} percentile over a clip's frames of the joint's angle from the rest pose (rad), "
+                     f"angular speed (rad/s) and angular acceleration (rad/s^2), at {FPS:g} fps; the DAZ-rig kicks' "
+                     "bones count for speed and acceleration under the CMU rig's names (tools/joint_ranges.py)",
+            "clips": sorted(CLIPS),
             "joints": joints}
 
 

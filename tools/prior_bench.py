@@ -12,7 +12,9 @@
   session), ``naturalness_*`` (:attr:`torchhoi.motion.Naturalness.score`, the worst character),
   ``data_range`` (:data:`torchhoi.motion.DATA_RANGE`), ``naturalness_input``, ``max_residual``
   (the prior run's largest constraint residual), ``prior_nll_ratio_*`` and ``status_prior``
-  (``"ok"`` or the error that stopped the prior's session).
+  (``"ok"`` or the error that stopped the prior's session); ``*_natural``: the spline scene with
+  :func:`torchhoi.edit.stay_natural` (every joint's angle, speed and acceleration held within the
+  data's ranges as inequalities of the edit), its ``max_residual_natural`` and ``status_natural``.
 """
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ import time
 
 import torch
 
-from torchhoi.edit import Editor, PartTarget
+from torchhoi.edit import Editor, PartTarget, stay_natural
 from torchhoi.motion import DATA_RANGE, BodyPart, load_prior, naturalness
 from torchhoi.motion.naturalness import relative_rotations
 from torchhoi.rotations import matrix_to_rotvec
@@ -47,13 +49,15 @@ def max_joint_change_deg(before, after) -> float:
     return math.degrees(float(matrix_to_rotvec(a.transpose(-1, -2) @ b).norm(dim=-1).max()))
 
 
-def _session(name: str, prior, with_prior: bool) -> dict:
+def _session(name: str, prior, with_prior: bool, natural: bool = False) -> dict:
     entry = SCENES[name]
     scene = entry.build()
     if with_prior:
         through_prior(scene, prior)
     inputs = {c: copy.deepcopy(m) for c, m in scene.characters.items()}
     editor = Editor(scene, entry.horizon)
+    if natural:
+        stay_natural(editor)
     began = time.perf_counter()
     status = "ok"
     try:
@@ -105,8 +109,11 @@ def bench_prior(rounds: int = 5, sessions=SESSIONS) -> dict:
     out["step_ratio"] = out["step_ms_prior"] / out["step_ms_spline"]
     out["sessions"] = {}
     for name in sessions:
-        s, p = _session(name, prior, False), _session(name, prior, True)
+        s, p, n = _session(name, prior, False), _session(name, prior, True), _session(name, prior, False, True)
         out["sessions"][name] = {
+            "max_joint_change_deg_natural": n["max_joint_change_deg"], "naturalness_natural": n["naturalness"],
+            "max_residual_natural": n["max_residual"], "session_s_natural": n["seconds"],
+            "status_natural": n["status"], "prior_nll_ratio_natural": n["prior_nll_ratio"],
             "max_joint_change_deg_spline": s["max_joint_change_deg"], "max_joint_change_deg_prior": p["max_joint_change_deg"],
             "naturalness_spline": s["naturalness"], "naturalness_prior": p["naturalness"],
             "naturalness_input": s["naturalness_input"], "data_range": DATA_RANGE,

@@ -75,6 +75,20 @@ class JointFrames(NamedTuple):
         return positions, velocities
 
 
+def rotation_from_slots(angles: Tensor, entries: Tensor) -> tuple[Tensor, Tensor]:
+    """Local rotations ``E_0 E_1 ... E_{S-1}`` ``(..., k, 3, 3)`` and the elementary rotations
+    ``E`` ``(..., k, S, 3, 3)`` from each slot's angle ``(..., k, S)`` and axis entries
+    ``(k, S, 9)`` (:meth:`Skeleton.rotation_slots`): every entry is gathered from the bank
+    ``(0, 1, cos, sin, -sin)`` of its angle."""
+    sin = torch.sin(angles)
+    bank = torch.stack([torch.zeros_like(angles), torch.ones_like(angles), torch.cos(angles), sin, -sin], -1)
+    E = torch.gather(bank, -1, entries.expand(*angles.shape, 9)).unflatten(-1, (3, 3))
+    R = E[..., 0, :, :]
+    for s in range(1, E.shape[-3]):
+        R = R @ E[..., s, :, :]
+    return R, E
+
+
 def _canonical_channel(name: str) -> str:
     for c in CHANNEL_NAMES:
         if c.lower() == name.lower():
@@ -300,16 +314,27 @@ class Skeleton(nn.Module):
         and the elementary rotations ``(..., J, S, 3, 3)`` they are made of."""
         pad = torch.zeros(*h.shape[:-1], 1, dtype=h.dtype, device=h.device)
         hp = torch.cat([h, pad], dim=-1)
-        angles = hp[..., self._rot_index]  # (..., J, S)
-        sin = torch.sin(angles)
-        bank = torch.stack([torch.zeros_like(angles), torch.ones_like(angles), torch.cos(angles), sin, -sin], -1)
-        index = self._rot_entries.expand(*angles.shape, 9)
-        E = torch.gather(bank, -1, index).unflatten(-1, (3, 3))  # (..., J, S, 3, 3)
-        R_local = E[..., 0, :, :]
-        for s in range(1, E.shape[-3]):
-            R_local = R_local @ E[..., s, :, :]
+        R_local, E = rotation_from_slots(hp[..., self._rot_index], self._rot_entries)  # (..., J, S) angles
         t_local = self.offsets[self._level_order].to(h.dtype) + hp[..., self._trans_index]
         return R_local, t_local, E
+
+    def rotation_slots(self, joints: Sequence[int] | None = None) -> tuple[Tensor, Tensor]:
+        """Where each joint's local rotation comes from: ``index (k, S)``, the DOF behind each of
+        its ``S`` elementary rotations (``n_dofs`` for an unused slot: a zero angle), and
+        ``entries (k, S, 9)`` for :func:`rotation_from_slots`; for ``joints`` (indices, default
+        all) in that order. ``rotation_from_slots(pad(h)[..., index], entries)`` is the joints'
+        rotation relative to their parents (``pad`` appends a zero DOF)."""
+        pos = self._level_inverse if joints is None else self._level_inverse[torch.as_tensor(list(joints),
+                                                                                              dtype=torch.long)]
+        return self._rot_index[pos], self._rot_entries[pos]
+
+    def local_rotations(self, dofs: Tensor, joints: Sequence[int] | None = None) -> Tensor:
+        """Each joint's rotation relative to its parent, ``R_parent^T R_joint`` ``(..., k, 3, 3)``
+        (the root's: its world rotation), for ``joints`` (indices, default all), without the
+        kinematic chain."""
+        index, entries = self.rotation_slots(joints)
+        pad = torch.zeros(*dofs.shape[:-1], 1, dtype=dofs.dtype, device=dofs.device)
+        return rotation_from_slots(torch.cat([dofs, pad], dim=-1)[..., index], entries)[0]
 
     def _local_rates(self, E: Tensor, h_dot: Tensor) -> tuple[Tensor, Tensor]:
         """Local angular velocity (in the parent frame) and translation rate from DOF rates."""

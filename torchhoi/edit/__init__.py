@@ -4,6 +4,7 @@ from .editor import EditError, Editor, StepReport
 from .event_place import EventPlace
 from .evaluation import Rows
 from .kkt import KKTSolution, Metric, solve_kkt
+from .within_data import WithinData, stay_natural
 from .session import (SessionError, export_balls_csv, export_bvh, export_events_csv, export_npz, load_session,
                       save_session, scene_times)
 
@@ -32,6 +33,8 @@ __all__ = [
     "save_session",
     "scene_times",
     "solve_kkt",
+    "WithinData",
+    "stay_natural",
 ]
 
 

@@ -66,6 +66,10 @@ class Editor(_History, _Evaluation):
             no length of which can is refused. A scene whose controls are stored in float32 holds
             them to at least :attr:`storage_tolerance` (the editor computes in float64 and
             evaluates each trial at the values it stores).
+        inequality_tol: an accepted step leaves no inequality row (:class:`~torchhoi.edit.Clearance`,
+            :class:`~torchhoi.edit.WithinData`) more than this past its boundary, unless it was
+            past it before the step, and then no further (in the row's units); a step length
+            that would is halved.
         fast_grid_dt: spacing of the sampled body-part paths on which the closed-form path
             detects a story afresh (its times are then refined on exact kinematics; a coarser grid
             meets more near misses that send detection to the exact search: soccer's at 1/60 s).
@@ -94,7 +98,7 @@ class Editor(_History, _Evaluation):
     def __init__(self, scene: Scene, t_end: float | None = None, *, max_drag: float = 0.05, drift_free: bool = True,
                  max_halvings: int = 6, story_guard: float = 0.1, fast: bool | None = None, corrections: int = 4,
                  fast_grid_dt: float = 1 / 120, track_grid_dt: float = 1 / 60, check_rows: bool = False,
-                 hold_tol: float = 1e-10, **simulate_options: Any) -> None:
+                 hold_tol: float = 1e-10, inequality_tol: float = 1e-6, **simulate_options: Any) -> None:
         self.scene = scene
         self.t_end = scene.end_time if t_end is None else float(t_end)
         self.max_drag = float(max_drag)
@@ -105,6 +109,7 @@ class Editor(_History, _Evaluation):
         self.fast = fast
         self.corrections = int(corrections)
         self.hold_tol = float(hold_tol)
+        self.inequality_tol = float(inequality_tol)
         self.fast_grid_dt = float(fast_grid_dt)
         self.track_grid_dt = float(track_grid_dt)
         self.check_rows = bool(check_rows)
@@ -298,12 +303,34 @@ class Editor(_History, _Evaluation):
                     goal = C + eps * b
                     if reach and bounded:  # (authoring) the bounded rows' corrections aim at their targets
                         goal[bounded] = 0.0
-                    u1, values, held = self._correct(u0, u1, values, J, C, keep, goal, held_rows, constraints,
-                                                     signature, D)
+                    held_keep, start = keep, (u1, values)
+                    for attempt in range(4):
+                        u1, values, held = self._correct(u0, *start, J, C, held_keep, goal, held_rows,
+                                                         constraints, signature, D)
+                        crossed, rows = self._crossed(values, C, ineq_rows)
+                        if crossed is None:
+                            break
+                        if bool(held_keep[rows].all()) or attempt == 2:
+                            if not (reach and bounded) or attempt == 3:
+                                break
+                            # a reach's Newton solve towards far targets breaks inequalities that
+                            # the rows at u0 cannot hold: its corrections hold this length's goal
+                            goal = C + eps * b
+                            continue
+                        # inequality rows the corrections carried past their boundary join them,
+                        # held there: corrected again from the same trial point
+                        held_keep = held_keep.clone()
+                        held_keep[rows] = True
+                        goal = goal.clone()
+                        goal[rows] = 0.0
                     residuals = self._split(values, constraints, sizes)
-                    if reach or held <= self._hold_tol():  # (a reach is accepted wherever its corrections stopped)
-                        break
-                    drifting = held  # the corrections cannot hold the rows at this length: shorter
+                    if crossed is None and (reach or held <= self._hold_tol()):  # (a reach is accepted
+                        break  # wherever its corrections stopped)
+                    # the corrections cannot hold the rows at this length, or the step takes an
+                    # inequality past its boundary that the linear step predicted inside: shorter
+                    drifting = (f"the constraints stay {held:.2g} off where the step means them (more than "
+                                f"{self._hold_tol():g})" if crossed is None else f"an inequality ends {crossed:.2g} "
+                                f"past its boundary (more than {self.inequality_tol:g})")
                     eps *= 0.5
                     continue
             changed = True
@@ -311,8 +338,7 @@ class Editor(_History, _Evaluation):
         else:
             if drifting is not None and not changed and refusal is None:
                 return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
-                                  int(keep.sum()), f"at every step length the constraints stay {drifting:.2g} off "
-                                  f"where the step means them (more than {self._hold_tol():g}); nothing was changed")
+                                  int(keep.sum()), f"at every step length {drifting}; nothing was changed")
             if refusal is not None and not changed:
                 return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
                                   int(keep.sum()), f"every step length makes a scene the simulator refuses: {refusal}")
@@ -323,6 +349,21 @@ class Editor(_History, _Evaluation):
         self._push(u1, label)
         return StepReport(True, eps, tries, residuals, (time.perf_counter() - began) * 1e3, int(keep.sum()),
                           signature_changed=changed)
+
+    def _crossed(self, values: Tensor, C: Tensor, ineq_rows: list[bool]) -> tuple[float | None, Tensor]:
+        """The largest amount by which an inequality row at a trial point lies past both its
+        boundary and where it was at the step's start (``C``), if more than
+        :attr:`inequality_tol` (else None), and the rows that do. A step's curvature can carry a
+        row that the linear step kept inside past it (a joint's acceleration through a prior's
+        decoder): such rows join the corrections, and a step they still break is shortened, so
+        that an accepted step never leaves a held inequality broken."""
+        n = values.numel()
+        mask = torch.tensor(ineq_rows[:n], dtype=torch.bool)
+        if not bool(mask.any()):
+            return None, torch.zeros(0, dtype=torch.long)
+        over = torch.where(mask, values - torch.clamp(C[:n], min=0.0), torch.full_like(values, -math.inf))
+        rows = torch.nonzero(over > self.inequality_tol).flatten()
+        return (float(over.max()) if rows.numel() else None), rows
 
     def _correct(self, u0, u1, values, J, C, keep, goal, held_rows, constraints, signature, D, *,
                  tol: float | None = None):

@@ -192,6 +192,7 @@ class _Evaluation:
             return flat, flat.detach()
 
         J_ref, C_ref = torch.func.jacrev(f, has_aux=True)(u)
+        J_ref = J_ref.detach()  # (a scene's non-control parameters that require grad leave it attached)
         scale = max(float(J_ref.abs().max()), 1e-300) if J_ref.numel() else 1.0
         bad, offset = [], 0
         for c, k in zip(constraints, sizes):

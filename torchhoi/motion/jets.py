@@ -43,7 +43,7 @@ from .._functional import call_with
 from .body_part import BodyPart
 from .chains import _Chains, _chains, _kinematics_any, compiled_sizes, point_values, set_compiled
 
-__all__ = ["PointJets", "point_jets", "point_values", "set_compiled", "compiled_sizes"]
+__all__ = ["PointJets", "point_jets", "dof_rows", "point_values", "set_compiled", "compiled_sizes"]
 
 _ACCEL_STEP = 1e-7  # as torchhoi.sim.simulate: events sit on spline knots, where the jerk jumps
 
@@ -153,6 +153,42 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
         # the offset arm of the point: x = p_j + R_j o moves with the joint's rotation (already in
         # J through x), and the point's rotation perturbation is the joint's.
         return PointJets(x, Rx, vx, wx, acc, ang_acc, D[:, 0], D[:, 1], D[:, 2], D[:, 3])
+
+
+def dof_rows(motion, times: Tensor, weights: Tensor, owner: Tensor, n_rows: int, columns: dict[str, slice],
+             n_u: int, *, prefix: str) -> Tensor:
+    """Rows ``r_m = sum_{n : owner[n] = m} weights[n] . dh(times[n]) / du`` ``(n_rows, n_u)``: a
+    function of the motion's DOFs ``h`` at sample times, differentiated by its weights
+    ``(N, n_dofs)`` (its gradient in the pose at ``times[n]``), chained to the flat control
+    vector (``columns``, ``n_u`` and ``prefix`` as in :func:`point_jets`): the separable blocks of
+    :meth:`~torchhoi.motion.MotionModel.dof_blocks` (each time's 4 control rows) scattered, any
+    other parameter by :func:`_dense_dof_jacobians`. No kinematics: for constraints on the
+    joints' own rotations (:class:`~torchhoi.edit.WithinData`)."""
+    N, n_dofs = weights.shape
+    out = torch.zeros(n_rows * n_u, dtype=weights.dtype)
+    padded = torch.cat([weights, torch.zeros(N, 1, dtype=weights.dtype)], -1)  # (a DOF -1: no DOF)
+    covered = set()
+    for name, dofs, rows, W_h, _ in motion.dof_blocks(times):
+        full = prefix + name
+        covered.add(full)
+        if full not in columns or dofs.numel() == 0:
+            continue
+        E = dofs.shape[0]
+        g = padded[:, torch.where(dofs >= 0, dofs, torch.full_like(dofs, n_dofs))]  # (N, E)
+        index = owner[:, None, None] * n_u + columns[full].start + rows[:, :, None] * E + torch.arange(E)
+        out.scatter_add_(0, index.reshape(-1), (W_h[:, :, None] * g[:, None, :]).reshape(-1))
+    out = out.view(n_rows, n_u)
+    dense = [name for name, sl in columns.items() if name.startswith(prefix) and name not in covered and sl.stop > sl.start]
+    if dense:
+        d_h, _ = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)  # (N, n_dofs, P)
+        per_row = torch.zeros(n_rows, d_h.shape[-1], dtype=weights.dtype).index_add_(
+            0, owner, torch.einsum("nd,ndp->np", weights, d_h))
+        offset = 0
+        for name in dense:
+            size = columns[name].stop - columns[name].start
+            out[:, columns[name]] = per_row[:, offset: offset + size]
+            offset += size
+    return out
 
 
 _ENTRY_MAPS: dict = {}

@@ -37,7 +37,8 @@ from .base import MotionModel
 from .foot_skating import foot_parts, measure_foot_skating
 from .pose_prior import PosePrior
 
-__all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness", "relative_rotations"]
+__all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness", "relative_rotations",
+           "rotation_statistics"]
 
 _RANGES_FILE = Path(__file__).resolve().parent.parent / "data" / "joint_ranges.json"
 #: ``{joint name: {"angle": rad, "speed": rad/s, "acceleration": rad/s^2}}`` from the shipped clips
@@ -53,21 +54,24 @@ def joint_motion(skeleton: Skeleton, dofs: Tensor, dt: float) -> dict[str, Tenso
     """Per non-root joint, for DOFs ``(T, n_dofs)`` sampled every ``dt`` seconds: ``angle``
     ``(T, J')``, ``speed`` ``(T - 1, J')`` and ``acceleration`` ``(T - 2, J')`` (see the module
     docstring), and ``joints`` their names (``J'`` = the joints with a parent)."""
-    return _joint_motion(skeleton, skeleton.forward_kinematics(dofs.detach().to(torch.float64)), dt)
+    child = [j for j, p in enumerate(skeleton.parents.tolist()) if p >= 0]
+    rel = skeleton.local_rotations(dofs.detach().to(torch.float64), child)
+    return {"joints": [skeleton.joint_names[j] for j in child], **rotation_statistics(rel, dt)}
 
 
-def _joint_motion(skeleton: Skeleton, frames, dt: float) -> dict[str, Tensor]:
-    """:func:`joint_motion` from the poses' forward kinematics ``frames``."""
-    child, rel = relative_rotations(skeleton, frames)
+def rotation_statistics(rel: Tensor, dt: float) -> dict[str, Tensor]:
+    """The module docstring's ``angle`` ``(T, k)``, ``speed`` ``(T - 1, k)`` and
+    ``acceleration`` ``(T - 2, k)`` of rotations ``R_rel`` ``(T, k, 3, 3)`` sampled every ``dt``
+    seconds: the one definition (:class:`~torchhoi.edit.WithinData` differentiates it)."""
     angle = matrix_to_rotvec(rel).norm(dim=-1)
     rate = matrix_to_rotvec(rel[:-1].transpose(-1, -2) @ rel[1:]) / dt  # body-frame rotation rates
-    return {"joints": [skeleton.joint_names[j] for j in child], "angle": angle, "speed": rate.norm(dim=-1),
-            "acceleration": ((rate[1:] - rate[:-1]) / dt).norm(dim=-1)}
+    return {"angle": angle, "speed": rate.norm(dim=-1), "acceleration": ((rate[1:] - rate[:-1]) / dt).norm(dim=-1)}
 
 
 def relative_rotations(skeleton: Skeleton, frames) -> tuple[list[int], Tensor]:
     """The joints with a parent and their rotations relative to it, ``R_parent^T R_joint``
-    ``(T, J', 3, 3)``, from forward kinematics ``frames``."""
+    ``(T, J', 3, 3)``, from forward kinematics ``frames`` (equal to
+    :meth:`~torchhoi.Skeleton.local_rotations` of the poses)."""
     parents = skeleton.parents.tolist()
     child = [j for j, p in enumerate(parents) if p >= 0]
     R = frames.rotations
@@ -128,8 +132,7 @@ def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float 
         raise ValueError("naturalness needs evenly spaced, increasing times")
     with torch.no_grad():
         dofs = motion(times).to(torch.float64)
-        frames = motion.skeleton.forward_kinematics(dofs)  # once, for joints and feet
-        stats = _joint_motion(motion.skeleton, frames, dt)
+        stats = joint_motion(motion.skeleton, dofs, dt)
         value = {q: torch.quantile(stats[q], 0.99, dim=0) for q in QUANTITIES}
         ranges = [JOINT_RANGES.get(j, {}) for j in stats["joints"]]
         ratio = {q: value[q] / torch.tensor([r[q] if r.get(q, 0.0) > 1e-6 else float("nan") for r in ranges],
@@ -141,6 +144,7 @@ def naturalness(motion: MotionModel, times: Tensor | None = None, *, fps: float 
         except ValueError:
             feet = []
         if feet:
+            frames = motion.skeleton.forward_kinematics(dofs)
             positions, _ = frames.points([p.joint for p in feet], torch.stack([p.offset for p in feet]))
             skate = measure_foot_skating(positions, dt).mean_contact_speed
     outside = [(j, q, float(ratio[q][k])) for q in QUANTITIES for k, j in enumerate(stats["joints"])

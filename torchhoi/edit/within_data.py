@@ -1,0 +1,220 @@
+"""Edits that stay human: :class:`WithinData` keeps a character's joints inside the shipped
+motion capture's ranges while the other constraints are satisfied.
+
+:func:`~torchhoi.motion.naturalness` scores a motion by each joint's angle from the rest pose,
+angular speed and angular acceleration (:func:`~torchhoi.motion.naturalness.rotation_statistics`
+of its rotation relative to its parent), the 99th percentile of each over the frames over the
+data's range for that joint (:data:`~torchhoi.motion.JOINT_RANGES`). This constraint is that
+ratio, one inequality row per (joint, quantity)::
+
+    C_jq(u) = Q_0.99( q_j(t_1), ..., q_j(t_T) ) / range_jq - limit  <=  0
+
+on the same samples (the motion's time range at ``fps``). The percentile is linear
+interpolation between two order statistics, ``(1 - f) q(t_a) + f q(t_b)`` with ``t_a``, ``t_b``
+the samples of rank ``floor(p)`` and ``floor(p) + 1``, ``p = 0.99 (T - 1)``, ``f = p - floor(p)``
+(:func:`torch.quantile`'s ``linear``), so its derivative (where no two samples swap rank) is that
+of two samples: each a function of the joint's own rotation DOFs at one, two or three
+consecutive samples. The rows are that derivative by :func:`torch.func.jacfwd` of the one
+definition, chained to the controls by the motion's DOF Jacobians
+(:func:`~torchhoi.motion.jets.dof_rows`); the replay path differentiates the same residual.
+
+A row is held by the editor's active set like any inequality: inactive while the joint moves
+as the data does, pulled onto its boundary when an edit (or the input itself) would leave it. An
+edit that cannot keep every contact and stay within the data is refused by name.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar, Sequence
+
+import torch
+from torch import Tensor
+
+from ..motion.jets import dof_rows
+from ..motion.naturalness import JOINT_RANGES, QUANTITIES, rotation_statistics
+from ..skeleton import rotation_from_slots
+from .constraints import _TYPES, D, Constraint
+
+if TYPE_CHECKING:
+    from ..sim import Scene, Trajectory
+    from .editor import Editor
+    from ..sim.linear import LinearTrajectory
+
+__all__ = ["WithinData", "stay_natural"]
+
+PERCENTILE = 0.99  # naturalness' percentile over the frames
+
+
+@dataclass
+class WithinData(Constraint):
+    """Every (joint, quantity) of ``character`` at most ``limit`` times the data's range:
+    ``naturalness(motion).ratio[q][j] <= limit`` (see the module docstring). ``joints``: joint
+    names (default: every joint with a parent, a data range and an editable rotation DOF);
+    ``quantities``: any of ``"angle"``, ``"speed"``, ``"acceleration"``; ``fps``: the sampling
+    (naturalness' default 120).
+
+    >>> WithinData("natural", character="juggler").quantities
+    ['angle', 'speed', 'acceleration']
+    """
+
+    character: str = ""
+    joints: list[str] = field(default_factory=list)
+    quantities: list[str] = field(default_factory=lambda: list(QUANTITIES))
+    limit: float = 1.0
+    fps: float = 120.0
+    inequality: ClassVar[bool] = True
+
+    def __post_init__(self) -> None:
+        if not self.character:
+            raise ValueError("WithinData needs a character")
+        self.joints = [str(j) for j in self.joints]
+        self.quantities = [str(q) for q in self.quantities]
+        bad = [q for q in self.quantities if q not in QUANTITIES]
+        if bad or not self.quantities:
+            raise ValueError(f"quantities must be some of {', '.join(QUANTITIES)}, got {self.quantities}")
+        self.limit, self.fps = float(self.limit), float(self.fps)
+        if not (math.isfinite(self.limit) and self.limit > 0):
+            raise ValueError(f"limit must be a positive number, got {self.limit!r}")
+        if not (math.isfinite(self.fps) and self.fps > 0):
+            raise ValueError(f"fps must be a positive number, got {self.fps!r}")
+
+    def times_read(self) -> list[float]:
+        """None: it reads the character's motion over its own time range, not the simulation."""
+        return []
+
+    # ------------------------------------------------------------------ what is constrained
+    def pairs(self, scene: Scene) -> list[tuple[int, str, float]]:
+        """The rows' ``(joint index, quantity, data range)``, in row order."""
+        if self.character not in scene.characters:
+            raise KeyError(f"no character {self.character!r}; characters: {', '.join(scene.characters)}")
+        skeleton = scene.characters[self.character].skeleton
+        names = skeleton.joint_names
+        parents = skeleton.parents.tolist()
+        index, _ = skeleton.rotation_slots()
+        editable = torch.cat([skeleton.editable, torch.zeros(1, dtype=torch.bool)])
+        if self.joints:
+            unknown = [j for j in self.joints if j not in names]
+            if unknown:
+                raise KeyError(f"{self.character!r} has no joints {unknown}")
+            chosen = [names.index(j) for j in self.joints]
+            rootless = [names[j] for j in chosen if parents[j] < 0]
+            if rootless:
+                raise ValueError(f"joints {rootless} have no parent: the data ranges are relative rotations")
+        else:
+            chosen = [j for j in range(len(names)) if parents[j] >= 0 and names[j] in JOINT_RANGES
+                      and bool(editable[index[j]].any())]
+        out = []
+        for j in chosen:
+            ranges = JOINT_RANGES.get(names[j], {})
+            for q in self.quantities:
+                r = ranges.get(q, 0.0)
+                if r > 1e-6:
+                    out.append((j, q, r))
+                elif self.joints:
+                    raise ValueError(f"the data has no {q} range for joint {names[j]!r}")
+        return out
+
+    # ------------------------------------------------------------------ residual (replay path)
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """``C (rows,)``: each (joint, quantity)'s percentile over its range, minus ``limit``."""
+        motion = scene.characters[self.character]
+        pairs = self.pairs(scene)
+        joints = sorted({j for j, _, _ in pairs})
+        times = motion.times(self.fps)
+        stats = rotation_statistics(motion.skeleton.local_rotations(motion(times), joints), 1.0 / self.fps)
+        out = []
+        for j, q, r in pairs:
+            v = stats[q][:, joints.index(j)]
+            a, b, f = _ranked(v.detach())
+            out.append(((1 - f) * v[a] + f * v[b]) / r)
+        return torch.stack(out) - self.limit if out else times[:0]
+
+    # ------------------------------------------------------------------ rows (closed-form path)
+    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
+        """``(C, dC/du)`` on the fast path (the motion alone: the story is not read)."""
+        scene = lin.scene
+        pairs = self.pairs(scene)
+        k = len(pairs)
+        if lin.recording:  # (the pass that collects kinematics requests: none here)
+            return torch.zeros(k, dtype=D), torch.zeros(k, lin.n_u, dtype=D)
+        motion = scene.characters[self.character]
+        skeleton = motion.skeleton
+        dt = 1.0 / self.fps
+        joints = sorted({j for j, _, _ in pairs})
+        times = motion.times(self.fps)
+        T = times.numel()
+        h = motion(times).to(D)
+        stats = rotation_statistics(skeleton.local_rotations(h, joints), dt)
+        # each row's two ranked samples: (pair, sample, weight)
+        value, sample, weight, owner, kind, joint = [], [], [], [], [], []
+        for m, (j, q, r) in enumerate(pairs):
+            v = stats[q][:, joints.index(j)]
+            a, b, f = _ranked(v)
+            value.append(float((1 - f) * v[a] + f * v[b]) / r)
+            for i, w in ((a, 1 - f), (b, f)):
+                sample.append(int(i))
+                weight.append(w / r)
+                owner.append(m)
+                kind.append(QUANTITIES.index(q))
+                joint.append(j)
+        C = torch.tensor(value, dtype=D) - self.limit
+        if not k:
+            return C, torch.zeros(0, lin.n_u, dtype=D)
+        # the quantity at each sample as a function of the joint's slot angles at three
+        # consecutive samples (clamped at the end: a quantity that needs fewer ignores the rest)
+        index, entries = skeleton.rotation_slots(joint)  # (M, S), (M, S, 9)
+        steps = torch.tensor(sample)[:, None] + torch.arange(3)
+        window = steps.clamp(max=T - 1)  # (M, 3)
+        hp = torch.cat([h, torch.zeros(T, 1, dtype=D)], -1)
+        angles = hp[window[:, :, None], index[:, None, :]]  # (M, 3, S)
+
+        def quantities(a: Tensor, e: Tensor) -> Tensor:
+            R = rotation_from_slots(a, e)[0][:, None]  # (3, 1, 3, 3)
+            s = rotation_statistics(R, dt)
+            return torch.stack([s[name][0, 0] for name in QUANTITIES])
+
+        grad = torch.func.vmap(torch.func.jacfwd(quantities))(angles, entries)  # (M, 3 quantities, 3, S)
+        M = len(sample)
+        g = grad[torch.arange(M), torch.tensor(kind)]  # (M, 3 samples, S)
+        g = torch.nan_to_num(g) * torch.tensor(weight, dtype=D)[:, None, None]  # (a joint at rest: no direction)
+        n_dofs = h.shape[-1]
+        w = torch.zeros(M, 3, n_dofs + 1, dtype=D)
+        w.scatter_add_(2, index[:, None, :].expand(M, 3, -1), g)  # slot -> DOF (the pad slot last)
+        rows = dof_rows(motion, times[window.reshape(-1)], w[..., :n_dofs].reshape(M * 3, n_dofs),
+                         torch.tensor(owner).repeat_interleave(3), k, lin.columns, lin.n_u,
+                         prefix=f"characters.{self.character}.")
+        return C, rows
+
+
+def stay_natural(editor: Editor, *, limit: float = 1.0, quantities: Sequence[str] = QUANTITIES) -> list[str]:
+    """Add a :class:`WithinData` (named ``natural_<character>``) for every character of the
+    editor's scene that has joints with data ranges; returns the names added. The edits that
+    follow keep every such joint's angle, speed and acceleration within ``limit`` times the data's
+    (an input already outside is pulled in by the next step).
+
+    >>> import torchhoi
+    >>> from torchhoi.edit import Editor
+    >>> editor = Editor(torchhoi.scenes.SCENES["baseball"].build())
+    >>> stay_natural(editor)          # (the batter's joints are locked in this scene)
+    ['natural_pitcher']
+    """
+    added = []
+    for name in editor.scene.characters:
+        c = WithinData(f"natural_{name}", character=name, quantities=list(quantities), limit=limit)
+        if c.pairs(editor.scene):
+            added.append(editor.add(c))
+    return added
+
+
+def _ranked(v: Tensor) -> tuple[Tensor, Tensor, float]:
+    """The samples of ranks ``floor(p)`` and ``floor(p) + 1`` (``p = 0.99 (T - 1)``) of ``v`` and
+    the weight ``f`` of the second: ``(1 - f) v[a] + f v[b]`` is ``torch.quantile(v, 0.99)``."""
+    T = v.shape[0]
+    p = PERCENTILE * (T - 1)
+    lo = int(math.floor(p))
+    order = torch.argsort(v)
+    return order[lo], order[min(lo + 1, T - 1)], p - lo
+
+
+_TYPES["WithinData"] = WithinData  # sessions store it by name (constraints.from_spec)
