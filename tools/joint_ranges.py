@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 import torch
@@ -80,7 +81,8 @@ def compute() -> dict:
                     if q in quantities:
                         ranges.setdefault(name, {q: 0.0 for q in QUANTITIES})
                         ranges[name][q] = max(ranges[name][q], value)
-    joints = {j: {q: round(v[q], 9) for q in QUANTITIES} for j, v in sorted(ranges.items()) if v["angle"] > 1e-6}
+    # rounded up at 1e-9: a clip's own ratio to its range never reads above 1 by the rounding
+    joints = {j: {q: math.ceil(v[q] * 1e9) / 1e9 for q in QUANTITIES} for j, v in sorted(ranges.items()) if v["angle"] > 1e-6}
     return {"about": f"per joint name: the largest over the shipped clips and their mirror images of the "
                      f"{PERCENTILE:.0%} percentile over a clip's frames of the joint's angle from the rest pose (rad), "
                      f"angular speed (rad/s) and angular acceleration (rad/s^2), at {FPS:g} fps; the DAZ-rig kicks' "

@@ -187,11 +187,13 @@ class WithinData(Constraint):
         return C, rows
 
 
-def stay_natural(editor: Editor, *, limit: float = 1.0, quantities: Sequence[str] = QUANTITIES) -> list[str]:
+def stay_natural(editor: Editor, *, limit: float = 0.999, quantities: Sequence[str] = QUANTITIES) -> list[str]:
     """Add a :class:`WithinData` (named ``natural_<character>``) for every character of the
     editor's scene that has joints with data ranges; returns the names added. The edits that
     follow keep every such joint's angle, speed and acceleration within ``limit`` times the data's
-    (an input already outside is pulled in by the next step).
+    (an input already outside is pulled in by the next step); the default holds them 0.1% inside,
+    so that a row held on its boundary to the editor's tolerances reads at most 1 in
+    :func:`~torchhoi.motion.naturalness`.
 
     >>> import torchhoi
     >>> from torchhoi.edit import Editor
