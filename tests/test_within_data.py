@@ -11,7 +11,7 @@ import torch
 
 import torchhoi
 from torchhoi._functional import call_with
-from torchhoi.edit import Editor, EditError, PartTarget, WithinData, from_spec
+from torchhoi.edit import Editor, EditError, PartTarget, WithinData, from_spec, stay_natural
 from torchhoi.motion import JOINT_RANGES, BodyPart, SplineMotion, naturalness
 from torchhoi.motion.naturalness import relative_rotations
 from torchhoi.sim.linear.records import control_columns
@@ -172,3 +172,16 @@ def test_the_ranges_count_mirror_images_and_the_kicks_bones():
     # a kick's thigh is faster than any walk's or pitch's: the DAZ kicks' bones count
     assert JOINT_RANGES["LeftUpLeg"]["acceleration"] == pytest.approx(JOINT_RANGES["lThigh"]["acceleration"])
     assert math.isfinite(JOINT_RANGES["LeftUpLeg"]["angle"])
+
+
+def test_the_soccer_session_ends_inside_the_data_with_every_touch_kept():
+    entry = torchhoi.SCENES["soccer"]
+    scene = entry.build()
+    before = naturalness(scene.characters["player"]).score
+    editor = Editor(scene, entry.horizon)
+    assert stay_natural(editor) == ["natural_player"]
+    entry.script(editor)
+    residuals = editor.residuals()
+    assert max(residuals.values()) <= 1e-8, residuals
+    after = naturalness(scene.characters["player"])
+    assert before > 1.0 >= after.score and after.within_data  # the key-posed input was outside
