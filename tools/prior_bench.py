@@ -27,7 +27,6 @@ import torch
 
 from torchhoi.edit import Editor, PartTarget, stay_natural
 from torchhoi.motion import DATA_RANGE, BodyPart, load_prior, naturalness
-from torchhoi.motion.naturalness import relative_rotations
 from torchhoi.rotations import matrix_to_rotvec
 from torchhoi.scenes import SCENES
 from torchhoi.scenes.through_prior import through_prior
@@ -38,7 +37,8 @@ SESSIONS = ("juggling", "soccer", "baseball")
 
 def _relative_rotations(motion, times):
     with torch.no_grad():
-        return relative_rotations(motion.skeleton, motion.skeleton.forward_kinematics(motion(times).to(D)))[1]
+        child = [j for j, p in enumerate(motion.skeleton.parents.tolist()) if p >= 0]
+        return motion.skeleton.local_rotations(motion(times).to(D), child)  # (as naturalness reads them)
 
 
 def max_joint_change_deg(before, after) -> float:

@@ -303,26 +303,9 @@ class Editor(_History, _Evaluation):
                     goal = C + eps * b
                     if reach and bounded:  # (authoring) the bounded rows' corrections aim at their targets
                         goal[bounded] = 0.0
-                    held_keep, start = keep, (u1, values)
-                    for attempt in range(4):
-                        u1, values, held = self._correct(u0, *start, J, C, held_keep, goal, held_rows,
-                                                         constraints, signature, D)
-                        crossed, rows = self._crossed(values, C, ineq_rows)
-                        if crossed is None:
-                            break
-                        if bool(held_keep[rows].all()) or attempt == 2:
-                            if not (reach and bounded) or attempt == 3:
-                                break
-                            # a reach's Newton solve towards far targets breaks inequalities that
-                            # the rows at u0 cannot hold: its corrections hold this length's goal
-                            goal = C + eps * b
-                            continue
-                        # inequality rows the corrections carried past their boundary join them,
-                        # held there: corrected again from the same trial point
-                        held_keep = held_keep.clone()
-                        held_keep[rows] = True
-                        goal = goal.clone()
-                        goal[rows] = 0.0
+                    u1, values, held, crossed = self._correct_within(
+                        u0, u1, values, J, C, keep, goal, held_rows, constraints, signature, D, ineq_rows,
+                        C + eps * b if reach and bounded else None)
                     residuals = self._split(values, constraints, sizes)
                     if crossed is None and (reach or held <= self._hold_tol()):  # (a reach is accepted
                         break  # wherever its corrections stopped)
@@ -349,6 +332,30 @@ class Editor(_History, _Evaluation):
         self._push(u1, label)
         return StepReport(True, eps, tries, residuals, (time.perf_counter() - began) * 1e3, int(keep.sum()),
                           signature_changed=changed)
+
+    def _correct_within(self, u0, u1, values, J, C, keep, goal, held_rows, constraints, signature, D, ineq_rows,
+                        fallback):
+        """:meth:`_correct` from the trial point ``u1``, then again while it leaves inequality rows
+        past their boundary (:meth:`_crossed`) that it did not hold: those join the held rows, on
+        their boundary (twice at most). Rows it held and still breaks, with a ``fallback`` goal
+        (a reach: its Newton solve towards far targets breaks inequalities the rows at ``u0``
+        cannot hold), are corrected once more towards that goal (the step length's own).
+        Returns ``u``, the values there, the largest held miss and the crossing (None if none)."""
+        start = (u1, values)
+        for attempt in range(4):
+            u1, values, held = self._correct(u0, *start, J, C, keep, goal, held_rows, constraints, signature, D)
+            crossed, rows = self._crossed(values, C, ineq_rows)
+            if crossed is None:
+                break
+            if bool(keep[rows].all()) or attempt == 2:
+                if fallback is None or goal is fallback:
+                    break
+                goal = fallback
+                continue
+            keep, goal = keep.clone(), goal.clone()
+            keep[rows] = True
+            goal[rows] = 0.0
+        return u1, values, held, crossed
 
     def _crossed(self, values: Tensor, C: Tensor, ineq_rows: list[bool]) -> tuple[float | None, Tensor]:
         """The largest amount by which an inequality row at a trial point lies past both its

@@ -115,20 +115,25 @@ class WithinData(Constraint):
                     raise ValueError(f"the data has no {q} range for joint {names[j]!r}")
         return out
 
-    # ------------------------------------------------------------------ residual (replay path)
-    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
-        """``C (rows,)``: each (joint, quantity)'s percentile over its range, minus ``limit``."""
-        motion = scene.characters[self.character]
-        pairs = self.pairs(scene)
+    def _percentiles(self, motion, pairs) -> tuple[Tensor, Tensor, Tensor, list[tuple[Tensor, Tensor, float]]]:
+        """The sample times, the motion's DOFs there, each pair's percentile over its range
+        ``(rows,)`` (differentiable in the motion) and its two ranked samples ``(a, b, f)``."""
         joints = sorted({j for j, _, _ in pairs})
         times = motion.times(self.fps)
-        stats = rotation_statistics(motion.skeleton.local_rotations(motion(times), joints), 1.0 / self.fps)
-        out = []
+        h = motion(times)
+        stats = rotation_statistics(motion.skeleton.local_rotations(h, joints), 1.0 / self.fps)
+        values, ranked = [], []
         for j, q, r in pairs:
             v = stats[q][:, joints.index(j)]
             a, b, f = _ranked(v.detach())
-            out.append(((1 - f) * v[a] + f * v[b]) / r)
-        return torch.stack(out) - self.limit if out else times[:0]
+            values.append(((1 - f) * v[a] + f * v[b]) / r)
+            ranked.append((a, b, f))
+        return times, h, (torch.stack(values) if values else times[:0]), ranked
+
+    # ------------------------------------------------------------------ residual (replay path)
+    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
+        """``C (rows,)``: each (joint, quantity)'s percentile over its range, minus ``limit``."""
+        return self._percentiles(scene.characters[self.character], self.pairs(scene))[2] - self.limit
 
     # ------------------------------------------------------------------ rows (closed-form path)
     def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
@@ -141,26 +146,21 @@ class WithinData(Constraint):
         motion = scene.characters[self.character]
         skeleton = motion.skeleton
         dt = 1.0 / self.fps
-        joints = sorted({j for j, _, _ in pairs})
-        times = motion.times(self.fps)
+        times, h, values, ranked = self._percentiles(motion, pairs)
+        C = values.to(D) - self.limit
+        if not k:
+            return C, torch.zeros(0, lin.n_u, dtype=D)
+        h = h.to(D)
         T = times.numel()
-        h = motion(times).to(D)
-        stats = rotation_statistics(skeleton.local_rotations(h, joints), dt)
-        # each row's two ranked samples: (pair, sample, weight)
-        value, sample, weight, owner, kind, joint = [], [], [], [], [], []
-        for m, (j, q, r) in enumerate(pairs):
-            v = stats[q][:, joints.index(j)]
-            a, b, f = _ranked(v)
-            value.append(float((1 - f) * v[a] + f * v[b]) / r)
+        # each row's two ranked samples: (sample, weight, owner, quantity, joint)
+        sample, weight, owner, kind, joint = [], [], [], [], []
+        for m, ((j, q, r), (a, b, f)) in enumerate(zip(pairs, ranked)):
             for i, w in ((a, 1 - f), (b, f)):
                 sample.append(int(i))
                 weight.append(w / r)
                 owner.append(m)
                 kind.append(QUANTITIES.index(q))
                 joint.append(j)
-        C = torch.tensor(value, dtype=D) - self.limit
-        if not k:
-            return C, torch.zeros(0, lin.n_u, dtype=D)
         # the quantity at each sample as a function of the joint's slot angles at three
         # consecutive samples (clamped at the end: a quantity that needs fewer ignores the rest)
         index, entries = skeleton.rotation_slots(joint)  # (M, S), (M, S, 9)

@@ -119,13 +119,9 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
         D = torch.zeros(N, 4, 3, n_u, dtype=x.dtype)  # position, rotation, velocity, angular velocity
         by_h = torch.stack([J, omega, dv_dh, dw_dh], 1)  # (N, 4, L, 3)
         by_hd = torch.stack([torch.zeros_like(J), torch.zeros_like(J), J, omega], 1)
-        covered = set()
         flat = D.view(N, 12, n_u)
-        for name, dofs, rows, W_h, W_hd in motion.dof_blocks(times):
-            full = prefix + name
-            covered.add(full)
-            if full not in columns or dofs.numel() == 0:
-                continue
+        blocks, dense = _control_parameters(motion, times, columns, prefix)
+        for full, dofs, rows, W_h, W_hd in blocks:
             # e -> chain entry holding DOF dofs[e] (or L: a zero column), per point, then per request
             E = dofs.shape[0]
             lmap = _entry_map(chains, dofs)[which]  # (N, E)
@@ -137,8 +133,6 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
                 ghd.permute(0, 1, 3, 2).reshape(N, 12, 1, E) * W_hd[:, None, :, None]
             index = columns[full].start + rows[:, :, None] * E + torch.arange(E)  # (N, R, E)
             flat.scatter_add_(2, index.reshape(N, 1, -1).expand(N, 12, -1), block.reshape(N, 12, -1))
-        dense = [name for name, sl in columns.items()
-                 if name.startswith(prefix) and name not in covered and sl.stop > sl.start]
         if dense:
             d_h, d_hd = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)
             zero = torch.zeros(N, 1, d_h.shape[-1], dtype=x.dtype)
@@ -167,18 +161,13 @@ def dof_rows(motion, times: Tensor, weights: Tensor, owner: Tensor, n_rows: int,
     N, n_dofs = weights.shape
     out = torch.zeros(n_rows * n_u, dtype=weights.dtype)
     padded = torch.cat([weights, torch.zeros(N, 1, dtype=weights.dtype)], -1)  # (a DOF -1: no DOF)
-    covered = set()
-    for name, dofs, rows, W_h, _ in motion.dof_blocks(times):
-        full = prefix + name
-        covered.add(full)
-        if full not in columns or dofs.numel() == 0:
-            continue
+    blocks, dense = _control_parameters(motion, times, columns, prefix)
+    for full, dofs, rows, W_h, _ in blocks:
         E = dofs.shape[0]
         g = padded[:, torch.where(dofs >= 0, dofs, torch.full_like(dofs, n_dofs))]  # (N, E)
         index = owner[:, None, None] * n_u + columns[full].start + rows[:, :, None] * E + torch.arange(E)
         out.scatter_add_(0, index.reshape(-1), (W_h[:, :, None] * g[:, None, :]).reshape(-1))
     out = out.view(n_rows, n_u)
-    dense = [name for name, sl in columns.items() if name.startswith(prefix) and name not in covered and sl.stop > sl.start]
     if dense:
         d_h, _ = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)  # (N, n_dofs, P)
         per_row = torch.zeros(n_rows, d_h.shape[-1], dtype=weights.dtype).index_add_(
@@ -189,6 +178,21 @@ def dof_rows(motion, times: Tensor, weights: Tensor, owner: Tensor, n_rows: int,
             out[:, columns[name]] = per_row[:, offset: offset + size]
             offset += size
     return out
+
+
+def _control_parameters(motion, times: Tensor, columns: dict[str, slice], prefix: str) -> tuple[list, list[str]]:
+    """How the motion's control parameters are differentiated at ``times``: its separable blocks
+    (:meth:`~torchhoi.motion.MotionModel.dof_blocks`) that are controls, as ``(full name, dofs,
+    rows, W_h, W_hd)``, and the full names of its other control parameters (the dense ones,
+    :func:`_dense_dof_jacobians`)."""
+    blocks, covered = [], set()
+    for name, dofs, rows, W_h, W_hd in motion.dof_blocks(times):
+        full = prefix + name
+        covered.add(full)
+        if full in columns and dofs.numel():
+            blocks.append((full, dofs, rows, W_h, W_hd))
+    dense = [name for name, sl in columns.items() if name.startswith(prefix) and name not in covered and sl.stop > sl.start]
+    return blocks, dense
 
 
 _ENTRY_MAPS: dict = {}
