@@ -189,6 +189,33 @@ def test_a_story_change_is_detected_and_handled():
         assert ed.signature_changes_rejected == 1 and "different story" in report.reason
 
 
+def test_a_story_difference_names_the_first_event_that_differs():
+    ed = Editor(paddle_scene(), 1.0)
+    story = ed.trajectory()
+    assert story.difference(story) is None and story.events
+    first = story.detected[0]
+    lost = story.__class__(story.scene, story.events, story.segments, story.detected[1:], story.t_end)
+    assert story.difference(lost) is not None and f"{first.ball}:" in story.difference(lost)
+    assert "that the story does not have" in lost.difference(story)
+    # an event in the last `tail` seconds may come and go, as same_story reads it
+    assert story.difference(lost, tail=story.t_end - first.time + 1e-9) is None
+    assert story.same_story(lost, tail=story.t_end - first.time + 1e-9)
+
+
+def test_a_refused_step_says_why_its_shortest_length_failed():
+    scene = paddle_scene()
+    ed = Editor(scene, 1.0, max_drag=1.0, max_halvings=2)
+    x = ed.trajectory().state("ball", torch.tensor(0.1, dtype=D)).position
+    ed.add(BallTarget("throw", ball="ball", time=0.1, target=x.tolist()))
+    u0 = scene.flatten().clone()
+    report = ed.step({"throw": (x + torch.tensor([0.9, 0.0, 0.0], dtype=D)).tolist()})
+    assert not report.accepted and report.signature_changed and torch.equal(scene.flatten(), u0)
+    # the story changed at every length tried (three): the event that changed is named
+    assert report.reason.startswith("every step length changes the contact sequence")
+    assert "ball: a plane event with ground at" in report.reason and "collider event with paddle" in report.reason
+    assert report.reason.endswith("nothing was changed")
+
+
 def test_undo_and_redo_restore_parameters_bit_for_bit():
     ed = Editor(bouncing(), 1.5)
     x = state_at(ed, "b", 1.0)

@@ -13,7 +13,7 @@ import torchhoi
 from torchhoi._functional import call_with
 from torchhoi.edit import Editor, EditError, PartTarget, WithinData, from_spec, stay_natural
 from torchhoi.motion import JOINT_RANGES, BodyPart, SplineMotion, naturalness
-from torchhoi.motion.naturalness import relative_rotations
+from torchhoi.motion.naturalness import joint_motion, relative_rotations
 from torchhoi.sim.linear.records import control_columns
 
 D = torch.float64
@@ -55,7 +55,18 @@ def test_the_residual_is_the_naturalness_ratio_and_the_rows_are_its_derivative()
         C = c.residual(None, scene)
     expected = torch.stack([report.ratio[q][report.joints.index(scene.characters["walker"].skeleton.joint_names[j])]
                             for j, q, _ in pairs]) - 0.9
-    torch.testing.assert_close(C, expected, rtol=0, atol=1e-12)
+    rows = C.view(len(pairs), c.band)
+    torch.testing.assert_close(rows[:, 0], expected, rtol=0, atol=1e-12)  # each pair's first row: the ratio
+    # the band: the percentile were the sample ranked k below take its rank, from a plain sort
+    stats = joint_motion(scene.characters["walker"].skeleton,
+                         scene.characters["walker"](scene.characters["walker"].times(120.0)), 1 / 120)
+    for m, (j, q, r) in enumerate(pairs):
+        v = torch.sort(stats[q][:, stats["joints"].index(scene.characters["walker"].skeleton.joint_names[j])]).values
+        p = 0.99 * (v.numel() - 1)
+        lo, f = int(p), p - int(p)
+        band = torch.stack([(1 - f) * v[lo - k] + f * v[lo + 1] for k in range(c.band)]) / r - 0.9
+        torch.testing.assert_close(rows[m], band, rtol=0, atol=1e-12)
+    assert bool((rows <= rows[:, :1] + 1e-15).all())  # the constraint's value is still the ratio
     with torch.inference_mode():
         C_fast, J = c.linearize(_Lin(scene))
     torch.testing.assert_close(C_fast, C, rtol=0, atol=1e-12)
@@ -84,7 +95,8 @@ def test_the_rows_match_jacrev_through_the_replay_and_vmap_runs():
     editor = Editor(scene, 1.0, check_rows=True)
     editor.add(WithinData("natural", character="walker"))
     J, C, sizes, _ = editor._rows(scene.flatten(), list(editor.constraints.values()))  # (raises on a mismatch)
-    assert sizes == [6] and J.shape == (6, scene.flatten().numel())
+    n = 6 * editor.constraints["natural"].band
+    assert sizes == [n] and J.shape == (n, scene.flatten().numel())
     # the residual under vmap over perturbed controls (each world its own ranked samples)
     c = editor.constraints["natural"]
     u0 = scene.flatten()
@@ -139,6 +151,9 @@ def test_specs_round_trip_and_bad_input_is_refused():
         WithinData("n", character="juggler", limit=0.0)
     with pytest.raises(ValueError, match="character"):
         WithinData("n")
+    for band in (0, 2.5, True):
+        with pytest.raises(ValueError, match="band"):
+            WithinData("n", character="juggler", band=band)
     scene = _walker()
     with pytest.raises(KeyError, match="no joints"):
         WithinData("n", character="walker", joints=["Tail"]).pairs(scene)

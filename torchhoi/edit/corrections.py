@@ -27,7 +27,8 @@ class _Corrections:
         Returns ``u``, the values there, the largest held miss and the crossing (None if none)."""
         start = (u1, values)
         for attempt in range(4):
-            u1, values, held = self._correct(u0, *start, J, C, keep, goal, held_rows, constraints, signature, D)
+            u1, values, held = self._correct(u0, *start, J, C, keep, goal, held_rows, constraints, signature, D,
+                                             one_sided=ineq_rows)
             crossed, rows = self._crossed(values, C, ineq_rows)
             if crossed is None:
                 break
@@ -57,7 +58,7 @@ class _Corrections:
         return (float(over.max()) if rows.numel() else None), rows
 
     def _correct(self, u0, u1, values, J, C, keep, goal, held_rows, constraints, signature, D, *,
-                 tol: float | None = None):
+                 tol: float | None = None, one_sided: list[bool] | None = None):
         """Newton corrections after a step: every kept row is brought to the value the linear step
         meant for it, ``goal = C(u0) + eps b`` (a preserved constraint: ~0; a drag: its bounded
         progress; an active inequality or a held restitution bound: its boundary), so that each
@@ -68,15 +69,24 @@ class _Corrections:
         (quadratic convergence; the next step starts from rows already made), else the step's are
         reused (chords). Each try costs one evaluation; a try that changes the story, makes a scene
         the simulator refuses or does not get closer is dropped. Returns ``u``, the constraints'
-        values there and the largest miss of a held row."""
+        values and the largest miss of a held row. Rows ``one_sided`` (inequalities) are aimed at or
+        inside their goal: one that ends further inside than the step meant is not pushed back out,
+        and their misses do not count towards the held miss (they only have to end inside their
+        boundary: :meth:`_crossed`). Held exactly, a percentile's row, whose ranked sample changes
+        within the step, pulled the corrections of every other row off with its own (the natural
+        juggling session: the corrections stalled at 1e-4 at every step length)."""
         tol = 0.5 * self._hold_tol() if tol is None else tol  # (a margin below the acceptance bound, no more:
         n_c = values.numel()  # each correction is one evaluation, and rows re-aim at 0 every step)
         idx = torch.nonzero(keep).flatten()
-        measured = held_rows[idx]
+        inside_ok = torch.tensor(one_sided, dtype=torch.bool)[idx] if one_sided is not None else None
+        # the miss that counts: the held equalities' (an inequality only has to end inside its
+        # boundary, which _crossed checks)
+        measured = held_rows[idx] if inside_ok is None else held_rows[idx] & ~inside_ok
 
         def miss(u, values):  # rows past the constraints' are the bounds: linear in u
             now = torch.cat([values, C[n_c:] + J[n_c:] @ (u - u0)])
-            return (goal - now)[idx]
+            off = (goal - now)[idx]
+            return off if inside_ok is None else torch.where(inside_ok, off.clamp(max=0.0), off)
 
         def worst(off) -> float:
             return float(off[measured].abs().max()) if bool(measured.any()) else 0.0

@@ -283,7 +283,9 @@ class Editor(_Corrections, _History, _Evaluation):
             keep[last_added] = True
         if not torch.isfinite(sol.du).all():
             raise EditError("the step is not finite; nothing was changed")
-        eps, changed, refusal, drifting = 1.0, False, None, None
+        # why each length failed: the shortest's reason is the refusal's (a longer one that changed
+        # the story is said beside it)
+        eps, changed, refusal, drifting, difference, shortest = 1.0, False, None, None, None, None
         held_rows = torch.tensor([o not in dragged for o in owners], dtype=torch.bool)  # what corrections hold
         # u0's rows came from the closed-form path (its story is a plain Story, not a Trajectory):
         # a trial whose detected story differs is refused before its rows are taken
@@ -293,7 +295,7 @@ class Editor(_Corrections, _History, _Evaluation):
             try:
                 traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as)
             except (ValueError, SimulationError) as exc:  # the simulator refuses the trial's scene (a
-                refusal = str(exc)  # ball starts inside a plane, settles on another): a shorter step
+                refusal, shortest = str(exc), "refused"  # ball starts inside a plane, settles on another): shorter
                 eps *= 0.5
                 continue
             if values is not None:
@@ -312,27 +314,43 @@ class Editor(_Corrections, _History, _Evaluation):
                         break  # wherever its corrections stopped)
                     # the corrections cannot hold the rows at this length, or the step takes an
                     # inequality past its boundary that the linear step predicted inside: shorter
-                    drifting = (f"the constraints stay {held:.2g} off where the step means them (more than "
-                                f"{self._hold_tol():g})" if crossed is None else f"an inequality ends {crossed:.2g} "
-                                f"past its boundary (more than {self.inequality_tol:g})")
+                    if crossed is None:
+                        drifting = (f"the constraints stay {held:.2g} off where the step means them (more than "
+                                    f"{self._hold_tol():g})")
+                    else:
+                        which = sorted({owners[int(i)] for i in self._crossed(values, C, ineq_rows)[1]})
+                        drifting = (f"an inequality ({', '.join(which)}) ends {crossed:.2g} past its boundary "
+                                    f"(more than {self.inequality_tol:g})")
+                    shortest = "drifting"
                     eps *= 0.5
                     continue
-            changed = True
+            changed, shortest = True, "story"
+            difference = signature.difference(traj, tail=self.story_guard)
             eps *= 0.5
         else:
-            if drifting is not None and not changed and refusal is None:
-                return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
-                                  int(keep.sum()), f"at every step length {drifting}; nothing was changed")
-            if refusal is not None and not changed:
-                return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
-                                  int(keep.sum()), f"every step length makes a scene the simulator refuses: {refusal}")
-            self.signature_changes_rejected += 1
-            return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
-                              int(keep.sum()), "every step length changes the contact sequence: the edit needs a "
-                              "different story", True)
+            return self._refused(tries, keep, began, shortest, changed, refusal, drifting, difference)
         self._push(u1, label)
         return StepReport(True, eps, tries, residuals, (time.perf_counter() - began) * 1e3, int(keep.sum()),
                           signature_changed=changed)
+
+    def _refused(self, tries, keep, began, shortest, changed, refusal, drifting, difference) -> StepReport:
+        """The report of a step no length of which was accepted: the reason of the shortest
+        length tried, and that longer ones changed the story where they did."""
+        story = "the edit needs a different story" + (f" ({difference})" if difference else "")
+        if shortest == "story":
+            self.signature_changes_rejected += 1
+            reason = f"every step length changes the contact sequence: {story}"
+        elif shortest == "drifting":
+            reason = f"at every step length {drifting}" if not changed and refusal is None else \
+                f"at the shortest step length {drifting}"
+        else:
+            reason = "every step length makes a scene the simulator refuses" if not changed else \
+                "at the shortest step length the simulator refuses the scene"
+            reason += f": {refusal}"
+        if changed and shortest != "story":
+            reason += f"; longer steps change the contact sequence ({difference})"
+        return StepReport(False, 0.0, tries, self.residuals(), (time.perf_counter() - began) * 1e3,
+                          int(keep.sum()), reason + "; nothing was changed", changed)
 
     def drag(self, name: str, target: Tensor | Sequence[float], *, max_steps: int = 50, tol: float = 1e-9) -> list[StepReport]:
         """Step until constraint ``name`` reaches ``target`` and every other constraint holds again

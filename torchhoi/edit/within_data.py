@@ -5,7 +5,7 @@ motion capture's ranges while the other constraints are satisfied.
 angular speed and angular acceleration (:func:`~torchhoi.motion.naturalness.rotation_statistics`
 of its rotation relative to its parent), the 99th percentile of each over the frames over the
 data's range for that joint (:data:`~torchhoi.motion.JOINT_RANGES`). This constraint is that
-ratio, one inequality row per (joint, quantity)::
+ratio, per (joint, quantity)::
 
     C_jq(u) = Q_0.99( q_j(t_1), ..., q_j(t_T) ) / range_jq - limit  <=  0
 
@@ -17,6 +17,18 @@ of two samples: each a function of the joint's own rotation DOFs at one, two or 
 consecutive samples. The rows are that derivative by :func:`torch.func.jacfwd` of the one
 definition, chained to the controls by the motion's DOF Jacobians
 (:func:`~torchhoi.motion.jets.dof_rows`); the replay path differentiates the same residual.
+
+The percentile is not smooth where another sample ties with a ranked one: a step that holds
+the row on its boundary by the two ranked samples can raise a third, which then takes the rank,
+and the row ends past its boundary by an amount linear in the step (seen in the juggling
+session: at every step length). So each (joint, quantity) has ``band`` rows, the percentile as
+it would read were the sample of rank ``floor(p) - k`` to take the lower rank::
+
+    C_jq,k(u) = ( (1 - f) q(t_(a - k)) + f q(t_b) ) / range_jq - limit  <=  0,   k = 0 .. band - 1
+
+(``k = 0`` is the percentile itself; each further row is at most it, so the constraint's value
+is still naturalness' ratio): a sample that would overtake the ranked one is held by its own row.
+Samples that tie from above only lower the percentile.
 
 A row is held by the editor's active set like any inequality: inactive while the joint moves
 as the data does, pulled onto its boundary when an edit (or the input itself) would leave it. An
@@ -52,7 +64,8 @@ class WithinData(Constraint):
     ``naturalness(motion).ratio[q][j] <= limit`` (see the module docstring). ``joints``: joint
     names (default: every joint with a parent, a data range and an editable rotation DOF);
     ``quantities``: any of ``"angle"``, ``"speed"``, ``"acceleration"``; ``fps``: the sampling
-    (naturalness' default 120).
+    (naturalness' default 120); ``band``: rows per (joint, quantity), the percentile and the
+    samples ranked just below it (the module docstring).
 
     >>> WithinData("natural", character="juggler").quantities
     ['angle', 'speed', 'acceleration']
@@ -63,6 +76,7 @@ class WithinData(Constraint):
     quantities: list[str] = field(default_factory=lambda: list(QUANTITIES))
     limit: float = 1.0
     fps: float = 120.0
+    band: int = 8
     inequality: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
@@ -78,6 +92,8 @@ class WithinData(Constraint):
             raise ValueError(f"limit must be a positive number, got {self.limit!r}")
         if not (math.isfinite(self.fps) and self.fps > 0):
             raise ValueError(f"fps must be a positive number, got {self.fps!r}")
+        if isinstance(self.band, bool) or not isinstance(self.band, int) or self.band < 1:
+            raise ValueError(f"band must be a whole number of rows >= 1, got {self.band!r}")
 
     def times_read(self) -> list[float]:
         """None: it reads the character's motion over its own time range, not the simulation."""
@@ -85,7 +101,8 @@ class WithinData(Constraint):
 
     # ------------------------------------------------------------------ what is constrained
     def pairs(self, scene: Scene) -> list[tuple[int, str, float]]:
-        """The rows' ``(joint index, quantity, data range)``, in row order."""
+        """The ``(joint index, quantity, data range)`` constrained, in order (each has
+        :attr:`band` consecutive rows)."""
         if self.character not in scene.characters:
             raise KeyError(f"no character {self.character!r}; characters: {', '.join(scene.characters)}")
         skeleton = scene.characters[self.character].skeleton
@@ -116,8 +133,9 @@ class WithinData(Constraint):
         return out
 
     def _percentiles(self, motion, pairs) -> tuple[Tensor, Tensor, Tensor, list[tuple[Tensor, Tensor, float]]]:
-        """The sample times, the motion's DOFs there, each pair's percentile over its range
-        ``(rows,)`` (differentiable in the motion) and its two ranked samples ``(a, b, f)``."""
+        """The sample times, the motion's DOFs there, the rows' values over their ranges
+        ``(pairs * band,)`` (differentiable in the motion; each pair's first is its percentile)
+        and each row's two samples ``(a, b, f)``."""
         joints = sorted({j for j, _, _ in pairs})
         times = motion.times(self.fps)
         h = motion(times)
@@ -125,14 +143,15 @@ class WithinData(Constraint):
         values, ranked = [], []
         for j, q, r in pairs:
             v = stats[q][:, joints.index(j)]
-            a, b, f = _ranked(v.detach())
-            values.append(((1 - f) * v[a] + f * v[b]) / r)
-            ranked.append((a, b, f))
-        return times, h, (torch.stack(values) if values else times[:0]), ranked
+            below, b, f = _ranked(v.detach(), self.band)
+            values.append(((1 - f) * v[below] + f * v[b]) / r)
+            ranked += [(below[k], b, f) for k in range(self.band)]
+        return times, h, (torch.cat(values) if values else times[:0]), ranked
 
     # ------------------------------------------------------------------ residual (replay path)
     def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
-        """``C (rows,)``: each (joint, quantity)'s percentile over its range, minus ``limit``."""
+        """``C (pairs * band,)``: each (joint, quantity)'s percentile over its range, minus
+        ``limit``, and its band's rows (the module docstring)."""
         return self._percentiles(scene.characters[self.character], self.pairs(scene))[2] - self.limit
 
     # ------------------------------------------------------------------ rows (closed-form path)
@@ -140,7 +159,7 @@ class WithinData(Constraint):
         """``(C, dC/du)`` on the fast path (the motion alone: the story is not read)."""
         scene = lin.scene
         pairs = self.pairs(scene)
-        k = len(pairs)
+        k = len(pairs) * self.band
         if lin.recording:  # (the pass that collects kinematics requests: none here)
             return torch.zeros(k, dtype=D), torch.zeros(k, lin.n_u, dtype=D)
         motion = scene.characters[self.character]
@@ -154,7 +173,8 @@ class WithinData(Constraint):
         T = times.numel()
         # each row's two ranked samples: (sample, weight, owner, quantity, joint)
         sample, weight, owner, kind, joint = [], [], [], [], []
-        for m, ((j, q, r), (a, b, f)) in enumerate(zip(pairs, ranked)):
+        for m, (a, b, f) in enumerate(ranked):
+            j, q, r = pairs[m // self.band]
             for i, w in ((a, 1 - f), (b, f)):
                 sample.append(int(i))
                 weight.append(w / r)
@@ -209,14 +229,16 @@ def stay_natural(editor: Editor, *, limit: float = 0.999, quantities: Sequence[s
     return added
 
 
-def _ranked(v: Tensor) -> tuple[Tensor, Tensor, float]:
-    """The samples of ranks ``floor(p)`` and ``floor(p) + 1`` (``p = 0.99 (T - 1)``) of ``v`` and
-    the weight ``f`` of the second: ``(1 - f) v[a] + f v[b]`` is ``torch.quantile(v, 0.99)``."""
+def _ranked(v: Tensor, band: int = 1) -> tuple[Tensor, Tensor, float]:
+    """The samples of ranks ``floor(p) - k`` (``k = 0 .. band - 1``, clamped at rank 0), the
+    sample of rank ``floor(p) + 1`` (``p = 0.99 (T - 1)``) of ``v`` and its weight ``f``:
+    ``(1 - f) v[a_0] + f v[b]`` is ``torch.quantile(v, 0.99)``."""
     T = v.shape[0]
     p = PERCENTILE * (T - 1)
     lo = int(math.floor(p))
     order = torch.argsort(v)
-    return order[lo], order[min(lo + 1, T - 1)], p - lo
+    below = order[(lo - torch.arange(band, device=order.device)).clamp(min=0)]
+    return below, order[min(lo + 1, T - 1)], p - lo
 
 
 _TYPES["WithinData"] = WithinData  # sessions store it by name (constraints.from_spec)

@@ -123,16 +123,30 @@ class Story:
     def same_story(self, other: "Story", *, tail: float = 0.0) -> bool:
         """Whether ``other`` tells the same story: per ball the same events in the same order,
         except events within ``tail`` seconds of the horizon, which may come and go."""
+        return self.difference(other, tail=tail) is None
+
+    def difference(self, other: "Story", *, tail: float = 0.0) -> str | None:
+        """How ``other``'s story first differs from this one (``None``: the same story, as
+        :meth:`same_story` reads it), in words a user can act on, e.g. ``"b1: a collider event
+        with lhand at 0.7512 s that the story does not have"``."""
         cut = self.t_end - tail
         mine, theirs = self.timed_story(), other.timed_story()
+        if set(mine) != set(theirs):
+            return f"the balls differ: {sorted(mine)} against {sorted(theirs)}"
         for ball in mine:
-            a, b = mine[ball], theirs.get(ball, [])
+            a, b = mine[ball], theirs[ball]
             n = min(len(a), len(b))
-            if [x[:2] for x in a[:n]] != [x[:2] for x in b[:n]]:
-                return False
-            if any(x[2] < cut for x in a[n:] + b[n:]):
-                return False
-        return set(mine) == set(theirs)
+            for x, y in zip(a[:n], b[:n]):
+                if x[:2] != y[:2]:
+                    return (f"{ball}: a {y[0]} event with {y[1]} at {y[2]:.4f} s where the story has a {x[0]} "
+                            f"event with {x[1]} at {x[2]:.4f} s")
+            for kind, who, t in b[n:]:
+                if t < cut:
+                    return f"{ball}: a {kind} event with {who} at {t:.4f} s that the story does not have"
+            for kind, who, t in a[n:]:
+                if t < cut:
+                    return f"{ball}: its {kind} event with {who} at {t:.4f} s is lost"
+        return None
 
 
 class Trajectory(Story):
