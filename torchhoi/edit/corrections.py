@@ -24,7 +24,8 @@ class _Corrections:
         their boundary (twice at most). Rows it held and still breaks, with a ``fallback`` goal
         (a reach: its Newton solve towards far targets breaks inequalities the rows at ``u0``
         cannot hold), are corrected once more towards that goal (the step length's own).
-        Returns ``u``, the values there, the largest held miss and the crossing (None if none)."""
+        Returns ``u``, the values there, the largest held miss, the crossing (None if none) and the
+        rows that cross."""
         start = (u1, values)
         for attempt in range(4):
             u1, values, held = self._correct(u0, *start, J, C, keep, goal, held_rows, constraints, signature, D,
@@ -40,7 +41,7 @@ class _Corrections:
             keep, goal = keep.clone(), goal.clone()
             keep[rows] = True
             goal[rows] = 0.0
-        return u1, values, held, crossed
+        return u1, values, held, crossed, rows
 
     def _crossed(self, values: Tensor, C: Tensor, ineq_rows: list[bool]) -> tuple[float | None, Tensor]:
         """The largest amount by which an inequality row at a trial point lies past both its

@@ -306,7 +306,7 @@ class Editor(_Corrections, _History, _Evaluation):
                     goal = C + eps * b
                     if reach and bounded:  # (authoring) the bounded rows' corrections aim at their targets
                         goal[bounded] = 0.0
-                    u1, values, held, crossed = self._correct_within(
+                    u1, values, held, crossed, crossing = self._correct_within(
                         u0, u1, values, J, C, keep, goal, held_rows, constraints, signature, D, ineq_rows,
                         C + eps * b if reach and bounded else None)
                     residuals = self._split(values, constraints, sizes)
@@ -318,7 +318,7 @@ class Editor(_Corrections, _History, _Evaluation):
                         drifting = (f"the constraints stay {held:.2g} off where the step means them (more than "
                                     f"{self._hold_tol():g})")
                     else:
-                        which = sorted({owners[int(i)] for i in self._crossed(values, C, ineq_rows)[1]})
+                        which = sorted({owners[int(i)] for i in crossing})
                         drifting = (f"an inequality ({', '.join(which)}) ends {crossed:.2g} past its boundary "
                                     f"(more than {self.inequality_tol:g})")
                     shortest = "drifting"

@@ -273,7 +273,7 @@ class _Evaluation:
             # ~2500 small ops of this path (0.92-0.96x the step, side by side); J and C are
             # concatenated below, outside it, as ordinary tensors
             with torch.inference_mode():
-                story, rows, dT, lin = self._on_view(u, run) if shadowed else run()
+                story, rows, dT, lin = call_with(self.scene, self._at(u), run) if shadowed else run()
         except Unsupported:
             if self.fast:
                 raise

@@ -171,16 +171,23 @@ class WithinData(Constraint):
             return C, torch.zeros(0, lin.n_u, dtype=D)
         h = h.to(D)
         T = times.numel()
-        # each row's two ranked samples: (sample, weight, owner, quantity, joint)
-        sample, weight, owner, kind, joint = [], [], [], [], []
-        for m, (a, b, f) in enumerate(ranked):
-            j, q, r = pairs[m // self.band]
-            for i, w in ((a, 1 - f), (b, f)):
-                sample.append(int(i))
-                weight.append(w / r)
-                owner.append(m)
-                kind.append(QUANTITIES.index(q))
-                joint.append(j)
+        # the samples the rows read, each once: per pair its band's lower samples and the upper one
+        # they share, (sample, quantity, joint); a row is (1 - f) d(lower) + f d(upper)
+        n_pairs, width = len(pairs), self.band + 1
+        sample, kind, joint, weights = [], [], [], []
+        for p, (j, q, r) in enumerate(pairs):
+            rows_of_pair = ranked[p * self.band:(p + 1) * self.band]
+            upper, f = rows_of_pair[0][1], rows_of_pair[0][2]
+            sample += [int(a) for a, _, _ in rows_of_pair] + [int(upper)]
+            kind += [QUANTITIES.index(q)] * width
+            joint += [j] * width
+            weights.append(((1 - f) / r, f / r))
+        row = torch.arange(k)
+        pair, rank = row // self.band, row % self.band
+        combine = torch.zeros(k, n_pairs * width, dtype=D)
+        w_lower, w_upper = torch.tensor(weights, dtype=D).unbind(-1)
+        combine[row, pair * width + rank] = w_lower[pair]
+        combine[row, pair * width + self.band] = w_upper[pair]
         # the quantity at each sample as a function of the joint's slot angles at three
         # consecutive samples (clamped at the end: a quantity that needs fewer ignores the rest)
         index, entries = skeleton.rotation_slots(joint)  # (M, S), (M, S, 9)
@@ -196,14 +203,14 @@ class WithinData(Constraint):
 
         grad = torch.func.vmap(torch.func.jacfwd(quantities))(angles, entries)  # (M, 3 quantities, 3, S)
         M = len(sample)
-        g = grad[torch.arange(M), torch.tensor(kind)]  # (M, 3 samples, S)
-        g = torch.nan_to_num(g) * torch.tensor(weight, dtype=D)[:, None, None]  # (a joint at rest: no direction)
+        g = torch.nan_to_num(grad[torch.arange(M), torch.tensor(kind)])  # (M, 3 samples, S) (a joint at rest: no direction)
         n_dofs = h.shape[-1]
         w = torch.zeros(M, 3, n_dofs + 1, dtype=D)
         w.scatter_add_(2, index[:, None, :].expand(M, 3, -1), g)  # slot -> DOF (the pad slot last)
-        rows = dof_rows(motion, times[window.reshape(-1)], w[..., :n_dofs].reshape(M * 3, n_dofs),
-                         torch.tensor(owner).repeat_interleave(3), k, lin.columns, lin.n_u,
-                         prefix=f"characters.{self.character}.")
+        per_sample = dof_rows(motion, times[window.reshape(-1)], w[..., :n_dofs].reshape(M * 3, n_dofs),
+                              torch.arange(M).repeat_interleave(3), M, lin.columns, lin.n_u,
+                              prefix=f"characters.{self.character}.")
+        rows = combine @ per_sample
         return C, rows
 
 
