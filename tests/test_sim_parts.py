@@ -174,6 +174,15 @@ def test_all_balls_states_take_one_kinematics_pass_and_match_each_ball_alone(mon
 
     torch.testing.assert_close(jacrev(positions)(u).transpose(0, 1), jacrev(lambda u: positions(u, True))(u),
                                atol=1e-12, rtol=0)
+    # a display's evaluation (detached, one time a frame: the segments' fields kept, the held
+    # segments no time falls in skipped) reads the same states; and so does one under vmap (nothing skipped)
+    for k in range(0, t.numel(), 4):
+        shown = traj.states(t[k], detached=True)
+        for b in scene.balls:
+            for x, y in zip(shown[b], alone[b]):
+                torch.testing.assert_close(x, y[k].detach(), atol=1e-12, rtol=0)  # (part_values: chain-only kinematics)
+    mapped = torch.func.vmap(lambda tk: traj.positions(tk))(t)
+    torch.testing.assert_close(mapped, traj.positions(t), atol=1e-15, rtol=0)
     with pytest.raises(KeyError, match="no ball"):
         traj.states(t, ["nope"])
 

@@ -311,3 +311,29 @@ def test_a_followed_character_stays_put_in_the_picture(kick_viewer):
     finally:
         viewer.follow(None)
         viewer.frame_camera()
+
+
+def test_translucent_surfaces_draw_the_same_without_order_independent_translucency():
+    # the viewer's own plotter blends in draw order (OIT costs ~9 of 36 ms a 1280x720 frame on
+    # llvmpipe); that is right only where each translucent pixel has one surface: every translucent
+    # surface (colliders, the ghost body) has its far faces culled, and the picture is the one OIT
+    # makes (unculled, the paddle's far side showed through on 12% of the pixels)
+    from torchhoi.scenes import SCENES
+    entry = SCENES["baseball"]  # a capsule bat, sphere colliders, shaded bodies and their ghosts
+    for v in (viz.Viewer(Editor(entry.build(), entry.horizon), off_screen=True, interactive=False, panel=False),
+              viz.Viewer(Editor(paddle_scene(), 1.0), off_screen=True, interactive=False, panel=False)):
+        try:
+            renderer = v.plotter.renderer
+            assert not renderer.GetUseOIT()
+            translucent = {name: a for name, a in v.plotter.actors.items()
+                           if hasattr(a, "prop") and a.prop.opacity < 1 and a.mapper.dataset.GetNumberOfPolys() > 0}
+            assert {n.split(":")[0] for n in translucent} <= {"collider", "ghost"} and translucent
+            assert all(a.prop.GetBackfaceCulling() or a.prop.GetFrontfaceCulling() for a in translucent.values())
+            v.set_time(v.story.detected[0].time)
+            drawn = v.render().astype(int)
+            renderer.SetUseOIT(True)
+            reference = v.render().astype(int)
+            assert drawn.std() > 10
+            assert (np.abs(drawn - reference).sum(-1) > 30).mean() < 2e-3
+        finally:
+            v.close()

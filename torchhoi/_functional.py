@@ -20,9 +20,15 @@ class _Call(nn.Module):
 
 
 def call_with(module: nn.Module, tensors: dict[str, Tensor], fn: Callable[..., Any], *args):
-    """``fn(*args)`` while ``module``'s parameters/buffers named in ``tensors`` are replaced."""
-    return torch.func.functional_call(_Call(module, fn), {f"module.{k}": v for k, v in tensors.items()}, args,
-                                      strict=False, tie_weights=False)
+    """``fn(*args)`` while ``module``'s parameters/buffers named in ``tensors`` are replaced.
+    A replacement that is the tensor already in place is not swapped (a trajectory's tensors are
+    mostly the scene's own: 28 of the juggling scene's 105 differ, and each swap in and out costs
+    ~10 us)."""
+    now = current_tensors(module)
+    swapped = {f"module.{k}": v for k, v in tensors.items() if now.get(k) is not v}
+    if not swapped:
+        return fn(*args)
+    return torch.func.functional_call(_Call(module, fn), swapped, args, strict=False, tie_weights=False)
 
 
 def current_tensors(module: nn.Module) -> dict[str, Tensor]:

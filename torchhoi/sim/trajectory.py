@@ -196,7 +196,7 @@ class Trajectory(Story):
         t = torch.as_tensor(t, dtype=like.dtype, device=like.device)
         with torch.no_grad() if detached else contextlib.nullcontext():
             parts = self._held_parts(t, detached)
-            out = {b: self._ball_state(self.segments[b], t, parts) for b in balls}
+            out = {b: self._ball_state(self.segments[b], t, parts, self._stacked(b, detached)) for b in balls}
         return {b: BallState(*(x.detach() for x in s)) for b, s in out.items()} if detached else out
 
     def _held_parts(self, t: Tensor, detached: bool) -> dict[int, BodyPartState]:
@@ -222,20 +222,40 @@ class Trajectory(Story):
             self._parts_at = (t, key, parts)
         return parts
 
+    def _stacked(self, ball: str, detached: bool) -> dict[str, Tensor]:
+        """The ball's segments' start times, states and accelerations stacked ``(S, ...)``; kept
+        for detached evaluations (a display asks at one time a frame), made again otherwise (a
+        graph kept across calls would be freed by the first ``backward``)."""
+        kept = self.__dict__.setdefault("_detached_stacks", {}) if detached else {}
+        if ball not in kept:
+            segs = self.segments[ball]
+            stacked = {f: torch.stack([getattr(s, f) for s in segs]) for f in ("t0", "x0", "v0", "a", "w", "q0")}
+            if not detached:
+                return stacked
+            kept[ball] = {f: x.detach() for f, x in stacked.items()}
+        return kept[ball]
+
     @staticmethod
-    def _ball_state(segs: list[_Segment], t: Tensor, parts: dict[int, BodyPartState]) -> BallState:
-        """One ball's state at ``t`` from its segments; ``parts``: its holding parts' states at ``t``."""
-        starts = torch.stack([s.t0.detach() for s in segs])
+    def _ball_state(segs: list[_Segment], t: Tensor, parts: dict[int, BodyPartState],
+                    stacked: dict[str, Tensor]) -> BallState:
+        """One ball's state at ``t`` from its segments (``stacked``: their fields, :meth:`_stacked`);
+        ``parts``: its holding parts' states at ``t``."""
+        starts = stacked["t0"].detach()
         # segment index by comparisons (vmap-safe): the last segment starting at or before t
         index = ((t.detach()[..., None] >= starts).sum(-1) - 1).clamp(0, len(segs) - 1)
-        t0 = torch.stack([s.t0 for s in segs])[index]
-        x0 = torch.stack([s.x0 for s in segs])[index]
-        v0 = torch.stack([s.v0 for s in segs])[index]
-        a = torch.stack([s.a for s in segs])[index]
+        t0 = stacked["t0"][index]
+        x0 = stacked["x0"][index]
+        v0 = stacked["v0"][index]
+        a = stacked["a"][index]
         position, velocity = ballistic(x0, v0, a, (t - t0)[..., None])
-        spin = torch.stack([s.w for s in segs])[index]
-        orientation = quat_integrate(torch.stack([s.q0 for s in segs])[index], spin, t - t0)
+        spin = stacked["w"][index]
+        orientation = quat_integrate(stacked["q0"][index], spin, t - t0)
+        # which segments hold a query time, where that can be asked (not under vmap): a held
+        # segment none of the times falls in changes no value and no gradient, and is skipped
+        used = None if torch._C._functorch.is_functorch_wrapped_tensor(index) else set(index.unique().tolist())
         for k, s in enumerate(segs):
+            if used is not None and k not in used:
+                continue
             if s.forces is not None:  # ODE flight: integrate to the query times in this segment
                 inside = (index == k).reshape(-1)
                 if not bool(inside.any()):

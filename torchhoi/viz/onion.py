@@ -37,7 +37,7 @@ class _OnionSkins:
                 figure = BodyMesh(self.scene.characters[name].skeleton)
                 self.onion[(name, o)] = figure
                 fade = opacity * (1.0 - (2.0 / 3.0) * (abs(o) - near) / far)
-                self.plotter.add_mesh(figure.mesh, color="#7f95b5", opacity=fade, smooth_shading=True,
+                self.plotter.add_mesh(figure.mesh, color="#7f95b5", opacity=fade, smooth_shading=True, culling="back",
                                       name=f"onion:{name}:{o:+.4f}", reset_camera=False)
         self._pose_onion()
 

@@ -28,7 +28,7 @@ os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text renderer)
 from vtkmodules.vtkRenderingCore import vtkActor2D, vtkTextRenderer  # noqa: E402
-from vtkmodules.vtkRenderingLabel import vtkLabeledDataMapper  # noqa: E402
+from vtkmodules import vtkRenderingLabel  # noqa: E402
 
 from ..edit import Editor  # noqa: E402
 from ..rotations import quat_to_matrix  # noqa: E402
@@ -47,6 +47,16 @@ D = torch.float64
 _BALL_COLOURS = ["orange", "deepskyblue", "limegreen", "magenta", "gold", "tomato"]
 #: characters with fewer joints are rigs (paddles, a bat's carrier), drawn as sticks, not as a body
 _SHADED_MIN_JOINTS = 10
+
+
+def _light(plotter: pv.Plotter) -> None:
+    """Replace the plotter's lights by a key light above and to the right of the camera and a dimmer headlight as fill. VTK's
+    light kit (five lights) looks the same on these matte bodies and costs each lit pixel five
+    light evaluations: 29 against 25 ms a 1280x720 frame on llvmpipe, side by side."""
+    plotter.remove_all_lights()
+    plotter.add_light(pv.Light(position=(1.0, 1.5, 1.0), focal_point=(0.0, 0.0, 0.0), light_type="camera light",
+                               intensity=0.8))
+    plotter.add_light(pv.Light(light_type="headlight", intensity=0.45))
 
 
 class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
@@ -85,8 +95,10 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         # installed, and the corner panel fits its font size by rendering its text many times:
         # a changed panel then costs ~200 ms a frame, with FreeType ~2 ms (the panel has no TeX)
         vtkTextRenderer.GetInstance().SetDefaultBackend(vtkTextRenderer.FreeType)
-        if not msaa and plotter is None:
-            self.plotter.disable_anti_aliasing()
+        if plotter is None:
+            if not msaa:
+                self.plotter.disable_anti_aliasing()
+        _light(self.plotter)  # (a user's plotter too, as before: the same picture either way)
         self.trajectory_fps = float(trajectory_fps)
         self.body_style = body
         self.time = self.scene.start_time
@@ -106,6 +118,14 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         self.contact_times = bool(contact_times)
         self._follow: tuple[str, float] | None = None
         self._build(ghost)
+        if plotter is None:
+            # VTK's order-independent translucency (extra float buffers, a composite pass) costs
+            # ~9 of 36 ms a 1280x720 frame on llvmpipe. Every translucent actor (ghosts, onion
+            # skins, colliders) has its back faces culled, so each pixel blends the near surface
+            # of each convex part, and draw order changes 0.1% of the pixels (where a ghost's own
+            # capsules overlap, by at most 23 of 255). Unculled, a collider's far side blended
+            # over its near side in draw order (patches on 12% of a paddle scene's pixels).
+            self.plotter.renderer.SetUseOIT(False)
         self.refresh()
         self.frame_camera()
         self.panel.SetVisibility(bool(panel))
@@ -116,7 +136,6 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
     def _build(self, ghost: bool) -> None:
         p = self.plotter
         p.set_background("white", top="#dde4ee")
-        p.enable_lightkit()
         start, end = self.scene.start_time, self.editor.t_end
         for name, plane in self.scene.planes.items():  # sized and placed by frame_camera
             mesh = plane_patch(plane.unit_normal().detach().numpy(), 0.0, np.zeros(3), 1.0)
@@ -148,14 +167,16 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             shape = type(collider).__name__
             if shape == "BoxCollider":
                 mesh = unit_cube()
-                actors = [p.add_mesh(mesh, color="steelblue", opacity=0.75, smooth_shading=False,
+                actors = [p.add_mesh(mesh, color="steelblue", opacity=0.75, smooth_shading=False, culling="back",
                                      name=f"collider:{name}:box")]
             else:
                 actors = [p.add_mesh(pv.Sphere(radius=collider.radius, theta_resolution=16, phi_resolution=12),
-                                     color="steelblue", opacity=0.6, smooth_shading=True, name=f"collider:{name}:{k}")
+                                     color="steelblue", opacity=0.6, smooth_shading=True, culling="back",
+                                     name=f"collider:{name}:{k}")
                           for k in range(len(vertices))] if collider.radius > 0 else []
                 if edges:
                     actors.append(p.add_mesh(unit_cylinder(), color="steelblue", opacity=0.6, smooth_shading=True,
+                                             culling="back",
                                              name=f"collider:{name}:shaft"))
             if edges:  # the wireframe's edges too (a box's, a capsule's axis): what tests and users read
                 shaft = pv.PolyData(np.zeros((len(vertices), 3)), lines=np.array([x for i, j in edges for x in (2, i, j)]))
@@ -176,13 +197,22 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             if ghost:
                 figure = BodyMesh(skeleton) if self.body_style == "shaded" and human else StickMesh(skeleton)
                 self.ghosts[name] = (figure, copy.deepcopy(motion).requires_grad_(False))
+                # its back faces culled: only the near surface is blended (the far one, seen
+                # through it, doubled the translucent pixels: 22 -> 20 ms a 1280x720 frame)
                 p.add_mesh(figure.mesh, color="#b0b0b0", opacity=0.3, smooth_shading=True, line_width=3,
-                           name=f"ghost:{name}")
+                           culling="back", name=f"ghost:{name}")
         self.markers = pv.PolyData(np.zeros((1, 3)))
         p.add_mesh(self.markers, color="crimson", point_size=10, render_points_as_spheres=True, name="contacts")
         self.time_labels = pv.PolyData(np.zeros((1, 3)) + 1e3)
         self.time_labels.point_data["label"] = np.array([""])
-        mapper = vtkLabeledDataMapper()
+        # VTK >= 9.7 draws every label in one pass from a glyph atlas; the one-draw-call-a-label
+        # mapper cost ~3-4 ms a frame for a scene's ~30 contact times on llvmpipe
+        batched = hasattr(vtkRenderingLabel, "vtkBatchedLabeledDataMapper")
+        mapper = (vtkRenderingLabel.vtkBatchedLabeledDataMapper if batched else vtkRenderingLabel.vtkLabeledDataMapper)()
+        self._label_pad = "" if batched else " "  # (the time beside its marker, not on it)
+        if batched:  # (it centres a label on its point unless told where to anchor it)
+            mapper.SetTextAnchor(mapper.LeftEdge)
+            mapper.SetDisplayOffset(4, 0)
         mapper.SetInputData(self.time_labels)
         mapper.SetLabelModeToLabelFieldData()
         mapper.SetFieldDataName("label")
@@ -190,6 +220,10 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         text.SetFontSize(12)
         text.SetColor(0.55, 0.0, 0.0)
         text.SetShadow(False)
+        text.SetBold(True)
+        text.SetItalic(True)
+        text.SetJustificationToLeft()
+        text.SetVerticalJustificationToCentered()
         labels = vtkActor2D()
         labels.SetMapper(mapper)
         labels.SetVisibility(self.contact_times)
@@ -266,7 +300,7 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         contacts = [paths[e.ball][n + k] for k, e in enumerate(events)]
         self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
         if self.contact_times:  # each contact's time beside its marker: the labelled points replaced in place
-            labelled = [(x, f" {e.time:.2f}s") for x, e in zip(contacts, events) if e.kind != "release"]
+            labelled = [(x, f"{self._label_pad}{e.time:.2f}s") for x, e in zip(contacts, events) if e.kind != "release"]
             points = pv.PolyData(np.array([x for x, _ in labelled]) if labelled else np.zeros((1, 3)) + 1e3)
             points.point_data["label"] = np.array([label for _, label in labelled] or [""])
             self.time_labels.copy_from(points)
@@ -330,7 +364,12 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             vertices = np.array(collider.wireframe(list(points))[0])
             actors = self.collider_actors[name]
             if type(collider).__name__ == "BoxCollider":
-                actors[0].user_matrix = box_matrix(points[0], points[1:])
+                matrix = box_matrix(points[0], points[1:])
+                actors[0].user_matrix = matrix
+                # the far faces culled: which are far flips with a left-handed set of face points
+                right_handed = bool(np.linalg.det(matrix[:3, :3]) > 0)
+                actors[0].prop.SetBackfaceCulling(right_handed)
+                actors[0].prop.SetFrontfaceCulling(not right_handed)
             else:
                 for actor, c in zip(actors, vertices):
                     actor.user_matrix = transform(c)
