@@ -106,7 +106,7 @@ def test_slider_and_keys(viewer):
     assert not torch.equal(viewer.scene.flatten(), edited)
     press(viewer, "r")
     assert torch.equal(viewer.scene.flatten(), edited)
-    panel = viewer.panel.GetText(2)
+    panel = viewer.panel.GetInput()
     assert "pin:ball@0.63" in panel and "last step" in panel
 
 

@@ -35,14 +35,16 @@ class _ViewerEdits:
             centre = self._ball_now(name)
             self.handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_ball(n, c), center=centre,
                                                      radius=ball.radius * 1.6, color="yellow",
-                                                     interaction_event="end", test_callback=False)
+                                                     interaction_event="end", test_callback=False,
+                                                     theta_resolution=16, phi_resolution=10)
         self.part_handles = {}
         for name, collider in self.scene.colliders.items():  # body parts are dragged by their colliders
             point = collider.points[0]
             centre = point.state(torch.tensor(self.time, dtype=D)).position.detach().tolist()
             self.part_handles[name] = p.add_sphere_widget(lambda c, n=name: self.drag_part(n, c), center=centre,
                                                           radius=collider.radius * 1.3, color="lightgreen",
-                                                          interaction_event="end", test_callback=False)
+                                                          interaction_event="end", test_callback=False,
+                                                          theta_resolution=16, phi_resolution=10)
         for key, fn in (("u", self.undo), ("r", self.redo), ("p", self.pin_selected), ("c", self.keep_next_contact),
                         ("g", self.grasp_next_contact), ("n", self.select_next_ball), ("space", self.toggle_play)):
             p.add_key_event(key, fn)

@@ -27,7 +27,7 @@ from torch import Tensor
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text renderer)
-from vtkmodules.vtkRenderingCore import vtkActor2D, vtkTextRenderer  # noqa: E402
+from vtkmodules.vtkRenderingCore import vtkActor2D, vtkTextActor, vtkTextRenderer  # noqa: E402
 from vtkmodules import vtkRenderingLabel  # noqa: E402
 
 from ..edit import Editor  # noqa: E402
@@ -111,6 +111,7 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         self.spin_markers = bool(spin_markers)
         self.bodies: dict[str, BodyMesh] = {}
         self.ghosts: dict[str, tuple[BodyMesh | StickMesh, object]] = {}  # (figure, the motion as it was)
+        self._ghosts_at: dict[str, float] = {}  # the time each ghost is posed at
         self.ghost_trails: dict[str, pv.PolyData] = {}
         self.collider_meshes: dict[str, dict[str, tuple[pv.PolyData, object]]] = {}
         self._trajectory = None
@@ -228,7 +229,17 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         labels.SetMapper(mapper)
         labels.SetVisibility(self.contact_times)
         p.add_actor(labels, name="contact_times", reset_camera=False)
-        self.panel = p.add_text("", position="upper_left", font_size=9, color="black", name="panel")
+        # a text actor in the upper left corner: VTK's corner annotation fits its font to the
+        # viewport by rendering a changed text many times (6-8 ms a frame whose panel changed on
+        # llvmpipe, and scrubbing changes the time line every frame; this one ~1 ms)
+        self.panel = vtkTextActor()
+        self.panel.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+        self.panel.SetPosition(0.005, 0.995)
+        style = self.panel.GetTextProperty()
+        style.SetFontSize(max(10, round(p.window_size[1] / 52)))
+        style.SetColor(0.0, 0.0, 0.0)
+        style.SetVerticalJustificationToTop()
+        p.add_actor(self.panel, name="panel", reset_camera=False)
 
     def meshes(self, t: float | None = None) -> dict[str, pv.PolyData]:
         """The scene at ``t`` (default: the viewer's time) as plain pyvista meshes, copies placed in
@@ -323,9 +334,10 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             bones[name] = torch.cat([frames.positions, frames.end_site_positions]).numpy()
             if name in self.bodies:
                 self.bodies[name].pose(frames.positions.numpy(), frames.rotations.numpy())
-            if name in self.ghosts:
+            if name in self.ghosts and self._ghosts_at.get(name) != self.time:  # (an edit leaves the ghost as it was)
                 figure, before = self.ghosts[name]
                 figure.pose_frames(before.kinematics(t, with_velocity=False))
+                self._ghosts_at[name] = self.time
             for cname, collider in self.scene.colliders.items():
                 if collider.points[0].motion is motion:  # a collider's points ride on one motion
                     joints = [p.joint for p in collider.points]
@@ -400,7 +412,7 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
                          + (f": {r.reason}" if r.reason else ""))
         if self.message:
             lines.append(self.message)
-        self.panel.SetText(2, "\n".join(lines))
+        self.panel.SetInput("\n".join(lines))
 
     # ------------------------------------------------------------------ output
     def render(self) -> np.ndarray:
