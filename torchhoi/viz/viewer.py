@@ -136,7 +136,10 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
     # ------------------------------------------------------------------ building
     def _build(self, ghost: bool) -> None:
         p = self.plotter
-        p.set_background("white", top="#dde4ee")
+        # one colour, the middle of the white-to-blue-grey gradient it was: VTK draws a gradient
+        # as a full-window pass before anything else, 6 ms a 1280x720 frame on llvmpipe (29-32
+        # against 34-36 fps scrubbing the juggling scene, side by side)
+        p.set_background("#eef2f6")
         start, end = self.scene.start_time, self.editor.t_end
         for name, plane in self.scene.planes.items():  # sized and placed by frame_camera
             mesh = plane_patch(plane.unit_normal().detach().numpy(), 0.0, np.zeros(3), 1.0)
