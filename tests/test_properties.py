@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 from sim_scenes import rig
 from torchhoi.edit import BallTarget, Editor, load_session, save_session
 from torchhoi.motion import BodyPart
-from torchhoi.sim import Ball, Plane, Scene, SphereCollider, replay, simulate
+from torchhoi.sim import Ball, Plane, Scene, SimulationError, SphereCollider, replay, simulate
 
 D = torch.float64
 HORIZON = 1.5
@@ -98,23 +98,10 @@ def describe(scene) -> str:
     return "\n".join(out)
 
 
-def _chatters_on_a_part(traj) -> bool:
-    """Whether a ball meets a collider three times at one instant (a ball the part pushes along
-    and overtakes: the known failure :func:`test_a_ball_the_sweep_pushes_along_is_refused_or_kept_outside`
-    tracks; such scenes are left out of the properties until it is fixed)."""
-    seen: dict = {}
-    for e in traj.detected:
-        if e.kind == "collider":
-            key = (e.ball, e.other, round(e.time, 9))
-            seen[key] = seen.get(key, 0) + 1
-    return any(n >= 3 for n in seen.values())
-
-
 def _check_scene(scene):
     note(describe(scene))
     traj = _simulated(scene)
     assume(traj is not None)
-    assume(not _chatters_on_a_part(traj))
     times = torch.linspace(0.0, HORIZON, 1501, dtype=D)
     assert _deepest(scene, traj, times) <= 1e-9
     with torch.no_grad():
@@ -196,11 +183,12 @@ def test_many_random_edits_keep_their_pins_and_round_trip_through_sessions(tmp_p
     _check_edit(scene, pin_time, lift, tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason="known (issue 18, physics that never falls through): a ball the sweeping "
-                   "sphere pushes along chatters three times at one instant, then the sphere overtakes it and it "
-                   "ends 0.135 m inside; the detector should refuse it ('pushed along by collider') or keep it out")
-def test_a_ball_the_sweep_pushes_along_is_refused_or_kept_outside():
-    """The reproducer the property test found (derandomised generation, 2026-12-17)."""
+def test_a_ball_settling_on_a_moving_part_is_refused_with_its_reason():
+    """The reproducer the property test found (derandomised generation, 2026-12-17): ball b2
+    falls on the sweeping sphere and bounces on it ever faster (0.684, 0.709, 0.7129, 0.71355 s,
+    then three impacts at one instant), after which the search lost it and the sphere carried it
+    0.135 m inside. A ball that leaves a part as it would stay on a plane (slower than the rest
+    speed, the gap curving back) is refused at that bounce, with its reason."""
     s = Scene()
     s.add_plane("floor", Plane(restitution=0.9428503067428746))
     speed, height = 2.112577566393479, 0.39016708953970936
@@ -214,6 +202,9 @@ def test_a_ball_the_sweep_pushes_along_is_refused_or_kept_outside():
                           radius=0.07983082017304266, restitution=0.7195237390460786))
     s.add_ball("b2", Ball([-0.300465171277705, 1.1694110126137456, 0.0], [0.0, 1.5745542825359475, 0.0],
                           radius=0.06622495349249963, restitution=0.5))
+    with pytest.raises(SimulationError, match=r"ball 'b2' is coming to rest on collider 'sweep' near t = 0\.709"):
+        simulate(s, HORIZON, max_events=2000)
+    assert _simulated(s) is None  # (what the properties discard, with this reason)
+    s.colliders["sweep"].restitution.data.fill_(1.0)  # livelier: it bounces on the sphere and off it, kept outside
     traj = _simulated(s)
-    if traj is not None:  # refused with its reason: fixed
-        assert _deepest(s, traj, torch.linspace(0.0, HORIZON, 1501, dtype=D)) <= 1e-9
+    assert traj is not None and _deepest(s, traj, torch.linspace(0.0, HORIZON, 1501, dtype=D)) <= 1e-9

@@ -12,7 +12,7 @@ from torch import Tensor
 from ..bodies import collider_points
 from ..contact import (ball_gap, ball_impulse, ball_normal, plane_gap, catch_offset, collider_contact, held_state, rest_projection,
                        resting_planes, surface_impulse)
-from ..contact.rest import TOUCH
+from ..contact.rest import TOUCH, joins_rest
 from ..flight import AirForces, ode_event, ode_flight
 from ..paths import PartPaths
 from .events import EventKind, _REFINE_STEP, _TIME_TIE, DetectedEvent, SegmentKind, SimulationError
@@ -264,6 +264,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
             else:
                 e = e_ball * float(self.colliders[cname].restitution.detach())
                 v_new, w_new = surface_impulse(v, seg.w, n, vq, radius, e, b.friction)
+                self._refuse_rest_on_part(ball, cname, idx, t, x, v_new, float(n @ (v_new - vq)))
                 segs[ball], rest_on = self._settle(ball, t, x, v_new, w_new)
                 return rest_on, ()
             return (), ()
@@ -277,6 +278,33 @@ class _Detector(_Search, _Refinement, _StoryCheck):
             segs[other], other_rest_on = self._settle(other, t, xo, vo_new, so.w)
             return rest_on, other_rest_on
         raise AssertionError(kind)
+
+    def _refuse_rest_on_part(self, ball: str, cname: str, idx: list[int], t: float, x: Tensor, v: Tensor,
+                             vn: float) -> None:
+        """Refuse a ball that leaves a moving part as it would stay on a plane: slowly
+        (``|g_dot| = |vn| <= rest_speed``, ``vn`` the relative normal speed after the impulse) with
+        the gap curving back (``g_ddot < 0``: :func:`~torchhoi.sim.contact.rest.joins_rest`, the
+        planes' rule, with the gap's curvature along the new flight for gravity's normal part,
+        which is a plane's). Its bounces would shrink ever faster (Zeno) below what the search
+        resolves, and the part would move into it: resting on a moving part is not modelled.
+        The curvature by forward differences of the exact gap (part paths, ballistic flight) over
+        ``h`` = 1 ms, only for the rare slow departures."""
+        if abs(vn) > self.rest_speed:
+            return
+        h = min(1e-3, (self.t_end - t) / 2)
+        if h < 1e-6:
+            return  # (no later contact is searched for)
+        gaps = []
+        for s in (0.0, h, 2 * h):
+            pos, vel = self._part_positions(t + s, idx)
+            xs = x + v * s + 0.5 * self.g * s * s
+            gaps.append(float(self._collider_gap(cname, xs[None], pos[None], vel[None])[0][0]))
+        curvature = (gaps[0] - 2 * gaps[1] + gaps[2]) / (h * h)
+        if joins_rest(vn, curvature, self.rest_speed):
+            raise SimulationError(f"ball {ball!r} is coming to rest on collider {cname!r} near t = {t:.4f} s (it "
+                                  f"leaves at {vn:.3g} m/s and the gap curves back at {curvature:.3g} m/s^2: its "
+                                  "bounces shrink ever faster): resting on a moving part is not modelled; add a "
+                                  "Grasp to carry it, or raise the restitution")
 
     def _rest_on(self, ball: str, x, v, hit: str | None = None) -> tuple[str, ...]:
         """The planes a ball at ``x`` with velocity ``v`` rests on (see :meth:`_settle`)."""
