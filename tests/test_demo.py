@@ -15,7 +15,8 @@ def iio_read(path):
 
 def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
     assert main(["demo", "kick", "--out", str(tmp_path)]) == 0
-    assert "kick:" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "kick:" in printed and "kept inside the data: ok" in printed
     report = json.loads((tmp_path / "report.json").read_text())
     kick = report["scenes"]["kick"]
     assert kick["max_residual"] <= 1e-6 and kick["accepted_steps"] == kick["edit_steps"] >= 1
@@ -23,12 +24,14 @@ def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
     for f in kick["files"]:
         assert (tmp_path / "kick" / f.split("/")[-1]).stat().st_size > 0
     names = {Path(f).name for f in kick["files"]}
-    assert {"after.mp4", "before_after.mp4", "after.gif", "before.gif", "onion.png", "contacts.png", "scene.npz"} <= names
+    assert {"after.mp4", "before_after.mp4", "after.gif", "before.gif", "onion.png", "contacts.png", "scene.npz",
+            "natural.mp4"} <= names
+    assert kick["natural"]["status"] == "ok" and kick["natural"]["naturalness"] <= kick["natural"]["data_range"]
     onion = iio_read(tmp_path / "kick" / "onion.png")
     assert onion.shape[:2] == (720, 1280) and onion.std() > 5  # the still with onion-skin frames, not blank
     assert "onion.png" in (tmp_path / "index.html").read_text()
     import imageio.v3 as iio
-    for movie in ("after.mp4", "before_after.mp4"):
+    for movie in ("after.mp4", "before_after.mp4", "natural.mp4"):
         meta = iio.immeta(tmp_path / "kick" / movie, plugin="pyav") if _has_pyav() else \
             iio.immeta(tmp_path / "kick" / movie)
         frame = iio.imread(tmp_path / "kick" / movie, index=10)
@@ -47,6 +50,17 @@ def test_every_scripted_session_ends_with_its_constraints_satisfied(tmp_path):
     for name, r in report["scenes"].items():
         assert r["max_residual"] <= 1e-6, name
         assert r["accepted_steps"] == r["edit_steps"], name
+    # each session with a person again, kept inside the data: where it finishes, every constraint
+    # holds and every joint is inside the data's range, beside what the spline session gives
+    kept = {name: r["natural"] for name, r in report["scenes"].items() if "natural" in r}
+    assert set(kept) == {"baseball", "kick", "juggling", "passing", "soccer"}  # (paddles: no person)
+    for name, n in kept.items():
+        assert n["status"] == "ok" or n["status"].startswith("stopped: "), (name, n["status"])
+        if n["status"] == "ok":
+            assert n["max_residual"] <= 1e-8 and n["naturalness"] <= n["data_range"] == torchhoi.motion.DATA_RANGE, name
+            assert n["max_joint_change_deg"] > 0, name
+    assert {n for n, r in kept.items() if r["status"] == "ok"} >= {"baseball", "kick", "passing", "soccer"}
+    assert kept["soccer"]["naturalness_spline"] > kept["soccer"]["data_range"]  # the plain session leaves it
     assert main(["demo", "nosuch", "--out", str(tmp_path)]) == 2
 
 

@@ -95,3 +95,18 @@ def test_a_170_degree_arm_swing_scores_above_the_data():
     report = naturalness(motion)
     assert report.score > DATA_RANGE
     assert {"RightArm"} <= {j for j, _, _ in report.outside}
+
+
+def test_the_largest_joint_change_of_an_edit_in_closed_form():
+    import torchhoi
+    from torchhoi.motion import SplineMotion, max_joint_change_deg
+
+    skeleton, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
+                                       drop_first_frame=True)
+    clip = clip.trimmed(0, 61)
+    before = SplineMotion.fit(skeleton, clip)
+    dofs = clip.dofs.clone()
+    dofs[:, skeleton.dof_index("LeftForeArm", "Zrotation")] += 0.5  # one more rotation about one axis
+    after = SplineMotion.fit(skeleton, type(clip)(dofs, clip.frame_time))
+    assert max_joint_change_deg(before, after) == pytest.approx(28.6479, abs=1e-3)
+    assert max_joint_change_deg(before, before) < 1e-5

@@ -109,20 +109,3 @@ def test_ab_step_compares_a_commit_with_the_working_tree_in_one_process():
     assert out["ref"]["median_ms"] > 0 and out["tree"]["median_ms"] > 0
     assert out["ratio_tree_over_ref"] == pytest.approx(out["tree"]["median_ms"] / out["ref"]["median_ms"], rel=1e-2)
     assert "torchhoi_ref" in sys.modules and sys.modules["torchhoi_ref"].__file__ != sys.modules["torchhoi"].__file__
-
-
-def test_the_prior_bench_measures_a_joint_change_in_closed_form():
-    import prior_bench
-
-    import torchhoi
-    from torchhoi.motion import SplineMotion
-
-    skeleton, clip = torchhoi.read_bvh(torchhoi.data.path("cmu_02_02_walk.bvh"), scale=torchhoi.CMU_UNIT,
-                                       drop_first_frame=True)
-    clip = clip.trimmed(0, 61)
-    before = SplineMotion.fit(skeleton, clip)
-    dofs = clip.dofs.clone()
-    dofs[:, skeleton.dof_index("LeftForeArm", "Zrotation")] += 0.5  # one more rotation about one axis
-    after = SplineMotion.fit(skeleton, type(clip)(dofs, clip.frame_time))
-    assert prior_bench.max_joint_change_deg(before, after) == pytest.approx(28.6479, abs=1e-3)
-    assert prior_bench.max_joint_change_deg(before, before) < 1e-5

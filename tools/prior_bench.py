@@ -19,34 +19,18 @@
 from __future__ import annotations
 
 import copy
-import math
 import statistics
 import time
 
 import torch
 
 from torchhoi.edit import Editor, PartTarget, stay_natural
-from torchhoi.motion import DATA_RANGE, BodyPart, load_prior, naturalness
-from torchhoi.rotations import matrix_to_rotvec
+from torchhoi.motion import DATA_RANGE, BodyPart, load_prior, max_joint_change_deg, naturalness
 from torchhoi.scenes import SCENES
 from torchhoi.scenes.through_prior import through_prior
 
 D = torch.float64
 SESSIONS = ("juggling", "soccer", "baseball")
-
-
-def _relative_rotations(motion, times):
-    with torch.no_grad():
-        child = [j for j, p in enumerate(motion.skeleton.parents.tolist()) if p >= 0]
-        return motion.skeleton.local_rotations(motion(times).to(D), child)  # (as naturalness reads them)
-
-
-def max_joint_change_deg(before, after) -> float:
-    """The largest angle (degrees) between a joint's parent-relative rotation in ``before`` and in
-    ``after``, over joints and frames at 120 fps."""
-    times = before.times(120.0)
-    a, b = _relative_rotations(before, times), _relative_rotations(after, times)
-    return math.degrees(float(matrix_to_rotvec(a.transpose(-1, -2) @ b).norm(dim=-1).max()))
 
 
 def _session(name: str, prior, with_prior: bool, natural: bool = False) -> dict:

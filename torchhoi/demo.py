@@ -10,9 +10,17 @@ character's edited motion as BVH, the balls and events as CSV, the scene as NPZ;
 ``max_residual``, ``edit_steps``, ``step_ms_median``, the framing of the after movie, the files)
 and ``index.html``, a page with the videos, the timelines and the numbers. Headless; shows
 progress; Ctrl-C during a movie keeps the frames rendered.
+
+With ``natural`` (the default), each scene with a person runs its session a second time kept
+inside the data (:func:`~torchhoi.edit.stay_natural`: every joint's angle, speed and acceleration
+within the shipped clips' ranges, as inequalities of the edit) and writes ``natural.mp4`` (that
+edit with the input as a ghost) where the session finishes; the report's ``natural`` says how the
+two compare (:func:`~torchhoi.motion.naturalness`' score, 1 = the data's range, and the largest
+joint change from the input, :func:`~torchhoi.motion.max_joint_change_deg`) or where it stopped.
 """
 from __future__ import annotations
 
+import copy
 import html
 import json
 import os
@@ -22,7 +30,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .edit import Editor, export_balls_csv, export_bvh, export_events_csv, export_npz
+from .edit import EditError, Editor, export_balls_csv, export_bvh, export_events_csv, export_npz, stay_natural
+from .motion import DATA_RANGE, max_joint_change_deg, naturalness
 from .scenes import SCENES
 
 __all__ = ["run_demo", "write_index"]
@@ -32,9 +41,59 @@ def _count_contacts(editor: Editor) -> int:
     return sum(kind in ("collider", "catch", "ball") for kind, _, _ in editor.trajectory().signature)
 
 
+def _worst(scores: dict) -> float:
+    return max(s.score for s in scores.values())
+
+
+def _natural_session(name: str, inputs: dict, edited: dict, folder: Path, *, video: bool, fps: float,
+                     size: tuple[int, int], progress: bool) -> dict | None:
+    """The scene's session again, kept inside the data, beside the plain one (``edited``: its
+    characters after it); None for a scene without a person (no joint with a data range)."""
+    entry = SCENES[name]
+    editor = Editor(entry.build(), entry.horizon)
+    added = stay_natural(editor)
+    if not added:
+        return None
+    viewer = None
+    if video:  # made before the session: its ghost is the input
+        from .viz import Viewer, export_movie
+
+        viewer = Viewer(editor, off_screen=True, interactive=False, window_size=size, panel=False)
+    try:
+        began = time.perf_counter()
+        try:
+            entry.script(editor)
+            status = "ok"
+        except EditError as exc:  # a session that cannot stay inside the data stops: said, not hidden
+            status = f"stopped: {exc}"
+        seconds = time.perf_counter() - began
+        people = [c for c in editor.scene.characters if f"natural_{c}" in added]
+        result = {
+            "constraints": added, "status": status, "seconds": seconds,
+            "max_residual": max((abs(float(v)) for v in editor.residuals().values()), default=0.0),
+            "naturalness_input": _worst({c: naturalness(inputs[c]) for c in people}),
+            "naturalness_spline": _worst({c: naturalness(edited[c]) for c in people}),
+            "naturalness": _worst({c: naturalness(editor.scene.characters[c]) for c in people}),
+            "data_range": DATA_RANGE,
+            "max_joint_change_deg_spline": max(max_joint_change_deg(inputs[c], edited[c]) for c in people),
+            "max_joint_change_deg": max(max_joint_change_deg(inputs[c], editor.scene.characters[c]) for c in people),
+            "files": [],
+        }
+        if viewer is not None and status == "ok":
+            viewer.refresh()
+            viewer.frame_camera()
+            export_movie(viewer, folder / "natural.mp4", fps=fps, progress=progress)
+            result["files"].append(str(folder / "natural.mp4"))
+    finally:
+        if viewer is not None:
+            viewer.close()
+    return result
+
+
 def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: float = 30.0, width: int = 1280,
-             height: int = 720, preview_fps: float = 12.0, progress: bool = True) -> dict:
-    """Run the demo for ``names`` (default: every built-in scene) into ``out``; returns the report."""
+             height: int = 720, preview_fps: float = 12.0, progress: bool = True, natural: bool = True) -> dict:
+    """Run the demo for ``names`` (default: every built-in scene) into ``out``; returns the report.
+    ``natural``: also run each session with a person kept inside the data (the module docstring)."""
     names = list(SCENES) if not names else names
     unknown = [n for n in names if n not in SCENES]
     if unknown:
@@ -46,6 +105,7 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
         folder = out / name
         folder.mkdir(exist_ok=True)
         editor = Editor(entry.build(), entry.horizon)
+        inputs = {c: copy.deepcopy(m) for c, m in editor.scene.characters.items()}
         before = list(editor.trajectory().events)
         files: list[str] = []
         viewer = None
@@ -111,6 +171,12 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
             "framing": framing,
             "files": files,
         }
+        if natural:
+            kept = _natural_session(name, inputs, editor.scene.characters, folder, video=video, fps=fps,
+                                    size=(width, height), progress=progress)
+            if kept is not None:
+                report["scenes"][name]["natural"] = kept
+                files += kept["files"]
     path = out / "report.json"
     path.write_text(json.dumps(report, indent=2))
     report["report"] = str(path)
@@ -151,6 +217,23 @@ def write_index(out: Path, report: dict) -> Path:
                                f"{r['step_ms_median']:.0f} ms")]
         parts.append("<table>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>"
                                          for k, v in rows) + "</table>")
+        if "natural" in r:
+            n = r["natural"]
+            parts.append("<h3>the same session kept inside the data</h3><p>Every joint's angle, speed and "
+                         "acceleration held within the shipped clips' ranges as inequalities of the edit "
+                         "(<code>stay_natural</code>); the input as a ghost.</p>")
+            found = [f for f in n["files"] if f.endswith("natural.mp4")]
+            if found:
+                parts.append(f"<video controls loop muted src=\"{rel(found[0])}\"></video>")
+            nat = [("session", n["status"]),
+                   ("naturalness (1 = the data's range)", f"input {n['naturalness_input']:.3f}, spline session "
+                                                          f"{n['naturalness_spline']:.3f}, kept inside "
+                                                          f"{n['naturalness']:.3f}"),
+                   ("largest joint change from the input", f"spline session {n['max_joint_change_deg_spline']:.1f} "
+                                                           f"deg, kept inside {n['max_joint_change_deg']:.1f} deg"),
+                   ("largest residual", f"{n['max_residual']:.2e}"), ("time", f"{n['seconds']:.1f} s")]
+            parts.append("<table>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>"
+                                             for k, v in nat) + "</table>")
         parts.append("<p>files: " + ", ".join(f"<a href=\"{rel(f)}\">{html.escape(Path(f).name)}</a>"
                                                 for f in files) + "</p>")
     parts.append("</body></html>")

@@ -6,7 +6,7 @@ from .body_part import BodyPart, BodyPartState, body_part_states
 from .key_poses import key_pose_clip, key_pose_motion
 from .foot_skating import FootSkating, FootSkatingCleanup, foot_parts, measure_foot_skating, remove_foot_skating
 from .latent_motion import LatentMotion, code_metric, fit_latent
-from .naturalness import DATA_RANGE, JOINT_RANGES, Naturalness, joint_motion, naturalness
+from .naturalness import DATA_RANGE, JOINT_RANGES, Naturalness, joint_motion, max_joint_change_deg, naturalness
 from .pose_prior import PosePrior, load_prior
 from .prior import DecoderMotion, TimeRangeWarning, pullback_metric
 from .prior_training import PoseData, heldout_error, pose_data, train_pose_prior
@@ -46,6 +46,7 @@ __all__ = [
     "key_pose_motion",
     "load_prior",
     "match_branches",
+    "max_joint_change_deg",
     "measure_foot_skating",
     "naturalness",
     "pose_data",

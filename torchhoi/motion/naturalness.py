@@ -25,6 +25,7 @@ into it (a pose prior trained on five clips finds poses of any other activity un
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,8 +38,8 @@ from .base import MotionModel
 from .foot_skating import foot_parts, measure_foot_skating
 from .pose_prior import PosePrior
 
-__all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "naturalness", "relative_rotations",
-           "rotation_statistics"]
+__all__ = ["DATA_RANGE", "JOINT_RANGES", "Naturalness", "joint_motion", "max_joint_change_deg", "naturalness",
+           "relative_rotations", "rotation_statistics"]
 
 _RANGES_FILE = Path(__file__).resolve().parent.parent / "data" / "joint_ranges.json"
 #: ``{joint name: {"angle": rad, "speed": rad/s, "acceleration": rad/s^2}}`` from the shipped clips
@@ -76,6 +77,26 @@ def relative_rotations(skeleton: Skeleton, frames) -> tuple[list[int], Tensor]:
     child = [j for j, p in enumerate(parents) if p >= 0]
     R = frames.rotations
     return child, R[:, [parents[j] for j in child]].transpose(-1, -2) @ R[:, child]
+
+
+def max_joint_change_deg(before: MotionModel, after: MotionModel, *, fps: float = 120.0) -> float:
+    """How far an edit turned a joint: the largest angle (degrees) between a joint's rotation
+    relative to its parent in ``before`` and in ``after`` (the same skeleton), over the joints
+    with a parent and ``before``'s frames at ``fps`` (the local rotations naturalness reads).
+
+    >>> import copy, torch
+    >>> import torchhoi
+    >>> motion = torchhoi.scenes.SCENES["kick"].build().characters["kicker"]
+    >>> turned = copy.deepcopy(motion)
+    >>> max_joint_change_deg(motion, turned)
+    0.0
+    """
+    with torch.no_grad():
+        times = before.times(fps)
+        child = [j for j, p in enumerate(before.skeleton.parents.tolist()) if p >= 0]
+        a = before.skeleton.local_rotations(before(times).double(), child)
+        b = after.skeleton.local_rotations(after(times).double(), child)
+        return math.degrees(float(matrix_to_rotvec(a.transpose(-1, -2) @ b).norm(dim=-1).max()))
 
 
 @dataclass(frozen=True)
