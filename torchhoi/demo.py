@@ -225,12 +225,14 @@ def write_index(out: Path, report: dict) -> Path:
             found = [f for f in n["files"] if f.endswith("natural.mp4")]
             if found:
                 parts.append(f"<video controls loop muted src=\"{rel(found[0])}\"></video>")
+            where = "" if n["status"] == "ok" else " (where it stopped)"
             nat = [("session", n["status"]),
                    ("naturalness (1 = the data's range)", f"input {n['naturalness_input']:.3f}, spline session "
                                                           f"{n['naturalness_spline']:.3f}, kept inside "
-                                                          f"{n['naturalness']:.3f}"),
+                                                          f"{n['naturalness']:.3f}{where}"),
                    ("largest joint change from the input", f"spline session {n['max_joint_change_deg_spline']:.1f} "
-                                                           f"deg, kept inside {n['max_joint_change_deg']:.1f} deg"),
+                                                           f"deg, kept inside {n['max_joint_change_deg']:.1f} deg"
+                                                           f"{where}"),
                    ("largest residual", f"{n['max_residual']:.2e}"), ("time", f"{n['seconds']:.1f} s")]
             parts.append("<table>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>"
                                              for k, v in nat) + "</table>")

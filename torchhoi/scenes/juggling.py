@@ -198,7 +198,7 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
             break  # it misses: nothing to catch
         again = next((r for b, _, r, _, _ in plan[j + 1:] if b == ball), None)
         _make_catch(editor, f"catch_{j}_{ball}", ball, catcher, until=again,
-                    failure=f"throw {j}: {ball} did not reach the {catcher} at {catch} s")
+                    failure=f"throw {j}: {ball} did not reach the {catcher} at {catch:.3f} s")
     return reports
 
 
