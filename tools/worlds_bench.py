@@ -6,6 +6,9 @@ readout the first landing's x (the example's loss); ``juggling``, the finished j
 with each of its three throws' release times moved within +-10 ms, the readout the three balls'
 positions at seven times. For each batch size ``B``:
 
+Each time is the median of three calls (one call can carry a garbage collection of the previous
+batch's objects, 40-80 ms at B = 256, and which call took it moved between runs).
+
 * ``worlds_per_s_value``: ``B`` / the time of :func:`~torchhoi.sim.simulate_batch` without
   gradients; ``worlds_per_s_grad``: with the readouts' sum's ``backward()`` into the world
   tensors (and the scene's shared parameters); both as a training loop's next step calls it (the
@@ -27,6 +30,7 @@ the batch's differences from the float64 loop at the same (rounded) values.
 from __future__ import annotations
 
 import resource
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -100,8 +104,19 @@ def _loop(scene, worlds: dict, readout, t_end: float):
     return torch.stack(values), {k: torch.stack(g) for k, g in grads.items()}, seconds
 
 
+def _median_s(fn, repeats: int) -> float:
+    """The median seconds of ``repeats`` calls of ``fn`` (one call can take a garbage collection of
+    the previous batch's objects: 40-80 ms at B = 256, which moved from call to call between runs)."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
 def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, dtype: str = "float64",
-                 device: str = "cpu", loop_worlds: int = 16, check: int = 16, seed: int = 0) -> dict:
+                 device: str = "cpu", loop_worlds: int = 16, check: int = 16, seed: int = 0, repeats: int = 3) -> dict:
     """The rows described in the module docstring for one workload."""
     if dtype not in ("float64", "float32"):
         raise SystemExit(f"dtype must be float64 or float32, got {dtype!r}")
@@ -117,20 +132,26 @@ def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, d
     _, _, loop_s = _loop(scene, loop_worlds_data, readout, t_end)
     for B in batches or DEFAULT_BATCHES[workload]:
         worlds = {k: v.to(device=device, dtype=kind) for k, v in make(B, generator).items()}
-        _LAST_STORIES.clear()  # cold: no stories from an earlier call to try first
-        leaves = {k: v.clone().requires_grad_() for k, v in worlds.items()}
-        start = time.perf_counter()
-        simulate_batch(scene, leaves, readout, t_end).values.sum().backward()
-        cold_s = time.perf_counter() - start
-        start = time.perf_counter()
-        with torch.no_grad():
-            simulate_batch(scene, worlds, readout, t_end)
-        value_s = time.perf_counter() - start
-        leaves = {k: v.clone().requires_grad_() for k, v in worlds.items()}
-        start = time.perf_counter()
-        batch = simulate_batch(scene, leaves, readout, t_end)
-        batch.values.sum().backward()
-        grad_s = time.perf_counter() - start
+
+        def cold():
+            _LAST_STORIES.clear()  # cold: no stories from an earlier call to try first
+            leaves = {k: v.clone().requires_grad_() for k, v in worlds.items()}
+            simulate_batch(scene, leaves, readout, t_end).values.sum().backward()
+
+        def value():
+            with torch.no_grad():
+                simulate_batch(scene, worlds, readout, t_end)
+
+        def grad():
+            leaves = {k: v.clone().requires_grad_() for k, v in worlds.items()}
+            batch = simulate_batch(scene, leaves, readout, t_end)
+            batch.values.sum().backward()
+            return batch, leaves
+
+        cold_s = _median_s(cold, repeats)
+        value_s = _median_s(value, repeats)
+        grad_s = _median_s(grad, repeats)
+        batch, leaves = grad()
         n = min(B, check)
         values, grads, _ = _loop(scene, {k: v[:n] for k, v in worlds.items()}, readout, t_end)
         err = float((batch.values.detach()[:n] - values).abs().max())

@@ -125,6 +125,13 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
         return torch.func.vmap(lambda v, t: call_with(scene, dict(zip(names, v)), arrays, t, frames))(vals, T)
 
     T = torch.tensor([e.time for e in story], dtype=torch.float64).expand(W, E).clone()
+    for k, e in enumerate(story):  # a release from the start is at its grasp's time: each world's own
+        grasp = scene.grasps[e.other] if e.kind == EventKind.RELEASE else None
+        if grasp is not None and grasp.held_from_start:
+            # (the replay Taylor-extends the hand's state from the given time to the release, so a
+            # world whose release moved 50 ms took a pass more to land on its later roots)
+            moved_by = values.get(f"grasps.{e.other}.release_time")
+            T[:, k] = moved_by.reshape(W).to(T) if moved_by is not None else grasp.release_time.detach().to(T)
     moved = torch.full((W,), math.inf, dtype=torch.float64)
     store: dict[str, np.ndarray] = {}
     active = torch.arange(W)
