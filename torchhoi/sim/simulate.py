@@ -176,9 +176,14 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
     # (the rest decisions) and the gap's rate at t* (approaching impacts: < 0; 0 where no gap)
     impulse_velocities: list[dict[str, Tensor]] = []
     gap_rates: list[Tensor] = []
+    # each event's time step from the t* it started from (detached): a Newton step, a release's
+    # distance from its given time (its hand's state is Taylor-extended over it), 0 for a rest;
+    # every one ~0 is the replay at its fixed point (the many-worlds tracker's convergence test)
+    steps: list[Tensor] = []
     for e, t_star in zip(detected, times.unbind(-1)):
         impulse_velocities.append({})
         gap_rates.append(torch.zeros_like(t_star))
+        steps.append(torch.zeros_like(t_star))
         seg = current[e.ball]
         ball = scene.balls[e.ball]
         if e.kind == "release":
@@ -186,6 +191,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
             t_r = grasp.release_time if grasp.held_from_start else catch_time[e.other] + grasp.hold
             point = seg.point
             state = _point_at(parts, point, slot_of[id(e)], t_r - t_star)
+            steps[-1] = (t_r - t_star).detach()
             x, v = held_state(state.position, state.rotation, state.velocity, state.angular_velocity, seg.offset)
             begin(e.ball, free(e.ball, t_r, x, v, state.angular_velocity, orientation_at(seg, t_r, state.rotation)))
             events.append(Event(t_r, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
@@ -243,6 +249,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
 
         gap_rates[-1] = gap_dot.detach()
         t_c = t_star - gap / gap_dot.detach()  # the implicit-function Newton step
+        steps[-1] = (t_c - t_star).detach()
         x, v = at_contact(seg, x_s, v_s, t_c)
         e_ball = ball.restitution
         q_c = orientation_at(seg, t_c) if seg.kind != SegmentKind.HELD else None
@@ -278,7 +285,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
                                 other_after=(xo, vo_new), other_before=(xo, vo)))
     trajectory = Trajectory(scene, events, segments, list(detected), t_end)
-    trajectory._impulse_velocities, trajectory._gap_rates = impulse_velocities, gap_rates
+    trajectory._impulse_velocities, trajectory._gap_rates, trajectory._steps = impulse_velocities, gap_rates, steps
     return trajectory
 
 

@@ -5,9 +5,11 @@ For all worlds together (``torch.func.vmap`` over the worlds' parameter values, 
 
 1. **Times.** The differentiable replay (:func:`~torchhoi.sim.simulate.replay`) is one Newton
    step on every event's gap, ``t_c = t* - g / g_dot``, and (``exact_planes``) puts every bounce
-   on a plane at its flight's closed-form root; replaying at ``t* <- t_c`` until the times settle
-   (quadratic convergence) puts every event on its root in every world: the physics' own
-   definitions, no second refinement.
+   on a plane at its flight's closed-form root; replaying at ``t* <- t_c`` until no event's step
+   moves its time by more than ``_CONVERGED`` (quadratic convergence; a plane bounce's step is
+   from its root, whatever time it was given) puts every event on its root in every world: the
+   physics' own definitions, no second refinement. A release from the start begins at the
+   world's own release time, so a story of releases and bounces is on its roots in one replay.
 2. **The story check**, per world, on the replayed values: the events in story order within the
    horizon, each impact approaching (``g_dot < 0``), no bounce that would come to rest
    (``|n . v+| <= rest_speed`` on a touched plane: a resting story is detected per world), the
@@ -104,6 +106,7 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
             out["vi"] = torch.stack([impulses[k].get(e.ball, zero) for k, e in enumerate(ev)])
             out["ovi"] = torch.stack([impulses[k].get(e.other, zero) for k, e in enumerate(ev)])
             out["rates"] = torch.stack(traj._gap_rates)  # the replay's own g_dot at each event
+            out["steps"] = torch.stack(traj._steps)  # and its time step from the t* it started from
         segs = [(b, k, s) for b, line in traj.segments.items() for k, s in enumerate(line)]
         layout["segments"] = [(b, k, s.kind) for b, k, s in segs]
         out["t0"] = torch.stack([s.t0 for _, _, s in segs])
@@ -138,7 +141,9 @@ def follow_story(scene, story: list[DetectedEvent], values: dict[str, Tensor], t
     with torch.no_grad():
         for k in range(_PASSES):  # Newton steps until they move no time by more than _CONVERGED
             out = run(tuple(v[active] for v in vals), T[active], k == 0)  # (the part paths once)
-            step = (out["t"] - T[active]).abs().amax(-1) if E else torch.zeros(active.numel(), dtype=torch.float64)
+            # converged where no event's step moves it (a bounce on a plane starts at its flight's
+            # closed-form root, not at the time given for it: that time is not measured)
+            step = out["steps"].abs().amax(-1) if E else torch.zeros(active.numel(), dtype=torch.float64)
             moved[active] = torch.nan_to_num(step, nan=math.inf)
             T[active] = out["t"] if E else T[active]
             for name, value in out.items():  # every world's values at its last replay
