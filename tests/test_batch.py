@@ -214,6 +214,27 @@ def test_story_followed_in_many_worlds_matches_each_worlds_detection():
     assert ok.any() and not ok.all()
 
 
+def test_a_story_of_a_release_and_bounces_is_on_its_roots_in_one_replay(monkeypatch):
+    """Each world starts from its own release time and a bounce's step is from its flight's own
+    root, so the worlds of a throw's story need one replay (a second only where a step moved a
+    time), and the times are those each world's own detection finds."""
+    from torchhoi._functional import call_with
+    from torchhoi.sim.detect import detect_events
+    from torchhoi.sim.detect.worlds import follow_story
+    scene = make_throw(0.45)
+    story = detect_events(scene, 2.5, exact=False)
+    rel = 0.45 + torch.linspace(-0.02, 0.02, 5, dtype=D)  # (a story all five worlds tell)
+    simulate_module = sys.modules["torchhoi.sim.simulate"]  # (torchhoi.sim.simulate is the function)
+    calls = []
+    replay = simulate_module._replay
+    monkeypatch.setattr(simulate_module, "_replay", lambda *a, **k: calls.append(1) or replay(*a, **k))
+    ok, times = follow_story(scene, story, {"grasps.throw.release_time": rel}, 2.5, grid_dt=1 / 240, rest_speed=0.02)
+    assert ok.all() and len(calls) == 1  # (under vmap: one call for all worlds)
+    for w in range(5):
+        own = call_with(scene, {"grasps.throw.release_time": rel[w]}, lambda: detect_events(scene, 2.5, exact=False))
+        assert np.abs(times[w] - [e.time for e in own]).max() < 1e-12
+
+
 def test_worlds_benchmark_reports_every_key_on_a_small_batch():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
     from worlds_bench import bench_worlds
