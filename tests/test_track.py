@@ -399,3 +399,56 @@ def test_the_pair_check_refuses_balls_passing_through_each_other():
             finally:
                 story_check.pairs_blocked = blocked
     assert results == [True, False] and seen[0] == set() and seen[1] == pair
+
+
+def _near_pairs_every_pair(p, lo, hi, places, collides):
+    """The oracle for the broad phase: every pair of places of every world compared at once."""
+    import numpy as np
+    W, P = places.shape
+    there = places >= 0
+    at = np.where(there, places, 0)
+    L, H, t0, t1, r = lo[at], hi[at], p.t0[at], p.t1[at], p.radius[at]
+    reach = (r[:, :, None] + r[:, None, :])[..., None]
+    apart = ((L[:, :, None] - H[:, None, :] > reach) | (L[:, None, :] - H[:, :, None] > reach)).any(-1)
+    near = ~apart & (np.maximum(t0[:, :, None], t0[:, None, :]) < np.minimum(t1[:, :, None], t1[:, None, :])) & \
+        there[:, :, None] & there[:, None, :]
+    ball = [p.ball[at[np.argmax(there[:, i]), i]] for i in range(P)]
+    meet = np.zeros((P, P), dtype=bool)
+    for i, j in zip(*np.nonzero(np.triu(near.any(0), 1))):
+        meet[i, j] = ball[i] != ball[j] and collides(ball[i], ball[j])
+    w, i, j = np.nonzero(near & meet[None])
+    return places[w, i], places[w, j]
+
+
+def test_the_sweep_and_prune_broad_phase_finds_exactly_the_pairs_of_comparing_every_pair():
+    """near_pairs sorts the pieces by world and lower x and pairs each with those whose lower x is
+    within its reach; the pairs (and their order) are those of comparing every pair of places,
+    over worlds with places left empty, a pair of balls that does not collide, pieces of one
+    ball, touching boxes and unbounded ones."""
+    import numpy as np
+    from torchhoi.sim.detect.piece_checks import Pieces, near_pairs
+    rng = np.random.default_rng(0)
+    for W, P in ((1, 300), (5, 60), (3, 1), (2, 2)):
+        balls = [f"b{rng.integers(0, 12)}" for _ in range(P)]
+        K = W * P
+        places = np.arange(K).reshape(W, P)
+        places[rng.random((W, P)) < 0.15] = -1
+        centre = rng.uniform(-1.0, 1.0, (K, 3))
+        size = rng.uniform(0.0, 0.3, (K, 3))
+        lo, hi = centre - size, centre + size
+        if K > 10:
+            lo[3, 0], hi[7, 2] = -np.inf, np.inf  # an unbounded box
+            lo[5], hi[5] = hi[4] + 0.08, hi[4] + 0.5  # within two radii of another (radius 0.04 each)
+        t0 = rng.uniform(0.0, 1.0, K)
+        pieces = Pieces([balls[q % P] for q in range(K)], np.repeat(np.arange(W), P), t0,
+                        t0 + rng.uniform(0.0, 0.5, K), *(np.zeros((K, 3)),) * 3, np.zeros(K), np.full(K, 0.04),
+                        [None] * K, [None] * K, [None] * K, [()] * K)
+
+        def collides(a, b):
+            return {a, b} != {"b1", "b2"}
+
+        got = near_pairs(pieces, lo, hi, places, collides)
+        want = _near_pairs_every_pair(pieces, lo, hi, places, collides)
+        assert got[0].tolist() == want[0].tolist() and got[1].tolist() == want[1].tolist(), (W, P)
+        if K > 10:
+            assert want[0].size > 0

@@ -149,21 +149,54 @@ def near_pairs(p: Pieces, lo: np.ndarray, hi: np.ndarray, places: np.ndarray, co
     """The pairs ``(A, B)`` of pieces (of different balls of one world that collide) whose bounds
     ``lo``/``hi`` ``(K, 3)`` over overlapping windows come within their radii (the broad phase).
     ``places`` ``(W, P)``: each world's pieces in one layout (a place holds the same ball in
-    every world; -1: none there), so that the worlds are compared place by place at once (one
-    scene: ``arange(K)[None]``)."""
+    every world; -1: none there); pairs are returned ordered by world, then by the two places
+    (the lower first). One scene: ``arange(K)[None]``.
+
+    Sweep and prune: every piece that is there, sorted by world and then by its box's lower x;
+    each is paired only with those after it in that order whose lower x is within its upper x plus
+    the largest reach (any pair within reach on x is one of them: the one sorted first is the
+    anchor), and those candidates are tested on all three axes and their windows. Comparing every
+    pair of places instead cost 96 ms a story check for the 64-ball box's 965 pieces."""
     W, P = places.shape
-    there = places >= 0
-    at = np.where(there, places, 0)
-    L, H, t0, t1, r = lo[at], hi[at], p.t0[at], p.t1[at], p.radius[at]
-    reach = (r[:, :, None] + r[:, None, :])[..., None]
-    apart = ((L[:, :, None] - H[:, None, :] > reach) | (L[:, None, :] - H[:, :, None] > reach)).any(-1)
-    near = ~apart & (np.maximum(t0[:, :, None], t0[:, None, :]) < np.minimum(t1[:, :, None], t1[:, None, :])) & \
-        there[:, :, None] & there[:, None, :]
-    ball = [p.ball[at[np.argmax(there[:, i]), i]] for i in range(P)]
-    meet = np.zeros((P, P), dtype=bool)
-    for i, j in zip(*np.nonzero(np.triu(near.any(0), 1))):
-        meet[i, j] = ball[i] != ball[j] and collides(ball[i], ball[j])
-    w, i, j = np.nonzero(near & meet[None])
+    world, place = np.nonzero(places >= 0)
+    empty = np.zeros(0, dtype=places.dtype)
+    if world.size < 2:
+        return empty, empty
+    k = places[world, place]
+    L, H, r = lo[k].astype(float), hi[k].astype(float), p.radius[k].astype(float)
+    reach_max = 2.0 * float(r.max())
+    finite = np.isfinite(L) & np.isfinite(H)
+    low = float(L[finite].min()) if finite.any() else 0.0
+    high = float(H[finite].max()) if finite.any() else 0.0
+    pad = reach_max + 1.0
+    L, H = np.clip(L, low - pad, high + pad), np.clip(H, low - pad, high + pad)  # (an unbounded box meets all)
+    stride = (high - low) + 4.0 * pad  # worlds apart on the sort key: no window reaches the next world
+    key = world * stride + L[:, 0]
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    end = np.searchsorted(key, world[order] * stride + H[order, 0] + reach_max, side="right")
+    counts = np.maximum(end - np.arange(order.size) - 1, 0)
+    anchor = np.repeat(np.arange(order.size), counts)
+    first = np.repeat(np.arange(order.size) + 1 - (np.cumsum(counts) - counts), counts)
+    a, b = order[anchor], order[first + np.arange(anchor.size)]
+    reach = (r[a] + r[b])[:, None]
+    near = (world[a] == world[b]) & ~((L[a] - H[b] > reach) | (L[b] - H[a] > reach)).any(-1) & \
+        (np.maximum(p.t0[k[a]], p.t0[k[b]]) < np.minimum(p.t1[k[a]], p.t1[k[b]]))
+    a, b = a[near], b[near]
+    names = sorted({p.ball[x] for x in k.tolist()})
+    index = {name: n for n, name in enumerate(names)}
+    ball = np.array([index[p.ball[x]] for x in k.tolist()])
+    pair = ball[a] * len(names) + ball[b]
+    unique, back = np.unique(pair, return_inverse=True)
+    meets = np.array([names[u // len(names)] != names[u % len(names)] and bool(collides(names[u // len(names)],
+                                                                                      names[u % len(names)]))
+                      for u in unique.tolist()], dtype=bool)
+    keep = meets[back] if unique.size else np.zeros(0, dtype=bool)
+    a, b = a[keep], b[keep]
+    i, j = np.minimum(place[a], place[b]), np.maximum(place[a], place[b])
+    w = world[a]
+    ranked = np.lexsort((j, i, w))
+    w, i, j = w[ranked], i[ranked], j[ranked]
     return places[w, i], places[w, j]
 
 
