@@ -191,14 +191,15 @@ class _Detector(_Search, _Refinement, _StoryCheck):
                     raise ValueError(f"ball {name!r} starts {seg.radius - float(g[0]):.4g} m inside collider "
                                      f"{cname!r}; move it out, or hold it with a Grasp")
         free = [n for n in self.ball_names if segs[n].kind != SegmentKind.HELD]
-        for i, a in enumerate(free):
-            for b in free[i + 1:]:
-                if not self.scene.collides(a, b):
-                    continue
-                gap = float(ball_gap(segs[a].x0, segs[b].x0, segs[a].radius, segs[b].radius))
-                if gap < -TOUCH:
-                    raise ValueError(f"balls {a!r} and {b!r} start overlapping by {-gap:.4g} m; move them apart "
-                                     "(touching is fine: they collide if they approach)")
+        if len(free) > 1:  # every pair's gap at once (the same definition on arrays), then the overlaps in order
+            x = np.array([segs[n].x0.tolist() for n in free])
+            r = np.array([segs[n].radius for n in free])
+            gaps = ball_gap(x[:, None], x[None], r[:, None], r[None])
+            for i, j in zip(*np.nonzero(np.triu(gaps < -TOUCH, 1))):
+                a, b = free[i], free[j]
+                if self.scene.collides(a, b):
+                    raise ValueError(f"balls {a!r} and {b!r} start overlapping by {-gaps[i, j]:.4g} m; move them "
+                                     "apart (touching is fine: they collide if they approach)")
         return events
 
     def _check_chatter(self, events: list[DetectedEvent], kind: str, ball: str, other: str, t: float,
