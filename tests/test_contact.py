@@ -82,6 +82,19 @@ def test_plane_roots_of_many_flights_are_each_flights_root():
     np.testing.assert_allclose(gap, 0.0, atol=1e-9)  # on the plane then
     rate = ((v0[hit] + a[hit] * tau) * n).sum(-1)
     assert (rate < 0).all() and (roots[hit] >= t_now[hit] - 1e-12).all()  # approaching, not before t_now
+    # plane_root is the same closed form in plain floats: also where the roots are a tie at t_now,
+    # a graze (one double root: not approaching), a flight at rest along n, a miss (no real root)
+    g = np.array([0.0, -9.81, 0.0])
+    up = np.array([0.0, 1.0, 0.0])
+    cases = [(np.array([0.0, 1.05, 0.0]), np.zeros(3), g, 0.2, 0.2 + math.sqrt(2 / 9.81)),  # the root is t_now
+             (np.array([0.0, 1.05, 0.0]), np.zeros(3), g, 0.2, 0.2 + math.sqrt(2 / 9.81) + 1e-6),  # just after it
+             (np.array([0.0, 0.05, 0.0]), np.array([1.0, 0.0, 0.0]), np.zeros(3), 0.0, 0.0),  # rolling along it
+             (np.array([0.0, 1.05, 0.0]), np.array([0.0, 2.0, 0.0]), -g, 0.0, 0.0),  # pushed away: no root
+             (np.array([0.0, 0.05, 0.0]), np.zeros(3), -g, 0.0, 0.0)]  # touching, leaving: the double root is no contact
+    for x, v, acc, t0_, now in cases:
+        many = plane_roots(x[None], v[None], acc[None], np.array([t0_]), up, 0.0, np.array([0.05]), np.array([now]))[0]
+        one = plane_root(x.tolist(), v.tolist(), acc.tolist(), t0_, up.tolist(), 0.0, 0.05, now)
+        assert (one is None and np.isnan(many)) or one == many, (x, v, acc, now, one, many)
 
 
 def test_capsule_closest_point_inside_past_the_ends_and_its_derivative():

@@ -56,6 +56,22 @@ def plane_roots(x0, v0, a, t0, normal, offset: float, radius, t_now, tie: float 
 
 def plane_root(x0, v0, a, t0: float, normal, offset: float, radius: float, t_now: float,
                tie: float = 1e-12) -> float | None:
-    """:func:`plane_roots` of one flight (3-vectors, NumPy arrays): the time, or None."""
-    t = float(plane_roots(x0, v0, a, float(t0), normal, offset, radius, t_now, tie))
-    return None if t != t else t
+    """:func:`plane_roots` of one flight (3-vectors: sequences of floats or NumPy arrays): the
+    time, or None. The same closed form and choice of root in plain floats (the sequential story
+    refinement asks for one root at a time, and a NumPy op on a 3-vector costs ~1 us: 39 against
+    ~4 us a root); tested against :func:`plane_roots`."""
+    n0, n1, n2 = (float(c) for c in normal)
+    A = 0.5 * (float(a[0]) * n0 + float(a[1]) * n1 + float(a[2]) * n2)
+    B = float(v0[0]) * n0 + float(v0[1]) * n1 + float(v0[2]) * n2
+    C = float(x0[0]) * n0 + float(x0[1]) * n1 + float(x0[2]) * n2 - float(offset) - float(radius)
+    tau_now = float(t_now) - float(t0)
+    if abs(A) < 1e-300:  # (a flight with no acceleration along the normal: one root, if it moves)
+        roots = [-C / B] if B != 0.0 else []
+    else:
+        disc = B * B - 4.0 * A * C
+        if disc < 0.0:
+            return None
+        q = -0.5 * (B + math.copysign(math.sqrt(disc), B))
+        roots = [q / A] + ([C / q] if q != 0.0 else [])
+    good = [tau for tau in roots if math.isfinite(tau) and tau >= tau_now - tie and 2.0 * A * tau + B < 0.0]
+    return float(t0) + min(good) if good else None

@@ -11,7 +11,7 @@ from torch import Tensor
 
 from ..contact import plane_root
 from ..flight import ode_flight
-from ..paths import as_numpy, hermite_np
+from ..paths import hermite_np
 from .events import _TIME_TIE, SegmentKind
 
 
@@ -137,5 +137,5 @@ def _taylor_plain(frame: tuple, t: float) -> tuple[list[float], list[float]]:
 
 def _plane_root(seg: _Segment, n: Tensor, d: float, r: float, t_now: float) -> float | None:
     """:func:`~torchhoi.sim.contact.plane_root` of a closed-form segment (on its NumPy copies)."""
-    _, _, _, x0, v0, a = seg._plain()
-    return plane_root(x0, v0, a, seg.t0, as_numpy(n), d, r, t_now, _TIME_TIE)
+    x0, v0, a, _, _, _ = seg._plain()  # (plain floats)
+    return plane_root(x0, v0, a, seg.t0, n.tolist() if isinstance(n, Tensor) else n, d, r, t_now, _TIME_TIE)

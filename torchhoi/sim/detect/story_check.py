@@ -6,7 +6,8 @@ import numpy as np
 
 from .events import EventKind, DetectedEvent, SegmentKind
 from .piece_checks import Pieces, collider_blocked, near_pairs, pairs_blocked, planes_blocked
-from .segments import _flight_boxes, as_numpy
+from ..paths import as_numpy
+from .segments import _flight_boxes
 
 
 class _PathFrames:
