@@ -368,7 +368,7 @@ class Editor(_Corrections, _History, _Evaluation):
         constraint reads): 0.0 where every control is float64, else 1e-5 (rounding controls to
         float32 alone moves constraints by up to ~5e-6). Steps hold preserved constraints to at
         least this, and :meth:`drag` (and a script's own convergence test) stops there."""
-        dtypes = {self.scene.get_parameter(n).dtype for n in self.scene.control_names()}
+        dtypes = {p.dtype for p in self.scene.control_parameters().values()}
         return 0.0 if dtypes <= {torch.float64} else _FLOAT32_HOLD
 
     def _hold_tol(self) -> float:

@@ -22,19 +22,17 @@ class _History:
     """Undo and redo over the states of the editor's scene (``self.scene``; ``self._history``)."""
 
     def _snapshot(self) -> dict[str, Tensor]:
-        return {n: self.scene.get_parameter(n).detach().clone() for n in self.scene.control_names()}
+        return {n: p.detach().clone() for n, p in self.scene.control_parameters().items()}
 
     def _apply(self, u: Tensor) -> None:
         self._apply_values(self.scene.unflatten(u))
 
     def _apply_values(self, values: dict[str, Tensor]) -> None:
+        every = dict(self.scene.named_parameters(remove_duplicate=False))
         with torch.no_grad():
             for name, value in values.items():
-                try:
-                    param = self.scene.get_parameter(name)
-                except AttributeError:  # a parameter added later (a grasp's hold) keeps its value
-                    continue
-                param.copy_(value)
+                if name in every:  # (a parameter added later, a grasp's hold, keeps its value)
+                    every[name].copy_(value)
 
     def _push(self, u: Tensor | None, label: str) -> None:
         h = self._history

@@ -357,12 +357,19 @@ class Scene(nn.Module):
             offset += size
         return out
 
+    def control_parameters(self) -> dict[str, Tensor]:
+        """``{name: parameter}`` of the controls, in ``u``'s order (one traversal of the module
+        tree: ``get_parameter`` per name walked it once per name, ~10 us each, and the 64-ball
+        box has 512 controls)."""
+        every = dict(self.named_parameters(remove_duplicate=False))
+        return {n: every[n] for n in self.control_names()}
+
     def flatten(self) -> Tensor:
         """The flat control vector ``u`` (detached) of the unfrozen parameters."""
-        names = self.control_names()
-        if not names:
+        params = self.control_parameters()
+        if not params:
             return torch.zeros(0, dtype=torch.float64)
-        return torch.cat([self.get_parameter(n).detach().reshape(-1).to(torch.float64) for n in names])
+        return torch.cat([p.detach().reshape(-1).to(torch.float64) for p in params.values()])
 
     def unflatten(self, u: Tensor) -> dict[str, Tensor]:
         """``{name: tensor}`` for :func:`torch.func.functional_call` from a flat ``u``."""
