@@ -67,6 +67,11 @@ def resting_planes(v, gravity, touching: list[tuple[str, object]], rest_speed: f
     a floor first, then an overhanging wall that sliding along the floor would press into (a
     wedge: the ball settles in its crease instead of bouncing between the two at one instant
     forever). A plane leaves again where the motion along the others moves off it."""
+    if len(touching) == 1:  # (the loop below with one plane: it joins, or not; the story's most bounces)
+        name, n = touching[0]
+        n, v1, g1 = ([float(c) for c in _plain(x)] for x in (n, v, gravity))
+        return (name,) if joins_rest(sum(a * b for a, b in zip(n, v1)), sum(a * b for a, b in zip(n, g1)),
+                                     rest_speed) else ()
     v, g = np.asarray(_plain(v)), np.asarray(_plain(gravity))
     normals = {name: np.asarray(_plain(n)) for name, n in touching}
     on: list[str] = []
