@@ -104,15 +104,16 @@ def _loop(scene, worlds: dict, readout, t_end: float):
     return torch.stack(values), {k: torch.stack(g) for k, g in grads.items()}, seconds
 
 
-def _median_s(fn, repeats: int) -> float:
+def _median_s(fn, repeats: int):
     """The median seconds of ``repeats`` calls of ``fn`` (one call can take a garbage collection of
-    the previous batch's objects: 40-80 ms at B = 256, which moved from call to call between runs)."""
+    the previous batch's objects: 40-80 ms at B = 256, which moved from call to call between
+    runs), and the last call's result."""
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
-        fn()
+        out = fn()
         times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return statistics.median(times), out
 
 
 def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, dtype: str = "float64",
@@ -148,10 +149,9 @@ def bench_worlds(workload: str = "throw", batches: list[int] | None = None, *, d
             batch.values.sum().backward()
             return batch, leaves
 
-        cold_s = _median_s(cold, repeats)
-        value_s = _median_s(value, repeats)
-        grad_s = _median_s(grad, repeats)
-        batch, leaves = grad()
+        cold_s, _ = _median_s(cold, repeats)
+        value_s, _ = _median_s(value, repeats)
+        grad_s, (batch, leaves) = _median_s(grad, repeats)
         n = min(B, check)
         values, grads, _ = _loop(scene, {k: v[:n] for k, v in worlds.items()}, readout, t_end)
         err = float((batch.values.detach()[:n] - values).abs().max())

@@ -379,8 +379,8 @@ class Editor(_Corrections, _History, _Evaluation):
         float32 scene's trial is evaluated at the values a step leaves in it)."""
         if not self.storage_tolerance:
             return u
-        values = self.scene.unflatten(u)
-        return torch.cat([v.to(self.scene.get_parameter(n).dtype).to(u.dtype).reshape(-1) for n, v in values.items()])
+        params = self.scene.control_parameters()
+        return torch.cat([v.to(params[n].dtype).to(u.dtype).reshape(-1) for n, v in self.scene.unflatten(u).items()])
 
     def add_grasp_at(self, name: str, ball: str, collider: str, *, hold: float, occurrence: int = 0) -> None:
         """Turn the ``occurrence``-th contact of ``ball`` with ``collider`` into a catch, held

@@ -50,9 +50,10 @@ _SHADED_MIN_JOINTS = 10
 
 
 def _light(plotter: pv.Plotter) -> None:
-    """Replace the plotter's lights by a key light above and to the right of the camera and a dimmer headlight as fill. VTK's
-    light kit (five lights) looks the same on these matte bodies and costs each lit pixel five
-    light evaluations: 29 against 25 ms a 1280x720 frame on llvmpipe, side by side."""
+    """Replace the plotter's lights by a key light above and to the right of the camera and a
+    dimmer headlight as fill. VTK's light kit (five lights) looks the same on these matte bodies
+    and costs each lit pixel five light evaluations: 29 against 25 ms a 1280x720 frame on
+    llvmpipe, side by side."""
     plotter.remove_all_lights()
     plotter.add_light(pv.Light(position=(1.0, 1.5, 1.0), focal_point=(0.0, 0.0, 0.0), light_type="camera light",
                                intensity=0.8))
@@ -95,9 +96,16 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         # installed, and the corner panel fits its font size by rendering its text many times:
         # a changed panel then costs ~200 ms a frame, with FreeType ~2 ms (the panel has no TeX)
         vtkTextRenderer.GetInstance().SetDefaultBackend(vtkTextRenderer.FreeType)
-        if plotter is None:
+        if plotter is None:  # (a user's plotter keeps its anti-aliasing and translucency settings)
             if not msaa:
                 self.plotter.disable_anti_aliasing()
+            # VTK's order-independent translucency (extra float buffers, a composite pass) costs
+            # ~9 of 36 ms a 1280x720 frame on llvmpipe. Every translucent actor (ghosts, onion
+            # skins, colliders) has its back faces culled, so each pixel blends the near surface
+            # of each convex part, and draw order changes 0.1% of the pixels (where a ghost's own
+            # capsules overlap, by at most 23 of 255). Unculled, a collider's far side blended
+            # over its near side in draw order (patches on 12% of a paddle scene's pixels).
+            self.plotter.renderer.SetUseOIT(False)
         _light(self.plotter)  # (a user's plotter too, as before: the same picture either way)
         self.trajectory_fps = float(trajectory_fps)
         self.body_style = body
@@ -119,14 +127,6 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         self.contact_times = bool(contact_times)
         self._follow: tuple[str, float] | None = None
         self._build(ghost)
-        if plotter is None:
-            # VTK's order-independent translucency (extra float buffers, a composite pass) costs
-            # ~9 of 36 ms a 1280x720 frame on llvmpipe. Every translucent actor (ghosts, onion
-            # skins, colliders) has its back faces culled, so each pixel blends the near surface
-            # of each convex part, and draw order changes 0.1% of the pixels (where a ghost's own
-            # capsules overlap, by at most 23 of 255). Unculled, a collider's far side blended
-            # over its near side in draw order (patches on 12% of a paddle scene's pixels).
-            self.plotter.renderer.SetUseOIT(False)
         self.refresh()
         self.frame_camera()
         self.panel.SetVisibility(bool(panel))
@@ -224,10 +224,8 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         text.SetFontSize(12)
         text.SetColor(0.55, 0.0, 0.0)
         text.SetShadow(False)
-        text.SetBold(True)
+        text.SetBold(True)  # (the one-draw-a-label mapper's defaults; the batched one's are plain)
         text.SetItalic(True)
-        text.SetJustificationToLeft()
-        text.SetVerticalJustificationToCentered()
         labels = vtkActor2D()
         labels.SetMapper(mapper)
         labels.SetVisibility(self.contact_times)

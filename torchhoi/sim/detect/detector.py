@@ -74,7 +74,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         self.planes = {n: (p.unit_normal().detach(), float(p.offset.detach()), float(p.restitution.detach()))
                        for n, p in scene.planes.items()}
         self._planes_np = {n: (np.array(v[0].tolist()), v[1]) for n, v in self.planes.items()}
-        self._planes_plain = {n: v[0].tolist() for n, v in self.planes.items()}
+        self._planes_plain = {n: (v[0].tolist(), v[1]) for n, v in self.planes.items()}  # (normals as floats)
         self.colliders = dict(scene.colliders)
         # each grasp's collider, read per event by refine() and verify() (a module look-up each)
         self._grasp_collider = {name: g.collider for name, g in scene.grasps.items()}
@@ -312,10 +312,9 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         """The planes a ball at ``x`` with velocity ``v`` rests on (see :meth:`_settle`)."""
         radius = self.balls[ball].radius
         x0, x1, x2 = x.tolist()  # (plain floats: a NumPy dot of two 3-vectors costs ~1 us)
-        touching = [(p, n) for p, (n, d) in self._planes_np.items()
+        touching = [(p, n) for p, (n, d) in self._planes_plain.items()
                     if p == hit or (self.scene.collides(ball, p) and
-                                    abs(self._planes_plain[p][0] * x0 + self._planes_plain[p][1] * x1 +
-                                        self._planes_plain[p][2] * x2 - d - radius) <= TOUCH)]
+                                    abs(n[0] * x0 + n[1] * x1 + n[2] * x2 - d - radius) <= TOUCH)]
         return resting_planes(v, self._g_plain, touching, self.rest_speed) if touching else ()
 
     def _settle(self, ball: str, t: float, x, v, w, hit: str | None = None) -> tuple[_Segment, tuple[str, ...]]:

@@ -136,6 +136,6 @@ def _taylor_plain(frame: tuple, t: float) -> tuple[list[float], list[float]]:
 
 
 def _plane_root(seg: _Segment, n: Tensor, d: float, r: float, t_now: float) -> float | None:
-    """:func:`~torchhoi.sim.contact.plane_root` of a closed-form segment (on its NumPy copies)."""
+    """:func:`~torchhoi.sim.contact.plane_root` of a closed-form segment (on its plain-float copies)."""
     x0, v0, a, _, _, _ = seg._plain()  # (plain floats)
     return plane_root(x0, v0, a, seg.t0, n.tolist() if isinstance(n, Tensor) else n, d, r, t_now, _TIME_TIE)
