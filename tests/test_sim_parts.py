@@ -138,8 +138,8 @@ def test_all_balls_states_take_one_kinematics_pass_and_match_each_ball_alone(mon
     alone = {b: traj.state(b, t) for b in scene.balls}
     motion = scene.characters["juggler"]
     calls = []
-    original = type(motion).kinematics
-    monkeypatch.setattr(type(motion), "kinematics", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
+    original = type(motion).dofs_and_rates  # (what each chain-only kinematics pass evaluates once)
+    monkeypatch.setattr(type(motion), "dofs_and_rates", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
     together = traj.states(t.clone())
     assert len(calls) == 1  # every held segment of every ball from one forward-kinematics pass
     # a loss reading the balls one by one at the same times pays for that one pass too
@@ -174,8 +174,8 @@ def test_all_balls_states_take_one_kinematics_pass_and_match_each_ball_alone(mon
 
     torch.testing.assert_close(jacrev(positions)(u).transpose(0, 1), jacrev(lambda u: positions(u, True))(u),
                                atol=1e-12, rtol=0)
-    # a display's evaluation (detached, one time a frame: the segments' fields kept, the held
-    # segments no time falls in skipped) reads the same states; and so does one under vmap (nothing skipped)
+    # a display's evaluation (detached, one time a frame: the segments' fields kept) reads the
+    # same states; and so does one under vmap
     for k in range(0, t.numel(), 4):
         shown = traj.states(t[k], detached=True)
         for b in scene.balls:
@@ -207,3 +207,116 @@ def test_simulated_event_times_are_the_roots_after_hits_by_moving_parts():
     with torch.no_grad():  # and the replay of the exact search's story moves none of its times
         replayed = replay(scene, exact, entry.horizon)
         assert max(abs(float(e.time) - d.time) for e, d in zip(replayed.events, exact)) < 1e-12
+
+
+def test_chain_only_part_states_are_body_part_states_in_values_gradients_and_under_vmap():
+    """``part_states`` (the replay's and the trajectory's kinematics: only the points' chains)
+    against the full-skeleton ``body_part_states``, its definition: values, ``jacrev`` in the
+    motion's parameters and in time, ``vmap`` over times, and a blend weight at exactly zero
+    (``dofs_and_rates`` skips that clip without gradients; with them its derivative is there)."""
+    from torchhoi.motion import body_part_states
+    from torchhoi.motion.chains import part_states
+    from torchhoi.scenes import three_ball_juggling
+    scene = three_ball_juggling()
+    motion = scene.characters["juggler"]
+    points = [BodyPart.on(motion, "LeftHand", [0.0, -0.04, 0.01]), BodyPart.on(motion, "RightHand"),
+              BodyPart.on(motion, "Head", [0.0, 0.1, 0.0])]
+    t = torch.tensor([0.05, 0.4, 0.77, 1.3], dtype=D)
+    for ours, ref in zip(part_states(points, t), body_part_states(points, t)):
+        for x, y in zip(ours, ref):
+            torch.testing.assert_close(x, y, atol=1e-12, rtol=0)
+    u = scene.flatten()
+
+    def call(u, kernel, t):
+        from torchhoi._functional import call_with
+        states = call_with(scene, scene.unflatten(u), kernel, points, t)
+        return torch.cat([torch.cat([s.position, s.velocity, s.angular_velocity], -1) for s in states], -1)
+
+    J, J_ref = (jacrev(call)(u, k, t).detach() for k in (part_states, body_part_states))
+    assert J_ref.abs().max() > 0.1
+    torch.testing.assert_close(J, J_ref, atol=1e-10 * float(J_ref.abs().max()), rtol=0)
+    dt, dt_ref = (jacrev(lambda s: call(u, k, s))(t).detach() for k in (part_states, body_part_states))
+    torch.testing.assert_close(dt, dt_ref, atol=1e-9 * float(dt_ref.abs().max()), rtol=0)
+    mapped = torch.func.vmap(lambda s: call(u, part_states, s))(t).detach()
+    torch.testing.assert_close(mapped, call(u, part_states, t).detach(), atol=1e-14, rtol=0)
+    # float32: as accurate as the full skeleton's kinematics against float64
+    f32 = [BodyPart.on(three_ball_juggling().float().characters["juggler"], p.joint, p.offset) for p in points]
+    for kernel in (part_states, body_part_states):
+        with torch.no_grad():
+            miss = max(float((a - b).abs().max()) for s32, s64 in zip(kernel(f32, t.float()), body_part_states(points, t))
+                       for a, b in zip((s32.position, s32.velocity), (s64.position, s64.velocity)))
+        assert miss < 2e-6
+
+
+def test_a_blend_weight_at_exactly_zero_keeps_its_derivative_in_the_chain_kinematics():
+    import torchhoi
+    from torchhoi.motion import BlendMotion, body_part_states
+    from torchhoi.motion.chains import part_states
+    skel, a = torchhoi.read_bvh(torchhoi.data.path("cmu_105_05_mummy_walk_trim.bvh"), scale=torchhoi.CMU_UNIT,
+                                drop_first_frame=True)
+    _, b = torchhoi.read_bvh(torchhoi.data.path("cmu_105_24_hurt_leg_walk_trim.bvh"), scale=torchhoi.CMU_UNIT,
+                             drop_first_frame=True)
+    m = BlendMotion.fit(skel, [a, b], [[0.2, 2.0, 3.8], [0.3, 2.4, 3.7]], window=(1.0, 3.0), transition=0.3,
+                        alpha=0.0)
+    hand = [BodyPart.on(m, "RightHand")]
+    t = torch.tensor([1.5, 2.2], dtype=D)
+    grads = []
+    for kernel in (part_states, body_part_states):
+        m.zero_grad()
+        kernel(hand, t)[0].position.sum().backward()
+        grads.append(m.alpha_param.grad.clone())
+    assert grads[1].abs().max() > 1e-3  # the other clip moves the hand where the weight grows
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-10, rtol=0)
+
+
+def test_a_reading_hands_out_each_read_state_as_asking_alone_from_one_kinematics_pass(monkeypatch):
+    """``Trajectory.reading``: the constraints' reads (balls and body parts at their times)
+    evaluated together; inside it, asking for a read gives the same values and the same
+    Jacobian as asking alone (outside it), and costs no kinematics pass of its own."""
+    from torchhoi.scenes import three_ball_juggling
+    from torchhoi.sim import Read
+    scene = three_ball_juggling()
+    motion = scene.characters["juggler"]
+    hand = BodyPart.on(motion, "LeftHand", [0.0, -0.03, 0.0])
+    times = {"a": torch.tensor(0.35, dtype=D), "b": torch.tensor([0.6, 1.1, 1.3], dtype=D)}
+    reads = [Read.at(times["a"], ball="b0"), Read.at(times["b"], ball="b1"), Read.at(times["b"], part=hand),
+             Read.at(times["a"], part=BodyPart.on(motion, "RightHand"))]
+    u = scene.flatten()
+
+    def values(u, inside: bool):
+        traj = torch.func.functional_call(scene, scene.unflatten(u), (1.4,))
+
+        def ask():
+            return torch.cat([traj.state("b0", times["a"]).position, traj.state("b1", times["b"]).velocity.reshape(-1),
+                              traj.part_state(hand, times["b"]).position.reshape(-1),
+                              traj.part_state(BodyPart.on(motion, "RightHand"), times["a"]).velocity])
+        if not inside:
+            return ask()
+        with traj.reading(reads):
+            return ask()
+
+    torch.testing.assert_close(values(u, True), values(u, False), atol=1e-13, rtol=0)  # (batched: last bits)
+    J_in, J_out = (jacrev(values)(u, inside).detach() for inside in (True, False))
+    assert J_out.abs().max() > 0.1
+    torch.testing.assert_close(J_in, J_out, atol=1e-12 * float(J_out.abs().max()), rtol=0)
+    traj = simulate(scene, 1.4)
+    calls = []
+    original = type(motion).dofs_and_rates
+    monkeypatch.setattr(type(motion), "dofs_and_rates", lambda self, *a, **k: calls.append(1) or original(self, *a, **k))
+    with traj.reading(reads):
+        assert len(calls) == 1  # the holding hands and the read parts: one pass
+        traj.state("b0", times["a"].clone())
+        traj.part_state(hand, times["b"])
+        assert len(calls) == 1
+        traj.state("b0", torch.tensor(0.36, dtype=D))  # not a read: evaluated as outside
+        assert len(calls) == 2
+        with torch.no_grad():  # read with a graph, asked without one: evaluated again
+            traj.state("b0", times["a"])
+        assert len(calls) == 3
+    traj.state("b0", times["a"])  # after the block: as before it
+    assert len(calls) == 4
+    with pytest.raises(KeyError, match="no ball"):
+        with traj.reading([Read.at(times["a"], ball="nope")]):
+            pass
+    with pytest.raises(ValueError, match="either a ball or a body part"):
+        Read.at(times["a"])

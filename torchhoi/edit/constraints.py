@@ -37,7 +37,7 @@ from torch import Tensor
 from ..motion import BodyPart
 
 if TYPE_CHECKING:
-    from ..sim import Scene, Trajectory
+    from ..sim import Read, Scene, Trajectory
     from ..sim.linear import LinearTrajectory
 
 __all__ = ["Constraint", "BallTarget", "PartTarget", "BallOnPart", "Collision", "Clearance", "FootPlant", "from_spec"]
@@ -102,6 +102,12 @@ class Constraint:
         """``(kind, ball, other, occurrence)`` that must stay in the story, if any."""
         return None
 
+    def reads(self, scene: Scene) -> list[Read]:
+        """The states :meth:`residual` reads (:class:`~torchhoi.sim.Read`), which the editor
+        evaluates for all its constraints at once (:meth:`~torchhoi.sim.Trajectory.reading`);
+        a read left out is evaluated by the residual itself (the same value, one pass more)."""
+        return []
+
     def times_read(self) -> list[float]:
         """The times (s) the constraint evaluates the scene at (the editor checks them against
         its horizon): its ``time`` (where set), ``times``, or ``start`` and ``end``."""
@@ -143,6 +149,10 @@ class BallTarget(Constraint):
         state = traj.state(self.ball, torch.tensor(self.time, dtype=D))
         return getattr(state, self.quantity)[_axes(self.axes)]
 
+    def reads(self, scene: Scene) -> list[Read]:
+        """The ball's state at ``time``."""
+        return [_read(self.time, ball=self.ball)]
+
     def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
         """``current - target``."""
         return self.current(traj, scene) - torch.tensor(self.target, dtype=D)
@@ -150,6 +160,19 @@ class BallTarget(Constraint):
     def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
         """``(C, dC/du)`` on a :class:`~torchhoi.sim.linear.LinearTrajectory` (the fast path)."""
         return _pick(lin.ball_state(self.ball, [self.time]), self.quantity, self.axes, self.target)
+
+
+def _point(c: Constraint, scene: Scene) -> BodyPart:
+    """A constraint's point on a body: its ``character``'s ``joint`` at ``part_offset``."""
+    if c.character not in scene.characters:
+        raise KeyError(f"no character {c.character!r}; characters: {', '.join(scene.characters)}")
+    return BodyPart.on(scene.characters[c.character], c.joint, c.part_offset)
+
+
+def _read(times, *, ball: str | None = None, part: BodyPart | None = None) -> Read:
+    """The read of a state at ``times`` (a float: a scalar time, or a list), as the residuals pass them."""
+    from ..sim import Read
+    return Read.at(torch.tensor(times, dtype=D), ball=ball, part=part)
 
 
 def _pick(state, quantity: str, axes: str, target) -> tuple[Tensor, Tensor]:
@@ -187,15 +210,17 @@ class PartTarget(Constraint):
 
     def part(self, scene: Scene) -> BodyPart:
         """The constrained point as a :class:`~torchhoi.motion.BodyPart` of ``scene``."""
-        if self.character not in scene.characters:
-            raise KeyError(f"no character {self.character!r}; characters: {', '.join(scene.characters)}")
-        return BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
+        return _point(self, scene)
 
     def current(self, traj: Trajectory, scene: Scene) -> Tensor:
         """The constrained value now ``(len(axes),)``."""
-        state = self.part(scene).state(torch.tensor(self.time, dtype=D))
+        state = traj.part_state(self.part(scene), torch.tensor(self.time, dtype=D))
         value = state.position if self.quantity == "position" else state.velocity
         return value[_axes(self.axes)]
+
+    def reads(self, scene: Scene) -> list[Read]:
+        """The part's state at ``time``."""
+        return [_read(self.time, part=self.part(scene))]
 
     def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
         """``current - target``."""
@@ -247,8 +272,12 @@ class BallOnPart(Constraint):
     def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
         """``x_ball(time) - x_part(time) - separation`` ``(3,)``."""
         t = torch.tensor(self.time, dtype=D)
-        part = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
-        return traj.state(self.ball, t).position - part.state(t).position - torch.tensor(self.separation, dtype=D)
+        return (traj.state(self.ball, t).position - traj.part_state(_point(self, scene), t).position
+                - torch.tensor(self.separation, dtype=D))
+
+    def reads(self, scene: Scene) -> list[Read]:
+        """The ball's and the part's states at ``time``."""
+        return [_read(self.time, ball=self.ball), _read(self.time, part=_point(self, scene))]
 
     def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
         """``(C, dC/du)`` on the fast path."""
@@ -335,17 +364,27 @@ class Clearance(Constraint):
 
     def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
         """``distance - gap`` at each sample time ``(samples,)`` (``<= 0`` where it holds)."""
-        t = torch.linspace(self.start, self.end, self.samples, dtype=D)
+        t = self._times()
         x = traj.state(self.ball, t).position
         if self.character:
-            y = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset).state(t).position
+            y = traj.part_state(_point(self, scene), t).position
         else:
             y = traj.state(self.other, t).position
         return self.distance - torch.linalg.vector_norm(x - y, dim=-1)
 
+    def _times(self) -> Tensor:
+        return torch.linspace(self.start, self.end, self.samples, dtype=D)
+
+    def reads(self, scene: Scene) -> list[Read]:
+        """The ball's state and the other ball's or the part's at the sample times."""
+        from ..sim import Read
+        t = self._times()
+        other = Read.at(t, part=_point(self, scene)) if self.character else Read.at(t, ball=self.other)
+        return [Read.at(t, ball=self.ball), other]
+
     def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
         """``(C, dC/du)`` on the fast path."""
-        t = torch.linspace(self.start, self.end, self.samples, dtype=D).tolist()
+        t = self._times().tolist()
         # the gap's rows n . (dx_a - dx_b) straight from each segment (the balls' full
         # (T, 3, n_u) Jacobians were most of this constraint's cost)
         a, a_rows = lin.ball_positions(self.ball, t)
@@ -391,9 +430,12 @@ class FootPlant(Constraint):
 
     def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
         """The foot's horizontal miss at each time, flattened ``(2 * len(times),)``."""
-        part = BodyPart.on(scene.characters[self.character], self.joint, self.part_offset)
-        p = part.state(torch.tensor(self.times, dtype=D)).position[:, [0, 2]]
+        p = traj.part_state(_point(self, scene), torch.tensor(self.times, dtype=D)).position[:, [0, 2]]
         return (p - torch.tensor(self.target, dtype=D)).reshape(-1)
+
+    def reads(self, scene: Scene) -> list[Read]:
+        """The foot point's state at ``times``."""
+        return [_read(self.times, part=_point(self, scene))]
 
     def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
         """``(C, dC/du)`` on the fast path."""

@@ -148,7 +148,8 @@ class _Evaluation:
 
         def run():
             traj = simulate(self.scene, self.t_end, **self.simulate_options)
-            return traj, [value(c, traj) for c in constraints]
+            with traj.reading(self._reads(constraints, traj, missing_ok)):
+                return traj, [value(c, traj) for c in constraints]
 
         traj, values = call_with(self.scene, params, run)
         self._remember(u, traj.detected)
@@ -352,7 +353,21 @@ class _Evaluation:
             traj = simulate(self.scene, self.t_end, **self.simulate_options)
         else:
             traj = replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
-        return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
+        with traj.reading(self._reads(constraints, traj)):
+            return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
+
+    def _reads(self, constraints, traj, missing_ok: bool = False) -> list:
+        """Every state the constraints read, to evaluate in one pass (:meth:`Trajectory.reading`);
+        with ``missing_ok``, a constraint whose reads fail (a ball gone) is left to its residual."""
+        out = []
+        for c in constraints:
+            try:
+                out += c.reads(self.scene)
+            except LookupError:
+                if not missing_ok:
+                    raise
+        balls = set(traj.segments)
+        return [r for r in out if r.ball is None or r.ball in balls] if missing_ok else out
 
     @staticmethod
     def _split(values: Tensor, constraints: list[Constraint], sizes: list[int]) -> dict[str, float]:

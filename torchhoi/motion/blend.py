@@ -153,11 +153,11 @@ class BlendMotion(MotionModel):
         return [k for k, a in enumerate(self.alpha.detach().tolist()) if a != 0.0]
 
     def dofs_and_rates(self, t: Tensor, dofs: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        """``(h, dh/dt)`` in one pass (``dofs``: only those columns); clips with weight exactly 0
-        are skipped (values only: use :meth:`forward` / :meth:`velocity` for gradients in the
-        weights)."""
+        """``(h, dh/dt)`` in one pass (``dofs``: only those columns); without gradients, clips
+        with weight exactly 0 are skipped (they add exactly nothing to the values; with
+        gradients on, every clip is evaluated: a zero weight still has a derivative)."""
         h0, v0 = self.motions[0].dofs_and_rates(t, dofs)
-        active = self._active()
+        active = list(range(len(self.warps))) if torch.is_grad_enabled() else self._active()
         if not active:
             return h0, v0
         a, a_dot = self.window_weight(t)

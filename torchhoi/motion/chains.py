@@ -1,7 +1,9 @@
 """Chain-only forward kinematics: the joints on a few body parts' chains from the root, flattened
 once into index tensors (:class:`_Chains`), their world frames at batches of times in a few dozen
 batched ops, and :func:`point_values`, the parts' detached frames and velocities (the sampled paths
-of event detection, the display). :mod:`torchhoi.motion.jets` adds their Jacobians."""
+of event detection, the display); :func:`part_states`, the same kernel with gradients (the
+replay's part states: only the chains' joints enter the graph, whose backward under ``jacrev``
+runs once per row). :mod:`torchhoi.motion.jets` adds their Jacobians."""
 from __future__ import annotations
 
 from typing import NamedTuple, Sequence
@@ -11,7 +13,7 @@ from torch import Tensor
 
 from .body_part import BodyPart, BodyPartState
 
-__all__ = ["part_values", "point_values", "set_compiled", "compiled_sizes"]
+__all__ = ["part_states", "part_values", "point_values", "set_compiled", "compiled_sizes"]
 
 
 class _Chains(NamedTuple):
@@ -40,6 +42,13 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
     hit = _CACHE.get(key)
     if hit is not None and hit[0] is skeleton:
         return hit[1]._replace(offsets=offsets, rotations=rotations)
+    with torch.inference_mode(False):  # ordinary index tensors, whichever mode asks first (autograd saves them)
+        chains = _build_chains(skeleton, joints, offsets, rotations)
+    _CACHE[key] = (skeleton, chains)
+    return chains
+
+
+def _build_chains(skeleton, joints: tuple[int, ...], offsets: Tensor, rotations: Tensor) -> _Chains:
     parents = skeleton.parents.tolist()
     needed: set[int] = set()
     for j in joints:
@@ -93,7 +102,6 @@ def _chains(skeleton, joints: tuple[int, ...], points: Sequence[BodyPart]) -> _C
     chains = _Chains(subset, offsets, rotations, levels, table[..., 0], table[..., 1], table[..., 2], table[..., 3],
                      torch.tensor([flat[j] for j in joints], dtype=torch.long), torch.tensor(read, dtype=torch.long),
                      column[rot_full], column[trans_full])
-    _CACHE[key] = (skeleton, chains)
     return chains
 
 
@@ -110,8 +118,9 @@ def _axis_groups(skeleton, lv: Tensor) -> tuple:
         by_axes: dict[tuple, list[int]] = {}
         for j, a in enumerate(axes):
             by_axes.setdefault(tuple(a), []).append(j)
-        members = [(a, torch.tensor(js, dtype=torch.long)) for a, js in by_axes.items()]
-        order = torch.argsort(torch.cat([js for _, js in members]))
+        with torch.inference_mode(False):  # ordinary index tensors, whichever mode asks first (autograd saves them)
+            members = [(a, torch.tensor(js, dtype=torch.long)) for a, js in by_axes.items()]
+            order = torch.argsort(torch.cat([js for _, js in members]))
         groups = (skeleton, members, order, len(members) == 1)
         _AXIS_GROUPS[key] = groups
     return groups
@@ -182,7 +191,7 @@ def _local_rotations_t(skeleton, lv: Tensor, cos: Tensor, sin: Tensor) -> tuple[
     ``(slots, 3, S, N)``."""
     _, members, order, single = _axis_groups(skeleton, lv)
     N = cos.shape[-1]
-    eye = torch.eye(3, dtype=cos.dtype)
+    eye = torch.eye(3, dtype=cos.dtype, device=cos.device)
     rotations, axes_out = [], []
     for sequence, js in members:
         c, s_ = (cos, sin) if single else (cos[js], sin[js])
@@ -212,7 +221,7 @@ def _point_frames(skeleton, chains: _Chains, h: Tensor, hd: Tensor) -> tuple[Ten
     written as three broadcast products (a batched 3x3 product over ``N x S`` small matrices, or
     the ``(N, S, 3)`` layout's strided rows, cost ~2x more on a grid of 600 times)."""
     N = h.shape[0]
-    pad = torch.zeros(1, N, dtype=h.dtype)
+    pad = torch.zeros(1, N, dtype=h.dtype, device=h.device)
     hp, rp = torch.cat([h.T, pad]), torch.cat([hd.T, pad])  # (M + 1, N): row M reads as zero
     lv = skeleton._level_inverse[chains.subset]
     rot_index, trans_index = chains.rot_index, chains.trans_index  # (S, slots), (S, 3) rows of hp
@@ -312,15 +321,35 @@ def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
         return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
 
 
+def _point_states(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`point_values` with gradients (the same kernel, on the chains' DOF columns)."""
+    motion = points[0].motion
+    chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
+    times = times.to(motion.skeleton.offsets.dtype)
+    h, hd = motion.dofs_and_rates(times, chains.dofs)
+    return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
+
+
+def part_states(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:
+    """:func:`~torchhoi.motion.body_part_states` by chain-only kinematics (fields ``(*t.shape,
+    ...)``), differentiable in ``t`` and the motions' parameters (under ``jacrev`` and ``vmap``
+    too): one pass per motion through the joints on the points' chains only."""
+    return _by_motion(points, t, _point_states)
+
+
 def part_values(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:
     """:func:`~torchhoi.motion.body_part_states` as detached values (fields ``(*t.shape, ...)``),
     for points on any motions: one chain-only :func:`point_values` pass per motion."""
+    return _by_motion(points, t, point_values)
+
+
+def _by_motion(points: Sequence[BodyPart], t: Tensor, evaluate) -> list[BodyPartState]:
     out: dict[int, BodyPartState] = {}
     by_motion: dict[int, list[BodyPart]] = {}
     for p in points:
         by_motion.setdefault(id(p.motion), []).append(p)
     for group in by_motion.values():
-        fields = point_values(group, t.reshape(-1))
+        fields = evaluate(group, t.reshape(-1))
         for k, p in enumerate(group):
             out[id(p)] = BodyPartState(*(f[:, k].reshape(*t.shape, *f.shape[2:]) for f in fields))
     return [out[id(p)] for p in points]

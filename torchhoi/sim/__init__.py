@@ -7,7 +7,7 @@ from .scene import Grasp, Scene
 from .simulate import BallState, Event, Story, Trajectory, detect_story, replay, simulate
 from .batch import WorldBatch, simulate_batch
 from .story_safe import WorldStep, story_safe_step
-from .trajectory import EventState
+from .trajectory import EventState, Read
 
 __all__ = [*bodies.__all__,
     "BallState",
@@ -17,6 +17,7 @@ __all__ = [*bodies.__all__,
     "EventState",
     "FlightFit",
     "Grasp",
+    "Read",
     "Scene",
     "SimulationError",
     "Story",

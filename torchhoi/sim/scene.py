@@ -377,11 +377,9 @@ class Scene(nn.Module):
         _, sizes, shapes, _ = self.__dict__["_layout"]
         if u.shape[-1] != sum(sizes):
             raise ValueError(f"u has {u.shape[-1]} entries, the unfrozen parameters need {sum(sizes)}")
-        out, offset = {}, 0
-        for n, size, shape in zip(names, sizes, shapes):
-            out[n] = u[offset: offset + size].reshape(shape)
-            offset += size
-        return out
+        # one split, not a slice per parameter: a slice's backward is a zero tensor of u's size,
+        # filled, copied into and summed once per parameter (under jacrev, per row too)
+        return {n: piece.reshape(shape) for n, piece, shape in zip(names, u.split(sizes, -1), shapes)}
 
     def metric(self) -> Tensor:
         """Diagonal of ``D`` over the flat ``u``: each entry gets its group's weight (default 1;

@@ -27,7 +27,8 @@ import torch
 from torch import Tensor
 
 from .._functional import call_with, float64_copies, unique_tensors
-from ..motion import BodyPart, body_part_states
+from ..motion import BodyPart
+from ..motion.chains import part_states
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul, skew
 from .bodies import collider_points
 from .contact import (ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap,
@@ -59,14 +60,21 @@ def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start:
     h = _ACCEL_STEP
     n = T.shape[0]
     shadow = float64_copies(scene)
-    if shadow is None:  # rows: the part events, the start (its slot n), then the events -h and +h
-        states = body_part_states(points, torch.cat([T, start.reshape(1), T - h, T + h]))
+    if shadow is None and not torch.is_grad_enabled():
+        # rows: the part events, the start (its slot n), then the events -h and +h, in one pass
+        states = part_states(points, torch.cat([T, start.reshape(1), T - h, T + h]))
         around = [(s.velocity[n + 1:], s.angular_velocity[n + 1:]) for s in states]
-    else:  # a float32 (or CUDA) scene: the differences in float64 (a 1e-7 s step is below float32's resolution)
-        states = body_part_states(points, torch.cat([T, start.reshape(1)]))
-        T64 = T.detach().to("cpu", torch.float64)
+    else:
+        # with a graph, the differences' times by a pass of their own without one (they are
+        # detached: in the graph's pass they were 2/3 of its kinematics' backward, per row
+        # under jacrev); a float32 (or CUDA) scene takes them in float64 (a 1e-7 s step is below
+        # float32's resolution)
+        states = part_states(points, torch.cat([T, start.reshape(1)]))
+        T_d = T.detach() if shadow is None else T.detach().to("cpu", torch.float64)
+        around_times = torch.cat([T_d - h, T_d + h])
         with torch.no_grad():
-            found = call_with(scene, shadow, body_part_states, points, torch.cat([T64 - h, T64 + h]))
+            found = (part_states(points, around_times) if shadow is None
+                     else call_with(scene, shadow, part_states, points, around_times))
         around = [(s.velocity, s.angular_velocity) for s in found]
     out, at_start = {}, {}
     for p, s, (v, w) in zip(points, states, around):

@@ -6,19 +6,25 @@ A ball's trajectory is a list of segments: ``free`` (ballistic, or an ODE flight
 ``rest`` (sliding on a plane) or ``held`` (riding on a hand: ``x = p + R o``, turning with it);
 a state query gathers each time's segment and evaluates every held segment's part in one
 forward-kinematics pass per motion (:meth:`Trajectory.states`).
+
+Constraints read states one by one (a catch's ball and hand at its time, a clearance's samples);
+each read is a kinematics pass of its own. :meth:`Trajectory.reading` takes the :class:`Read`
+records they declare and evaluates them all at once (the union of their times, one pass per
+motion for every holding and every read part); inside it, :meth:`Trajectory.states` and
+:meth:`Trajectory.part_state` hand those values out, and evaluate anything else as before.
 """
 from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Iterable, NamedTuple, Sequence
+from typing import TYPE_CHECKING, Iterable, Iterator, NamedTuple, Sequence
 
 import torch
 from torch import Tensor
 
 from .._functional import call_with, current_tensors
-from ..motion import BodyPart, BodyPartState, body_part_states
-from ..motion.chains import part_values
+from ..motion import BodyPart, BodyPartState
+from ..motion.chains import part_states, part_values
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
 from .contact import held_state
 from .detect import DetectedEvent, SegmentKind
@@ -27,7 +33,7 @@ from .flight import AirForces, ballistic, ode_flight
 if TYPE_CHECKING:
     from .scene import Scene
 
-__all__ = ["BallState", "Event", "EventState", "Story", "Trajectory"]
+__all__ = ["BallState", "Event", "EventState", "Read", "Story", "Trajectory"]
 
 
 class BallState(NamedTuple):
@@ -37,6 +43,38 @@ class BallState(NamedTuple):
     velocity: Tensor
     orientation: Tensor
     spin: Tensor
+
+
+class Read(NamedTuple):
+    """A state that a constraint reads from a trajectory: ``ball``'s (a name) or ``part``'s (a
+    :class:`~torchhoi.motion.BodyPart`) at the times of a tensor, given by its values ``times``
+    and its ``shape`` (:meth:`at`): the query :meth:`Trajectory.reading` evaluates in advance.
+
+    >>> Read.at(torch.tensor([0.5, 0.75]), ball="b1")
+    Read(times=(0.5, 0.75), shape=(2,), ball='b1', part=None)
+    """
+
+    times: tuple[float, ...]
+    shape: tuple[int, ...]
+    ball: str | None = None
+    part: BodyPart | None = None
+
+    @classmethod
+    def at(cls, t: Tensor, *, ball: str | None = None, part: BodyPart | None = None) -> "Read":
+        """The read of ``ball``'s or ``part``'s state at the times ``t`` (constants, any shape)."""
+        if (ball is None) == (part is None):
+            raise ValueError("a read names either a ball or a body part")
+        return cls(tuple(t.detach().reshape(-1).tolist()), tuple(t.shape), ball, part)
+
+
+def _part_key(part: BodyPart) -> tuple:
+    """What makes two body parts the same point: the motion, joint, offset and rotation."""
+    return (id(part.motion), part.joint, tuple(part.offset.tolist()), tuple(part.rotation.reshape(-1).tolist()))
+
+
+class _Reads(NamedTuple):
+    values: dict[tuple, tuple]  # (("ball", name) | ("part", part key)) + (times, shape) -> the state
+    grad: bool  # whether they were evaluated with gradients on
 
 
 class _Segment(NamedTuple):
@@ -192,6 +230,10 @@ class Trajectory(Story):
         for ball in balls:
             if ball not in self.segments:
                 raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
+        if not detached:
+            hit = self._read_values([("ball", b) for b in balls], t)
+            if hit is not None:
+                return dict(zip(balls, hit))
         like = self._tensors["gravity"]  # times in the scene's dtype and on its device
         t = torch.as_tensor(t, dtype=like.dtype, device=like.device)
         with torch.no_grad() if detached else contextlib.nullcontext():
@@ -199,13 +241,79 @@ class Trajectory(Story):
             out = {b: self._ball_state(self.segments[b], t, parts, self._stacked(b, detached)) for b in balls}
         return {b: BallState(*(x.detach() for x in s)) for b, s in out.items()} if detached else out
 
+    def part_state(self, part: BodyPart, t: Tensor) -> BodyPartState:
+        """``part``'s state at times ``t`` (any shape) with the parameters this trajectory was
+        computed with (inside :meth:`reading`, a read it names comes from that evaluation)."""
+        hit = self._read_values([("part", _part_key(part))], t)
+        if hit is not None:
+            return hit[0]
+        like = self._tensors["gravity"]
+        return call_with(self.scene, self._tensors, part.state, torch.as_tensor(t, dtype=like.dtype, device=like.device))
+
+    @contextlib.contextmanager
+    def reading(self, reads: Iterable[Read]) -> Iterator["Trajectory"]:
+        """Within the ``with`` block, the states ``reads`` name are evaluated once, together: the
+        union of their times, one forward-kinematics pass per motion for every part that holds a
+        ball and every part read; :meth:`states` and :meth:`part_state` asked for exactly a read's
+        times (the same values and shape) return those values, the same ones and as
+        differentiable as asking alone. Other queries are evaluated as outside the block."""
+        reads = list(reads)
+        previous = self.__dict__.get("_reads")
+        self._reads = self._evaluate_reads(reads) if reads else None
+        try:
+            yield self
+        finally:
+            self._reads = previous
+
+    def _read_values(self, keys: list[tuple], t) -> list | None:
+        """The states under ``keys`` at times ``t`` from the current :meth:`reading`, or None
+        (no reading, a time that is not a constant, gradients switched since, a key not read)."""
+        reads = self.__dict__.get("_reads")
+        if reads is None or not isinstance(t, Tensor) or t.requires_grad or reads.grad != torch.is_grad_enabled():
+            return None
+        try:
+            at = (tuple(t.reshape(-1).tolist()), tuple(t.shape))
+        except RuntimeError:  # (times batched under vmap: no single values)
+            return None
+        found = [reads.values.get(key + at) for key in keys]
+        return None if any(f is None for f in found) else found
+
+    def _evaluate_reads(self, reads: list[Read]) -> _Reads:
+        like = self._tensors["gravity"]
+        times = sorted({x for r in reads for x in r.times})
+        where = {x: i for i, x in enumerate(times)}
+        T = torch.tensor(times, dtype=like.dtype, device=like.device)
+        balls = list(dict.fromkeys(r.ball for r in reads if r.ball is not None))
+        for ball in balls:
+            if ball not in self.segments:
+                raise KeyError(f"no ball {ball!r}; balls: {', '.join(self.segments)}")
+        parts = {}
+        for r in reads:
+            if r.part is not None:
+                parts.setdefault(_part_key(r.part), r.part)
+        held = self._holding_parts() if balls else []
+        found = call_with(self.scene, self._tensors, part_states, held + list(parts.values()), T)
+        holding = {id(p): s for p, s in zip(held, found)}
+        states = {("ball", b): self._ball_state(self.segments[b], T, holding, self._stacked(b, False)) for b in balls}
+        states.update({("part", key): s for key, s in zip(parts, found[len(held):])})
+        values = {}
+        for r in reads:
+            key = ("ball", r.ball) if r.ball is not None else ("part", _part_key(r.part))
+            index = torch.tensor([where[x] for x in r.times], device=like.device).reshape(r.shape)
+            values[key + (r.times, r.shape)] = type(states[key])(*(f[index] for f in states[key]))
+        return _Reads(values, torch.is_grad_enabled())
+
+    def _holding_parts(self) -> list[BodyPart]:
+        """Every part that holds a ball in some segment, each once."""
+        return list({id(s.point): s.point for segs in self.segments.values() for s in segs
+                     if s.kind == SegmentKind.HELD}.values())
+
     def _held_parts(self, t: Tensor, detached: bool) -> dict[int, BodyPartState]:
         """The states at ``t`` of every part that holds any ball in some segment, by one
         forward-kinematics pass per motion; the last pass is kept for the same ``t`` (a loss
         that reads the balls one by one at the same times pays for one pass, not one per ball;
         the parts holding any ball are usually the same two hands)."""
-        held = list({id(s.point): s.point for segs in self.segments.values() for s in segs
-                     if s.kind == SegmentKind.HELD}.values())
+        held = self._holding_parts()
         if not held:
             return {}
         try:  # what the kept pass was made under (a graph or not), and t's own version
@@ -215,7 +323,7 @@ class Trajectory(Story):
         last = self.__dict__.get("_parts_at")
         if key is not None and last is not None and last[0] is t and last[1] == key:
             return last[2]
-        evaluate = part_values if detached else body_part_states
+        evaluate = part_values if detached else part_states
         found = call_with(self.scene, self._tensors, evaluate, held, t)
         parts = {id(p): s for p, s in zip(held, found)}
         if key is not None and not torch._C._functorch.is_functorch_wrapped_tensor(t):  # (nor a transform's wrapper)
@@ -230,6 +338,9 @@ class Trajectory(Story):
         if ball not in kept:
             segs = self.segments[ball]
             stacked = {f: torch.stack([getattr(s, f) for s in segs]) for f in ("t0", "x0", "v0", "a", "w", "q0")}
+            if any(s.kind == SegmentKind.HELD for s in segs):  # the grip: offset in the hand, hand's turn at the catch
+                stacked["offset"] = torch.stack([s.offset if s.kind == SegmentKind.HELD else s.x0 * 0 for s in segs])
+                stacked["point_q0"] = torch.stack([s.point_q0 if s.kind == SegmentKind.HELD else s.q0 for s in segs])
             if not detached:
                 return stacked
             kept[ball] = {f: x.detach() for f, x in stacked.items()}
@@ -250,12 +361,10 @@ class Trajectory(Story):
         position, velocity = ballistic(x0, v0, a, (t - t0)[..., None])
         spin = stacked["w"][index]
         orientation = quat_integrate(stacked["q0"][index], spin, t - t0)
-        # which segments hold a query time, where that can be asked (not under vmap): a held
-        # segment none of the times falls in changes no value and no gradient, and is skipped
-        used = None if torch._C._functorch.is_functorch_wrapped_tensor(index) else set(index.unique().tolist())
+        if "offset" in stacked:  # every held segment at once: each time reads its own segment's hand and grip
+            position, velocity, orientation, spin = Trajectory._held(segs, t, index, parts, stacked,
+                                                                     (position, velocity, orientation, spin))
         for k, s in enumerate(segs):
-            if used is not None and k not in used:
-                continue
             if s.forces is not None:  # ODE flight: integrate to the query times in this segment
                 inside = (index == k).reshape(-1)
                 if not bool(inside.any()):
@@ -271,17 +380,34 @@ class Trajectory(Story):
                 mask = inside.reshape(*t.shape, 1)
                 position = torch.where(mask, full_x.reshape(*t.shape, 3), position)
                 velocity = torch.where(mask, full_v.reshape(*t.shape, 3), velocity)
-            elif s.kind == SegmentKind.HELD:  # rides on the hand: x = p + R o, and turns with it: q = q_hand q_hand(t0)^-1 q0
-                state = parts[id(s.point)]
-                x_held, v_held = held_state(state.position, state.rotation, state.velocity,
-                                            state.angular_velocity, s.offset)
-                held = (index == k)[..., None]
-                position = torch.where(held, x_held, position)
-                velocity = torch.where(held, v_held, velocity)
-                q_rel = quat_mul(quat_conjugate(s.point_q0), s.q0)
-                orientation = torch.where(held, quat_mul(matrix_to_quat(state.rotation), q_rel), orientation)
-                spin = torch.where(held, state.angular_velocity, spin)
         return BallState(position, velocity, orientation, spin)
+
+    @staticmethod
+    def _held(segs: list[_Segment], t: Tensor, index: Tensor, parts: dict[int, BodyPartState],
+              stacked: dict[str, Tensor], free: tuple[Tensor, ...]) -> tuple[Tensor, ...]:
+        """The state at the times ``t`` whose segment (``index``) is held, ``free`` at the others:
+        the ball rides on the hand, ``x = p + R o``, and turns with it, ``q = q_hand
+        q_hand(t0)^-1 q0``; each time's hand (``parts``: every holding part's states at ``t``)
+        and grip gathered by its segment, one evaluation for all held segments."""
+        holders = list({id(s.point): s.point for s in segs if s.kind == SegmentKind.HELD})
+        device = index.device
+        flat = index.reshape(-1)
+        N = flat.shape[0]
+        if len(holders) == 1:
+            state = [f.reshape(N, *f.shape[t.dim():]) for f in parts[holders[0]]]
+        else:  # the hand of each time's segment
+            slot = {h: i for i, h in enumerate(holders)}
+            hand = torch.tensor([slot.get(id(s.point), 0) for s in segs], device=device)[flat]
+            rows = torch.arange(N, device=device)
+            state = [torch.stack([f.reshape(N, *f.shape[t.dim():]) for f in fields])[hand, rows]
+                     for fields in zip(*(parts[h] for h in holders))]
+        p, R, v, w = state
+        x_held, v_held = held_state(p, R, v, w, stacked["offset"][flat])
+        q_rel = quat_mul(quat_conjugate(stacked["point_q0"][flat]), stacked["q0"][flat])
+        q_held = quat_mul(matrix_to_quat(R), q_rel)
+        held = torch.tensor([s.kind == SegmentKind.HELD for s in segs], device=device)[index][..., None]
+        return tuple(torch.where(held, x.reshape(*t.shape, -1), y)
+                     for x, y in zip((x_held, v_held, q_held, w), free))
 
     def positions(self, t: Tensor) -> Tensor:
         """``(..., B, 3)`` positions of all balls (scene order) at times ``t``."""
