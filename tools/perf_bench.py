@@ -15,7 +15,8 @@ Everything is measured in one run, one thread, medians over repeats:
   simulation; for scenes with ``fd_columns < n_controls`` the columns were sampled and the time
   scaled to all of them), ``speedup_vs_fd`` their ratio, ``fd_max_rel_diff`` how far the rows are
   from the differences. ``jacrev_step_ms`` is the step the editor took before (rows by
-  ``torch.func.jacrev`` through the replay).
+  ``torch.func.jacrev`` through the replay; median of four after a warm-up one),
+  ``jacrev_over_step`` its ratio to ``step_ms_median``.
 * ``scaling``: the step on :func:`~torchhoi.scenes.worlds.paddle_world` against balls, contacts
   (duration), controls (knot density), clip length and characters, and ``growth`` the fitted
   log-log slopes next to the expected ones.
@@ -179,7 +180,11 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
                 "fd_max_rel_diff": float((J_fd - ref).abs().max() / ref.abs().max().clamp(min=1e-300))})
     if jacrev:
         editor.fast = False
-        row["jacrev_step_ms"] = round(statistics.median(r.milliseconds for r in _drag_steps(editor, drag, 2)), 1)
+        # after one warm-up step (the chain-kinematics index tables, the first graph), the median
+        # of four: the step with rows by jacrev through the replay, and its ratio to the step
+        jacrev_steps = [r.milliseconds for r in _drag_steps(editor, drag, 5)[1:]]
+        row["jacrev_step_ms"] = round(statistics.median(jacrev_steps), 1)
+        row["jacrev_over_step"] = round(row["jacrev_step_ms"] / row["step_ms_median"], 2)
         editor.fast = True
     return row
 

@@ -230,14 +230,15 @@ def _point_frames(skeleton, chains: _Chains, h: Tensor, hd: Tensor) -> tuple[Ten
     t_local = skeleton.offsets[chains.subset].to(h.dtype).T[:, :, None] + hp[trans_index].transpose(0, 1)
     w_local = (axes * rp[rot_index].transpose(0, 1)[:, None]).sum(0)  # (3, S, N)
     local = torch.cat([R_local, t_local[:, None], w_local[:, None], rp[trans_index].transpose(0, 1)[:, None]], 1)
+    # pieces by split and unbind, not slices: a slice's backward is a zero tensor of the whole,
+    # filled and summed once per slice (the graph's backward runs once per row under jacrev)
+    by_level = local.split([m.shape[0] for m, _, _ in chains.levels], 2)
     Rs, ps, ws, vs = [], [], [], []
-    start = 0
-    for d, (members, parent_slots, how) in enumerate(chains.levels):
+    for d, ((members, parent_slots, how), L) in enumerate(zip(chains.levels, by_level)):
         M = members.shape[0]
-        L = local[:, :, start:start + M]
-        start += M
         if d == 0:
-            R, p, w, v = L[:, :3], L[:, 3], L[:, 4], L[:, 5]
+            R, rest = L.split([3, 3], 1)
+            p, w, v = rest.unbind(1)
         else:
             parent = [Rs[-1], ps[-1], ws[-1], vs[-1]]
             if how == "expand":
@@ -245,11 +246,13 @@ def _point_frames(skeleton, chains: _Chains, h: Tensor, hd: Tensor) -> tuple[Ten
             elif how == "index":
                 parent = [x[..., parent_slots, :] for x in parent]
             P, p_par, w_par, v_par = parent
-            world = P[:, 0, None] * L[0] + P[:, 1, None] * L[1] + P[:, 2, None] * L[2]  # (3, 6, M, N)
-            R, arm = world[:, :3], world[:, 3]
+            (P0, P1, P2), (L0, L1, L2) = P.unbind(1), L.unbind(0)
+            world = P0[:, None] * L0 + P1[:, None] * L1 + P2[:, None] * L2  # (3, 6, M, N)
+            R, rest = world.split([3, 3], 1)
+            arm, w_arm, v_arm = rest.unbind(1)
             p = p_par + arm
-            w = w_par + world[:, 4]
-            v = v_par + torch.linalg.cross(w_par, arm, dim=0) + world[:, 5]
+            w = w_par + w_arm
+            v = v_par + torch.linalg.cross(w_par, arm, dim=0) + v_arm
         Rs.append(R)
         ps.append(p)
         ws.append(w)

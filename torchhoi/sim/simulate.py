@@ -80,8 +80,13 @@ def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start:
     for p, s, (v, w) in zip(points, states, around):
         acc = ((v[n:] - v[:n]) / (2 * h)).detach().to(T)
         ang_acc = ((w[n:] - w[:n]) / (2 * h)).detach().to(T)
-        out[id(p)] = (s.position[:n], s.rotation[:n], s.velocity[:n], s.angular_velocity[:n], acc, ang_acc)
-        at_start[id(p)] = _PointAt(s.position[n], s.rotation[n], s.velocity[n], s.angular_velocity[n])
+        # each field's rate (detached; the rotation's is skew(w) R), and every field split into
+        # its events' slots once (a slot's states are then read, not gathered, per event)
+        R_dot = skew(s.angular_velocity[:n].detach()) @ s.rotation[:n].detach()
+        fields = (s.position, s.rotation, s.velocity, s.angular_velocity)
+        out[id(p)] = [_PointAt(*f) for f in zip(*(x.unbind(0) for x in fields))], \
+            [_PointAt(*f) for f in zip(*(x.unbind(0) for x in (s.velocity[:n].detach(), R_dot, acc, ang_acc)))]
+        at_start[id(p)] = out[id(p)][0][n]
     # slot of each part event (by identity) in the batched evaluation
     return {id(e): k for k, e in enumerate(part_events)}, {"states": out}, at_start
 
@@ -93,10 +98,15 @@ class _PointAt(NamedTuple):
     angular_velocity: Tensor
 
 
-def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor) -> _PointAt:
-    """A collider point's state at ``t* + delta`` (first order in ``delta``, whose value is ~0)."""
-    p, R, v, w, acc, ang_acc = (x[slot] for x in parts["states"][id(point)])
-    return _PointAt(p + v.detach() * delta, R + skew(w.detach()) @ R.detach() * delta, v + acc * delta, w + ang_acc * delta)
+def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor | None = None) -> _PointAt:
+    """A collider point's state at ``t* + delta`` (first order in ``delta``, whose value is ~0;
+    ``None``: at ``t*``)."""
+    states, rates = parts["states"][id(point)]
+    state = states[slot]
+    if delta is None:
+        return state
+    rate = rates[slot]
+    return _PointAt(*(x + r * delta for x, r in zip(state, rate)))
 
 
 def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto",
@@ -239,7 +249,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
             cname = e.other if e.kind == "collider" else scene.grasps[e.other].collider
             collider = scene.colliders[cname]
             slot = slot_of[id(e)]
-            pts = [_point_at(parts, p, slot, g.new_zeros(())) for p in collider.points]
+            pts = [_point_at(parts, p, slot) for p in collider.points]
 
             def contact(x: Tensor, pts: list[_PointAt]):
                 gap, n, vq = collider_contact(collider, x, [p.position for p in pts], [p.velocity for p in pts])
