@@ -320,3 +320,40 @@ def test_a_reading_hands_out_each_read_state_as_asking_alone_from_one_kinematics
             pass
     with pytest.raises(ValueError, match="either a ball or a body part"):
         Read.at(times["a"])
+
+
+def test_a_released_ball_turned_with_its_hand_and_its_orientation_gradient_matches_differences():
+    """Held, a ball turns with its hand, ``q = q_hand(t) q_hand(t_c)^-1 q_c``; the replay reads
+    the hand's quaternions of every event slot from one evaluation and extends them to the
+    Newton-stepped times by ``q_dot = (0, w) q / 2``: the released ball's orientation against
+    the hand's own rotations (oracle) and its Jacobian against central differences."""
+    from torchhoi.rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
+    s = catching_scene(hold=0.45)
+    traj = simulate(s, 1.6)
+    kinds = [k for k, _, _ in traj.signature]
+    assert kinds[:2] == ["catch", "release"]
+    catch, release = traj.events[0], traj.events[1]
+    hand = BodyPart.on(s.characters["hand"], "arm")
+    R = hand.state(torch.stack([catch.time, release.time]).detach()).rotation
+    q_hand = matrix_to_quat(R).detach()
+    q_c = traj.segments["ball"][0].q0  # free fall from the start: no spin, the start orientation
+    expected = quat_mul(q_hand[1], quat_mul(quat_conjugate(q_hand[0]), q_c))
+    after = traj.segments["ball"][2]
+    torch.testing.assert_close(after.q0.detach(), expected.detach(), atol=1e-12, rtol=0)
+    assert float(1 - (q_hand[0] * q_hand[1]).sum().abs()) > 1e-4  # the hand really turned while holding
+    t = torch.tensor([1.2], dtype=D)
+    u = s.flatten()
+
+    def q_at(u):
+        tr = torch.func.functional_call(s, s.unflatten(u), (1.6,))
+        return tr.state("ball", t).orientation
+
+    J = jacrev(q_at)(u).detach()
+    eps = 1e-6
+    fd = torch.stack([(q_at(u + eps * e) - q_at(u - eps * e)).detach() / (2 * eps) for e in torch.eye(u.numel(), dtype=D)], -1)
+    assert fd.abs().max() > 1e-3
+    torch.testing.assert_close(J, fd, atol=1e-6 * float(fd.abs().max()), rtol=0)
+    # the spin after the release is the hand's angular velocity there: the orientation integrates it
+    w = after.w.detach()
+    torch.testing.assert_close(q_at(u).detach()[0], quat_integrate(expected.detach(), w, t[0] - release.time.detach()),
+                               atol=1e-12, rtol=0)

@@ -83,9 +83,12 @@ def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start:
         # each field's rate (detached; the rotation's is skew(w) R), and every field split into
         # its events' slots once (a slot's states are then read, not gathered, per event)
         R_dot = skew(s.angular_velocity[:n].detach()) @ s.rotation[:n].detach()
-        fields = (s.position, s.rotation, s.velocity, s.angular_velocity)
+        q = matrix_to_quat(s.rotation)  # (the orientations a catch and a release read, all slots in one call)
+        w_d = s.angular_velocity[:n].detach()
+        q_dot = 0.5 * quat_mul(torch.cat([torch.zeros_like(w_d[:, :1]), w_d], -1), q[:n].detach())  # (0, w) q / 2
+        fields = (s.position, s.rotation, s.velocity, s.angular_velocity, q)
         out[id(p)] = [_PointAt(*f) for f in zip(*(x.unbind(0) for x in fields))], \
-            [_PointAt(*f) for f in zip(*(x.unbind(0) for x in (s.velocity[:n].detach(), R_dot, acc, ang_acc)))]
+            [_PointAt(*f) for f in zip(*(x.unbind(0) for x in (s.velocity[:n].detach(), R_dot, acc, ang_acc, q_dot)))]
         at_start[id(p)] = out[id(p)][0][n]
     # slot of each part event (by identity) in the batched evaluation
     return {id(e): k for k, e in enumerate(part_events)}, {"states": out}, at_start
@@ -96,6 +99,7 @@ class _PointAt(NamedTuple):
     rotation: Tensor
     velocity: Tensor
     angular_velocity: Tensor
+    quaternion: Tensor  # the rotation's (w, x, y, z)
 
 
 def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor | None = None) -> _PointAt:
@@ -152,12 +156,13 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
         forces = AirForces(g, b.drag, b.lift, w) if flight == "ode" or b.has_air_forces else None
         return _Segment(SegmentKind.FREE, t0, x, v, g, w, q0, forces=forces)
 
-    def orientation_at(seg: _Segment, t: Tensor, hand_rotation: Tensor | None = None) -> Tensor:
-        """The ball's orientation at ``t`` within ``seg`` (held: turning with the hand)."""
+    def orientation_at(seg: _Segment, t: Tensor, hand: Tensor | None = None) -> Tensor:
+        """The ball's orientation at ``t`` within ``seg`` (held: turning with the hand, whose
+        orientation then is ``hand``)."""
         if not orientations:
             return seg.q0
         if seg.kind == SegmentKind.HELD:
-            return quat_mul(matrix_to_quat(hand_rotation), quat_mul(quat_conjugate(seg.point_q0), seg.q0))
+            return quat_mul(hand, quat_mul(quat_conjugate(seg.point_q0), seg.q0))
         return quat_integrate(seg.q0, seg.w, t - seg.t0)
 
     for name, b in scene.balls.items():
@@ -168,7 +173,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
         current[grasp.ball] = _Segment(SegmentKind.HELD, start, *held_state(s.position, s.rotation, s.velocity,
                                                                   s.angular_velocity, grasp.offset),
                                        g, s.angular_velocity, scene.balls[grasp.ball].orientation,
-                                       scene.colliders[grasp.collider].points[0], grasp.offset, matrix_to_quat(s.rotation))
+                                       scene.colliders[grasp.collider].points[0], grasp.offset, s.quaternion)
         catch_time[gname] = start
     for name in scene.balls:
         segments[name] = [current[name]]
@@ -211,7 +216,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
             state = _point_at(parts, point, slot_of[id(e)], t_r - t_star)
             steps[-1] = (t_r - t_star).detach()
             x, v = held_state(state.position, state.rotation, state.velocity, state.angular_velocity, seg.offset)
-            begin(e.ball, free(e.ball, t_r, x, v, state.angular_velocity, orientation_at(seg, t_r, state.rotation)))
+            begin(e.ball, free(e.ball, t_r, x, v, state.angular_velocity, orientation_at(seg, t_r, state.quaternion)))
             events.append(Event(t_r, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
             continue
 
@@ -286,7 +291,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
                 offset = catch_offset(anchor.position, anchor.rotation, x)
                 catch_time[e.other] = t_c
                 begin(e.ball, _Segment(SegmentKind.HELD, t_c, x, v, g, anchor.angular_velocity, q_c, collider.points[0], offset,
-                                       matrix_to_quat(anchor.rotation)))
+                                       anchor.quaternion))
                 events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v), simultaneous=e.simultaneous))
             else:
                 v_new, w_new = surface_impulse(v, seg.w, n_c, vq_c, ball.radius, e_ball * collider.restitution,
