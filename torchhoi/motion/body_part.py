@@ -115,10 +115,10 @@ def body_part_states(parts: Sequence[BodyPart], t: Tensor) -> list[BodyPartState
         motion = parts[indices[0]].motion
         frames = motion.kinematics(t)
         joints = [parts[i].joint for i in indices]
-        offsets = torch.stack([parts[i].offset for i in indices]).to(t.dtype)
+        offsets = torch.stack([parts[i].offset for i in indices]).to(device=t.device, dtype=t.dtype)
         positions, velocities = frames.points(joints, offsets)
         R_joint = frames.rotations[..., joints, :, :]
-        local = torch.stack([parts[i].rotation for i in indices]).to(t.dtype)
+        local = torch.stack([parts[i].rotation for i in indices]).to(device=t.device, dtype=t.dtype)
         rotations = R_joint @ local
         w = frames.angular_velocities[..., joints, :]
         for k, i in enumerate(indices):

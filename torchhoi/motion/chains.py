@@ -329,6 +329,8 @@ def _point_states(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Te
     motion = points[0].motion
     chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
     times = times.to(motion.skeleton.offsets.dtype)
+    if chains.offsets.device != times.device:  # (points are made on the CPU; a scene may be on a GPU)
+        chains = chains._replace(offsets=chains.offsets.to(times.device), rotations=chains.rotations.to(times.device))
     h, hd = motion.dofs_and_rates(times, chains.dofs)
     return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
 
