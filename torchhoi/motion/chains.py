@@ -315,23 +315,19 @@ def _kinematics_any(skeleton, chains: _Chains, h: Tensor, hd: Tensor | None = No
 def point_values(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Detached positions ``(T, P, 3)``, rotations ``(T, P, 3, 3)``, velocities and angular
     velocities of every point (all on one motion) at every time ``(T,)``: one chain-only
-    kinematics pass (the sampled paths of event detection)."""
-    motion = points[0].motion
-    chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
-    times = times.to(motion.skeleton.offsets.dtype)  # in the motion's dtype (a display's float64 times on a float32 scene)
+    kinematics pass (the sampled paths of event detection): :func:`_point_states` without a graph."""
     with torch.no_grad():
-        h, hd = motion.dofs_and_rates(times, chains.dofs)  # the chains' columns (~40 of ~100 on a body)
-        return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
+        return _point_states(points, times)
 
 
 def _point_states(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """:func:`point_values` with gradients (the same kernel, on the chains' DOF columns)."""
+    """:func:`point_values` with gradients where they are on (the kernel on the chains' DOF columns)."""
     motion = points[0].motion
     chains = _chains(motion.skeleton, tuple(p.joint for p in points), points)
-    times = times.to(motion.skeleton.offsets.dtype)
+    times = times.to(motion.skeleton.offsets.dtype)  # in the motion's dtype (a display's float64 times on a float32 scene)
     if chains.offsets.device != times.device:  # (points are made on the CPU; a scene may be on a GPU)
         chains = chains._replace(offsets=chains.offsets.to(times.device), rotations=chains.rotations.to(times.device))
-    h, hd = motion.dofs_and_rates(times, chains.dofs)
+    h, hd = motion.dofs_and_rates(times, chains.dofs)  # the chains' columns (~40 of ~100 on a body)
     return _kinematics_any(motion.skeleton, chains, h, hd, kernel=_point_frames)
 
 

@@ -82,9 +82,9 @@ def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start:
         ang_acc = ((w[n:] - w[:n]) / (2 * h)).detach().to(T)
         # each field's rate (detached; the rotation's is skew(w) R), and every field split into
         # its events' slots once (a slot's states are then read, not gathered, per event)
-        R_dot = skew(s.angular_velocity[:n].detach()) @ s.rotation[:n].detach()
-        q = matrix_to_quat(s.rotation)  # (the orientations a catch and a release read, all slots in one call)
         w_d = s.angular_velocity[:n].detach()
+        R_dot = skew(w_d) @ s.rotation[:n].detach()
+        q = matrix_to_quat(s.rotation)  # (the orientations a catch and a release read, all slots in one call)
         q_dot = 0.5 * quat_mul(torch.cat([torch.zeros_like(w_d[:, :1]), w_d], -1), q[:n].detach())  # (0, w) q / 2
         fields = (s.position, s.rotation, s.velocity, s.angular_velocity, q)
         out[id(p)] = [_PointAt(*f) for f in zip(*(x.unbind(0) for x in fields))], \

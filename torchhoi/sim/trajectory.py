@@ -389,7 +389,7 @@ class Trajectory(Story):
         the ball rides on the hand, ``x = p + R o``, and turns with it, ``q = q_hand
         q_hand(t0)^-1 q0``; each time's hand (``parts``: every holding part's states at ``t``)
         and grip gathered by its segment, one evaluation for all held segments."""
-        holders = list({id(s.point): s.point for s in segs if s.kind == SegmentKind.HELD})
+        holders = list(dict.fromkeys(id(s.point) for s in segs if s.kind == SegmentKind.HELD))  # (their ids)
         device = index.device
         flat = index.reshape(-1)
         N = flat.shape[0]
