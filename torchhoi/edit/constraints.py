@@ -16,7 +16,8 @@ Residuals are evaluated on a trajectory inside the editor's functional call, so 
 * :class:`~torchhoi.edit.EventPlace` (:mod:`.event_place`): where an event happens (the ball
   lands at (x, z), hits a paddle at a point); the event persists, its time floats.
 
-Each constraint serialises to a plain ``spec()`` dict (sessions) and back with :func:`from_spec`.
+Each constraint serialises to a plain ``spec()`` dict (sessions) and back with
+:func:`~torchhoi.edit.specs.from_spec` (:mod:`.specs`: the registry of types by name).
 
 Vocabulary: a point fixed to a joint is given by ``character``, ``joint`` and ``part_offset`` (in
 the joint's frame) everywhere; ``BallOnPart.separation`` is the ball's world-frame offset from
@@ -35,12 +36,13 @@ import torch
 from torch import Tensor
 
 from ..motion import BodyPart
+from .specs import _LEGACY_TYPES, _TYPES, from_spec  # noqa: F401  (from_spec: its old home)
 
 if TYPE_CHECKING:
     from ..sim import Read, Scene, Trajectory
     from ..sim.linear import LinearTrajectory
 
-__all__ = ["Constraint", "BallTarget", "PartTarget", "BallOnPart", "Collision", "Clearance", "FootPlant", "from_spec"]
+__all__ = ["Constraint", "BallTarget", "PartTarget", "BallOnPart", "Collision", "Clearance", "FootPlant"]
 
 D = torch.float64
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -444,32 +446,7 @@ class FootPlant(Constraint):
                 s.d_position[:, [0, 2]].reshape(-1, s.d_position.shape[-1]))
 
 
-_TYPES = {c.__name__: c for c in (BallTarget, PartTarget, BallOnPart, Collision, Clearance, FootPlant)}
-#: specs written before the vocabulary (sessions of earlier versions): type and field renames
-_LEGACY_TYPES = {"BallState": "BallTarget", "PartState": "PartTarget"}
-_LEGACY_FIELDS = {"PartTarget": {"offset": "part_offset"}, "FootPlant": {"offset": "part_offset"},
-                  "BallOnPart": {"offset": "separation"}, "Collision": {"event_kind": "kind"}}
-
-
-def from_spec(spec: dict) -> Constraint:
-    """The constraint a :meth:`Constraint.spec` dict describes (also specs of earlier versions,
-    whose names it translates without a warning).
-
-    >>> from_spec({"type": "PartState", "name": "p", "character": "c", "joint": "j", "offset": [0, 0, 0.1],
-    ...            "time": 0.5, "target": [0, 1, 0]}).part_offset
-    [0.0, 0.0, 0.1]
-    """
-    spec = dict(spec)
-    kind = _LEGACY_TYPES.get(spec.get("type"), spec.pop("type", None))
-    if kind not in _TYPES:
-        raise ValueError(f"unknown constraint type {kind!r}; known: {', '.join(_TYPES)}")
-    for old, new in _LEGACY_FIELDS.get(kind, {}).items():
-        if old in spec and new not in spec:
-            spec[new] = spec.pop(old)
-    if kind == "Clearance" and ":" in str(spec.get("other", "")) and not spec.get("character"):
-        spec["character"], spec["joint"] = spec.pop("other").split(":", 1)
-        spec["other"] = ""
-    return _TYPES[kind](**spec)
+_TYPES.update({c.__name__: c for c in (BallTarget, PartTarget, BallOnPart, Collision, Clearance, FootPlant)})
 
 
 def __getattr__(name: str):
