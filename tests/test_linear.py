@@ -294,3 +294,31 @@ def test_rows_through_ball_pair_impacts_match_jacrev():
     constraints = [BallTarget(f"at_{b}", ball=b, time=1.1, target=[0.0, 0.0, 0.0]) for b in ("a", "b")]
     constraints.append(BallTarget("v", ball="b", time=1.1, quantity="velocity", target=[0.0, 0.0, 0.0]))
     C0, J0 = _rows_agree(scene, detected, 1.2, constraints)
+
+
+def test_a_story_evaluated_level_by_level_matches_jacrev():
+    """Balls in a box (bounces and ball pairs): the closed-form passes evaluate and chain a
+    level's events of a kind together (a level's events touch different balls, each after its
+    balls' earlier events), and values and rows are still jacrev's through the replay."""
+    from torchhoi.scenes.worlds import ball_box
+    scene = ball_box(9, size=1.0, radius=0.08)
+    scene.freeze(*[g for g in scene.groups() if g.startswith("planes.")])
+    t_end = 0.9
+    detected = detect_events(scene, t_end)
+    assert sum(e.kind == "ball" for e in detected) >= 2
+    constraints = [BallTarget(f"at_{b}", ball=b, time=0.85, target=[0.0, 0.0, 0.0]) for b in ("b0", "b4", "b8")]
+    lin, _ = linearize(scene, detected, t_end, constraints)
+    levels = lin._levels()
+    assert sorted(i for level in levels for i in level) == list(range(len(detected)))
+    last: dict[str, int] = {}
+    batched = False
+    for k, level in enumerate(levels):
+        touched = [b for i in level for b in ((detected[i].ball, detected[i].other) if detected[i].kind == "ball"
+                                             else (detected[i].ball,))]
+        assert len(touched) == len(set(touched))  # different balls
+        assert all(last.get(b, -1) < k for b in touched)  # after their balls' earlier events
+        last.update({b: k for b in touched})
+        kinds = [detected[i].kind for i in level]
+        batched |= any(kinds.count(kind) >= 2 for kind in kinds)
+    assert batched and len(levels) < len(detected)  # the test takes events together
+    _rows_agree(scene, detected, t_end, constraints)

@@ -12,6 +12,9 @@ along the story::
 
     d(state after) = J_local @ d(state before, the parameters and parts it meets)
 
+level by level (:mod:`.passes`): the events whose balls' earlier events are all done are
+evaluated and chained together, one map call and one ``bmm`` per kind and level.
+
 Two primitives keep hand-derived Jacobians because the queries ask for them many times a step
 (each tested against ``torch.func`` on its definition, ``tests/test_event_maps.py``)::
 

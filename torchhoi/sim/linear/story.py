@@ -2,9 +2,8 @@
 body part's kinematics and Jacobians from one analytic jets call per motion."""
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from typing import Sequence
 
-import numpy as np
 import torch
 from torch import Tensor
 
@@ -14,12 +13,12 @@ from ..bodies import BoxCollider, CapsuleCollider, SphereCollider
 from ..contact import rest_projection
 from ..detect import DetectedEvent, SegmentKind
 from .algebra import _EventAlgebra
-from .event_maps import ball_event, batched_jacobians, catch_event, collider_event, plane_event, release_event
+from .passes import _Passes
 from .queries import _Queries
 from .records import D, Unsupported, _ParameterLookup, _Seg, control_columns
 
 
-class LinearTrajectory(_EventAlgebra, _Queries):
+class LinearTrajectory(_Passes, _EventAlgebra, _Queries):
     """The trajectory of ``scene`` along the ``detected`` story with explicit Jacobians.
 
     Build it, run each constraint's ``linearize(self)`` once with :attr:`recording` on (it only
@@ -169,237 +168,6 @@ class LinearTrajectory(_EventAlgebra, _Queries):
             index = torch.tensor([i for _, i in ids], dtype=torch.long)
             return tuple(f[index] for f in self._jets[key])
         return tuple(torch.stack([self._jets[key][f][i] for key, i in ids]) for f in range(len(PointJets._fields)))
-
-    def _values(self) -> None:
-        """Pass one of the story (:mod:`.event_maps`): each event's map on NumPy values in story
-        order (each event's inputs are the states the ones before it left), which gives the
-        Newton-corrected event times (:meth:`time_error`, :meth:`refined`); the Jacobians wait
-        for :meth:`_chain`, which only the pass whose rows are used runs."""
-        scene = self.scene
-        g = scene.gravity.detach().to(D)
-        g_np = g.numpy()
-        event_jets = {}
-        part_events = [e for e in self.detected if e.kind in ("collider", "catch", "release")]
-        counts = [len(scene.colliders[e.other].points) if e.kind == "collider" else 1 for e in part_events]
-        if part_events:  # the same request order as __init__
-            taken = self._take(sum(counts))
-            jets = list(zip(*[f.unbind(0) for f in taken]))
-            arrays = list(zip(*[f.numpy() for f in taken[:6]]))  # p, R, v, w, acc, ang as NumPy
-            k = 0
-            for e, c in zip(part_events, counts):
-                event_jets[id(e)] = (jets[k: k + c], arrays[k: k + c])
-                k += c
-        values: dict[str, np.ndarray] = {}
-
-        def value(name):  # a parameter's value as NumPy
-            hit = values.get(name)
-            if hit is None:
-                hit = values[name] = self.param(name)[0].numpy()
-            return hit
-
-        # pass one: values. A ball's states: [kind, x0, v0, t0, a, offset] per segment
-        state = {b: [[SegmentKind.FREE, value(f"balls.{b}.position"), value(f"balls.{b}.velocity"),
-                      np.float64(scene.start_time), g_np, None]] for b in scene.balls}
-        groups: dict[tuple, tuple[Callable, dict, list, list]] = {}  # batch -> (map, static, inputs, constants)
-        plan: list[tuple] = []  # pass three's steps, in story order
-        caught_at: dict[str, float] = {}  # grasp -> its catch's time
-        times: list = []  # each event's corrected time
-
-        def local(key, fn, static, diff, consts):
-            group = groups.setdefault(key, (fn, static, [], []))
-            group[2].append(diff)
-            group[3].append(consts)
-            return fn(*diff, **static, **consts), (key, len(group[2]) - 1)
-
-        def flight(b):
-            s = state[b][-1]
-            return s[1], s[2], s[3]
-
-        def begin(b, kind, rest_on, t_c, x, v, offset=None):
-            a = g_np
-            if rest_on:
-                P = self._rest_projection(rest_on).numpy()
-                v, a = P @ v, P @ g_np
-            state[b].append([kind, x, v, t_c, a, offset])
-
-        for gname, grasp in scene.grasps.items():
-            if grasp.held_from_start:
-                jet = tuple(f[0] for f in self._take(1))
-                p, R, vp, w, acc, ang = (f.numpy() for f in jet[:6])
-                o = value(f"grasps.{gname}.offset")
-                t0 = np.float64(scene.start_time)
-                out, slot = local(("release",), release_event, {}, (p, 0.0 * p, vp, w, o, t0),
-                                  dict(R=R, acc=acc, ang=ang, t_star=t0))
-                state[grasp.ball][0] = [SegmentKind.HELD, out[:3], out[3:], t0, g_np, o]
-                caught_at[gname] = t0
-                plan.append(("held", grasp.ball, gname, slot, jet))
-
-        for e in self.detected:
-            t_star = np.float64(e.time)
-            ball = scene.balls[e.ball]
-            radius = np.float64(ball.radius)
-            if e.kind == "release":
-                grasp = scene.grasps[e.other]
-                t_r = value(f"grasps.{e.other}.release_time") if grasp.held_from_start else \
-                    caught_at[e.other] + value(f"grasps.{e.other}.hold")
-                (jet,), (arr,) = event_jets[id(e)]
-                p, R, vp, w, acc, ang = arr
-                out, slot = local(("release",), release_event, {}, (p, 0.0 * p, vp, w, state[e.ball][-1][5], t_r),
-                                  dict(R=R, acc=acc, ang=ang, t_star=t_star))
-                begin(e.ball, SegmentKind.FREE, (), t_r, out[:3], out[3:])
-                plan.append(("release", e, slot, jet))
-                times.append(t_r)
-                continue
-            if e.kind == "rest":
-                P = self._rest_projection(e.rest_on).numpy()
-                s = state[e.ball][-1]
-                s[0], s[2], s[4] = SegmentKind.REST, P @ s[2], P @ g_np
-                plan.append(("rest", e))
-                times.append(s[3])
-                continue
-            e_b = value(f"balls.{e.ball}.restitution")
-            if e.kind == "plane":
-                out, slot = local(("plane",), plane_event, {},
-                                  (*flight(e.ball), value(f"planes.{e.other}.normal"), value(f"planes.{e.other}.offset"),
-                                   e_b, value(f"planes.{e.other}.restitution")),
-                                  dict(a=state[e.ball][-1][4], t_star=t_star, radius=radius))
-                begin(e.ball, SegmentKind.FREE, e.rest_on, out[0], out[1:4], out[4:7])
-                plan.append(("impact", e, slot, None))
-            elif e.kind == "collider":
-                jets_e, arr = event_jets[id(e)]
-                P, V, acc = (np.stack([a[f] for a in arr]) for f in (0, 2, 4))
-                out, slot = local(("collider", self._batch_key(e.other)), collider_event,
-                                  dict(collider=scene.colliders[e.other]),
-                                  (*flight(e.ball), P, V, e_b, value(f"colliders.{e.other}.restitution")),
-                                  dict(a=state[e.ball][-1][4], acc=acc, t_star=t_star, radius=radius))
-                begin(e.ball, SegmentKind.FREE, e.rest_on, out[0], out[1:4], out[4:7])
-                plan.append(("impact", e, slot, jets_e))
-            elif e.kind == "catch":
-                cname = scene.grasps[e.other].collider
-                (jet,), (arr,) = event_jets[id(e)]
-                p, R, vp, w, acc, ang = arr
-                out, slot = local(("catch", self._batch_key(cname)), catch_event, dict(collider=scene.colliders[cname]),
-                                  (*flight(e.ball), p, 0.0 * p, vp),
-                                  dict(R=R, w=w, a=state[e.ball][-1][4], t_star=t_star, radius=radius))
-                state[e.ball].append([SegmentKind.HELD, out[1:4], out[4:7], out[0], g_np, out[7:]])
-                caught_at[e.other] = out[0]
-                plan.append(("catch", e, slot, jet))
-            elif e.kind == "ball":
-                other = scene.balls[e.other]
-                consts = dict(aa=state[e.ball][-1][4], ab=state[e.other][-1][4], t_star=t_star, ra=radius,
-                              rb=np.float64(other.radius), ma=np.float64(ball.mass), mb=np.float64(other.mass))
-                out, slot = local(("ball",), ball_event, {},
-                                  (*flight(e.ball), *flight(e.other), e_b, value(f"balls.{e.other}.restitution")), consts)
-                begin(e.ball, SegmentKind.FREE, e.rest_on, out[0], out[1:4], out[4:7])
-                begin(e.other, SegmentKind.FREE, e.other_rest_on, out[0], out[7:10], out[10:13])
-                plan.append(("ball", e, slot, None))
-            else:
-                raise AssertionError(e.kind)
-            times.append(out[0])
-        self._steps, self._groups = plan, groups
-        self._times = np.array(times, dtype=np.float64).tolist()
-        self._segments = None
-
-    def _chain(self) -> None:
-        """Passes two and three: every kind's values and local Jacobians in one batched call
-        each, then the chain ``d(out) = J_local @ d(in)`` in story order."""
-        scene, groups, plan = self.scene, self._groups, self._steps
-        g = scene.gravity.detach().to(D)
-        zero_u = self._zero_u
-        start = torch.tensor(scene.start_time, dtype=D)
-
-        # pass two: every kind's values and local Jacobians, one batched call each
-        local_out = {}
-        for key, (fn, static, diff, consts) in groups.items():
-            out, J = batched_jacobians(fn, [torch.from_numpy(np.stack(a)) for a in zip(*diff)], static,
-                                       {name: torch.from_numpy(np.stack([c[name] for c in consts])) for name in consts[0]})
-            local_out[key] = (out.unbind(0), J.unbind(0))
-
-        # pass three: the chain, segment by segment
-        segs: dict[str, list[_Seg]] = {}
-        for name in scene.balls:
-            x0, dx0 = self.param(f"balls.{name}.position")
-            v0, dv0 = self.param(f"balls.{name}.velocity")
-            segs[name] = [_Seg(SegmentKind.FREE, start, zero_u, x0, dx0, v0, dv0, g)]
-        catch_time: dict[str, tuple[Tensor, Tensor]] = {}
-        events = []
-        places: dict[int, tuple[Tensor, Tensor]] = {}  # each event's ball centre and its Jacobian
-
-        def take(slot):
-            out, J = local_out[slot[0]]
-            return out[slot[1]], J[slot[1]]
-
-        def blocks(s):
-            return [s.dx0, s.dv0, s.dt0[None]]
-
-        def after(b, rest_on, t, dt, x, dx, v, dv):
-            if not rest_on:
-                segs[b].append(_Seg(SegmentKind.FREE, t, dt, x, dx, v, dv, g))
-                return
-            P = self._rest_projection(rest_on)
-            segs[b].append(_Seg(SegmentKind.REST, t, dt, x, dx, P @ v, P @ dv, P @ g))
-
-        d_scalar = lambda name: self.param(name)[1][None]  # noqa: E731  (a scalar parameter's row)
-        for step in plan:
-            kind, e = step[0], step[1]
-            if kind == "held":
-                _, b, gname, slot, jet = step
-                out, J = take(slot)
-                o, do = self.param(f"grasps.{gname}.offset")
-                d = J @ torch.cat([jet[6], jet[7], jet[8], jet[9], do, zero_u[None]])
-                point = scene.colliders[scene.grasps[gname].collider].points[0]
-                segs[b][0] = _Seg(SegmentKind.HELD, start, zero_u, out[:3], d[:3], out[3:], d[3:], g, point, o, do)
-                catch_time[gname] = (start, zero_u)
-                continue
-            if kind == "rest":
-                s = segs[e.ball][-1]
-                P = self._rest_projection(e.rest_on)
-                segs[e.ball][-1] = s._replace(kind=SegmentKind.REST, v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
-                events.append((e, s.t0, s.dt0))
-                places[id(e)] = (s.x0, s.dx0)
-                continue
-            slot, jet = step[2], step[3]
-            out, J = take(slot)
-            s = segs[e.ball][-1]
-            if kind == "release":
-                grasp = scene.grasps[e.other]
-                if grasp.held_from_start:
-                    t_r, dt_r = self.param(f"grasps.{e.other}.release_time")
-                else:
-                    t_c, dt_c = catch_time[e.other]
-                    hold, d_hold = self.param(f"grasps.{e.other}.hold")
-                    t_r, dt_r = t_c + hold, dt_c + d_hold
-                d = J @ torch.cat([jet[6], jet[7], jet[8], jet[9], s.d_offset, dt_r[None]])
-                segs[e.ball].append(_Seg(SegmentKind.FREE, t_r, dt_r, out[:3], d[:3], out[3:], d[3:], g))
-                events.append((e, t_r, dt_r))
-                places[id(e)] = (out[:3], d[:3])
-                continue
-            if kind == "catch":
-                d = J @ torch.cat([*blocks(s), jet[6], jet[7], jet[8]])
-                cname = scene.grasps[e.other].collider
-                segs[e.ball].append(_Seg(SegmentKind.HELD, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7], g,
-                                         scene.colliders[cname].points[0], out[7:], d[7:]))
-                catch_time[e.other] = (out[0], d[0])
-            elif kind == "ball":
-                so = segs[e.other][-1]
-                d = J @ torch.cat([*blocks(s), *blocks(so), d_scalar(f"balls.{e.ball}.restitution"),
-                                   d_scalar(f"balls.{e.other}.restitution")])
-                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
-                after(e.other, e.other_rest_on, out[0], d[0], out[7:10], d[7:10], out[10:13], d[10:13])
-            elif e.kind == "plane":
-                d = J @ torch.cat([*blocks(s), self.param(f"planes.{e.other}.normal")[1],
-                                   d_scalar(f"planes.{e.other}.offset"), d_scalar(f"balls.{e.ball}.restitution"),
-                                   d_scalar(f"planes.{e.other}.restitution")])
-                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
-            else:  # a collider: its points' position and velocity rows
-                d = J @ torch.cat([*blocks(s), *(j[6] for j in jet), *(j[8] for j in jet),
-                                   d_scalar(f"balls.{e.ball}.restitution"),
-                                   d_scalar(f"colliders.{e.other}.restitution")])
-                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
-            events.append((e, out[0], d[0]))
-            places[id(e)] = (out[1:4], d[1:4])  # [t_c, x, ...] for every other kind
-        self._segments, self._events, self._places = segs, events, places
-        self._stacked: dict[str, tuple] = {}
 
     def _batch_key(self, name: str):
         """Which events of a collider share one batched map: the built-in shapes are their points
