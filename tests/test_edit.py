@@ -603,3 +603,36 @@ def test_rows_values_and_the_history_record_are_public():
     other.undo()
     with pytest.raises(EditError, match="is not one"):
         other.restore_history({**record, "position": 5})
+
+
+def test_an_edit_step_pauses_the_garbage_collector_and_leaves_it_as_it_was():
+    """A step runs with Python's cyclic collector paused (on a large story its full passes cost
+    more than the step's own work), and leaves it on, or off where the caller had it off, also
+    when the step fails."""
+    import gc
+    ed = Editor(bouncing(), 1.5, max_drag=math.inf)
+    ed.add(BallTarget("pin", ball="b", time=0.3, target=[0.3, 1.5, 0.1]))
+    seen = []
+    step = ed._step
+
+    def watched(*args, **kwargs):
+        seen.append(gc.isenabled())
+        return step(*args, **kwargs)
+
+    ed._step = watched
+    assert gc.isenabled()
+    assert ed.step().accepted and seen == [False] and gc.isenabled()
+    gc.disable()
+    try:
+        ed.step()
+        assert seen == [False, False] and not gc.isenabled()
+    finally:
+        gc.enable()
+
+    def failing(*args, **kwargs):
+        raise RuntimeError("a fault inside the step")
+
+    ed._step = failing
+    with pytest.raises(RuntimeError, match="a fault inside"):
+        ed.step()
+    assert gc.isenabled()

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import torch
 
+from .._collector import collector_paused
 from ..sim.detect import SimulationError
 from ..sim.trajectory import Trajectory
 from .constraints import Constraint
@@ -198,7 +199,8 @@ class Editor(_Corrections, _History, _Evaluation):
         try:
             for n, t in new_targets.items():
                 self.constraints[n].target = t
-            report = self._step(label, began, set(new_targets), reach)
+            with collector_paused():
+                report = self._step(label, began, set(new_targets), reach)
         except BaseException:
             for n, t in old_targets.items():
                 self.constraints[n].target = t

@@ -187,7 +187,9 @@ class Scene(nn.Module):
 
     def collides(self, a: str, b: str) -> bool:
         """Whether parts ``a`` and ``b`` may collide (not excluded by :meth:`exclude_pair`)."""
-        return frozenset((a, b)) not in self._excluded
+        # (detection asks ~14,000 times an edit step of a 64-ball box, which excludes nothing:
+        # the frozenset is then not made)
+        return not self._excluded or frozenset((a, b)) not in self._excluded
 
     def structure(self) -> tuple:
         """What detection depends on besides parameter values: the names of balls, planes,

@@ -30,7 +30,7 @@ import torch
 from torch import Tensor
 
 from ..contact import ball_gap, ball_impulse, ball_normal, catch_offset, collider_contact, held_state, plane_gap
-from ..contact.arrays import concat, constant, rows_of, skew
+from ..contact.arrays import concat, constant, cross, rows_of
 from ..contact.plane import unit_normal
 from ..contact.surface import surface_impulse
 from ..flight import ballistic
@@ -40,8 +40,10 @@ __all__ = ["ball_event", "batched_jacobians", "catch_event", "collider_event", "
 
 
 def rotated(R: Tensor, theta: Tensor) -> Tensor:
-    """``(I + [theta]_x) R``: the frame ``R`` turned by the small rotation ``theta`` (first order)."""
-    return R + skew(theta) @ R
+    """``(I + [theta]_x) R``: the frame ``R`` turned by the small rotation ``theta`` (first order),
+    as ``theta x`` each column of ``R`` (one cross product: the skew matrix's dozen ops and their
+    backward cost 0.25 ms of a juggling step's local Jacobians, measured side by side)."""
+    return R + cross(theta[..., None, :], R.swapaxes(-1, -2)).swapaxes(-1, -2)
 
 
 def _at_event(x0, v0, t0, a, t_star):
