@@ -219,6 +219,7 @@ class _Passes:
         scene, groups = self.scene, self._groups
         g = scene.gravity.detach().to(D)
         zero_u = self._zero_u
+        zero_ptr = zero_u.data_ptr()  # (the rows of parameters that are no controls are views of it)
         start = torch.tensor(scene.start_time, dtype=D)
 
         # pass two: every kind's values and local Jacobians, one batched call each
@@ -328,12 +329,24 @@ class _Passes:
             for key, key_steps in by_key.items():
                 outs, J = local_out[key]
                 slots = [step[3 if step[0] == "held" else 2][1] for step in key_steps]
-                rows = torch.cat([r for step in key_steps for r in inputs(step)])
                 first = slots[0]
                 if slots == list(range(first, first + len(slots))):
                     J_level = J[first: first + len(slots)]
                 else:
                     J_level = J[torch.tensor(slots, dtype=torch.long)]
+                blocks = [inputs(step) for step in key_steps]
+                # an input that is the zero row of a parameter that is no control (a frozen plane's
+                # normal and offset) in every event of the batch takes no part in the product
+                zero = [all(b[k].data_ptr() == zero_ptr for b in blocks) for k in range(len(blocks[0]))]
+                if any(zero):
+                    columns, at = [], 0
+                    for block, skip in zip(blocks[0], zero):
+                        if not skip:
+                            columns += range(at, at + block.shape[0])
+                        at += block.shape[0]
+                    J_level = J_level[:, :, torch.tensor(columns, dtype=torch.long)]
+                    blocks = [[r for r, skip in zip(b, zero) if not skip] for b in blocks]
+                rows = torch.cat([r for b in blocks for r in b])
                 d_all = torch.bmm(J_level, rows.reshape(len(slots), -1, rows.shape[-1]))
                 for step, slot, d in zip(key_steps, slots, d_all.unbind(0)):
                     finish(step, outs[slot], d)
