@@ -50,15 +50,19 @@ from .story import LinearTrajectory
 __all__ = ["LinearTrajectory", "Unsupported", "StateJet", "control_columns", "linearize", "rows_on"]
 
 
-def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 1e-9, max_passes: int = 3,
+def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 1e-8, max_passes: int = 3,
               missing_ok: bool = False) -> tuple[LinearTrajectory, list[tuple[Tensor, Tensor]]]:
     """Values and rows ``(C_i, J_i)`` of every constraint along ``detected`` (raises
     :class:`Unsupported` if the scene or a constraint is outside the closed-form path).
 
-    The rows are exact derivatives at the detected event times; when the detection was
+    The rows are exact derivatives at the detected event times and the values are taken after
+    each event's Newton step (its time ``t_c``, the states after it); when the detection was
     approximate (``detect_events(..., exact=False)``) and a Newton step moved an event by more
     than ``tolerance`` seconds, the story is evaluated again at the corrected times (each pass
-    squares the error), so the rows are those at the roots. With ``missing_ok``, a constraint
+    squares the error), so the rows are those within ``tolerance`` of the roots. 1e-8 s: on the
+    chaotic juggling cascade a story tracked 3.3e-9 s from its roots gave rows within 4e-8 of
+    each row's largest entry and values within 1.2e-11 of those one pass later (which then cost
+    a fifth of the edit step). With ``missing_ok``, a constraint
     whose event is not in the story gets a NaN value (and zero rows) instead of raising."""
     for c in constraints:
         if not hasattr(c, "linearize"):
