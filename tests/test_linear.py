@@ -211,6 +211,43 @@ def test_rows_match_jacrev_through_a_catch_and_a_release():
     assert (J2 - J0).abs().max() <= 1e-8 * J0.abs().max()
 
 
+def test_a_story_within_the_tolerance_of_its_roots_takes_one_pass():
+    """Every event of the juggling story 1.5e-9 or 3e-9 s from its root: one closed-form pass
+    (within ``tolerance``, 1e-8 s, of its roots), the values (taken after the events' Newton
+    steps) as at the roots, the rows off by the first-order offset of evaluating them that far
+    from the roots (half as much at half the distance, ~5e-8 of a row per 1e-9 s); 3e-8 s takes
+    a pass more."""
+    from torchhoi.sim.linear import story
+    scene, detected = _caught_juggling()
+    constraints = [BallTarget("held", ball="b0", time=1.0, target=[0.0, 1.0, 0.0]),
+                   BallTarget("thrown", ball="b0", time=1.3, target=[0.0, 1.0, 0.0], quantity="velocity"),
+                   Collision("float", ball="b0", other="catch", kind="catch")]
+    C0, J0 = _fast_rows(scene, detected, 1.35, constraints)
+    scale = J0.abs().max(1).values
+    passes = []
+    made = story.LinearTrajectory.__init__
+
+    def counted(self, *args, **kwargs):
+        passes.append(1)
+        made(self, *args, **kwargs)
+
+    off = {}
+    story.LinearTrajectory.__init__ = counted
+    try:
+        for shift in (1.5e-9, 3e-9):
+            passes.clear()
+            C1, J1 = _fast_rows(scene, [e.at(e.time + shift) for e in detected], 1.35, constraints)
+            assert len(passes) == 1
+            assert torch.allclose(C1, C0, atol=1e-11, rtol=0)
+            off[shift] = float(((J1 - J0).abs().max(1).values / scale).max())
+        passes.clear()
+        _fast_rows(scene, [e.at(e.time + 3e-8) for e in detected], 1.35, constraints)
+        assert len(passes) == 2
+    finally:
+        story.LinearTrajectory.__init__ = made
+    assert off[3e-9] <= 3e-7 and 1.6 <= off[3e-9] / off[1.5e-9] <= 2.4, off
+
+
 def test_unsupported_scenes_fall_back_to_jacrev():
     scene = three_paddles(1.0)
     next(iter(scene.balls.values())).friction = 0.3  # spin-coupled impulses are not closed form here

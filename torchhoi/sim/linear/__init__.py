@@ -59,10 +59,11 @@ def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 
     each event's Newton step (its time ``t_c``, the states after it); when the detection was
     approximate (``detect_events(..., exact=False)``) and a Newton step moved an event by more
     than ``tolerance`` seconds, the story is evaluated again at the corrected times (each pass
-    squares the error), so the rows are those within ``tolerance`` of the roots. 1e-8 s: on the
-    chaotic juggling cascade a story tracked 3.3e-9 s from its roots gave rows within 4e-8 of
-    each row's largest entry and values within 1.2e-11 of those one pass later (which then cost
-    a fifth of the edit step). With ``missing_ok``, a constraint
+    squares the error), so the rows are those within ``tolerance`` of the roots. 1e-8 s: rows
+    evaluated that far from the roots are off by their first-order offset, ~5e-8 of a row per
+    1e-9 s (measured on the juggling story; a drag step's own second-order terms are ~1e-6 of
+    it), the values by ~1e-11; the chaotic cascade's tracked catch sits 3-4e-9 s off after a
+    drag, and its second pass cost a fifth of the edit step. With ``missing_ok``, a constraint
     whose event is not in the story gets a NaN value (and zero rows) instead of raising."""
     for c in constraints:
         if not hasattr(c, "linearize"):
