@@ -55,3 +55,36 @@ def test_a_model_without_the_colliders_joint_is_refused_and_nothing_changes():
         SCENES["kick"].build(motions={"goalie": stranger})
     with pytest.raises(TypeError, match="MotionModel"):
         scene.replace_motion("kicker", "a motion")
+
+
+def test_control_parameters_and_the_float64_check_read_what_the_named_walks_read():
+    """``Scene.control_parameters`` (each control read from its module's table by its path) and
+    ``floats_in_float64`` (a walk over the modules' own tables) against ``named_parameters`` and
+    ``stored_in_float64(unique_tensors(...))`` on every built-in scene, inside a functional call
+    (swapped tensors), after a group is frozen and on a float32 scene."""
+    from torchhoi._functional import call_with, floats_in_float64, stored_in_float64, unique_tensors
+    from torchhoi.scenes import SCENES
+    for name, entry in SCENES.items():
+        scene = entry.build()
+        every = dict(scene.named_parameters(remove_duplicate=False))
+        controls = scene.control_parameters()
+        assert list(controls) == scene.control_names() and all(controls[n] is every[n] for n in controls), name
+        assert floats_in_float64(scene) == stored_in_float64(unique_tensors(scene)) is True, name
+        u = scene.flatten()
+        swapped = scene.unflatten(u + 1.0)
+        inside = call_with(scene, swapped, scene.control_parameters)
+        assert all(inside[n] is swapped[n] for n in swapped), name
+        assert torch.equal(call_with(scene, swapped, scene.flatten), u + 1.0)
+        group = scene.groups()
+        first = next(iter(group))
+        scene.freeze(first)
+        assert list(scene.control_parameters()) == scene.control_names() and not set(group[first]) & set(scene.control_names())
+    scene = SCENES["juggling"].build().float()
+    assert floats_in_float64(scene) is stored_in_float64(unique_tensors(scene)) is False
+    from torchhoi.sim import Ball, Scene
+    scene = Scene()
+    scene.add_ball("b", Ball([0.0, 1.0, 0.0], [1.0, 0.0, 0.0]))
+    assert list(scene.control_parameters()) == scene.control_names()  # (the layout cached)
+    del scene.balls["b"]  # taken out behind the layout's back
+    with pytest.raises(KeyError, match="without its layout knowing"):
+        scene.control_parameters()

@@ -48,6 +48,24 @@ def unique_tensors(module: nn.Module) -> dict[str, Tensor]:
     return out
 
 
+def floats_in_float64(module: nn.Module) -> bool:
+    """:func:`stored_in_float64` of :func:`unique_tensors` without their names: a walk over the
+    modules' own parameter and buffer tables (~10 us, against ~160 us for the named walks on the
+    juggling scene; an edit step and its display ask three or four times)."""
+    stack, seen = [module], set()
+    while stack:
+        m = stack.pop()
+        if id(m) in seen:
+            continue
+        seen.add(id(m))
+        for table in (m._parameters, m._buffers):
+            for t in table.values():
+                if t is not None and (t.dtype is not torch.float64 or not t.is_cpu) and t.is_floating_point():
+                    return False
+        stack.extend(c for c in m._modules.values() if c is not None)
+    return True
+
+
 def stored_in_float64(tensors: dict[str, Tensor]) -> bool:
     """Whether every floating tensor of ``tensors`` (:func:`unique_tensors`) is float64 on the CPU."""
     return all(t.dtype == torch.float64 and t.device.type == "cpu" for t in tensors.values() if t.is_floating_point())

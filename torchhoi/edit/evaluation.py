@@ -10,7 +10,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from .._functional import call_with, float64_copies, stored_in_float64, unique_tensors
+from .._functional import call_with, float64_copies, floats_in_float64
 from ..sim import detect_events, replay, simulate
 from ..sim.detect import track_events
 from ..sim.trajectory import Story, Trajectory
@@ -265,7 +265,7 @@ class _Evaluation:
         # scene not in float64 is read through float64 copies with u's values instead (the
         # editor's arithmetic is float64 whatever the scene stores).
         saved = self.scene.flatten()
-        shadowed = not stored_in_float64(unique_tensors(self.scene))
+        shadowed = not floats_in_float64(self.scene)
         swap = not shadowed and not torch.equal(saved, u)  # a step's start point is the scene itself
         try:
             if swap:
@@ -346,7 +346,7 @@ class _Evaluation:
     def _on_view(self, u: Tensor, fn):
         """``fn()`` on the closed-form path's view of the scene at ``u``: the scene itself (u in
         place, float64), else its float64 copies with u's values (:meth:`_at`)."""
-        return fn() if stored_in_float64(unique_tensors(self.scene)) else call_with(self.scene, self._at(u), fn)
+        return fn() if floats_in_float64(self.scene) else call_with(self.scene, self._at(u), fn)
 
     def _run(self, constraints, detected=None):
         if detected is None:

@@ -28,7 +28,9 @@ class _History:
         self._apply_values(self.scene.unflatten(u))
 
     def _apply_values(self, values: dict[str, Tensor]) -> None:
-        every = dict(self.scene.named_parameters(remove_duplicate=False))
+        every = self.scene.control_parameters()
+        if not every.keys() >= values.keys():  # (a state saved before a group was frozen)
+            every = dict(self.scene.named_parameters(remove_duplicate=False))
         with torch.no_grad():
             for name, value in values.items():
                 if name in every:  # (a parameter added later, a grasp's hold, keeps its value)

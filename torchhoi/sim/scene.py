@@ -360,11 +360,27 @@ class Scene(nn.Module):
         return out
 
     def control_parameters(self) -> dict[str, Tensor]:
-        """``{name: parameter}`` of the controls, in ``u``'s order (one traversal of the module
-        tree: ``get_parameter`` per name walked it once per name, ~10 us each, and the 64-ball
-        box has 512 controls)."""
-        every = dict(self.named_parameters(remove_duplicate=False))
-        return {n: every[n] for n in self.control_names()}
+        """``{name: parameter}`` of the controls, in ``u``'s order, each read from its module's
+        parameter table by its path (what ``named_parameters()`` yields for it, swapped tensors
+        inside a functional call too): a traversal of the module tree cost ~46 us on the juggling
+        scene, ``get_parameter`` ~10 us a name, and an edit step asks about ten times."""
+        names = self.control_names()
+        derived = self.__dict__["_layout"][3]
+        paths = derived.get("paths")
+        if paths is None:
+            paths = derived["paths"] = [(n.split(".")[:-1], n.rpartition(".")[2]) for n in names]
+        out = {}
+        for name, (modules, attribute) in zip(names, paths):
+            m = self
+            try:
+                for key in modules:
+                    m = m._modules[key]
+                out[name] = m._parameters[attribute]
+            except (KeyError, AttributeError):
+                raise KeyError(f"no parameter {name!r}: the scene changed without its layout knowing") from None
+            if out[name] is None:
+                raise KeyError(f"parameter {name!r} is None")
+        return out
 
     def flatten(self) -> Tensor:
         """The flat control vector ``u`` (detached) of the unfrozen parameters."""

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Callable
 
 import torch
 
-from ..._functional import call_with, float64_copies, unique_tensors
+from ..._functional import call_with, float64_copies, floats_in_float64, unique_tensors
 from .detector import _Detector
 from .events import DetectedEvent, EventKind, SegmentKind, SimulationError
 
@@ -58,6 +58,8 @@ def in_float64(detect: Callable) -> Callable:
 
     @functools.wraps(detect)
     def on_float64(scene, *args, **kwargs):
+        if floats_in_float64(scene):  # (all float64 on the CPU: no mix to refuse, nothing to copy)
+            return detect(scene, *args, **kwargs)
         tensors = unique_tensors(scene)
         check_dtypes(tensors)
         shadow = float64_copies(scene, tensors)
