@@ -469,8 +469,8 @@ def test_a_trial_in_another_story_takes_no_rows(monkeypatch):
         with monkeypatch.context() as m:
             m.setattr(linear, "linearize", lambda *a, **k: calls.append(1) or original(*a, **k))
             if not early:  # every trial with its rows, as before
-                m.setattr(Editor, "_evaluate", lambda self, u, c, split=False, missing_ok=False, same_as=None:
-                          evaluate(self, u, c, split, missing_ok))
+                m.setattr(Editor, "_evaluate", lambda self, u, c, split=False, missing_ok=False, same_as=None,
+                          detached=False: evaluate(self, u, c, split, missing_ok, detached=detached))
             report = ed.step({"throw": (x + torch.tensor([0.9, 0.0, 0.0], dtype=D)).tolist()})
         return report, len(calls), scene.flatten()
 
@@ -636,3 +636,18 @@ def test_an_edit_step_pauses_the_garbage_collector_and_leaves_it_as_it_was():
     with pytest.raises(RuntimeError, match="a fault inside"):
         ed.step()
     assert gc.isenabled()
+
+
+def test_a_steps_trial_on_the_replay_path_builds_no_graph_and_values_keep_theirs():
+    """The replay path's trial evaluations (values only) run without a graph; ``editor.values(u)``
+    still differentiates where ``u`` asks for it (a training loss on the residuals)."""
+    ed = Editor(bouncing(), 1.5, max_drag=math.inf, fast=False)
+    ed.add(BallTarget("pin", ball="b", time=0.3, target=[0.3, 1.5, 0.1]))
+    u = ed.scene.flatten().requires_grad_(True)
+    _, trial = ed._evaluate(u, list(ed.constraints.values()), detached=True)
+    assert trial.grad_fn is None
+    values = ed.values(u)
+    assert values.grad_fn is not None
+    (grad,) = torch.autograd.grad(values.sum(), u)
+    assert torch.isfinite(grad).all() and grad.abs().max() > 0
+    assert ed.step().accepted and max(ed.residuals().values()) < 1e-9

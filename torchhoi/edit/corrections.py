@@ -103,7 +103,7 @@ class _Corrections:
                     J_new, new_values, _, traj = fast
                     J_new = torch.cat([J_new, J[J_new.shape[0]:]])  # (and the bound rows, constant)
                 else:
-                    (traj, new_values), J_new = self._evaluate(u2, constraints, missing_ok=True), J
+                    (traj, new_values), J_new = self._evaluate(u2, constraints, missing_ok=True, detached=True), J
             except (ValueError, SimulationError):  # the correction leaves a scene the simulator refuses
                 break
             if not torch.isfinite(new_values).all() or not signature.same_story(traj, tail=self.story_guard):

@@ -295,7 +295,7 @@ class Editor(_Corrections, _History, _Evaluation):
         for tries in range(1, self.max_halvings + 2):
             u1 = self._stored(u0 + eps * sol.du)
             try:
-                traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as)
+                traj, values = self._evaluate(u1, constraints, missing_ok=True, same_as=same_as, detached=True)
             except (ValueError, SimulationError) as exc:  # the simulator refuses the trial's scene (a
                 refusal, shortest = str(exc), "refused"  # ball starts inside a plane, settles on another): shorter
                 eps *= 0.5

@@ -125,11 +125,12 @@ class _Evaluation:
         return self._cached_events(u)
 
     def _evaluate(self, u: Tensor, constraints: list[Constraint], split: bool = False, missing_ok: bool = False,
-                  same_as: tuple | None = None):
+                  same_as: tuple | None = None, detached: bool = False):
         """Simulate at ``u`` and evaluate ``constraints`` (with ``missing_ok``, a constraint whose
         event is gone from the story evaluates to NaN instead of raising: that trial is refused).
         ``same_as=(story, tail)``: on the closed-form path, a story that differs from it is
-        returned without values (``None``): a refused trial needs no rows."""
+        returned without values (``None``): a refused trial needs no rows. ``detached``: the
+        replay builds no graph (a step's trial needs values only: ~5% of a ``jacrev`` step)."""
         fast = self._fast_rows(u, constraints, missing_ok, same_as=same_as)
         if fast is not None:
             J, flat, sizes, story = fast
@@ -151,7 +152,8 @@ class _Evaluation:
             with traj.reading(self._reads(constraints, traj, missing_ok)):
                 return traj, [value(c, traj) for c in constraints]
 
-        traj, values = call_with(self.scene, params, run)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not detached):
+            traj, values = call_with(self.scene, params, run)
         self._remember(u, traj.detected)
         flat = torch.cat(values) if values else torch.zeros(0, dtype=torch.float64)
         if split:
