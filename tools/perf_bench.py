@@ -14,9 +14,11 @@ Everything is measured in one run, one thread, medians over repeats:
   step with central-difference rows (2 n_u evaluations of the constraints through the same fast
   simulation; for scenes with ``fd_columns < n_controls`` the columns were sampled and the time
   scaled to all of them), ``speedup_vs_fd`` their ratio, ``fd_max_rel_diff`` how far the rows are
-  from the differences. ``jacrev_step_ms`` is the step the editor took before (rows by
-  ``torch.func.jacrev`` through the replay; median of four after a warm-up one),
-  ``jacrev_over_step`` its ratio to ``step_ms_median``.
+  from the differences. ``jacrev_step_ms`` is the step with rows by ``torch.func.jacrev``
+  through the replay (a copy of the editor on that path; median of four after a warm-up one),
+  taken in alternating rounds with four closed-form steps (``jacrev_paired_step_ms``, their
+  median: slower than ``step_ms_median``, each following a ``jacrev`` step's use of the caches);
+  ``jacrev_over_step`` the ratio of the two medians.
 * ``scaling``: the step on :func:`~torchhoi.scenes.worlds.paddle_world` against balls, contacts
   (duration), controls (knot density), clip length and characters, and ``growth`` the fitted
   log-log slopes next to the expected ones.
@@ -28,6 +30,7 @@ Everything is measured in one run, one thread, medians over repeats:
 """
 from __future__ import annotations
 
+import copy
 import math
 import platform
 import random
@@ -179,13 +182,20 @@ def bench_scene(name: str, build, horizon: float, script, *, repeats: int, fd_co
                 "speedup_vs_fd": round(fd_ms / row["step_ms_median"], 1),
                 "fd_max_rel_diff": float((J_fd - ref).abs().max() / ref.abs().max().clamp(min=1e-300))})
     if jacrev:
-        editor.fast = False
-        # after one warm-up step (the chain-kinematics index tables, the first graph), the median
-        # of four: the step with rows by jacrev through the replay, and its ratio to the step
-        jacrev_steps = [r.milliseconds for r in _drag_steps(editor, drag, 5)[1:]]
-        row["jacrev_step_ms"] = round(statistics.median(jacrev_steps), 1)
-        row["jacrev_over_step"] = round(row["jacrev_step_ms"] / row["step_ms_median"], 2)
-        editor.fast = True
+        # the step with rows by jacrev through the replay beside the closed-form step: a copy of
+        # the editor on the replay path, the two stepping in alternating rounds after a warm-up
+        # step each (the chain-kinematics index tables, the first graph; the machine's speed
+        # drifts between two phases run one after the other by more than the ratio's accuracy)
+        replay = copy.deepcopy(editor)
+        replay.fast = False
+        _drag_steps(replay, drag, 1)
+        paired: dict[bool, list[float]] = {True: [], False: []}
+        for k in range(4):
+            for ed in ((editor, replay) if k % 2 else (replay, editor)):
+                paired[ed is editor] += [r.milliseconds for r in _drag_steps(ed, drag, 1)]
+        row["jacrev_step_ms"] = round(statistics.median(paired[False]), 1)
+        row["jacrev_paired_step_ms"] = round(statistics.median(paired[True]), 2)
+        row["jacrev_over_step"] = round(statistics.median(paired[False]) / statistics.median(paired[True]), 2)
     return row
 
 
