@@ -366,20 +366,18 @@ class Scene(nn.Module):
         scene, ``get_parameter`` ~10 us a name, and an edit step asks about ten times."""
         names = self.control_names()
         derived = self.__dict__["_layout"][3]
-        paths = derived.get("paths")
-        if paths is None:
-            paths = derived["paths"] = [(n.split(".")[:-1], n.rpartition(".")[2]) for n in names]
+        paths = derived.get("paths") or derived.setdefault("paths", [n.split(".") for n in names])
         out = {}
-        for name, (modules, attribute) in zip(names, paths):
+        for name, path in zip(names, paths):
             m = self
             try:
-                for key in modules:
+                for key in path[:-1]:
                     m = m._modules[key]
-                out[name] = m._parameters[attribute]
+                out[name] = m._parameters[path[-1]]
             except (KeyError, AttributeError):
-                raise KeyError(f"no parameter {name!r}: the scene changed without its layout knowing") from None
+                out[name] = None
             if out[name] is None:
-                raise KeyError(f"parameter {name!r} is None")
+                raise KeyError(f"no parameter {name!r}: the scene changed without its layout knowing")
         return out
 
     def flatten(self) -> Tensor:
