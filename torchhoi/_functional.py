@@ -50,8 +50,8 @@ def unique_tensors(module: nn.Module) -> dict[str, Tensor]:
 
 def floats_in_float64(module: nn.Module) -> bool:
     """:func:`stored_in_float64` of :func:`unique_tensors` without their names: a walk over the
-    modules' own parameter and buffer tables (~10 us, against ~160 us for the named walks on the
-    juggling scene; an edit step and its display ask three or four times)."""
+    modules' own parameter and buffer tables (a third of the named walks' time on the juggling
+    scene, ~90 against ~180 us; an edit step and its display ask three or four times)."""
     stack, seen = [module], set()
     while stack:
         m = stack.pop()
