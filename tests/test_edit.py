@@ -651,3 +651,20 @@ def test_a_steps_trial_on_the_replay_path_builds_no_graph_and_values_keep_theirs
     (grad,) = torch.autograd.grad(values.sum(), u)
     assert torch.isfinite(grad).all() and grad.abs().max() > 0
     assert ed.step().accepted and max(ed.residuals().values()) < 1e-9
+
+
+def test_simulate_pauses_the_garbage_collector_and_leaves_it_as_it_was(monkeypatch):
+    """``simulate`` (detection and the replay) runs with the cyclic collector paused, as a step does."""
+    import gc
+    import importlib
+    simulate_module = importlib.import_module("torchhoi.sim.simulate")
+    seen = []
+    replay = simulate_module.replay
+
+    def watched(*args, **kwargs):
+        seen.append(gc.isenabled())
+        return replay(*args, **kwargs)
+
+    monkeypatch.setattr(simulate_module, "replay", watched)
+    traj = simulate_module.simulate(bouncing(), 1.0)
+    assert seen == [False] and gc.isenabled() and traj.detected

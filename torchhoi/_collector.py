@@ -1,5 +1,5 @@
 """Python's cyclic garbage collector paused over a block of work that makes and keeps many small
-objects and almost no reference cycles (an edit step on a large story)."""
+objects and almost no reference cycles (an edit step, a ``simulate``, on a large story)."""
 from __future__ import annotations
 
 import gc
@@ -16,7 +16,8 @@ def collector_paused() -> Iterator[None]:
     An edit step on a 64-ball box (850 events) makes and keeps tens of thousands of small
     objects, so the collector's full pass over every object of the process (~250,000 with torch
     loaded: 0.15-0.27 s) fell in every second or third step; the step leaves ~50 objects in
-    cycles, which the collector takes after it as before."""
+    cycles, which the collector takes after it as before. ``simulate`` of a 64- and a 256-ball box:
+    0.93x and 0.90x."""
     was = gc.isenabled()
     gc.disable()
     try:

@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, NamedTuple, Sequence
 import torch
 from torch import Tensor
 
+from .._collector import collector_paused
 from .._functional import call_with, float64_copies, unique_tensors
 from ..motion import BodyPart
 from ..motion.chains import part_states
@@ -348,9 +349,10 @@ def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 2
     0.2298
     """
     t_end = scene.end_time if t_end is None else float(t_end)
-    detected = detect_story(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
-                            flight=flight)
-    return replay(scene, detected, t_end, flight=flight)
+    with collector_paused():  # (as an edit step: many small objects kept, almost no cycles)
+        detected = detect_story(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
+                                flight=flight)
+        return replay(scene, detected, t_end, flight=flight)
 
 
 def detect_story(scene: Scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
