@@ -359,3 +359,20 @@ def test_a_story_evaluated_level_by_level_matches_jacrev():
         batched |= any(kinds.count(kind) >= 2 for kind in kinds)
     assert batched and len(levels) < len(detected)  # the test takes events together
     _rows_agree(scene, detected, t_end, constraints)
+
+
+def test_a_scene_without_controls_takes_rows_of_no_columns():
+    """Every group frozen: the closed-form pass still gives the values, with rows of width 0
+    (a batch whose every input is zero takes no product)."""
+    from torchhoi.sim import Ball, Plane, Scene
+    scene = Scene()
+    scene.add_ball("b", Ball([0.0, 1.0, 0.0], [1.0, 2.0, 0.3], radius=0.1, restitution=0.8))
+    scene.add_plane("ground", Plane())
+    scene.freeze(*scene.groups())
+    detected = detect_events(scene, 1.5)
+    assert any(e.kind == "plane" for e in detected)
+    _, rows = linearize(scene, detected, 1.5, [BallTarget("p", ball="b", time=1.2, target=[0.0, 0.0, 0.0])])
+    C, J = rows[0]
+    assert J.shape == (3, 0)
+    x = replay(scene, detected, 1.5).state("b", torch.tensor(1.2, dtype=D)).position.detach()
+    torch.testing.assert_close(C, x, atol=1e-12, rtol=0)

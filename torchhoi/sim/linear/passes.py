@@ -338,16 +338,19 @@ class _Passes:
                 # an input that is the zero row of a parameter that is no control (a frozen plane's
                 # normal and offset) in every event of the batch takes no part in the product
                 zero = [all(b[k].data_ptr() == zero_ptr for b in blocks) for k in range(len(blocks[0]))]
-                if any(zero):
-                    columns, at = [], 0
-                    for block, skip in zip(blocks[0], zero):
-                        if not skip:
-                            columns += range(at, at + block.shape[0])
-                        at += block.shape[0]
-                    J_level = J_level[:, :, torch.tensor(columns, dtype=torch.long)]
-                    blocks = [[r for r, skip in zip(b, zero) if not skip] for b in blocks]
-                rows = torch.cat([r for b in blocks for r in b])
-                d_all = torch.bmm(J_level, rows.reshape(len(slots), -1, rows.shape[-1]))
+                if self.n_u == 0 or all(zero):  # (no controls, or none that reaches these events)
+                    d_all = J_level.new_zeros(len(slots), J_level.shape[1], self.n_u)
+                else:
+                    if any(zero):
+                        columns, at = [], 0
+                        for block, skip in zip(blocks[0], zero):
+                            if not skip:
+                                columns += range(at, at + block.shape[0])
+                            at += block.shape[0]
+                        J_level = J_level[:, :, torch.tensor(columns, dtype=torch.long)]
+                        blocks = [[r for r, skip in zip(b, zero) if not skip] for b in blocks]
+                    rows = torch.cat([r for b in blocks for r in b])
+                    d_all = torch.bmm(J_level, rows.reshape(len(slots), -1, self.n_u))
                 for step, slot, d in zip(key_steps, slots, d_all.unbind(0)):
                     finish(step, outs[slot], d)
 
