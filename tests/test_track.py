@@ -452,3 +452,23 @@ def test_the_sweep_and_prune_broad_phase_finds_exactly_the_pairs_of_comparing_ev
         assert got[0].tolist() == want[0].tolist() and got[1].tolist() == want[1].tolist(), (W, P)
         if K > 10:
             assert want[0].size > 0
+
+
+def test_an_event_refined_past_the_horizon_is_not_tracked():
+    """A bounce predicted 1 ms before the horizon that the scene now puts 3 ms after it: the
+    tracked story would keep an event past ``t_end``; it is refused, and fresh detection finds
+    the story without it (it was kept before)."""
+    from torchhoi.sim import Ball, Plane, Scene
+    scene = Scene()
+    scene.add_ball("b", Ball([0.0, 1.0, 0.0], [0.3, 0.0, 0.0], radius=0.1))
+    scene.add_plane("ground", Plane())
+    (bounce,) = detect_events(scene, 1.0)
+    t_end = bounce.time + 1e-3
+    with torch.no_grad():
+        scene.balls["b"].position[1] += 0.02  # higher: the bounce ~4 ms later
+    assert detect_events(scene, t_end) == []
+    assert track_events(scene, t_end, [bounce], grid_dt=1 / 60) is None
+    with torch.no_grad():
+        scene.balls["b"].position[1] -= 0.02 + 1e-4  # a little lower: still before the horizon
+    tracked = track_events(scene, t_end, [bounce], grid_dt=1 / 60)
+    assert tracked is not None and tracked[0].time < bounce.time < t_end

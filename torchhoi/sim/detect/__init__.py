@@ -100,6 +100,8 @@ def track_events(scene, t_end: float, predicted: list[DetectedEvent], *, grid_dt
             break
     else:
         return None
+    if any(e.time > t_end for e in events):
+        return None  # an event refined past the horizon has left the story (detect afresh)
     return events if detector.verify(events) else None
 
 
