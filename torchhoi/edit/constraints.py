@@ -172,9 +172,10 @@ def _point(c: Constraint, scene: Scene) -> BodyPart:
 
 
 def _read(times, *, ball: str | None = None, part: BodyPart | None = None) -> Read:
-    """The read of a state at ``times`` (a float: a scalar time, or a list), as the residuals pass them."""
+    """The read of a state at ``times`` (a float: a scalar time, a list, or the tensor of times),
+    as the residuals pass them."""
     from ..sim import Read
-    return Read.at(torch.tensor(times, dtype=D), ball=ball, part=part)
+    return Read.at(torch.as_tensor(times, dtype=D), ball=ball, part=part)
 
 
 def _pick(state, quantity: str, axes: str, target) -> tuple[Tensor, Tensor]:
@@ -379,10 +380,8 @@ class Clearance(Constraint):
 
     def reads(self, scene: Scene) -> list[Read]:
         """The ball's state and the other ball's or the part's at the sample times."""
-        from ..sim import Read
         t = self._times()
-        other = Read.at(t, part=_point(self, scene)) if self.character else Read.at(t, ball=self.other)
-        return [Read.at(t, ball=self.ball), other]
+        return [_read(t, ball=self.ball), _read(t, part=_point(self, scene)) if self.character else _read(t, ball=self.other)]
 
     def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
         """``(C, dC/du)`` on the fast path."""

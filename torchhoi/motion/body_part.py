@@ -94,6 +94,11 @@ class BodyPart:
         return body_part_states([self], t)[0]
 
 
+def _point_key(part: BodyPart) -> tuple:
+    """What makes two body parts the same point: the motion, joint, offset and rotation."""
+    return (id(part.motion), part.joint, tuple(part.offset.tolist()), tuple(part.rotation.reshape(-1).tolist()))
+
+
 def _as_matrix(rotation) -> Tensor:
     if rotation is None:
         return torch.eye(3, dtype=torch.float64)

@@ -83,11 +83,16 @@ def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start:
         ang_acc = ((w[n:] - w[:n]) / (2 * h)).detach().to(T)
         # each field's rate (detached; the rotation's is skew(w) R), and every field split into
         # its events' slots once (a slot's states are then read, not gathered, per event)
-        w_d = s.angular_velocity[:n].detach()
-        R_dot = skew(w_d) @ s.rotation[:n].detach()
-        q = matrix_to_quat(s.rotation)  # (the orientations a catch and a release read, all slots in one call)
+        # (without a graph the pass also holds the differences' times: those rows are left out;
+        # with one, the fields are exactly the slots, taken whole: no slice in the graph)
+        fields = (s.position, s.rotation, s.velocity, s.angular_velocity)
+        if fields[0].shape[0] > n + 1:
+            fields = tuple(f[:n + 1] for f in fields)
+        w_d = fields[3][:n].detach()
+        R_dot = skew(w_d) @ fields[1][:n].detach()
+        q = matrix_to_quat(fields[1])  # (the orientations a catch and a release read, all slots in one call)
         q_dot = 0.5 * quat_mul(torch.cat([torch.zeros_like(w_d[:, :1]), w_d], -1), q[:n].detach())  # (0, w) q / 2
-        fields = (s.position, s.rotation, s.velocity, s.angular_velocity, q)
+        fields = (*fields, q)
         out[id(p)] = [_PointAt(*f) for f in zip(*(x.unbind(0) for x in fields))], \
             [_PointAt(*f) for f in zip(*(x.unbind(0) for x in (s.velocity[:n].detach(), R_dot, acc, ang_acc, q_dot)))]
         at_start[id(p)] = out[id(p)][0][n]

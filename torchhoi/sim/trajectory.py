@@ -24,6 +24,7 @@ from torch import Tensor
 
 from .._functional import call_with, current_tensors
 from ..motion import BodyPart, BodyPartState
+from ..motion.body_part import _point_key
 from ..motion.chains import part_states, part_values
 from ..rotations import matrix_to_quat, quat_conjugate, quat_integrate, quat_mul
 from .contact import held_state
@@ -65,11 +66,6 @@ class Read(NamedTuple):
         if (ball is None) == (part is None):
             raise ValueError("a read names either a ball or a body part")
         return cls(tuple(t.detach().reshape(-1).tolist()), tuple(t.shape), ball, part)
-
-
-def _part_key(part: BodyPart) -> tuple:
-    """What makes two body parts the same point: the motion, joint, offset and rotation."""
-    return (id(part.motion), part.joint, tuple(part.offset.tolist()), tuple(part.rotation.reshape(-1).tolist()))
 
 
 class _Reads(NamedTuple):
@@ -244,7 +240,7 @@ class Trajectory(Story):
     def part_state(self, part: BodyPart, t: Tensor) -> BodyPartState:
         """``part``'s state at times ``t`` (any shape) with the parameters this trajectory was
         computed with (inside :meth:`reading`, a read it names comes from that evaluation)."""
-        hit = self._read_values([("part", _part_key(part))], t)
+        hit = self._read_values([("part", _point_key(part))], t)
         if hit is not None:
             return hit[0]
         like = self._tensors["gravity"]
@@ -290,7 +286,7 @@ class Trajectory(Story):
         parts = {}
         for r in reads:
             if r.part is not None:
-                parts.setdefault(_part_key(r.part), r.part)
+                parts.setdefault(_point_key(r.part), r.part)
         held = self._holding_parts() if balls else []
         found = call_with(self.scene, self._tensors, part_states, held + list(parts.values()), T)
         holding = {id(p): s for p, s in zip(held, found)}
@@ -298,7 +294,7 @@ class Trajectory(Story):
         states.update({("part", key): s for key, s in zip(parts, found[len(held):])})
         values = {}
         for r in reads:
-            key = ("ball", r.ball) if r.ball is not None else ("part", _part_key(r.part))
+            key = ("ball", r.ball) if r.ball is not None else ("part", _point_key(r.part))
             index = torch.tensor([where[x] for x in r.times], device=like.device).reshape(r.shape)
             values[key + (r.times, r.shape)] = type(states[key])(*(f[index] for f in states[key]))
         return _Reads(values, torch.is_grad_enabled())

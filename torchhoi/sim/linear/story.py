@@ -8,6 +8,7 @@ import torch
 from torch import Tensor
 
 from ...motion import BodyPart
+from ...motion.body_part import _point_key
 from ...motion.jets import PointJets, point_jets
 from ..bodies import BoxCollider, CapsuleCollider, SphereCollider
 from ..contact import rest_projection
@@ -119,7 +120,7 @@ class LinearTrajectory(_Passes, _EventAlgebra, _Queries):
                 p = self._requests[k][0]
                 pkey = seen.get(id(p))  # the same part object asked again (an event's hand): its key
                 if pkey is None:
-                    pkey = seen[id(p)] = (p.joint, tuple(p.offset.tolist()), tuple(p.rotation.reshape(-1).tolist()))
+                    pkey = seen[id(p)] = _point_key(p)
                 if pkey not in slot:
                     slot[pkey] = len(points)
                     points.append(p)
