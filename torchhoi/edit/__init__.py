@@ -1,5 +1,6 @@
 """Editing: constraints, the KKT step, drags, drift-free updates, undo/redo, sessions, export."""
-from .constraints import BallOnPart, BallTarget, Clearance, Collision, Constraint, FootPlant, PartTarget
+from .constraints import BallOnPart, BallTarget, Collision, Constraint, FootPlant, PartTarget
+from .clearance import Clearance
 from .specs import from_spec
 from .editor import EditError, Editor, StepReport
 from .event_place import EventPlace

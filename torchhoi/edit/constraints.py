@@ -9,9 +9,9 @@ Residuals are evaluated on a trajectory inside the editor's functional call, so 
 * :class:`Collision`: keep a detected contact (the ``occurrence``-th event of a ball with a
   plane, collider or ball). Floating (eq. 12): the contact must persist, time and place free;
   with ``time`` fixed it also keeps its time (one row ``t_c - time``).
-* :class:`Clearance` (inequality): keep a ball at least ``distance`` from another ball or a body
-  part (``character``, ``joint``) over ``[start, end]`` (the paper's juggler hit the other balls
-  and was fixed by hand).
+* :class:`~torchhoi.edit.Clearance` (:mod:`.clearance`, inequality): keep a ball at least
+  ``distance`` from another ball or a body part (``character``, ``joint``) over ``[start, end]``
+  (the paper's juggler hit the other balls and was fixed by hand).
 * :class:`FootPlant`: a foot point keeps its horizontal position over a list of times.
 * :class:`~torchhoi.edit.EventPlace` (:mod:`.event_place`): where an event happens (the ball
   lands at (x, z), hits a paddle at a point); the event persists, its time floats.
@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from ..sim import Read, Scene, Trajectory
     from ..sim.linear import LinearTrajectory
 
-__all__ = ["Constraint", "BallTarget", "PartTarget", "BallOnPart", "Collision", "Clearance", "FootPlant"]
+__all__ = ["Constraint", "BallTarget", "PartTarget", "BallOnPart", "Collision", "FootPlant"]
 
 D = torch.float64
 _AXES = {"x": 0, "y": 1, "z": 2}
@@ -330,80 +330,6 @@ class Collision(Constraint):
 
 
 @dataclass
-class Clearance(Constraint):
-    """``distance - |x_ball(t) - x_other(t)| <= 0`` at ``samples`` times in ``[start, end]`` (s, m):
-    the other is the ball ``other``, or the body part ``character``'s ``joint`` (at
-    ``part_offset``, joint frame) with ``other`` left empty.
-
-    >>> Clearance("apart", ball="b1", other="b2", start=0.5, end=1.5, distance=0.1).samples
-    16
-    >>> Clearance("duck", ball="b1", character="juggler", joint="Head", start=0.5, end=1.5, distance=0.2).other
-    ''
-    """
-
-    ball: str = ""
-    other: str = ""
-    start: float = 0.0
-    end: float = 0.0
-    distance: float = 0.0
-    samples: int = 16
-    character: str = ""
-    joint: str = ""
-    part_offset: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
-    inequality: ClassVar[bool] = True
-
-    def __post_init__(self) -> None:
-        if ":" in self.other and not self.character:
-            _deprecated(f"Clearance(other={self.other!r})", "Clearance(character=..., joint=...)")
-            self.character, self.joint = self.other.split(":", 1)
-            self.other = ""
-        if bool(self.other) == bool(self.character or self.joint):
-            raise ValueError("clearance needs either another ball (other=) or a body part (character=, joint=)")
-        if self.character and not self.joint:
-            raise ValueError("a clearance from a body part needs its joint")
-        self.part_offset = _finite(self.part_offset, "part_offset")
-        if not self.end > self.start or not self.distance > 0 or self.samples < 2:
-            raise ValueError("clearance needs end > start, distance > 0 and samples >= 2")
-
-    def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
-        """``distance - gap`` at each sample time ``(samples,)`` (``<= 0`` where it holds)."""
-        t = self._times()
-        x = traj.state(self.ball, t).position
-        if self.character:
-            y = traj.part_state(_point(self, scene), t).position
-        else:
-            y = traj.state(self.other, t).position
-        return self.distance - torch.linalg.vector_norm(x - y, dim=-1)
-
-    def _times(self) -> Tensor:
-        return torch.linspace(self.start, self.end, self.samples, dtype=D)
-
-    def reads(self, scene: Scene) -> list[Read]:
-        """The ball's state and the other ball's or the part's at the sample times."""
-        t = self._times()
-        return [_read(t, ball=self.ball), _read(t, part=_point(self, scene)) if self.character else _read(t, ball=self.other)]
-
-    def linearize(self, lin: LinearTrajectory) -> tuple[Tensor, Tensor]:
-        """``(C, dC/du)`` on the fast path."""
-        t = self._times().tolist()
-        # the gap's rows n . (dx_a - dx_b) straight from each segment (the balls' full
-        # (T, 3, n_u) Jacobians were most of this constraint's cost)
-        a, a_rows = lin.ball_positions(self.ball, t)
-        if self.character:
-            part = lin.part_state(self.character, self.joint, self.part_offset, t)
-            b = part.position
-
-            def b_rows(N: Tensor) -> Tensor:
-                return torch.einsum("tc,tcu->tu", N, part.d_position)
-        else:
-            b, b_rows = lin.ball_positions(self.other, t)
-        y = a - b
-        dist = torch.linalg.vector_norm(y, dim=-1)
-        n = y / dist[:, None]
-        return self.distance - dist, b_rows(n) - a_rows(n)
-
-
-@dataclass
 class FootPlant(Constraint):
     """A foot point (``character``'s ``joint`` at ``part_offset``, joint frame) keeps the horizontal
     position ``target`` (x, z; m) at every time in ``times`` (s).
@@ -445,7 +371,7 @@ class FootPlant(Constraint):
                 s.d_position[:, [0, 2]].reshape(-1, s.d_position.shape[-1]))
 
 
-_TYPES.update({c.__name__: c for c in (BallTarget, PartTarget, BallOnPart, Collision, Clearance, FootPlant)})
+_TYPES.update({c.__name__: c for c in (BallTarget, PartTarget, BallOnPart, Collision, FootPlant)})
 
 
 def __getattr__(name: str):
