@@ -82,8 +82,8 @@ def test_compiled_kinematics_match_eager():
     jets.set_compiled(True)
     try:
         compiled = jets.point_values(points, times)
-    except Exception as exc:  # no working compiler toolchain: the option is unavailable, not broken
-        pytest.skip(f"torch.compile unavailable here: {exc}")
+    except torch._dynamo.exc.BackendCompilerFailed as exc:  # no working C++ toolchain for inductor: the
+        pytest.skip(f"torch.compile's backend unavailable here: {exc}")  # option unavailable, not broken
     finally:
         jets.set_compiled(False)
     for a, b in zip(eager, compiled):
