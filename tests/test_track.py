@@ -80,8 +80,9 @@ def test_a_story_that_is_no_longer_the_story_is_not_tracked():
 
 
 def _refined_both_ways(scene, t_end, monkeypatch):
-    """The refinement of a sampled story with its NumPy replay and with the tensor one (the
-    NumPy path switched off), and the two timelines."""
+    """The refinement of a sampled story with its NumPy replay (a level's bounces and ball pairs
+    on arrays, part events one by one) and with the tensor one (both NumPy paths switched off),
+    and the two timelines."""
     from torchhoi.sim.detect import _Detector
     events = detect_events(scene, t_end, grid_dt=1 / 60, exact=False)
     part_times = [e.time for e in events if e.kind in ("collider", "catch", "release")]
@@ -89,6 +90,7 @@ def _refined_both_ways(scene, t_end, monkeypatch):
     for plain in (True, False):
         if not plain:
             monkeypatch.setattr(_Detector, "_apply_plain", lambda self, *a: None)
+            monkeypatch.setattr(_Detector, "_batched_impact", lambda self, e: False)
         detector = _Detector(scene, t_end, 1 / 60, 0.02, exact=False, frame_times=part_times)
         # the predicted story a step would bring: every time 2e-5 s off
         refined = detector.refine([replace(e, time=e.time + 2e-5) for e in events], max_shift=5e-3)
@@ -104,17 +106,25 @@ def _segment_values(timeline):
 
 def test_the_refinements_numpy_replay_is_the_tensor_replay(monkeypatch):
     """Catches and releases (juggling), impacts on moving spheres (paddles), a ball pair, and
-    bounces on a floor down to rest."""
+    bounces on a floor down to rest; balls in a box (levels of many bounces and ball pairs, on
+    arrays)."""
     from torchhoi.scenes import three_paddles
+    from torchhoi.scenes.worlds import ball_box
+    from torchhoi.sim.detect.events import story_levels
+    from torchhoi.sim.detect.impact_batch import _FEW
     from torchhoi.sim import Ball, Scene
     pair = Scene(gravity=(0.0, 0.0, 0.0))
     pair.add_ball("a", Ball([0.0, 0.0, 0.0], [1.0, 0.0, 0.0], radius=0.1, mass=1.0, restitution=0.9))
     pair.add_ball("b", Ball([1.0, 0.05, 0.0], [-0.5, 0.0, 0.0], radius=0.1, mass=2.0, restitution=0.8))
+    box = ball_box(24, radius=0.08)
     for scene, t_end, kinds in ((_caught_scene(), T_END, {"catch", "release"}), (three_paddles(1.6), 1.6, {"collider"}),
-                                (pair, 1.5, {"ball"}), (_resting_scene(), 3.0, {"plane", "rest"})):
+                                (pair, 1.5, {"ball"}), (_resting_scene(), 3.0, {"plane", "rest"}),
+                                (box, 1.2, {"plane", "ball"})):
         events, ((fast, fast_line), (slow, slow_line)) = _refined_both_ways(scene, t_end, monkeypatch)
         monkeypatch.undo()
         assert kinds <= {e.kind for e in events}
+        if scene is box:  # the box: levels with more bounces than the one-by-one forms take
+            assert any(sum(events[i].kind == "plane" for i in level) >= _FEW for level in story_levels(events))
         assert _signature(fast) == _signature(slow) == _signature(events)
         assert max(abs(a.time - b.time) for a, b in zip(fast, slow)) < 1e-13
         assert max(abs(a.time - b.time) for a, b in zip(fast, events)) < 1e-9  # refined back to the roots

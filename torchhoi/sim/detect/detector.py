@@ -16,6 +16,7 @@ from ..contact.rest import TOUCH, joins_rest
 from ..flight import AirForces, ode_event, ode_flight
 from ..paths import PartPaths
 from .events import EventKind, _REFINE_STEP, _TIME_TIE, DetectedEvent, SegmentKind, SimulationError
+from .impact_batch import _ImpactBatch
 from .refine import _Refinement
 from .search import _Search
 from .segments import _Segment
@@ -47,7 +48,7 @@ def check_scene(scene, t_end: float) -> None:
                     raise ValueError(f"{kind} {name!r}: restitution must be in [0, 1], got {values!r}")
 
 
-class _Detector(_Search, _Refinement, _StoryCheck):
+class _Detector(_Search, _Refinement, _ImpactBatch, _StoryCheck):
     """Pass 1 on one scene: :meth:`run` searches the story; :meth:`refine` and :meth:`verify`
     follow a predicted one (see the package docstring)."""
 
@@ -61,6 +62,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         self.rest_speed = rest_speed
         self.g = scene.gravity.detach()
         self._g_plain = np.array(self.g.tolist())
+        self._g_list = self.g.tolist()  # (shared by the free flights' plain copies: read only)
         self.ball_names = list(scene.balls)
         self._index = {n: i for i, n in enumerate(self.ball_names)}
         # which ball pairs collide (not excluded), as a matrix for the vectorised pair search
@@ -71,6 +73,12 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         self._radii = np.array([scene.balls[n].radius for n in self.ball_names])
         self.balls = {n: scene.balls[n] for n in self.ball_names}
         self.ode_balls = {n for n, b in self.balls.items() if flight == "ode" or b.has_air_forces}
+        # frictionless balls on closed-form flights (the refinement takes their impacts a level at once)
+        self._plain_balls = {n for n, b in self.balls.items() if b.friction == 0.0 and n not in self.ode_balls}
+        self._restitution = {n: float(b.restitution.detach()) for n, b in self.balls.items()}
+        self._plane_collides: np.ndarray | None = None  # (balls, planes): which meet (made on first use)
+        self._plane_table: tuple | None = None  # the planes as arrays (impact_batch, made on first use)
+        self._g_free = self.g.clone()  # a free flight's acceleration (one tensor that no segment changes)
         self.planes = {n: (p.unit_normal().detach(), float(p.offset.detach()), float(p.restitution.detach()))
                        for n, p in scene.planes.items()}
         self._planes_np = {n: (np.array(v[0].tolist()), v[1]) for n, v in self.planes.items()}
@@ -322,12 +330,17 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         or NumPy arrays): at rest on the touched planes it cannot leave
         (:func:`~torchhoi.sim.contact.resting_planes`; ``hit``: a plane it just bounced off,
         touched by construction), else a free flight; and the planes it rests on."""
-        radius = self.balls[ball].radius
         rest_on = self._rest_on(ball, x, v, hit)
+        return self._segment_after(ball, t, x, v, w, rest_on), rest_on
+
+    def _segment_after(self, ball: str, t: float, x, v, w, rest_on: tuple[str, ...]) -> _Segment:
+        """The ball's segment from ``(t, x)`` with velocity ``v`` and spin ``w`` (tensors or NumPy
+        arrays), resting on the planes ``rest_on`` (sliding along them: velocity and gravity
+        projected, :func:`~torchhoi.sim.contact.rest_projection`) or, with none, a free flight."""
         if not rest_on:
             if isinstance(x, np.ndarray):
-                return self._free_plain(ball, t, x, v, w, None), ()
-            return self._free(ball, t, x, v, w), ()
+                return self._free_plain(ball, t, x, v, w, None)
+            return self._free(ball, t, x, v, w)
         if isinstance(x, np.ndarray):
             P = rest_projection([self._planes_np[p][0] for p in rest_on])
             x, v, a = torch.from_numpy(x), torch.from_numpy(P @ v), torch.from_numpy(P @ self._g_plain)
@@ -335,7 +348,7 @@ class _Detector(_Search, _Refinement, _StoryCheck):
         else:
             P = rest_projection([self.planes[p][0] for p in rest_on])
             v, a = P @ v, P @ self.g
-        return _Segment(SegmentKind.REST, radius, t, x, v, a, rest_planes=rest_on, w=w), rest_on
+        return _Segment(SegmentKind.REST, self.balls[ball].radius, t, x, v, a, rest_planes=rest_on, w=w)
 
     def _collider_of(self, kind: str, other: str) -> str:
         """The collider of a ``collider`` event (``other``) or a catch or release (its grasp's)."""

@@ -5,7 +5,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-__all__ = ["DetectedEvent", "EventKind", "SegmentKind", "SimulationError"]
+__all__ = ["DetectedEvent", "EventKind", "SegmentKind", "SimulationError", "story_levels"]
 
 
 class SimulationError(RuntimeError):
@@ -89,3 +89,22 @@ class DetectedEvent:
         events are moved every edit step)."""
         return DetectedEvent(time, self.kind, self.ball, self.other, self.rest_on, self.simultaneous,
                              self.other_rest_on)
+
+
+def story_levels(events) -> list[list[int]]:
+    """The indices of ``events`` (a story) by **level**, each level in story order: an event's
+    level is one more than the last level of its balls' earlier events (a ball pair's two balls).
+    What an event does depends only on the states its balls' earlier events left (a part's frames
+    are fixed beforehand), so a level's events touch different balls and may be taken together:
+    the refinement and the closed-form passes do (a 64-ball box's 850 events are 39 levels)."""
+    last: dict[str, int] = {}
+    levels: list[list[int]] = []
+    for i, e in enumerate(events):
+        balls = (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,)
+        level = 1 + max(last.get(b, -1) for b in balls)
+        for b in balls:
+            last[b] = level
+        if level == len(levels):
+            levels.append([])
+        levels[level].append(i)
+    return levels

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import torch
 
-from ..contact import ball_impulse, ball_normal, catch_offset, collider_contact, held_state, surface_impulse
+from ..contact import catch_offset, collider_contact, held_state, surface_impulse
 from ..flight import ballistic
 from ..paths import as_numpy
-from .events import EventKind, _REFINE_STEP, DetectedEvent, SegmentKind
+from .events import EventKind, _REFINE_STEP, DetectedEvent, SegmentKind, story_levels
 from .segments import _Segment, _plane_root, _skew_rows, _taylor_plain
 
 
@@ -69,81 +69,90 @@ class _Refinement:
             return None
         # per ball: (start time, segment, the event that began it) for verify()
         self.timeline = {b: [(self.scene.start_time, seg, None)] for b, seg in segs.items()}
-        out = []
+        out: list = [None] * len(events)
         try:
-            for k, e in enumerate(events):
-                if e.kind == EventKind.REST:  # at rest from the start
-                    out.append(e.at(self.scene.start_time))
-                    continue
-                if k in frames:
-                    self._refine_frames = frames[k]
-                seg = segs[e.ball]
-                t = e.time
-                if e.kind == EventKind.RELEASE:
-                    t = seg.release
-                elif e.kind == EventKind.PLANE:
-                    n, d, _ = self.planes[e.other]
-                    # the first approaching root of the flight (the prediction may be past it)
-                    t = _plane_root(seg, n, d, seg.radius, max(seg.t0, e.time - max_shift))
-                    if t is None:
+            # level by level (a level's events touch different balls, each after its balls' earlier
+            # events): its bounces and ball pairs at once, anything else one by one
+            for level in story_levels(events):
+                batch = []
+                for k in level:
+                    if self._batched_impact(events[k]):
+                        batch.append(k)
+                    elif not self._refine_event(k, events[k], segs, frames, points_of, out, newton_steps, max_shift):
                         return None
-                else:
-                    if e.kind == EventKind.BALL:
-                        reach = seg.radius + segs[e.other].radius
-                    else:
-                        collider = self.colliders[self._collider_of(e.kind, e.other)]
-                        reach = seg.radius + collider.radius
-                    # a core that is one point (a sphere's centre): plain floats, no nearest-point search
-                    sphere = self._refine_plain[k][points_of[k][0]] if e.kind != EventKind.BALL and collider.point_core \
-                        else None
-                    for _ in range(newton_steps):  # on plain floats
-                        x, v = seg.scalar_state(t)
-                        if e.kind == EventKind.BALL:
-                            xo, vo = segs[e.other].scalar_state(t)
-                        elif sphere is not None:
-                            xo, vo = _taylor_plain(sphere, t)
-                        else:
-                            xo, vo = (f.tolist() for f in self._taylor_contact(collider, points_of[k], np.array(x), t))
-                        y = [x[0] - xo[0], x[1] - xo[1], x[2] - xo[2]]
-                        dist = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
-                        g_dot = (y[0] * (v[0] - vo[0]) + y[1] * (v[1] - vo[1]) + y[2] * (v[2] - vo[2])) / dist
-                        if not g_dot < 0:
-                            return None
-                        t = t - (dist - reach) / g_dot
-                if not abs(t - e.time) < max_shift:
+                if batch and not self._refine_impacts(batch, events, segs, out, newton_steps, max_shift):
                     return None
-                rests = self._apply_plain(segs, e.kind, e.ball, e.other, t)
-                if rests is None:
-                    rests = self._apply(segs, e.kind, e.ball, e.other, t)
-                if rests != (e.rest_on, e.other_rest_on):
-                    return None  # a bounce that now comes to rest, or a rest that now bounces
-                out.append(e.at(t))
-                for b in (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,):
-                    self.timeline[b].append((t, segs[b], out[-1]))
         finally:
             self._refine_frames = None
         return out
 
+    def _refine_event(self, k: int, e: DetectedEvent, segs: dict[str, _Segment], frames: dict, points_of: dict,
+                      out: list, newton_steps: int, max_shift: float) -> bool:
+        """:meth:`refine` of the story's event ``k`` on its own (``out[k]``, the balls' segments and
+        timeline): False where it no longer is that event."""
+        if e.kind == EventKind.REST:  # at rest from the start
+            out[k] = e.at(self.scene.start_time)
+            return True
+        if k in frames:
+            self._refine_frames = frames[k]
+        seg = segs[e.ball]
+        t = e.time
+        if e.kind == EventKind.RELEASE:
+            t = seg.release
+        elif e.kind == EventKind.PLANE:
+            n, d, _ = self.planes[e.other]
+            # the first approaching root of the flight (the prediction may be past it)
+            t = _plane_root(seg, n, d, seg.radius, max(seg.t0, e.time - max_shift))
+            if t is None:
+                return False
+        else:
+            if e.kind == EventKind.BALL:
+                reach = seg.radius + segs[e.other].radius
+            else:
+                collider = self.colliders[self._collider_of(e.kind, e.other)]
+                reach = seg.radius + collider.radius
+            # a core that is one point (a sphere's centre): plain floats, no nearest-point search
+            sphere = self._refine_plain[k][points_of[k][0]] if e.kind != EventKind.BALL and collider.point_core \
+                else None
+            for _ in range(newton_steps):  # on plain floats
+                x, v = seg.scalar_state(t)
+                if e.kind == EventKind.BALL:
+                    xo, vo = segs[e.other].scalar_state(t)
+                elif sphere is not None:
+                    xo, vo = _taylor_plain(sphere, t)
+                else:
+                    xo, vo = (f.tolist() for f in self._taylor_contact(collider, points_of[k], np.array(x), t))
+                y = [x[0] - xo[0], x[1] - xo[1], x[2] - xo[2]]
+                dist = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+                g_dot = (y[0] * (v[0] - vo[0]) + y[1] * (v[1] - vo[1]) + y[2] * (v[2] - vo[2])) / dist
+                if not g_dot < 0:
+                    return False
+                t = t - (dist - reach) / g_dot
+        if not abs(t - e.time) < max_shift:
+            return False
+        rests = self._apply_plain(segs, e.kind, e.ball, e.other, t)
+        if rests is None:
+            rests = self._apply(segs, e.kind, e.ball, e.other, t)
+        if rests != (e.rest_on, e.other_rest_on):
+            return False  # a bounce that now comes to rest, or a rest that now bounces
+        out[k] = e.at(t)
+        for b in (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,):
+            self.timeline[b].append((t, segs[b], out[k]))
+        return True
+
     def _apply_plain(self, segs: dict[str, _Segment], kind: str, ball: str, other: str, t: float
                      ) -> tuple[tuple[str, ...], tuple[str, ...]] | None:
-        """:meth:`_apply` in NumPy (the refinement's Taylor frames for the parts), for the events
-        the fast path follows (bounces on planes, releases, catches and impacts on spheres, ball
-        pairs; frictionless, no air forces): the same definitions without a tensor op per
-        3-vector. The planes the balls then rest on (as :meth:`_apply`), or None (nothing done) for anything else, which
-        :meth:`_apply` then handles."""
+        """:meth:`_apply` in NumPy (the refinement's Taylor frames for the parts) for the part
+        events the fast path follows (releases, catches and impacts on spheres; frictionless, no
+        air forces): the same definitions without a tensor op per 3-vector (bounces and ball
+        pairs: :meth:`_refine_impacts`, a level's at once). The planes the balls then rest on (as
+        :meth:`_apply`), or None (nothing done) for anything else, which :meth:`_apply` then handles."""
+        if kind not in (EventKind.RELEASE, EventKind.COLLIDER, EventKind.CATCH):
+            return None
         b = self.balls[ball]
         seg = segs[ball]
         if b.friction != 0.0 or ball in self.ode_balls:
             return None
-        if kind == EventKind.PLANE:
-            x0, v0, a = seg._plain()[3:]
-            x, v = ballistic(x0, v0, a, t - seg.t0)
-            n, _d, e_plane = self.planes[other]
-            n = as_numpy(n)
-            e = float(b.restitution.detach()) * e_plane
-            v_new, _ = surface_impulse(v, None, n, 0.0 * v, b.radius, e)
-            segs[ball], rest_on = self._settle(ball, t, x, v_new, seg.w, hit=other)
-            return rest_on, ()
         if self._refine_frames is None:
             return None
         if kind == EventKind.RELEASE:
@@ -177,30 +186,19 @@ class _Refinement:
             v_new, _ = surface_impulse(v, None, n, vq, b.radius, e)  # frictionless: the spin is kept
             segs[ball], rest_on = self._settle(ball, t, x, v_new, seg.w)
             return rest_on, ()
-        if kind == EventKind.BALL:
-            so = segs[other]
-            bo = self.balls[other]
-            if bo.friction != 0.0 or other in self.ode_balls:
-                return None
-            xo0, vo0, ao = so._plain()[3:]
-            xo, vo = ballistic(xo0, vo0, ao, t - so.t0)
-            n = ball_normal(x, xo)
-            e = float(b.restitution.detach()) * float(bo.restitution.detach())
-            v_new, vo_new = ball_impulse(v, vo, n, e, b.mass, bo.mass)
-            segs[ball], rest_on = self._settle(ball, t, x, v_new, seg.w)
-            segs[other], other_rest_on = self._settle(other, t, xo, vo_new, so.w)
-            return rest_on, other_rest_on
         return None
 
-    def _free_plain(self, ball: str, t: float, x: np.ndarray, v: np.ndarray, w, released_from: str | None
-                    ) -> _Segment:
-        """A ballistic flight from NumPy values (its plain copies filled in); spin ``w`` a tensor,
-        an array or None."""
+    def _free_plain(self, ball: str, t: float, x: np.ndarray, v: np.ndarray, w, released_from: str | None,
+                    plain: tuple[list, list] | None = None) -> _Segment:
+        """A ballistic flight from NumPy values (its plain copies filled in: ``plain``, the lists
+        of ``x`` and ``v`` where the caller made them); spin ``w`` a tensor, an array or None."""
         a = self._g_plain
         if isinstance(w, np.ndarray):
             w = torch.from_numpy(w)
-        return _Segment(SegmentKind.FREE, self.balls[ball].radius, t, torch.from_numpy(x), torch.from_numpy(v), self.g.clone(),
-                        released_from=released_from, w=w, _floats=(x.tolist(), v.tolist(), a.tolist(), x, v, a))
+        x_list, v_list = plain if plain is not None else (x.tolist(), v.tolist())
+        return _Segment(SegmentKind.FREE, self.balls[ball].radius, t, torch.from_numpy(x), torch.from_numpy(v),
+                        self._g_free, released_from=released_from, w=w,
+                        _floats=(x_list, v_list, self._g_list, x, v, a))
 
     def _taylor(self, index: int, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The exact frame of point ``index`` at the event being refined, extended to ``t`` by

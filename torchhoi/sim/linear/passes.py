@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..detect import SegmentKind
+from ..detect.events import story_levels
 from .event_maps import ball_event, batched_jacobians, catch_event, collider_event, plane_event, release_event
 from .records import D, _Seg
 
@@ -26,18 +27,8 @@ class _Passes:
     """Passes one to three (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
 
     def _levels(self) -> list[list[int]]:
-        """The story's event indices by level (each level in story order)."""
-        last: dict[str, int] = {}
-        levels: list[list[int]] = []
-        for i, e in enumerate(self.detected):
-            balls = (e.ball, e.other) if e.kind == "ball" else (e.ball,)
-            level = 1 + max(last.get(b, -1) for b in balls)
-            for b in balls:
-                last[b] = level
-            if level == len(levels):
-                levels.append([])
-            levels[level].append(i)
-        return levels
+        """The story's event indices by level (:func:`~torchhoi.sim.detect.events.story_levels`)."""
+        return story_levels(self.detected)
 
     def _values(self) -> None:
         """Pass one: each event's map on NumPy values, a level's events of a kind in one call
