@@ -376,3 +376,67 @@ def test_a_scene_without_controls_takes_rows_of_no_columns():
     assert J.shape == (3, 0)
     x = replay(scene, detected, 1.5).state("b", torch.tensor(1.2, dtype=D)).position.detach()
     torch.testing.assert_close(C, x, atol=1e-12, rtol=0)
+
+
+def _pinned_box():
+    """16 balls in a box for 1.4 s (planes frozen), with the story, and a pin on b7 at 0.5 s (its
+    cone: 24 of the 280 events, two of them b7's own)."""
+    from torchhoi.scenes.worlds import ball_box
+    scene = ball_box(16, size=1.0, radius=0.08)
+    scene.freeze(*[g for g in scene.groups() if g.startswith("planes.")])
+    detected = detect_events(scene, 1.4)
+    return scene, detected, [BallTarget("pin", ball="b7", time=0.5, target=[0.0, 0.0, 0.0])]
+
+
+def test_rows_are_chained_only_for_the_events_the_constraints_read():
+    """A pin on one ball reads its earlier events and, through ball pairs, the other balls' before
+    they met: only those are chained, and the rows are jacrev's; a query past them (a read the
+    recording pass did not see) chains the rest first and is jacrev's too."""
+    scene, detected, pin = _pinned_box()
+    lin, _ = linearize(scene, detected, 1.4, pin)
+    inside = [i for i, chained in enumerate(lin._inside) if chained]
+    # the cone by hand: b7's events up to 0.5 s and, for each pair met, the partner's before it
+    bound, cone = {"b7": 0.5}, set()
+    for i in reversed(range(len(detected))):
+        e = detected[i]
+        balls = (e.ball, e.other) if e.kind == "ball" else (e.ball,)
+        if any(e.time <= bound.get(b, -1.0) for b in balls):
+            cone.add(i)
+            bound.update({b: max(bound.get(b, -1.0), e.time) for b in balls})
+    assert inside == sorted(cone) and 0 < len(inside) < len(detected) / 4
+    assert sum(detected[i].ball != "b7" and detected[i].other != "b7" for i in inside) > 10  # partners' histories
+    _rows_agree(scene, detected, 1.4, pin)
+    late = BallTarget("late", ball="b7", time=1.3, target=[0.0, 0.0, 0.0])
+    C, J = late.linearize(lin)  # (b7's segments past the cone: the chain for every event runs first)
+    assert all(lin._inside)
+    C_ref, J_ref = (r.detach() for r in _jacrev_rows(scene, detected, 1.4, [late]))
+    torch.testing.assert_close(C, C_ref, atol=1e-10, rtol=0)
+    torch.testing.assert_close(J, J_ref, atol=ROWS_RTOL * float(J_ref.abs().max()), rtol=0)
+
+
+@pytest.mark.parametrize("which", ["box, one ball moved", "box, everything moved", "juggling"])
+def test_time_shifts_along_a_step_are_the_event_time_rows_times_the_step(which):
+    """The tracker's prediction: every event's first-order time shift ``dT/du @ du``, the cone's
+    from its rows and the others' by the chain along du alone (leaving out the balls du does not
+    reach), equals the rows of every event's time times du."""
+    gen = torch.Generator().manual_seed(3)
+    if which == "juggling":
+        scene, t_end = three_ball_juggling(), 2.0
+        detected = detect_events(scene, t_end)
+        constraints = [BallTarget("pin", ball="b0", time=0.6, target=[0.0, 0.0, 0.0])]
+    else:
+        scene, detected, constraints = _pinned_box()
+        t_end = 1.4
+    lin, rows = linearize(scene, detected, t_end, constraints)
+    assert not all(lin._inside)
+    if which == "box, one ball moved":  # what a step for the pin moves: the columns of its rows
+        du = torch.where((rows[0][1] != 0).any(0), torch.randn(lin.n_u, generator=gen, dtype=D), 0.0) * 1e-3
+    else:
+        du = torch.randn(lin.n_u, generator=gen, dtype=D) * 1e-3
+    shifts = torch.tensor(lin.time_shifts(du), dtype=D)
+    full, _ = linearize(scene, detected, t_end, constraints)
+    expected = torch.stack([dt for _, _, dt in full.events]) @ du  # (every event chained)
+    assert all(full._inside) and expected.abs().max() > 1e-6
+    if which == "box, one ball moved":
+        assert (expected == 0).any()  # balls du does not reach
+    torch.testing.assert_close(shifts, expected, atol=1e-12 * float(expected.abs().max()) + 1e-16, rtol=0)

@@ -21,14 +21,13 @@ from .report import EditError
 class _FastEntry(NamedTuple):
     """A closed-form evaluation kept for reuse: at ``u`` in ``key`` (context, structure and
     horizon, constraint names) with ``targets``; ``result`` = ``(J, C, sizes, story)``; the
-    event-time Jacobian ``dT`` (to predict the story at a nearby point) and the evaluated
-    ``lin`` (to re-run the constraints on it)."""
+    evaluated ``lin`` (to re-run the constraints on it, and its events' first-order time shifts
+    to predict the story at a nearby point)."""
 
     u: Tensor
     key: tuple
     targets: tuple
     result: tuple
-    dT: Tensor
     lin: object
 
 
@@ -244,7 +243,7 @@ class _Evaluation:
         def run():
             detected = None
             if previous is not None and previous.result[3].detected:
-                shift = (previous.dT @ (u - previous.u)).tolist()
+                shift = previous.lin.time_shifts(u - previous.u)
                 predicted = [e.at(e.time + d) for e, d in zip(previous.result[3].detected, shift)]
                 # one refinement: linearize() below moves every event to its root by a Newton step
                 # on exact kinematics (and passes again if that step was not negligible)
@@ -256,11 +255,9 @@ class _Evaluation:
             if same_as is not None:
                 found = Story(self.scene.balls, detected, self.t_end)
                 if not same_as[0].same_story(found, tail=same_as[1]):
-                    return found, None, None, None  # a refused trial: no kinematics, no rows
+                    return found, None, None  # a refused trial: no kinematics, no rows
             lin, rows = linearize(self.scene, detected, self.t_end, constraints, missing_ok=missing_ok)
-            dT = torch.stack([dt for _, _, dt in lin.events]) if lin.events else torch.zeros(0, u.numel(),
-                                                                                           dtype=torch.float64)
-            return Story(self.scene.balls, lin.refined(), self.t_end), rows, dT, lin
+            return Story(self.scene.balls, lin.refined(), self.t_end), rows, lin
 
         # The closed-form path reads the scene's parameters themselves (it takes no autograd
         # transform): put u in place for the evaluation and always restore what was there. A
@@ -276,7 +273,7 @@ class _Evaluation:
             # ~2500 small ops of this path (0.92-0.96x the step, side by side); J and C are
             # concatenated below, outside it, as ordinary tensors
             with torch.inference_mode():
-                story, rows, dT, lin = call_with(self.scene, self._at(u), run) if shadowed else run()
+                story, rows, lin = call_with(self.scene, self._at(u), run) if shadowed else run()
         except Unsupported:
             if self.fast:
                 raise
@@ -290,7 +287,7 @@ class _Evaluation:
         C = torch.cat([r[0] for r in rows]) if rows else torch.zeros(0, dtype=torch.float64)
         J = torch.cat([r[1].reshape(-1, n) for r in rows]) if rows else torch.zeros(0, n, dtype=torch.float64)
         result = (J, C, [r[0].numel() for r in rows], story)
-        self._fast_cache = ([_FastEntry(u.detach().clone(), key, targets, result, dT, lin)] + self._fast_cache)[:4]
+        self._fast_cache = ([_FastEntry(u.detach().clone(), key, targets, result, lin)] + self._fast_cache)[:4]
         return result
 
     @staticmethod

@@ -15,12 +15,11 @@ from __future__ import annotations
 
 
 import numpy as np
-import torch
 
 from ..detect import SegmentKind
 from ..detect.events import story_levels
-from .event_maps import ball_event, batched_jacobians, catch_event, collider_event, plane_event, release_event
-from .records import D, _Seg
+from .event_maps import ball_event, catch_event, collider_event, plane_event, release_event
+from .records import D
 
 
 class _Passes:
@@ -125,7 +124,8 @@ class _Passes:
             run(batch)
         self._steps, self._groups = start + steps, groups
         self._times = np.array(times, dtype=np.float64).tolist()
-        self._segments = None
+        self._value_segments = state  # per ball: [kind, x0, v0, t0, a, offset] per segment (NumPy values)
+        self._segments = self._local_out = None
 
     def _event_item(self, i, e, state, value, event_jets, caught_at, flight, begin, steps, times, g_np):
         """Event ``i``'s map call for :meth:`_values` (``(key, map, static, inputs, constants,
@@ -202,153 +202,3 @@ class _Passes:
                     (*flight(e.ball), P, V, e_b, value(f"colliders.{e.other}.restitution")),
                     dict(a=state[e.ball][-1][4], acc=acc, t_star=t_star, radius=radius), finish)
         raise AssertionError(e.kind)
-
-    def _chain(self) -> None:
-        """Passes two and three: every kind's values and local Jacobians in one batched call
-        each, then the chain ``d(out) = J_local @ d(in)`` level by level, a level's events of a
-        kind in one ``bmm``."""
-        scene, groups = self.scene, self._groups
-        g = scene.gravity.detach().to(D)
-        zero_u = self._zero_u
-        zero_ptr = zero_u.data_ptr()  # (the rows of parameters that are no controls are views of it)
-        start = torch.tensor(scene.start_time, dtype=D)
-
-        # pass two: every kind's values and local Jacobians, one batched call each
-        local_out = {}
-        for key, (fn, static, diff, consts, _) in groups.items():
-            inputs = [torch.from_numpy(np.concatenate(a)) for a in zip(*diff)]
-            batched = {name: torch.from_numpy(np.concatenate([c[name] for c in consts])) for name in consts[0]}
-            out, J = batched_jacobians(fn, inputs, static, batched)
-            local_out[key] = (out.unbind(0), J)
-
-        # pass three: the chain, level by level
-        segs: dict[str, list[_Seg]] = {}
-        for name in scene.balls:
-            x0, dx0 = self.param(f"balls.{name}.position")
-            v0, dv0 = self.param(f"balls.{name}.velocity")
-            segs[name] = [_Seg(SegmentKind.FREE, start, zero_u, x0, dx0, v0, dv0, g)]
-        catch_time: dict = {}
-        events: list = [None] * len(self.detected)
-        places: dict = {}  # each event's ball centre and its Jacobian
-
-        def blocks(s):
-            return [s.dx0, s.dv0, s.dt0[None]]
-
-        def after(b, rest_on, t, dt, x, dx, v, dv):
-            if not rest_on:
-                segs[b].append(_Seg(SegmentKind.FREE, t, dt, x, dx, v, dv, g))
-                return
-            P = self._rest_projection(rest_on)
-            segs[b].append(_Seg(SegmentKind.REST, t, dt, x, dx, P @ v, P @ dv, P @ g))
-
-        d_scalar = lambda name: self.param(name)[1][None]  # noqa: E731  (a scalar parameter's row)
-
-        def inputs(step) -> list:
-            """The rows ``d(in)`` of a step's map: the states before it, the parts and parameters it meets."""
-            kind, e = step[0], step[1]
-            if kind == "held":
-                jet = step[4]
-                return [jet[6], jet[7], jet[8], jet[9], self.param(f"grasps.{step[2]}.offset")[1], zero_u[None]]
-            s, jet = segs[e.ball][-1], step[3]
-            if kind == "release":
-                grasp = scene.grasps[e.other]
-                if grasp.held_from_start:
-                    dt_r = self.param(f"grasps.{e.other}.release_time")[1]
-                else:
-                    dt_r = catch_time[e.other][1] + self.param(f"grasps.{e.other}.hold")[1]
-                return [jet[6], jet[7], jet[8], jet[9], s.d_offset, dt_r[None]]
-            if kind == "catch":
-                return [*blocks(s), jet[6], jet[7], jet[8]]
-            if kind == "ball":
-                return [*blocks(s), *blocks(segs[e.other][-1]), d_scalar(f"balls.{e.ball}.restitution"),
-                        d_scalar(f"balls.{e.other}.restitution")]
-            if e.kind == "plane":
-                return [*blocks(s), self.param(f"planes.{e.other}.normal")[1], d_scalar(f"planes.{e.other}.offset"),
-                        d_scalar(f"balls.{e.ball}.restitution"), d_scalar(f"planes.{e.other}.restitution")]
-            return [*blocks(s), *(j[6] for j in jet), *(j[8] for j in jet), d_scalar(f"balls.{e.ball}.restitution"),
-                    d_scalar(f"colliders.{e.other}.restitution")]
-
-        def finish(step, out, d) -> None:
-            """The segments after a step, from its map's output ``out`` and rows ``d``."""
-            kind, e = step[0], step[1]
-            if kind == "held":
-                _, b, gname, _, _ = step
-                o, do = self.param(f"grasps.{gname}.offset")
-                point = scene.colliders[scene.grasps[gname].collider].points[0]
-                segs[b][0] = _Seg(SegmentKind.HELD, start, zero_u, out[:3], d[:3], out[3:], d[3:], g, point, o, do)
-                catch_time[gname] = (start, zero_u)
-                return
-            index = self._index[id(e)]
-            if kind == "release":
-                grasp = scene.grasps[e.other]
-                if grasp.held_from_start:
-                    t_r, dt_r = self.param(f"grasps.{e.other}.release_time")
-                else:
-                    t_c, dt_c = catch_time[e.other]
-                    hold, d_hold = self.param(f"grasps.{e.other}.hold")
-                    t_r, dt_r = t_c + hold, dt_c + d_hold
-                segs[e.ball].append(_Seg(SegmentKind.FREE, t_r, dt_r, out[:3], d[:3], out[3:], d[3:], g))
-                events[index] = (e, t_r, dt_r)
-                places[id(e)] = (out[:3], d[:3])
-                return
-            if kind == "catch":
-                cname = scene.grasps[e.other].collider
-                segs[e.ball].append(_Seg(SegmentKind.HELD, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7], g,
-                                         scene.colliders[cname].points[0], out[7:], d[7:]))
-                catch_time[e.other] = (out[0], d[0])
-            elif kind == "ball":
-                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
-                after(e.other, e.other_rest_on, out[0], d[0], out[7:10], d[7:10], out[10:13], d[10:13])
-            else:  # a plane's or a collider's impact
-                after(e.ball, e.rest_on, out[0], d[0], out[1:4], d[1:4], out[4:7], d[4:7])
-            events[index] = (e, out[0], d[0])
-            places[id(e)] = (out[1:4], d[1:4])  # [t_c, x, ...] for every other kind
-
-        def chain(level_steps) -> None:
-            """One level's steps: a kind's rows ``J_local @ d(in)`` in one ``bmm``."""
-            by_key: dict = {}
-            for step in level_steps:
-                if step[0] == "rest":
-                    e = step[1]
-                    s = segs[e.ball][-1]
-                    P = self._rest_projection(e.rest_on)
-                    segs[e.ball][-1] = s._replace(kind=SegmentKind.REST, v0=P @ s.v0, dv0=P @ s.dv0, a=P @ g)
-                    events[self._index[id(e)]] = (e, s.t0, s.dt0)
-                    places[id(e)] = (s.x0, s.dx0)
-                else:
-                    by_key.setdefault(step[3 if step[0] == "held" else 2][0], []).append(step)
-            for key, key_steps in by_key.items():
-                outs, J = local_out[key]
-                slots = [step[3 if step[0] == "held" else 2][1] for step in key_steps]
-                first = slots[0]
-                if slots == list(range(first, first + len(slots))):
-                    J_level = J[first: first + len(slots)]
-                else:
-                    J_level = J[torch.tensor(slots, dtype=torch.long)]
-                blocks = [inputs(step) for step in key_steps]
-                # an input that is the zero row of a parameter that is no control (a frozen plane's
-                # normal and offset) in every event of the batch takes no part in the product
-                zero = [all(b[k].data_ptr() == zero_ptr for b in blocks) for k in range(len(blocks[0]))]
-                if self.n_u == 0 or all(zero):  # (no controls, or none that reaches these events)
-                    d_all = J_level.new_zeros(len(slots), J_level.shape[1], self.n_u)
-                else:
-                    if any(zero):
-                        columns, at = [], 0
-                        for block, skip in zip(blocks[0], zero):
-                            if not skip:
-                                columns += range(at, at + block.shape[0])
-                            at += block.shape[0]
-                        J_level = J_level[:, :, torch.tensor(columns, dtype=torch.long)]
-                        blocks = [[r for r, skip in zip(b, zero) if not skip] for b in blocks]
-                    rows = torch.cat([r for b in blocks for r in b])
-                    d_all = torch.bmm(J_level, rows.reshape(len(slots), -1, self.n_u))
-                for step, slot, d in zip(key_steps, slots, d_all.unbind(0)):
-                    finish(step, outs[slot], d)
-
-        self._index = {id(e): i for i, e in enumerate(self.detected)}
-        n_held = len(self._steps) - len(self.detected)
-        chain(self._steps[:n_held])
-        for level in self._story_levels:
-            chain([self._steps[n_held + i] for i in level])
-        self._segments, self._events, self._places = segs, events, places
-        self._stacked: dict[str, tuple] = {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -32,13 +33,15 @@ class _Queries:
             raise KeyError(f"no ball {ball!r}; balls: {', '.join(self._plan)}")
         times = [float(t) for t in times]
         if self.recording:
+            if times:
+                self._read(ball, max(times))
             for t in times:
                 k = self._segment_index(ball, t)
                 if self._plan[ball][k][1] == SegmentKind.HELD:
                     self._request(self._plan[ball][k][2], t)
             return self._placeholder(len(times))
-        segs = self.segments[ball]
         index = [self._segment_index(ball, t) for t in times]
+        segs = self._segments_of(ball, max(index, default=0))
         if all(segs[k].kind != SegmentKind.HELD for k in index):  # all in flight: one gather, one evaluation
             return self._flights(ball, index, times)
         T = len(times)
@@ -59,7 +62,7 @@ class _Queries:
         """The samples in segments ``index`` (one per sample) grouped by segment: ``(rows,
         segment, the part's states at its held rows or None)``, the held rows' jets taken in
         request order (as the recording pass asked for them)."""
-        segs = self.segments[ball]
+        segs = self._segments_of(ball, max(index, default=0))
         held = [i for i, k in enumerate(index) if segs[k].kind == SegmentKind.HELD]
         jets = self._take(len(held)) if held else None
         groups = []
@@ -123,11 +126,11 @@ class _Queries:
     def _flights(self, ball: str, index: list[int], times: list[float]) -> StateJet:
         """Closed-form states at ``times`` in the free or resting segments ``index``, vectorised."""
         if len(times) == 1:  # one time (most constraints): the segment's fused update, no gathers
-            x, dx, v, dv = self._flight(self.segments[ball][index[0]], torch.tensor(times[0], dtype=D), None)
+            x, dx, v, dv = self._flight(self._segments_of(ball, index[0])[index[0]], torch.tensor(times[0], dtype=D), None)
             return StateJet(x[None], dx[None], v[None], dv[None])
         stacked = self._stacked.get(ball)
         if stacked is None:
-            segs = self.segments[ball]
+            segs = self._segments_of(ball, max(index))
             stacked = tuple(torch.stack([getattr(s, f) for s in segs])
                             for f in ("t0", "dt0", "x0", "dx0", "v0", "dv0", "a"))
             self._stacked[ball] = stacked
@@ -144,19 +147,21 @@ class _Queries:
         of the evaluated story, no Jacobians): flights in closed form, held balls on their parts
         (``x = p + R o``) from one chain-only kinematics pass per motion."""
         times = torch.as_tensor(times, dtype=D).reshape(-1)
-        held = list({id(s.point): s.point for segs in self.segments.values() for s in segs
-                     if s.kind == SegmentKind.HELD}.values())
+        # pass one's segment values (every ball's, whatever the rows' cone), held ones on the plan's points
+        held = list({id(point): point for plan in self._plan.values() for _, kind, point in plan
+                     if kind == SegmentKind.HELD}.values())
         frames = {id(p): state for p, state in zip(held, part_values(held, times))}
         out = {}
-        for ball, segs in self.segments.items():
-            starts = torch.stack([s.t0 for s in segs])
+        for ball, segs in self._value_segments.items():
+            starts = torch.tensor([float(s[3]) for s in segs], dtype=D)
             index = ((times[:, None] >= starts).sum(-1) - 1).clamp(0, len(segs) - 1)
-            x0, v0, a = (torch.stack([getattr(s, f) for s in segs])[index] for f in ("x0", "v0", "a"))
+            x0, v0, a = (torch.from_numpy(np.stack([s[f] for s in segs]))[index] for f in (1, 2, 4))
             x, _ = ballistic(x0, v0, a, (times - starts[index])[:, None])
             for k, s in enumerate(segs):
-                if s.kind == SegmentKind.HELD:
-                    part = frames[id(s.point)]
-                    x = torch.where((index == k)[:, None], held_position(part.position, part.rotation, s.offset), x)
+                if s[0] == SegmentKind.HELD:
+                    part = frames[id(self._plan[ball][k][2])]
+                    offset = torch.from_numpy(np.asarray(s[5], dtype=np.float64))
+                    x = torch.where((index == k)[:, None], held_position(part.position, part.rotation, offset), x)
             out[ball] = x
         return out
 
@@ -189,8 +194,9 @@ class _Queries:
         """The ``occurrence``-th ``kind`` event of ``ball`` with ``other``: its time and Jacobian ``(n_u,)``."""
         e = self._find_event(kind, ball, other, occurrence)
         if self.recording:
+            self._read_event(e)
             return torch.tensor(e.time, dtype=D), torch.zeros(1, dtype=D)
-        _, t, dt = next(item for item in self.events if item[0] is e)
+        (_, t, dt), _ = self._event_rows(e)
         return t, dt
 
     def event_position(self, kind: str, ball: str, other: str, occurrence: int) -> tuple[Tensor, Tensor]:
@@ -198,10 +204,15 @@ class _Queries:
         Jacobian ``(3, n_u)``, the event time's own row included (``x_u + v dt_c/du``)."""
         e = self._find_event(kind, ball, other, occurrence)
         if self.recording:
+            self._read_event(e)
             jet = self._placeholder(1)
             return jet.position[0], jet.d_position[0]
-        self._chained()
-        return self._places[id(e)]
+        return self._event_rows(e)[1]
+
+    def _read_event(self, e: DetectedEvent) -> None:
+        """Note (recording pass) that a constraint reads event ``e`` (its balls there)."""
+        for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
+            self._read(b, e.time)
 
     @staticmethod
     def _placeholder(n: int) -> StateJet:

@@ -14,12 +14,13 @@ from ..bodies import BoxCollider, CapsuleCollider, SphereCollider
 from ..contact import rest_projection
 from ..detect import DetectedEvent, SegmentKind
 from .algebra import _EventAlgebra
+from .chain import _Chain
 from .passes import _Passes
 from .queries import _Queries
 from .records import D, Unsupported, _ParameterLookup, _Seg, control_columns
 
 
-class LinearTrajectory(_Passes, _EventAlgebra, _Queries):
+class LinearTrajectory(_Passes, _Chain, _EventAlgebra, _Queries):
     """The trajectory of ``scene`` along the ``detected`` story with explicit Jacobians.
 
     Build it, run each constraint's ``linearize(self)`` once with :attr:`recording` on (it only
@@ -48,6 +49,7 @@ class LinearTrajectory(_Passes, _EventAlgebra, _Queries):
         self._zero_u = torch.zeros(self.n_u, dtype=D)
         self._prefix = {id(m): f"characters.{n}." for n, m in scene.characters.items()}
         self.recording = True
+        self._reads: dict[str, float] = {}  # ball -> the latest time a constraint reads it at (its cone)
         self._requests: list[tuple[BodyPart, float]] = []
         self._jets: dict[int, tuple] = {}
         self._parts: dict[tuple, BodyPart] = {}  # part_state's points, one per (character, joint, offset)
@@ -140,21 +142,40 @@ class LinearTrajectory(_Passes, _EventAlgebra, _Queries):
         self._cursor = self.constraints_start
 
     def _chained(self) -> None:
-        """Run the chain (passes two and three) if this evaluation has not yet."""
+        """Run the chain (passes two and three) for the constraints' cone if this evaluation has not yet."""
         if self._segments is None:
             self._chain()
 
+    def _segments_of(self, ball: str, last: int) -> list[_Seg]:
+        """``ball``'s segments with their Jacobians, at least up to segment ``last`` (the chain
+        for every event where the cone stopped before it)."""
+        self._chained()
+        if last >= len(self._segments[ball]):
+            self._chain_everything()
+        return self._segments[ball]
+
     @property
     def segments(self) -> dict[str, list[_Seg]]:
-        """Every ball's segments with their Jacobians (the chain runs on first use)."""
+        """Every ball's segments with their Jacobians (the chain runs on first use, for every event)."""
         self._chained()
+        self._chain_everything()
         return self._segments
 
     @property
     def events(self) -> list[tuple[DetectedEvent, Tensor, Tensor]]:
-        """Every event with its time and the time's Jacobian ``(n_u,)`` (the chain runs on first use)."""
+        """Every event with its time and the time's Jacobian ``(n_u,)`` (the chain runs on first use, for every event)."""
         self._chained()
+        self._chain_everything()
         return self._events
+
+    def _event_rows(self, e: DetectedEvent) -> tuple[tuple, tuple]:
+        """Event ``e``'s ``(e, t, dt)`` and its ball's centre there ``(x, dx)``."""
+        self._chained()
+        item = self._events[self._index[id(e)]]
+        if item is None:
+            self._chain_everything()
+            item = self._events[self._index[id(e)]]
+        return item, self._places[id(e)]
 
     def _take(self, n: int) -> tuple:
         """The next ``n`` requested jets, batched (fields ``(n, ...)``), in request order."""
