@@ -55,7 +55,9 @@ def paddle_world(balls: int = 3, *, duration: float = 3.0, characters: int = 1, 
             scene.add_collider(f"paddle{ball}", SphereCollider(BodyPart.on(motion, f"p{k}", [0.0, -2.2, 0.0]), 2.5,
                                                                restitution=1.0))
             dx, dz, dy = ((torch.rand(3, generator=g, dtype=torch.float64) * 2 - 1) * jitter).tolist()
-            scene.add_ball(f"ball{ball}", Ball([3.0 * k + 0.002 * (ball % 3 - 1) + dx, 1.3 + 0.03 * (ball % 3) + 0.1 * dy,
+            # 0.1 m above the paddle's highest point (1.25 m: an arm's phase k puts it there at t = 0
+            # for k = 33, where a drop from 1.3 m started on it)
+            scene.add_ball(f"ball{ball}", Ball([3.0 * k + 0.002 * (ball % 3 - 1) + dx, 1.4 + 0.03 * (ball % 3) + 0.1 * dy,
                                                 3.0 * c + dz], [0.0, 0.0, 0.0], radius=0.05, restitution=0.97))
             ball += 1
     scene.add_plane("ground", Plane())

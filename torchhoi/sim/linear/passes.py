@@ -1,14 +1,15 @@
-"""The closed-form story's passes, level by level: pass one the events' maps (:mod:`.event_maps`)
-on NumPy values, which gives the Newton-corrected event times; pass two every kind's local
-Jacobians in one batched call (:func:`~.event_maps.batched_jacobians`); pass three the chain
-``d(out) = J_local @ d(in)``.
+"""The closed-form story's first pass, level by level: the events' maps (:mod:`.event_maps`) on
+NumPy values, which gives the Newton-corrected event times and every segment's values; passes
+two and three (every kind's local Jacobians, the chain ``d(out) = J_local @ d(in)``) are
+:mod:`.chain`'s.
 
 An event's inputs are the states its balls' earlier events left, nothing else (a part's frames
 are the kinematics jets, fixed beforehand). So the story falls into **levels**: an event's level is
 one more than the last level of its balls' earlier events. The events of one level touch
 different balls, and each kind's events of a level are evaluated and chained together: one map
 call on stacked inputs in pass one, one ``bmm`` in pass three, instead of one per event (a
-64-ball box's 850 events are 39 levels, 68 batches; the juggling scene's 12 events 4).
+64-ball box's 850 events are 39 levels, 68 batches; the juggling scene's 12 events 4;
+:func:`~torchhoi.sim.detect.events.story_levels`).
 Story order is kept inside each level and in every record the passes leave.
 """
 from __future__ import annotations
@@ -23,7 +24,7 @@ from .records import D
 
 
 class _Passes:
-    """Passes one to three (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
+    """Pass one (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
 
     def _levels(self) -> list[list[int]]:
         """The story's event indices by level (:func:`~torchhoi.sim.detect.events.story_levels`)."""
