@@ -357,3 +357,17 @@ def test_a_released_ball_turned_with_its_hand_and_its_orientation_gradient_match
     w = after.w.detach()
     torch.testing.assert_close(q_at(u).detach()[0], quat_integrate(expected.detach(), w, t[0] - release.time.detach()),
                                atol=1e-12, rtol=0)
+
+
+def test_a_ball_that_starts_inside_a_collider_is_refused_by_name():
+    """Every free ball is checked against every collider at the start (the part's frame taken once
+    per collider): the one inside is named with its depth, the clear one is not."""
+    s = paddle_scene()
+    s.add_ball("deep", Ball([0.0, 1.1, 0.0], [0.0, 0.0, 0.0], radius=0.05))
+    centre = s.colliders["paddle"].points[0].state(torch.tensor(0.0, dtype=D)).position.detach()
+    depth = 0.3 + 0.05 - float((torch.tensor([0.0, 1.1, 0.0], dtype=D) - centre).norm())
+    assert depth > 0.05
+    with pytest.raises(ValueError, match=rf"ball 'deep' starts {depth:.4g} m inside collider 'paddle'"):
+        simulate(s, 1.0)
+    s.balls["deep"].position.data[1] = 1.8  # above the paddle: both balls clear
+    assert simulate(s, 1.0).detected

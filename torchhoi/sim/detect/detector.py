@@ -191,13 +191,17 @@ class _Detector(_Search, _Refinement, _ImpactBatch, _StoryCheck):
             if rest_on:
                 segs[name] = self._settle(name, t0, seg.x0, seg.v0, seg.w)[0]
                 events.append(DetectedEvent(t0, EventKind.REST, name, rest_on[0], rest_on))
-            for cname in self.colliders:
-                if not self.scene.collides(name, cname):
-                    continue
-                pos, vel = self._part_positions(t0, self.point_index[cname])
-                g, _, _ = self._collider_gap(cname, seg.x0[None], pos[None], vel[None])
-                if float(g[0]) - seg.radius < -1e-9:
-                    raise ValueError(f"ball {name!r} starts {seg.radius - float(g[0]):.4g} m inside collider "
+        for cname in self.colliders:  # every free ball against a collider at once (its frames at t0 once)
+            names = [n for n, seg in segs.items() if seg.kind != SegmentKind.HELD and self.scene.collides(n, cname)]
+            if not names:
+                continue
+            pos, vel = self._part_positions(t0, self.point_index[cname])
+            x = torch.stack([segs[n].x0 for n in names])
+            g, _, _ = self._collider_gap(cname, x, pos[None].expand(len(names), *pos.shape),
+                                         vel[None].expand(len(names), *vel.shape))
+            for n, gap in zip(names, g.tolist()):
+                if gap - segs[n].radius < -1e-9:
+                    raise ValueError(f"ball {n!r} starts {segs[n].radius - gap:.4g} m inside collider "
                                      f"{cname!r}; move it out, or hold it with a Grasp")
         free = [n for n in self.ball_names if segs[n].kind != SegmentKind.HELD]
         if len(free) > 1:  # every pair's gap at once (the same definition on arrays), then the overlaps in order
