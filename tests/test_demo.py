@@ -59,7 +59,9 @@ def test_every_scripted_session_ends_with_its_constraints_satisfied(tmp_path):
         if n["status"] == "ok":
             assert n["max_residual"] <= 1e-8 and n["naturalness"] <= n["data_range"] == torchhoi.motion.DATA_RANGE, name
             assert n["max_joint_change_deg"] > 0, name
-    assert {n for n, r in kept.items() if r["status"] == "ok"} >= {"baseball", "kick", "passing", "soccer"}
+    # (juggling: its throws 2 and 3 are shaped with the ball clear of the hand that let it go, and
+    # keep_apart takes a second round where its first solve brought b1 and b2 together)
+    assert {n for n, r in kept.items() if r["status"] == "ok"} == {"baseball", "juggling", "kick", "passing", "soccer"}
     assert kept["soccer"]["naturalness_spline"] > kept["soccer"]["data_range"]  # the plain session leaves it
     assert main(["demo", "nosuch", "--out", str(tmp_path)]) == 2
 

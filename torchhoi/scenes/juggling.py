@@ -166,15 +166,22 @@ def three_ball_juggling(*, throws: int = 6, knot_spacing: int = 12, release_sepa
     return scene
 
 
+#: m a released ball must move off its hand before they can touch while its throw is being shaped
+#: (:func:`author_cascade`; the scene's own ``release_separation`` holds otherwise)
+_SHAPING_SEPARATION = 0.2
+
+
 def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15) -> list:
     """Author every throw of ``plan`` (:func:`cascade_plan`) in order, as the paper's animator
     does: grow the horizon to the throw's catch, pin the ball just above the catching palm
     (:func:`~torchhoi.scenes.authoring.reach`) while only the arms move, then turn the landing into
     a catch held until that hand throws the ball again (:meth:`Editor.add_grasp_at`) and keep it
     (:func:`keep_catch`). Ball-ball and ball-floor contacts are off while
-    authoring. With ``bad_throw = d`` the last throw is aimed ``d`` m in front of the catching
+    authoring; a throw that cannot be shaped without its ball falling back onto the hand that let
+    it go is shaped again with the two touching only once 0.2 m apart. With ``bad_throw = d`` the last throw is aimed ``d`` m in front of the catching
     hand (a miss, for :func:`save_with_a_lean`)."""
     from ..edit import BallOnPart
+    from ..sim import SimulationError
     from .authoring import GAP, reach
 
     scene = editor.scene
@@ -193,7 +200,24 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
             offset = offset + bad_throw * forward
         pin = BallOnPart(f"throw_{j}", ball=ball, character="juggler", joint=_HANDS[catcher], time=catch,
                          separation=offset.tolist())
-        reports += reach(editor, pin, label=f"throw {j}: {ball} to the {catcher}", max_steps=max_steps)
+        label = f"throw {j}: {ball} to the {catcher}"
+        try:
+            shaped = reach(editor, pin, label=label, max_steps=max_steps)
+        except SimulationError:  # (the ball lingers on the hand that let it go: resting on a part)
+            shaped = []
+        reports += shaped
+        if not shaped or not shaped[-1].accepted or shaped[-1].residuals.get(pin.name, 0.0) > 1e-6:
+            # a throw too weak to clear the hand's follow-through falls back onto it, and every step
+            # towards a stronger one changes that story (the session kept inside the data, whose
+            # arms move slowly, meets it at throws 2 and 3): shape it again with the ball free to pass
+            # through the hand that let it go until they are 0.2 m apart; the scene's own
+            # separation holds again once the ball lands
+            apart = scene.release_separation
+            scene.release_separation = max(apart, _SHAPING_SEPARATION)
+            try:
+                reports += reach(editor, pin, label=label + " (clear of the thrower)", max_steps=max_steps)
+            finally:
+                scene.release_separation = apart
         if last and bad_throw:
             break  # it misses: nothing to catch
         again = next((r for b, _, r, _, _ in plan[j + 1:] if b == ball), None)
@@ -273,34 +297,46 @@ def flight_windows(traj, ball: str, start: float) -> list[tuple[float, float]]:
 
 
 def keep_apart(editor, *, distance: float = 0.2, window: float = 0.15, samples: int = 16,
-               max_steps: int = 10) -> list:
+               max_steps: int = 10, rounds: int = 3) -> list:
     """The paper's fix for balls that fly too close: wherever two flying balls come within
     ``distance`` (m), a :class:`~torchhoi.edit.Clearance` inequality over ``window`` s either side of
-    the closest approach, solved by the arms; then the balls collide with each other again."""
+    the closest approach, solved by the arms; again (up to ``rounds`` times) where the solve
+    brought a pair within ``distance`` outside the windows kept so far; then the balls collide
+    with each other again."""
     import itertools
 
     from ..edit import Clearance
     from .authoring import solve
 
     scene = editor.scene
-    traj = editor.trajectory()
     t = torch.linspace(scene.start_time, editor.t_end, int((editor.t_end - scene.start_time) * 500) + 1,
                        dtype=torch.float64)
-    flying = {b: torch.zeros_like(t, dtype=torch.bool) for b in scene.balls}
-    for b in scene.balls:
-        for start, end in flight_windows(traj, b, scene.start_time):
-            flying[b] |= (t > start + 0.02) & (t < end - 0.02)  # not the instants of release and catch
-    reports = []
-    with torch.no_grad():
-        x = {b: traj.state(b, t).position for b in scene.balls}
-    for a, b in itertools.combinations(scene.balls, 2):
-        d = torch.where(flying[a] & flying[b], (x[a] - x[b]).norm(dim=-1), torch.full_like(t, math.inf))
-        if float(d.min()) < distance:
-            t0 = float(t[d.argmin()])
-            editor.add(Clearance(f"apart_{a}_{b}", ball=a, other=b, start=t0 - window, end=t0 + window,
-                                 distance=distance, samples=samples))
-    if any(c.startswith("apart_") for c in editor.constraints):
-        reports = solve(editor, "keep the balls apart", max_steps=max_steps)
+    reports: list = []
+    kept: dict[tuple[str, str], list[tuple[float, float]]] = {}  # each pair's Clearance windows
+    for k in range(rounds):
+        traj = editor.trajectory()
+        flying = {b: torch.zeros_like(t, dtype=torch.bool) for b in scene.balls}
+        for b in scene.balls:
+            for start, end in flight_windows(traj, b, scene.start_time):
+                flying[b] |= (t > start + 0.02) & (t < end - 0.02)  # not the instants of release and catch
+        with torch.no_grad():
+            x = {b: traj.state(b, t).position for b in scene.balls}
+        added = False
+        for a, b in itertools.combinations(scene.balls, 2):
+            outside = flying[a] & flying[b]
+            for lo, hi in kept.get((a, b), []):
+                outside &= (t < lo) | (t > hi)
+            d = torch.where(outside, (x[a] - x[b]).norm(dim=-1), torch.full_like(t, math.inf))
+            if float(d.min()) < distance:
+                t0 = float(t[d.argmin()])
+                name = f"apart_{a}_{b}" if (a, b) not in kept else f"apart_{a}_{b}_{k}"
+                editor.add(Clearance(name, ball=a, other=b, start=t0 - window, end=t0 + window,
+                                     distance=distance, samples=samples))
+                kept.setdefault((a, b), []).append((t0 - window, t0 + window))
+                added = True
+        if not added:
+            break
+        reports += solve(editor, "keep the balls apart", max_steps=max_steps)
     for a, b in itertools.combinations(scene.balls, 2):
         scene.allow_pair(a, b)
     return reports
