@@ -204,6 +204,6 @@ class LinearTrajectory(_Passes, _Chain, _EventAlgebra, _Queries):
         geometry is no control, checked in ``__init__``), made once per set of planes."""
         hit = self._projections.get(planes)
         if hit is None:
-            hit = self._projections[planes] = rest_projection([self.scene.planes[p].unit_normal().detach()
+            hit = self._projections[planes] = rest_projection([self.scene.planes[p].unit_normal().detach().to(D)
                                                                for p in planes])
         return hit
