@@ -74,8 +74,9 @@ class _Passes:
                 by_key.setdefault(item[0], []).append(item)
             for key, items in by_key.items():
                 fn, static = items[0][1], items[0][2]
-                diff = [np.stack(a) for a in zip(*(item[3] for item in items))]
-                consts = {name: np.stack([item[4][name] for item in items]) for name in items[0][4]}
+                # (np.array of a few same-shaped arrays: np.stack's checks cost 3-4x the copy)
+                diff = [np.array(a) for a in zip(*(item[3] for item in items))]
+                consts = {name: np.array([item[4][name] for item in items]) for name in items[0][4]}
                 out = fn(*diff, **static, **consts)
                 group = groups.setdefault(key, [fn, static, [], [], 0])
                 group[2].append(diff)

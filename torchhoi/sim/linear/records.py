@@ -76,7 +76,10 @@ class _ParameterLookup:
         if hit is None:
             module, _, attribute = name.rpartition(".")
             try:  # an attribute (not get_parameter: inside a functional call it is a plain tensor)
-                hit = self.found[name] = getattr(self.scene.get_submodule(module), attribute)
-            except AttributeError:
+                owner = self.scene
+                for part in module.split(".") if module else ():
+                    owner = owner._modules[part]  # (get_submodule's walk without its checks: 1.3 vs 5.9 us)
+                hit = self.found[name] = getattr(owner, attribute)
+            except (KeyError, AttributeError):
                 raise KeyError(name) from None
         return hit
