@@ -84,6 +84,11 @@ class DetectedEvent:
         """Whether the ball rests on a plane after the event."""
         return bool(self.rest_on)
 
+    @property
+    def balls(self) -> tuple[str, ...]:
+        """The balls the event changes: both of a ball pair, else its ball."""
+        return (self.ball, self.other) if self.kind == EventKind.BALL else (self.ball,)
+
     def at(self, time: float) -> "DetectedEvent":
         """The same event at another ``time`` (``dataclasses.replace`` costs ~2x: a story's
         events are moved every edit step)."""
@@ -100,9 +105,8 @@ def story_levels(events) -> list[list[int]]:
     last: dict[str, int] = {}
     levels: list[list[int]] = []
     for i, e in enumerate(events):
-        balls = (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,)
-        level = 1 + max(last.get(b, -1) for b in balls)
-        for b in balls:
+        level = 1 + max(last.get(b, -1) for b in e.balls)
+        for b in e.balls:
             last[b] = level
         if level == len(levels):
             levels.append([])

@@ -9,7 +9,9 @@ the rest decision over every touched plane (:func:`~torchhoi.sim.contact.rest.jo
 ball that touches one, :func:`~torchhoi.sim.contact.resting_planes` for more): the definitions
 themselves, on ``(K, 3)`` arrays instead of one event at a time (a 64-ball box's 850 events were
 ~85 us each in Python, most of an edit step's story tracking). The arithmetic is the per-event
-code's, operation for operation (the same roots, impulses and decisions to the bit).
+code's, operation for operation, but for the arrays' closed-form root (its square root as
+``** 0.5``): refined stories equal the per-event code's to roundoff (4.4e-16 s on the box; bit for
+bit on the paper scenes, whose levels take the plain-float forms below).
 Frictionless balls on closed-form flights only; anything else goes one event at a time.
 """
 from __future__ import annotations

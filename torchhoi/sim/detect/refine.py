@@ -136,7 +136,7 @@ class _Refinement:
         if rests != (e.rest_on, e.other_rest_on):
             return False  # a bounce that now comes to rest, or a rest that now bounces
         out[k] = e.at(t)
-        for b in (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,):
+        for b in e.balls:
             self.timeline[b].append((t, segs[b], out[k]))
         return True
 

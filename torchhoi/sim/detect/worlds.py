@@ -167,7 +167,7 @@ def _per_ball(story: list[DetectedEvent]) -> dict[str, list[int]]:
     """Each ball's own events (indices into the story; a ball-ball impact in both balls')."""
     out: dict[str, list[int]] = {}
     for k, e in enumerate(story):
-        for b in (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,):
+        for b in e.balls:
             out.setdefault(b, []).append(k)
     return out
 
@@ -270,7 +270,7 @@ def _flights_clear(scene, story: list[DetectedEvent], a: dict, segments: list, t
     W = a["t0"].shape[0]
     begins: dict[str, list] = {b: [None] for b in scene.balls}
     for e in story:  # each event begins a segment of its ball (and of the other ball of a ball-ball impact)
-        for b in (e.ball, e.other) if e.kind == EventKind.BALL else (e.ball,):
+        for b in e.balls:
             begins[b].append(e)
     released = {}
     for e in story:

@@ -70,10 +70,9 @@ class _Chain:
         inside = [False] * len(self.detected)
         for i in range(len(self.detected) - 1, -1, -1):
             e = self.detected[i]
-            balls = (e.ball, e.other) if e.kind == "ball" else (e.ball,)
-            if any(e.time <= bound.get(b, -np.inf) for b in balls):
+            if any(e.time <= bound.get(b, -np.inf) for b in e.balls):
                 inside[i] = True
-                for b in balls:
+                for b in e.balls:
                     if e.time > bound.get(b, -np.inf):
                         bound[b] = e.time
         return inside
@@ -320,10 +319,7 @@ class _Chain:
 
         for level in levels:
             if reached is not None:
-                level = [step for step in level if step[1].ball in reached or
-                         (step[1].kind == "ball" and step[1].other in reached)]
+                level = [step for step in level if not reached.isdisjoint(step[1].balls)]
                 for step in level:
-                    reached.add(step[1].ball)
-                    if step[1].kind == "ball":
-                        reached.add(step[1].other)
+                    reached.update(step[1].balls)
             chain(level)

@@ -211,7 +211,7 @@ class _Queries:
 
     def _read_event(self, e: DetectedEvent) -> None:
         """Note (recording pass) that a constraint reads event ``e`` (its balls there)."""
-        for b in (e.ball, e.other) if e.kind == "ball" else (e.ball,):
+        for b in e.balls:
             self._read(b, e.time)
 
     @staticmethod
