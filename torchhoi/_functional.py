@@ -48,6 +48,18 @@ def unique_tensors(module: nn.Module) -> dict[str, Tensor]:
     return out
 
 
+def submodule_at(module: nn.Module, path) -> nn.Module:
+    """The submodule of ``module`` at ``path`` (its names in order) through the modules' own
+    tables: ``get_submodule``'s walk without its checks (~1.3 against ~5.9 us; the closed-form
+    pass and ``Scene.control_parameters`` look parameters up many times a step). ``KeyError``
+    where there is none."""
+    for name in path:
+        module = module._modules[name]
+        if module is None:
+            raise KeyError(name)
+    return module
+
+
 def floats_in_float64(module: nn.Module) -> bool:
     """:func:`stored_in_float64` of :func:`unique_tensors` without their names: a walk over the
     modules' own parameter and buffer tables (a third of the named walks' time on the juggling

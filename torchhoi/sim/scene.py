@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Sequence
 import torch
 from torch import Tensor, nn
 
+from .._functional import submodule_at
 from ..motion import BodyPart, MotionModel
 from .bodies import Ball, CapsuleCollider, Plane, SphereCollider, _parameter
 
@@ -369,11 +370,8 @@ class Scene(nn.Module):
         paths = derived.get("paths") or derived.setdefault("paths", [n.split(".") for n in names])
         out = {}
         for name, path in zip(names, paths):
-            m = self
             try:
-                for key in path[:-1]:
-                    m = m._modules[key]
-                out[name] = m._parameters[path[-1]]
+                out[name] = submodule_at(self, path[:-1])._parameters[path[-1]]
             except (KeyError, AttributeError):
                 out[name] = None
             if out[name] is None:

@@ -7,6 +7,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from ..._functional import submodule_at
 from ...motion import BodyPart
 from ..detect import SegmentKind
 
@@ -76,9 +77,7 @@ class _ParameterLookup:
         if hit is None:
             module, _, attribute = name.rpartition(".")
             try:  # an attribute (not get_parameter: inside a functional call it is a plain tensor)
-                owner = self.scene
-                for part in module.split(".") if module else ():
-                    owner = owner._modules[part]  # (get_submodule's walk without its checks: 1.3 vs 5.9 us)
+                owner = submodule_at(self.scene, module.split(".") if module else ())
                 hit = self.found[name] = getattr(owner, attribute)
             except (KeyError, AttributeError):
                 raise KeyError(name) from None
