@@ -337,3 +337,63 @@ def test_translucent_surfaces_draw_the_same_without_order_independent_translucen
             assert (np.abs(drawn - reference).sum(-1) > 30).mean() < 2e-3
         finally:
             v.close()
+
+
+def test_the_shadow_matrix_flattens_along_the_sun_onto_the_lifted_plane():
+    from torchhoi.viz.shadows import shadow_matrix
+    rng = np.random.default_rng(3)
+    sun = np.array([0.3, -1.0, 0.2]) / np.linalg.norm([0.3, -1.0, 0.2])
+    for normal, offset in (((0.0, 1.0, 0.0), 0.0), ((0.2, 1.0, -0.1), 0.4)):
+        n = np.asarray(normal) / np.linalg.norm(normal)
+        S = shadow_matrix(n, offset, sun, lift=0.01)
+        for x in rng.normal(size=(5, 3)) + [0.0, 2.0, 0.0]:
+            s = (n @ x - offset - 0.01) / (n @ sun)  # the ray x + s' sun meets the lifted plane at s' = -s
+            want = x - s * sun
+            got = S[:3, :3] @ x + S[:3, 3]
+            np.testing.assert_allclose(got, want, atol=1e-12)
+            assert n @ got == pytest.approx(offset + 0.01, abs=1e-12)
+    with pytest.raises(ValueError, match="does not shine onto"):
+        shadow_matrix((1.0, 0.0, 0.0), 0.0, (0.0, -1.0, 0.0))  # a wall, lit from straight above
+
+
+def test_bodies_and_balls_cast_shadows_on_the_ground_and_walls_get_none(kick_viewer):
+    from torchhoi.viz.geometry import placed
+    from torchhoi.viz.shadows import SUN
+    viewer = kick_viewer
+    viewer.set_time(1.2)
+    ground = {n: p for n, p in viewer.scene.planes.items() if float(p.unit_normal().detach()[1]) > 0.5}
+    assert ground and all(f"shadow:body:kicker:{g}" in viewer.plotter.actors for g in ground)
+    for g, plane in ground.items():
+        n, d = plane.unit_normal().detach().numpy(), float(plane.offset.detach())
+        ball = viewer.ball_actors["ball"]
+        shadow = viewer.plotter.actors[f"shadow:ball:ball:{g}"]
+        flat = placed(shadow.mapper.dataset, np.asarray(shadow.user_matrix))
+        np.testing.assert_allclose(flat.points @ n, d + 0.004, atol=1e-9)  # on the plane, lifted 4 mm
+        x = np.asarray(ball.user_matrix)[:3, 3]
+        want = x - (n @ x - d - 0.004) / (n @ SUN) * SUN  # the centre's shadow along the sun
+        np.testing.assert_allclose(flat.points.mean(0), want, atol=1e-6)
+        body = viewer.plotter.actors[f"shadow:body:kicker:{g}"]
+        flat = placed(body.mapper.dataset, np.asarray(body.user_matrix))
+        np.testing.assert_allclose(flat.points @ n, d + 0.004, atol=1e-9)
+        posed = viewer.bodies["kicker"].mesh.points  # the coarse shadow body is posed with the body
+        along = posed - np.outer((posed @ n - d - 0.004) / (n @ SUN), SUN)
+        assert np.abs(flat.points.mean(0) - along.mean(0)).max() < 0.05
+    on = viewer.render().astype(int)
+    viewer.shadows.show(False)
+    try:
+        off = viewer.render().astype(int)
+    finally:
+        viewer.shadows.show(True)
+    changed = np.abs(on - off).sum(-1) > 30
+    assert changed.mean() > 1e-3 and (on[changed].sum(-1) < off[changed].sum(-1)).all()  # darker ground
+    import torchhoi
+    scene = torchhoi.Scene()
+    scene.add_ball("ball", torchhoi.Ball([0.5, 1.0, 0.0], [0.0, 0.0, 0.0]))
+    scene.add_plane("ground", torchhoi.Plane())
+    scene.add_plane("wall", torchhoi.Plane([1.0, 0.0, 0.0], 0.0))
+    walled = viz.Viewer(Editor(scene, 0.5), off_screen=True, interactive=False)
+    try:
+        assert "shadow:ball:ball:ground" in walled.plotter.actors
+        assert not any(n.startswith("shadow:") and n.endswith(":wall") for n in walled.plotter.actors)
+    finally:
+        walled.close()

@@ -148,6 +148,7 @@ class _CameraControl:
         for name, plane in self.scene.planes.items():
             patch = plane_patch(plane.unit_normal().detach().numpy(), float(plane.offset.detach()), centre, extent)
             self.bone_meshes[f"plane:{name}"].copy_from(patch)
+        self.shadows.place(self._plane_equations())
         self.plotter.reset_camera_clipping_range()
 
     def follow(self, character: str | None, *, distance: float = 4.0) -> None:

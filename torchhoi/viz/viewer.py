@@ -36,6 +36,7 @@ from .body import BodyMesh, StickMesh  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
 from .camera import _CameraControl  # noqa: E402
 from .onion import _OnionSkins  # noqa: E402
+from .shadows import PlanarShadows  # noqa: E402
 from .geometry import box_matrix, capsule_shaft, placed, plane_patch, transform, unit_cube, unit_cylinder  # noqa: E402
 
 if TYPE_CHECKING:
@@ -80,12 +81,15 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         contact_times: label each contact marker with its time.
         spin_markers: a dark cap on each ball turned with its orientation, shown where the exact
             trajectory is at hand (movies make it; a drag does not wait for it).
+        shadows: bodies, balls and colliders cast shadows on the scene's ground planes under a
+            high sun (:mod:`~torchhoi.viz.shadows`; ``viewer.shadows.show(False)`` hides them).
     """
 
     def __init__(self, editor: Editor | Scene, *, off_screen: bool = False, window_size: tuple[int, int] = (640, 480),
                  msaa: bool = False, trajectory_fps: float = 60.0, interactive: bool = True,
                  plotter: pv.Plotter | None = None, body: str = "shaded", ghost: bool = True,
-                 panel: bool = True, contact_times: bool = True, spin_markers: bool = True) -> None:
+                 panel: bool = True, contact_times: bool = True, spin_markers: bool = True,
+                 shadows: bool = True) -> None:
         if body not in ("shaded", "sticks"):
             raise ValueError(f"body must be 'shaded' or 'sticks', got {body!r}")
         self.editor = editor if isinstance(editor, Editor) else Editor(editor)
@@ -118,6 +122,7 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         self.spin_actors: dict[str, object] = {}
         self.spin_markers = bool(spin_markers)
         self.bodies: dict[str, BodyMesh] = {}
+        self._shadow_bodies: dict[str, BodyMesh] = {}
         self.ghosts: dict[str, tuple[BodyMesh | StickMesh, object]] = {}  # (figure, the motion as it was)
         self._ghosts_at: dict[str, float] = {}  # the time each ghost is posed at
         self.ghost_trails: dict[str, pv.PolyData] = {}
@@ -126,6 +131,8 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         self._reserved_bottom = 0.16 if interactive else 0.0  # the picture's share under the time slider
         self.contact_times = bool(contact_times)
         self._follow: tuple[str, float] | None = None
+        self.shadows = PlanarShadows(self.plotter, {})
+        self.shadows.visible = bool(shadows)
         self._build(ghost)
         self.refresh()
         self.frame_camera()
@@ -134,6 +141,11 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             self._add_interaction()
 
     # ------------------------------------------------------------------ building
+    def _plane_equations(self) -> dict[str, tuple[np.ndarray, float]]:
+        """Each scene plane's unit normal and offset (``n . x = offset``) now."""
+        return {name: (plane.unit_normal().detach().numpy(), float(plane.offset.detach()))
+                for name, plane in self.scene.planes.items()}
+
     def _build(self, ghost: bool) -> None:
         p = self.plotter
         # one colour, the middle of the white-to-blue-grey gradient it was: VTK draws a gradient
@@ -147,10 +159,12 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             # unlit: a flat patch shades to one colour anyway, and lighting its many pixels was a
             # third of a 1280x720 frame on llvmpipe (25 of 69 ms)
             p.add_mesh(mesh, color="#d8d8d0", lighting=False, name=f"plane:{name}")
+        self.shadows.place(self._plane_equations())
         for k, (name, ball) in enumerate(self.scene.balls.items()):
             colour = _BALL_COLOURS[k % len(_BALL_COLOURS)]
-            self.ball_actors[name] = p.add_mesh(pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16),
-                                                color=colour, smooth_shading=True, specular=0.4, name=f"ball:{name}")
+            sphere = pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16)
+            self.ball_actors[name] = p.add_mesh(sphere, color=colour, smooth_shading=True, specular=0.4, name=f"ball:{name}")
+            self.shadows.cast(f"ball:{name}", self.ball_actors[name], sphere)
             # the spin marker: a dark cap on the ball's local +y pole, turned with its orientation
             cap = pv.Sphere(radius=0.45 * ball.radius, center=(0.0, 0.75 * ball.radius, 0.0), theta_resolution=12,
                             phi_resolution=8)
@@ -187,17 +201,24 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
                 p.add_mesh(shaft, color="#2a4a6a", line_width=2, name=f"collider:{name}:edges")
                 self.bone_meshes[f"shaft:{name}"] = shaft
             self.collider_actors[name] = actors
+            for k, actor in enumerate(actors):
+                self.shadows.cast(f"collider:{name}:{k}", actor, actor.mapper.dataset)
         for name, motion in self.scene.characters.items():
             skeleton = motion.skeleton
             sticks = StickMesh(skeleton)
             self.bone_meshes[f"character:{name}"] = sticks.mesh
             shown = p.add_mesh(sticks.mesh, color="#404048", line_width=5, name=f"skeleton:{name}")
+            self.shadows.cast(f"skeleton:{name}", shown, sticks.mesh)
             human = skeleton.n_joints >= _SHADED_MIN_JOINTS  # (a prop rig stays sticks)
             if self.body_style == "shaded" and human:
                 shown.SetVisibility(False)
                 self.bodies[name] = BodyMesh(skeleton)
-                p.add_mesh(self.bodies[name].mesh, color="#7f95b5", smooth_shading=True, specular=0.25,
-                           name=f"body:{name}")
+                body = p.add_mesh(self.bodies[name].mesh, color="#7f95b5", smooth_shading=True, specular=0.25,
+                                  name=f"body:{name}")
+                # its shadow from a coarser body, posed too: the flattened 4010-vertex body's
+                # overlapping layers cost ~3 ms a 1280x720 frame on llvmpipe, this one's 578 ~0.5
+                self._shadow_bodies[name] = BodyMesh(skeleton, resolution=4)
+                self.shadows.cast(f"body:{name}", body, self._shadow_bodies[name].mesh)
             if ghost:
                 figure = BodyMesh(skeleton) if self.body_style == "shaded" and human else StickMesh(skeleton)
                 self.ghosts[name] = (figure, copy.deepcopy(motion).requires_grad_(False))
@@ -335,6 +356,7 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
             bones[name] = torch.cat([frames.positions, frames.end_site_positions]).numpy()
             if name in self.bodies:
                 self.bodies[name].pose(frames.positions.numpy(), frames.rotations.numpy())
+                self._shadow_bodies[name].pose(frames.positions.numpy(), frames.rotations.numpy())
             if name in self.ghosts and self._ghosts_at.get(name) != self.time:  # (an edit leaves the ghost as it was)
                 figure, before = self.ghosts[name]
                 figure.pose_frames(before.kinematics(t, with_velocity=False))
@@ -392,6 +414,7 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
                 self.bone_meshes[f"shaft:{name}"].points[:] = vertices
         for name, pts in bones.items():
             self.bone_meshes[f"character:{name}"].points[:] = pts
+        self.shadows.update()
         self._pose_onion()
         if self._follow is not None:
             self._follow_camera(bones[self._follow[0]][0])
