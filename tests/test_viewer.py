@@ -397,3 +397,40 @@ def test_bodies_and_balls_cast_shadows_on_the_ground_and_walls_get_none(kick_vie
         assert not any(n.startswith("shadow:") and n.endswith(":wall") for n in walled.plotter.actors)
     finally:
         walled.close()
+
+
+def test_a_ball_behind_a_bone_is_hidden_and_beside_it_is_not():
+    from torchhoi.viz.camera import FramingSamples, _hidden_share
+    pose = np.array([[[0.0, 0.0, 0.0], [0.0, 1.8, 0.0]]])  # one vertical bone
+    bones = [np.array([[0, 1]])]
+    behind = FramingSamples([pose], bones, np.array([[[0.0, 1.0, -0.5]]]), np.array([0.1]))
+    eye, forward = np.array([0.0, 1.0, 5.0]), np.array([0.0, 0.0, -1.0])
+    assert _hidden_share(eye, forward, behind) == 1.0  # straight behind the bone
+    assert _hidden_share(np.array([5.0, 1.0, 0.0]), np.array([-1.0, 0.0, 0.0]), behind) == 0.0  # seen from the side
+    in_front = behind._replace(balls=np.array([[[0.0, 1.0, 0.5]]]))
+    assert _hidden_share(eye, forward, in_front) == 0.0  # between the eye and the bone
+    beside = behind._replace(balls=np.array([[[0.3, 1.0, -0.5]]]))  # 0.3 m off: outside the 0.07 m half width
+    assert _hidden_share(eye, forward, beside) == 0.0
+    far = behind._replace(balls=np.array([[[0.0, 1.0, -3.0]]]))  # hidden, but 3 m from the body: not counted
+    assert _hidden_share(eye, forward, far) == 0.0
+
+
+def test_the_framing_does_not_hide_the_players_ball_behind_him():
+    from torchhoi.scenes import SCENES
+    from torchhoi.viz.camera import _hidden_share, frame_points
+    entry = SCENES["soccer"]
+    viewer = viz.Viewer(Editor(entry.build(), entry.horizon), off_screen=True, window_size=(1280, 720),
+                        interactive=False, panel=False)
+    try:
+        def hidden() -> float:
+            c = viewer.plotter.camera
+            eye = np.array(c.position)
+            forward = np.array(c.focal_point) - eye
+            return _hidden_share(eye, forward / np.linalg.norm(forward), samples)
+
+        pts, bodies, samples = viewer.action_points()
+        assert hidden() == 0.0 and viz.framing(viewer, 1.4)["body_fraction"] >= 0.05  # the viewer's own framing
+        frame_points(viewer.plotter, pts, bodies)  # by the body's size alone: from behind, the ball hidden
+        assert hidden() > 0.1
+    finally:
+        viewer.close()
