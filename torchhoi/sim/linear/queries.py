@@ -2,6 +2,7 @@
 Jacobians, positions along given directions (a gap's rows), event times, display samples."""
 from __future__ import annotations
 
+from bisect import bisect_right
 from typing import Sequence
 
 import numpy as np
@@ -20,12 +21,12 @@ class _Queries:
     """The queries (a mixin of :class:`~torchhoi.sim.linear.LinearTrajectory`)."""
 
     def _segment_index(self, ball: str, t: float) -> int:
-        plan = self._plan[ball]
-        k = 0
-        for i, (t0, _, _) in enumerate(plan):
-            if t >= t0:
-                k = i
-        return k
+        """The last of ``ball``'s segments that starts at or before ``t`` (the first before any):
+        the plan's start times are in the story's order, so a bisection."""
+        starts = self._plan_starts.get(ball)
+        if starts is None:
+            starts = self._plan_starts[ball] = [t0 for t0, _, _ in self._plan[ball]]
+        return max(bisect_right(starts, t) - 1, 0)
 
     def ball_state(self, ball: str, times: Sequence[float]) -> StateJet:
         """The ball's position and velocity at ``times`` (fixed floats) with their Jacobians."""
@@ -65,13 +66,21 @@ class _Queries:
         segs = self._segments_of(ball, max(index, default=0))
         held = [i for i, k in enumerate(index) if segs[k].kind == SegmentKind.HELD]
         jets = self._take(len(held)) if held else None
+        at = {i: n for n, i in enumerate(held)}  # a held row's place among the held rows
+        by_segment: dict[int, list[int]] = {}
+        for i, k in enumerate(index):
+            by_segment.setdefault(k, []).append(i)
         groups = []
-        for k in sorted(set(index)):
-            rows = [i for i in range(len(index)) if index[i] == k]
+        for k in sorted(by_segment):
+            rows = by_segment[k]
             part = None
             if segs[k].kind == SegmentKind.HELD:
-                pick = torch.tensor([held.index(i) for i in rows], dtype=torch.long)
-                part = self._at_request(tuple(f[pick] for f in jets))
+                first = at[rows[0]]
+                if all(at[i] == first + n for n, i in enumerate(rows)):  # (sorted times: views, no copies)
+                    part = self._at_request(tuple(f[first: first + len(rows)] for f in jets))
+                else:
+                    pick = torch.tensor([at[i] for i in rows], dtype=torch.long)
+                    part = self._at_request(tuple(f[pick] for f in jets))
             groups.append((rows, segs[k], part))
         return groups
 

@@ -55,6 +55,7 @@ class LinearTrajectory(_Passes, _Chain, _EventAlgebra, _Queries):
         self._parts: dict[tuple, BodyPart] = {}  # part_state's points, one per (character, joint, offset)
         # per ball: the segments' detected start times, kinds and holding points (for lookups)
         self._plan = self._segment_plan()
+        self._plan_starts: dict[str, list[float]] = {}  # per ball, the plan's start times (made on first use)
         for e in self.detected:
             if e.kind == "collider":  # a sphere's centre or a capsule's two ends
                 for point in scene.colliders[e.other].points:
