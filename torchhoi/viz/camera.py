@@ -153,24 +153,30 @@ def frame_points(plotter: pv.Plotter, pts: np.ndarray, bodies: list[np.ndarray],
         views = [np.array([np.sin(a), e, np.cos(a)]) for e in elevations for a in angles]
     poses = [b if b.ndim == 3 else b[None] for b in bodies]
     widest = np.tan(np.radians(max_view_angle) / 2)
-    best = None
+    candidates = []  # (fits in max_view_angle, the characters' share, eye, forward, tan_v)
     for view in views:
         view = view / np.linalg.norm(view)
         for angle in view_angles:
             eye = centre + fit_distance(pts, centre, view, view_angle=angle, aspect=aspect, margin=1.0) * view
             forward, tan_v = _aim(eye, -view, pts, aspect, reserved_bottom, margin)
             tan_v = float(max(tan_v, np.tan(np.radians(5.0))))
-            score = 0.0
+            share = 0.0
             for b in poses:  # the characters' share of the picture (their poses' tangent boxes over the picture's)
                 x, y = _look(eye, forward, b.reshape(-1, 3))
                 x, y = x.reshape(b.shape[:2]), y.reshape(b.shape[:2])
-                score += float(np.mean(np.ptp(x, axis=1) * np.ptp(y, axis=1))) / (4 * tan_v * tan_v * aspect)
-            if samples is not None:
-                score *= 1.0 - _hidden_share(eye, forward, samples)
-            key = (tan_v <= widest * (1 + 1e-9), score)
-            if best is None or key[0] > best[0][0] or (key[0] == best[0][0] and score > best[0][1] + 1e-9):
-                best = (key, eye, forward, tan_v)
-    _, eye, forward, tan_v = best
+                share += float(np.mean(np.ptp(x, axis=1) * np.ptp(y, axis=1))) / (4 * tan_v * tan_v * aspect)
+            candidates.append((tan_v <= widest * (1 + 1e-9), share, eye, forward, tan_v))
+    # the largest share wins once what the balls hide is taken off: candidates in order of share,
+    # stopping where no later one's share can beat the best score (the hidden share is the dear part)
+    candidates.sort(key=lambda c: (not c[0], -c[1]))
+    best = None
+    for fits, share, eye, forward, tan_v in candidates:
+        if best is not None and (fits < best[0] or share <= best[1] + 1e-9):
+            break
+        score = share * (1.0 - _hidden_share(eye, forward, samples)) if samples is not None else share
+        if best is None or score > best[1] + 1e-9:
+            best = (fits, score, eye, forward, tan_v)
+    _, _, eye, forward, tan_v = best
     camera = plotter.camera
     camera.view_angle = float(np.degrees(2 * np.arctan(tan_v)))
     camera.position = eye.tolist()
