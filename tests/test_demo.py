@@ -38,7 +38,8 @@ def test_demo_on_the_kick_writes_videos_motion_and_a_report(tmp_path, capsys):
         assert frame.shape == (720, 1280, 3) and frame.std() > 5  # 1280x720, not blank
         assert meta["fps"] >= 30
     framing = kick["framing"]
-    assert framing["not_blank"] and framing["paths_inside"] and framing["body_fraction"] > 0.005
+    # the whole 11 m flight in the picture and the kicker covering 5% of it (close up in the inset)
+    assert framing["not_blank"] and framing["paths_inside"] and framing["body_fraction"] >= 0.05
     _check_index(tmp_path)
     skel, clip = torchhoi.read_bvh(tmp_path / "kick" / "kicker.bvh", scale=1.0)  # (exports are in metres)
     assert skel.n_joints == 43 and clip.n_frames > 100

@@ -6,15 +6,19 @@
   the player's right foot at t = 1 s up by 1 mm a step (a ``PartTarget``), the spline scene and the
   same scene through the prior (:func:`torchhoi.scenes.through_prior.through_prior`) in
   alternating rounds;
-* ``sessions``: per scripted session (juggling, soccer, baseball), run on the spline scene and on
-  the scene through the prior: ``max_joint_change_deg_*`` (the largest rotation, over joints and
-  frames at 120 fps, between a joint's rotation relative to its parent before and after the
-  session), ``naturalness_*`` (:attr:`torchhoi.motion.Naturalness.score`, the worst character),
-  ``data_range`` (:data:`torchhoi.motion.DATA_RANGE`), ``naturalness_input``, ``max_residual``
-  (the prior run's largest constraint residual), ``prior_nll_ratio_*`` and ``status_prior``
-  (``"ok"`` or the error that stopped the prior's session); ``*_natural``: the spline scene with
-  :func:`torchhoi.edit.stay_natural` (every joint's angle, speed and acceleration held within the
-  data's ranges as inequalities of the edit), its ``max_residual_natural`` and ``status_natural``.
+* ``sessions``: per scripted session (juggling, soccer, baseball), four runs of its script:
+  ``*_spline`` on the scene as built; ``*_prior`` through the prior
+  (:func:`~torchhoi.scenes.through_prior.through_prior`: the latent codes and, at 10x the cost,
+  the spline are the controls) with :func:`torchhoi.edit.stay_natural` (every joint's angle,
+  speed and acceleration held within the data's ranges as inequalities of the edit): the route
+  this library offers for edits that stay human; ``*_prior_unguarded``: through the prior alone;
+  ``*_natural``: the spline scene with ``stay_natural``. Per run: ``max_joint_change_deg_*`` (the
+  largest rotation, over joints and frames at 120 fps, between a joint's rotation relative to its
+  parent before and after the session), ``naturalness_*`` (:attr:`torchhoi.motion.Naturalness.score`,
+  the worst character), ``prior_nll_ratio_*``, ``session_s_*``, ``status_*`` (``"ok"`` or the
+  error that stopped the session) and ``max_residual_*`` (``max_residual``: the prior run's
+  largest constraint residual); ``data_range`` (:data:`torchhoi.motion.DATA_RANGE`) and
+  ``naturalness_input``.
 """
 from __future__ import annotations
 
@@ -93,16 +97,14 @@ def bench_prior(rounds: int = 5, sessions=SESSIONS) -> dict:
     out["step_ratio"] = out["step_ms_prior"] / out["step_ms_spline"]
     out["sessions"] = {}
     for name in sessions:
-        s, p, n = _session(name, prior, False), _session(name, prior, True), _session(name, prior, False, True)
-        out["sessions"][name] = {
-            "max_joint_change_deg_natural": n["max_joint_change_deg"], "naturalness_natural": n["naturalness"],
-            "max_residual_natural": n["max_residual"], "session_s_natural": n["seconds"],
-            "status_natural": n["status"], "prior_nll_ratio_natural": n["prior_nll_ratio"],
-            "max_joint_change_deg_spline": s["max_joint_change_deg"], "max_joint_change_deg_prior": p["max_joint_change_deg"],
-            "naturalness_spline": s["naturalness"], "naturalness_prior": p["naturalness"],
-            "naturalness_input": s["naturalness_input"], "data_range": DATA_RANGE,
-            "prior_nll_ratio_spline": s["prior_nll_ratio"], "prior_nll_ratio_prior": p["prior_nll_ratio"],
-            "max_residual": p["max_residual"], "max_residual_spline": s["max_residual"],
-            "session_s_spline": s["seconds"], "session_s_prior": p["seconds"],
-            "status_spline": s["status"], "status_prior": p["status"]}
+        runs = {"spline": _session(name, prior, False), "prior": _session(name, prior, True, True),
+                "prior_unguarded": _session(name, prior, True), "natural": _session(name, prior, False, True)}
+        entry = {"data_range": DATA_RANGE, "naturalness_input": runs["spline"]["naturalness_input"],
+                 "max_residual": runs["prior"]["max_residual"]}
+        for label, r in runs.items():
+            entry.update({f"max_joint_change_deg_{label}": r["max_joint_change_deg"],
+                          f"naturalness_{label}": r["naturalness"], f"prior_nll_ratio_{label}": r["prior_nll_ratio"],
+                          f"max_residual_{label}": r["max_residual"], f"session_s_{label}": r["seconds"],
+                          f"status_{label}": r["status"]})
+        out["sessions"][name] = entry
     return out

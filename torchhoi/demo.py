@@ -82,6 +82,7 @@ def _natural_session(name: str, inputs: dict, edited: dict, folder: Path, *, vid
         if viewer is not None and status == "ok":
             viewer.refresh()
             viewer.frame_camera()
+            viewer.inset(entry.inset)
             export_movie(viewer, folder / "natural.mp4", fps=fps, progress=progress)
             result["files"].append(str(folder / "natural.mp4"))
     finally:
@@ -126,6 +127,7 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
 
             viewer.refresh()
             viewer.frame_camera()
+            viewer.inset(entry.inset)  # a wide scene's person close up in a corner
             for file, ghost, kwargs in (("after.mp4", False, {"fps": fps}), ("before_after.mp4", True, {"fps": fps}),
                                         ("after.gif", False, {"fps": preview_fps, "downsample": 3})):
                 viewer.show_ghost(ghost)
@@ -139,7 +141,7 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
                                 if e.kind in ("collider", "catch")), 0.5 * (editor.scene.start_time + editor.t_end))
                 viewer.set_time(contact)
                 viewer.onion_skin((-0.3, -0.15, 0.15, 0.3))
-                viewer.plotter.render()
+                viewer.render()  # (the inset takes the onion skins too)
                 viewer.plotter.screenshot(str(folder / "onion.png"))
                 files.append(str(folder / "onion.png"))
                 viewer.onion_skin(())

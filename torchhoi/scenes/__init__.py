@@ -41,22 +41,26 @@ def with_motions(builder: Callable) -> Callable:
 
 
 class BuiltinScene(NamedTuple):
-    """A scene builder, its horizon (s), a one-line description and its scripted edit session."""
+    """A scene builder, its horizon (s), a one-line description, its scripted edit session and
+    the character its movies show close up in a corner (:meth:`~torchhoi.viz.Viewer.inset`: a
+    wide scene, whose whole action leaves its people small; None: no inset)."""
 
     build: Callable
     horizon: float
     about: str
     script: Callable
+    inset: str | None = None
 
 
 #: Built-in scenes by name.
 SCENES = {
     "baseball": BuiltinScene(with_motions(baseball), 4.6, "a CMU pitcher (124_01) and batter (124_07): the pitch blend "
                              "weight, release and arm are edited to meet the bat, again after the batter moves",
-                             pitch_to_the_bat),
+                             pitch_to_the_bat, inset="batter"),
     "soccer": BuiltinScene(with_motions(soccer_juggling), 2.8, "soccer-ball juggling with foot, knee and head, authored from a "
                            "crude key-posed keepie-uppie (real CMU skeleton)", keep_it_up),
-    "kick": BuiltinScene(with_motions(soccer_kick), 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher),
+    "kick": BuiltinScene(with_motions(soccer_kick), 1.9, "a real CMU soccer kick (10_03) volleying a tossed ball", kick_higher,
+                         inset="kicker"),
     "juggling": BuiltinScene(with_motions(three_ball_juggling), 3.3, "a three-ball cascade (6 throws and catches) authored from a "
                              "crude pretend-juggling motion (real CMU skeleton), a missed throw saved by blending "
                              "toward a forward-leaning catch, flying balls kept 0.2 m apart", make_it_juggle),

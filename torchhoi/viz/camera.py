@@ -93,10 +93,11 @@ class FramingSamples(NamedTuple):
 _BONE_RADIUS = 0.07  # m: a limb's or the torso's half width, for what a bone hides
 
 
-def _hidden_share(eye: np.ndarray, forward: np.ndarray, samples: FramingSamples) -> float:
+def _hidden_share(eye: np.ndarray, forward: np.ndarray, samples: FramingSamples, *, both_ways: bool = False) -> float:
     """The share of the balls' samples within 1.5 m of a character that a bone of it hides from
     ``eye``: the ball's centre behind the bone (farther by more than its radius) and, in the
-    picture, within the bone's projected half width of the bone's projected segment."""
+    picture, within the bone's projected half width of the bone's projected segment.
+    ``both_ways``: a ball in front that covers a bone counts too (a close-up of the person)."""
     if samples.balls.size == 0 or not samples.poses:
         return 0.0
     right = np.cross(forward, _UP)
@@ -123,7 +124,10 @@ def _hidden_share(eye: np.ndarray, forward: np.ndarray, samples: FramingSamples)
         s = np.clip((rel * seg[:, None]).sum(-1) / np.maximum((seg * seg).sum(-1), 1e-12)[:, None], 0.0, 1.0)
         off = np.linalg.norm(rel - s[..., None] * seg[:, None], axis=-1)
         depth = a[:, None, :, 2] + s * (b[:, None, :, 2] - a[:, None, :, 2])
-        covers = (off < _BONE_RADIUS / depth) & (depth + samples.radii[None, :, None] < ball[:, :, None, 2])
+        r = samples.radii[None, :, None]
+        covers = (off < _BONE_RADIUS / depth) & (depth + r < ball[:, :, None, 2])
+        if both_ways:
+            covers |= (off < _BONE_RADIUS / depth + r / ball[:, :, None, 2]) & (ball[:, :, None, 2] + r < depth)
         hidden |= covers.any(-1)
     return float((hidden & near).sum() / max(near.sum(), 1))
 

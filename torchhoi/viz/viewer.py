@@ -35,6 +35,7 @@ from ..rotations import quat_to_matrix  # noqa: E402
 from .body import BodyMesh, StickMesh  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
 from .camera import _CameraControl  # noqa: E402
+from .inset import _Inset  # noqa: E402
 from .onion import _OnionSkins  # noqa: E402
 from .shadows import PlanarShadows  # noqa: E402
 from .geometry import box_matrix, capsule_shaft, placed, plane_patch, transform, unit_cube, unit_cylinder  # noqa: E402
@@ -61,7 +62,7 @@ def _light(plotter: pv.Plotter) -> None:
     plotter.add_light(pv.Light(light_type="headlight", intensity=0.45))
 
 
-class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
+class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
     """Display and edit ``editor``'s scene (see the module docstring).
 
     Args:
@@ -418,6 +419,7 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
         self._pose_onion()
         if self._follow is not None:
             self._follow_camera(bones[self._follow[0]][0])
+        self._pose_inset(bones)
         if hasattr(self, "handles"):
             for name, handle in self.handles.items():
                 handle.SetCenter(*balls[name].tolist())
@@ -441,6 +443,8 @@ class Viewer(_CameraControl, _ViewerEdits, _OnionSkins):
     # ------------------------------------------------------------------ output
     def render(self) -> np.ndarray:
         """The current image ``(H, W, 3)`` uint8."""
+        if self._inset is not None:
+            self._sync_inset()  # (actors added since the last pose: onion skins)
         self.plotter.render()
         return self.plotter.screenshot(return_img=True)
 
