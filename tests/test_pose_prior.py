@@ -119,11 +119,44 @@ def test_rates_and_local_jacobians_match_autograd_and_central_differences(walk_f
                                rtol=1e-9, atol=1e-11)
     torch.testing.assert_close(d_hd, torch.func.jacrev(model_velocity)(codes).reshape(len(t), model.n_dofs, -1),
                                rtol=1e-8, atol=1e-9)
-    assert model.parameter_jacobians("base.control", t) is None
+    assert model.parameter_jacobians("base.control", t) is None and model.local_jacobians("base.control", t) is None
+    local = model.local_jacobians("codes", t)  # the same numbers on each time's 4 knots
+    assert local.columns.shape == (len(t), 4 * model.codes.shape[1])
+    spread_h = torch.zeros(len(t), len(local.dofs), model.codes.numel(), dtype=D)
+    spread_h.scatter_add_(2, local.columns[:, None, :].expand_as(local.d_h), local.d_h)
+    torch.testing.assert_close(spread_h, d_h[:, local.dofs], rtol=0, atol=0)
+    assert float(d_h[:, [i for i in range(model.n_dofs) if i not in set(local.dofs.tolist())]].abs().max()) == 0.0
     # vmap over worlds of codes and jacrev through a loss: the gradient path works
     batch = codes + 0.01 * torch.arange(3, dtype=D)[:, None, None]
     out = torch.func.vmap(values)(batch)
     torch.testing.assert_close(out[1], values(batch[1]))
+
+
+def test_the_rows_on_the_codes_local_support_are_the_dense_rows(walk_fit, monkeypatch):
+    from torchhoi.motion import BodyPart
+    from torchhoi.motion.jets import dof_rows, point_jets
+    from torchhoi.motion.latent_motion import LatentMotion
+    model = walk_fit
+    columns = {"characters.w.codes": slice(3, 3 + model.codes.numel())}  # the codes at an offset in u
+    n_u = 3 + model.codes.numel() + 2
+    times = torch.tensor([0.05, 0.3, 0.3, 0.71, 0.95], dtype=D)
+    weights = torch.randn(5, model.n_dofs, dtype=D, generator=torch.Generator().manual_seed(0))
+    owner = torch.tensor([0, 1, 1, 2, 0])
+    parts = [BodyPart.on(model, j) for j in ("RightHand", "LeftFoot", "Head")]
+    which = torch.tensor([0, 1, 2, 0, 1])
+
+    def both():
+        rows = dof_rows(model, times, weights, owner, 3, columns, n_u, prefix="characters.w.")
+        jets = point_jets(parts, which, times, columns, n_u, prefix="characters.w.")
+        return rows, jets
+
+    local_rows, local_jets = both()
+    monkeypatch.setattr(LatentMotion, "local_jacobians", lambda self, name, t: None)  # the dense path
+    dense_rows, dense_jets = both()
+    assert float(local_rows[:, columns["characters.w.codes"]].abs().max()) > 0
+    torch.testing.assert_close(local_rows, dense_rows, rtol=1e-12, atol=1e-14)
+    for a, b in zip(local_jets, dense_jets):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-14)
 
 
 def test_an_edit_through_a_latent_motion_takes_rows_that_match_jacrev(prior, walk):

@@ -9,12 +9,26 @@ Every model is a pure tensor program of ``t`` and its parameters, so ``torch.fun
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import torch
 from torch import Tensor, nn
 
 from ..skeleton import JointFrames, Skeleton
 
-__all__ = ["MotionModel"]
+__all__ = ["LocalJacobians", "MotionModel"]
+
+
+class LocalJacobians(NamedTuple):
+    """A parameter's DOF Jacobians on their local support, for the fast path (a model's
+    ``local_jacobians(name, t)``, e.g. :class:`~torchhoi.motion.LatentMotion`'s codes): at ``N``
+    times, the DOFs ``dofs (M,)`` depend only on the parameter's flat entries ``columns (N, C)``
+    (repeats add up), with ``d_h = dh[:, dofs]/dp[columns]`` and ``d_hd`` its rate's ``(N, M, C)``."""
+
+    dofs: Tensor
+    columns: Tensor
+    d_h: Tensor
+    d_hd: Tensor
 
 
 class MotionModel(nn.Module):

@@ -120,7 +120,7 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
         by_h = torch.stack([J, omega, dv_dh, dw_dh], 1)  # (N, 4, L, 3)
         by_hd = torch.stack([torch.zeros_like(J), torch.zeros_like(J), J, omega], 1)
         flat = D.view(N, 12, n_u)
-        blocks, dense = _control_parameters(motion, times, columns, prefix)
+        blocks, local, dense = _control_parameters(motion, times, columns, prefix)
         for full, dofs, rows, W_h, W_hd in blocks:
             # e -> chain entry holding DOF dofs[e] (or L: a zero column), per point, then per request
             E = dofs.shape[0]
@@ -133,6 +133,16 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
                 ghd.permute(0, 1, 3, 2).reshape(N, 12, 1, E) * W_hd[:, None, :, None]
             index = columns[full].start + rows[:, :, None] * E + torch.arange(E)  # (N, R, E)
             flat.scatter_add_(2, index.reshape(N, 1, -1).expand(N, 12, -1), block.reshape(N, 12, -1))
+        for full, jac in local:  # each DOF's columns on its own support: (N, 4, 3, C) blocks, scattered
+            M, C = jac.dofs.shape[0], jac.columns.shape[1]
+            lmap = _entry_map(chains, jac.dofs)[which]  # (N, M): the chain entry holding DOF m, or L
+            zero = torch.zeros(N, 4, 1, 3, dtype=x.dtype)
+            gh = torch.cat([by_h, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, M, 3))  # (N, 4, M, 3)
+            ghd = torch.cat([by_hd, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, M, 3))
+            block = torch.einsum("nqmc,nmk->nqck", gh, jac.d_h.to(x.dtype)) + \
+                torch.einsum("nqmc,nmk->nqck", ghd, jac.d_hd.to(x.dtype))
+            index = columns[full].start + jac.columns  # (N, C)
+            flat.scatter_add_(2, index[:, None, :].expand(N, 12, C), block.reshape(N, 12, C))
         if dense:
             d_h, d_hd = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)
             zero = torch.zeros(N, 1, d_h.shape[-1], dtype=x.dtype)
@@ -161,12 +171,16 @@ def dof_rows(motion, times: Tensor, weights: Tensor, owner: Tensor, n_rows: int,
     N, n_dofs = weights.shape
     out = torch.zeros(n_rows * n_u, dtype=weights.dtype)
     padded = torch.cat([weights, torch.zeros(N, 1, dtype=weights.dtype)], -1)  # (a DOF -1: no DOF)
-    blocks, dense = _control_parameters(motion, times, columns, prefix)
+    blocks, local, dense = _control_parameters(motion, times, columns, prefix)
     for full, dofs, rows, W_h, _ in blocks:
         E = dofs.shape[0]
         g = padded[:, torch.where(dofs >= 0, dofs, torch.full_like(dofs, n_dofs))]  # (N, E)
         index = owner[:, None, None] * n_u + columns[full].start + rows[:, :, None] * E + torch.arange(E)
         out.scatter_add_(0, index.reshape(-1), (W_h[:, :, None] * g[:, None, :]).reshape(-1))
+    for full, jac in local:  # weights . dh/dp on each time's support, scattered to its row
+        values = torch.einsum("nm,nmc->nc", weights[:, jac.dofs], jac.d_h.to(weights.dtype))
+        index = owner[:, None] * n_u + columns[full].start + jac.columns
+        out.scatter_add_(0, index.reshape(-1), values.reshape(-1))
     out = out.view(n_rows, n_u)
     if dense:
         d_h, _ = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)  # (N, n_dofs, P)
@@ -180,19 +194,29 @@ def dof_rows(motion, times: Tensor, weights: Tensor, owner: Tensor, n_rows: int,
     return out
 
 
-def _control_parameters(motion, times: Tensor, columns: dict[str, slice], prefix: str) -> tuple[list, list[str]]:
+def _control_parameters(motion, times: Tensor, columns: dict[str, slice], prefix: str) -> tuple[list, list, list[str]]:
     """How the motion's control parameters are differentiated at ``times``: its separable blocks
     (:meth:`~torchhoi.motion.MotionModel.dof_blocks`) that are controls, as ``(full name, dofs,
-    rows, W_h, W_hd)``, and the full names of its other control parameters (the dense ones,
-    :func:`_dense_dof_jacobians`)."""
+    rows, W_h, W_hd)``; those it gives on their local support (a model's ``local_jacobians``,
+    :class:`~torchhoi.motion.base.LocalJacobians`), as ``(full name, local)``; and the full names of
+    its other control parameters (the dense ones, :func:`_dense_dof_jacobians`)."""
     blocks, covered = [], set()
     for name, dofs, rows, W_h, W_hd in motion.dof_blocks(times):
         full = prefix + name
         covered.add(full)
         if full in columns and dofs.numel():
             blocks.append((full, dofs, rows, W_h, W_hd))
-    dense = [name for name, sl in columns.items() if name.startswith(prefix) and name not in covered and sl.stop > sl.start]
-    return blocks, dense
+    local_of = getattr(motion, "local_jacobians", None)
+    local, dense = [], []
+    for name, sl in columns.items():
+        if not name.startswith(prefix) or name in covered or sl.stop <= sl.start:
+            continue
+        jac = None if local_of is None else local_of(name[len(prefix):], times)
+        if jac is not None:
+            local.append((name, jac))
+        else:
+            dense.append(name)
+    return blocks, local, dense
 
 
 _ENTRY_MAPS: dict = {}

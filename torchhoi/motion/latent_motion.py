@@ -17,7 +17,9 @@ buffer): the input is kept exactly, however far from the data it lies (a crude k
 motion), an edit of the codes adds a change the prior decodes, and the base's own controls stay
 controls: weight them above the codes (:meth:`~torchhoi.sim.Scene.set_weight`) and the edit
 moves the way the data does wherever that can meet the constraints, the spline where it cannot. For the editor's rows (:mod:`~torchhoi.motion.jets`)
-:meth:`LatentMotion.parameter_jacobians` uses the local support::
+:meth:`LatentMotion.local_jacobians` gives the Jacobians on their local support (``4 L`` of the
+``K L`` codes a time, scattered into the rows; :meth:`~LatentMotion.parameter_jacobians` spreads
+them over every code)::
 
     dh/dc_{i+j}  = J(t) B_j(s),      d(dh/dt)/dc_{i+j} = H(t) B_j(s) + J(t) B'_j(s) / dt_k
 
@@ -36,7 +38,7 @@ from torch import Tensor, nn
 
 from ..bvh import Clip
 from . import bspline
-from .base import MotionModel
+from .base import LocalJacobians, MotionModel
 from .pose_prior import PosePrior
 from .spline import SplineMotion
 
@@ -136,43 +138,55 @@ class LatentMotion(MotionModel):
 
     def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
         """The base's blocks, with each DOF the prior drives marked ``-1`` (it moves nothing: no
-        chain entry matches it, so its column is zero); ``codes`` come from :meth:`parameter_jacobians`."""
+        chain entry matches it, so its column is zero); ``codes`` come from :meth:`local_jacobians`."""
         driven = self._keep == 0
         return [(f"base.{name}", torch.where(driven[dofs], torch.full_like(dofs, -1), dofs), rows, W_h, W_hd)
                 for name, dofs, rows, W_h, W_hd in self.base.dof_blocks(t)]
 
-    def parameter_jacobians(self, name: str, t: Tensor) -> tuple[Tensor, Tensor] | None:
-        """``(dh/dp, d(dh/dt)/dp)`` ``(N, n_dofs, P)`` for the parameter ``name == "codes"`` at
-        times ``t`` ``(N,)`` from the local support (module docstring); None for any other
-        parameter (the generic forward-mode path)."""
+    def local_jacobians(self, name: str, t: Tensor) -> LocalJacobians | None:
+        """The parameter ``name == "codes"``'s Jacobians at times ``t`` ``(N,)`` on their local
+        support (module docstring): each time's 4 knots' codes, ``C = 4 L`` columns of the flat
+        codes, for the driven DOFs only; None for any other parameter."""
         if name != "codes":
             return None
         t = t.reshape(-1)
-        d_h, d_hd = self._code_jacobians(t, rates=True)
-        out_h = torch.zeros(t.shape[0], self.n_dofs, d_h.shape[-1], dtype=d_h.dtype, device=d_h.device)
+        N, L = t.shape[0], self.codes.shape[1]
+        d_h, d_hd, rows = self._code_jacobians(t, rates=True)
+        columns = (rows[:, :, None] * L + torch.arange(L, device=t.device)).reshape(N, 4 * L)
+        return LocalJacobians(self.driven_dofs, columns, d_h.reshape(N, -1, 4 * L), d_hd.reshape(N, -1, 4 * L))
+
+    def parameter_jacobians(self, name: str, t: Tensor) -> tuple[Tensor, Tensor] | None:
+        """``(dh/dp, d(dh/dt)/dp)`` ``(N, n_dofs, P)`` for the parameter ``name == "codes"``: the
+        local form spread over every code (the knots a time does not rest on: zero); None for any
+        other parameter (the generic forward-mode path)."""
+        if name != "codes":
+            return None
+        t = t.reshape(-1)
+        d_h, d_hd, rows = self._code_jacobians(t, rates=True)
+        out_h = torch.zeros(t.shape[0], self.n_dofs, self.codes.numel(), dtype=d_h.dtype, device=d_h.device)
         out_hd = torch.zeros_like(out_h)
-        out_h[:, self.driven_dofs] = d_h
-        out_hd[:, self.driven_dofs] = d_hd
+        out_h[:, self.driven_dofs] = self._spread(d_h, rows)
+        out_hd[:, self.driven_dofs] = self._spread(d_hd, rows)
         return out_h, out_hd
 
-    def _code_jacobians(self, t: Tensor, *, rates: bool) -> tuple[Tensor, Tensor | None]:
-        """The driven DOFs' ``dh/dc`` ``(N, M, K L)`` at times ``t`` ``(N,)`` and, with ``rates``,
-        ``d(dh/dt)/dc`` (else None): ``J`` (and ``H``) at each time by forward mode over the
-        decoder's value and rate, spread over the time's 4 knots."""
-        N, (K, L) = t.shape[0], self.codes.shape
+    def _spread(self, per_knot: Tensor, rows: Tensor) -> Tensor:
+        """``(N, M, 4, L)`` on each time's knots ``rows (N, 4)`` -> ``(N, M, K L)`` over every code."""
+        (N, M), (K, L) = per_knot.shape[:2], self.codes.shape
+        full = torch.zeros(N, M, K, L, dtype=per_knot.dtype, device=per_knot.device)
+        return full.scatter_add_(2, rows[:, None, :, None].expand(N, M, 4, L), per_knot).reshape(N, M, K * L)
+
+    def _code_jacobians(self, t: Tensor, *, rates: bool) -> tuple[Tensor, Tensor | None, Tensor]:
+        """The driven DOFs' ``dh/dc`` on each time's 4 knots ``(N, M, 4, L)`` at times ``t``
+        ``(N,)``, with ``rates`` ``d(dh/dt)/dc`` (else None), and the knots ``(N, 4)``: ``J``
+        (and ``H``) at each time by forward mode over the decoder's value and rate, times the
+        knots' basis weights."""
         outputs = self._outputs
         with torch.no_grad():
             rows, w_h, w_d = self._weights(t)
             z, z_dot = _mix(self.codes.detach()[rows], w_h, w_d)
-            index = rows[:, None, :, None].expand(N, len(outputs), 4, L)
-
-            def spread(per_time: Tensor) -> Tensor:  # (N, M, 4, L) -> (N, M, K L)
-                full = torch.zeros(N, len(outputs), K, L, dtype=per_time.dtype, device=per_time.device)
-                return full.scatter_add_(2, index, per_time).reshape(N, len(outputs), K * L)
-
             if not rates:
                 J = torch.func.vmap(torch.func.jacfwd(lambda zz: self.prior.decode(zz)[outputs]))(z)  # (N, M, L)
-                return spread(J[:, :, None, :] * w_h[:, None, :, None]), None
+                return J[:, :, None, :] * w_h[:, None, :, None], None, rows
 
             def value_and_rate(zz: Tensor, zd: Tensor) -> tuple[Tensor, Tensor]:
                 y, y_dot = self.prior.decode_with_rate(zz, zd)
@@ -181,7 +195,7 @@ class LatentMotion(MotionModel):
             J, H = torch.func.vmap(torch.func.jacfwd(value_and_rate))(z, z_dot)  # (N, M, L) each
             d_h = J[:, :, None, :] * w_h[:, None, :, None]
             d_hd = H[:, :, None, :] * w_h[:, None, :, None] + J[:, :, None, :] * w_d[:, None, :, None]
-            return spread(d_h), spread(d_hd)
+            return d_h, d_hd, rows
 
     def extra_repr(self) -> str:
         start, end = self.time_range
@@ -254,7 +268,8 @@ def code_metric(model: LatentMotion, *, fps: float = 30.0, acceleration: float =
     times = model.times(fps)
     if times.numel() < 3:
         raise ValueError("code_metric needs a time range of at least 3 samples at fps")
-    J = model._code_jacobians(times, rates=False)[0]  # (T, M, P)
+    d_h, _, rows = model._code_jacobians(times, rates=False)
+    J = model._spread(d_h, rows)  # (T, M, P)
     G = torch.einsum("tdp,tdq->pq", J, J)
     if acceleration:
         A = (J[2:] - 2 * J[1:-1] + J[:-2]) * fps ** 2
@@ -279,7 +294,8 @@ def _refine(model: LatentMotion, times: Tensor, target: Tensor, iterations: int)
     cost = residual().pow(2).sum()
     for _ in range(iterations):
         r = residual()
-        J = (model._code_jacobians(times, rates=False)[0] / scale[:, None]).reshape(r.shape[0], -1)
+        d_h, _, rows = model._code_jacobians(times, rates=False)
+        J = (model._spread(d_h, rows) / scale[:, None]).reshape(r.shape[0], -1)
         JtJ, g = J.T @ J, J.T @ r
         start = model.codes.detach().clone()
         while damping <= 1e8:
