@@ -30,7 +30,7 @@ def test_the_inset_follows_the_character_and_frames_its_pose(kick):
     without = viewer.render().astype(int)
     viewer.inset("kicker", corner="upper right", width=0.3, height=0.8)
     try:
-        renderer = viewer._inset["renderer"]
+        renderer = viewer.inset_renderer
         x0, y0, x1, y1 = renderer.GetViewport()
         assert (x0, y1) == pytest.approx((1 - 0.012 - 0.3, 1 - 0.012))
         W, H = viewer.plotter.window_size
@@ -56,6 +56,7 @@ def test_the_inset_follows_the_character_and_frames_its_pose(kick):
         assert changed.mean() > 0.02 and ((cols >= x0 * W - 2) & (rows <= (1 - y0) * H + 2)).all()  # the inset only
     finally:
         viewer.inset(None)
+    assert viewer.inset_renderer is None
     viewer.set_time(1.25)
     np.testing.assert_array_equal(viewer.render().astype(int), without)  # removed without a trace
 
@@ -73,7 +74,7 @@ def test_the_inset_takes_the_emptiest_corner_and_refuses_bad_arguments(kick):
         counts[corner] = viewer._points_in_corner(corner, 0.3, 0.8)
     viewer.inset("kicker")
     try:
-        x0, y0, _, _ = viewer._inset["renderer"].GetViewport()
+        x0, y0, _, _ = viewer.inset_renderer.GetViewport()
         chosen = ("upper" if y0 > 0.1 else "lower") + (" right" if x0 > 0.1 else " left")
         assert counts[chosen] == min(counts.values())
     finally:

@@ -11,6 +11,8 @@ times) stays in the main view only.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 import pyvista as pv
 from .camera import FramingSamples, _hidden_share
@@ -20,10 +22,26 @@ _FLESH = 0.06  # m: the body's surface beyond its joints (a head's radius), each
 _CORNERS = {"upper right": (1, 1), "upper left": (0, 1), "lower right": (1, 0), "lower left": (0, 0)}
 
 
+@dataclass
+class _InsetState:
+    """A shown inset: its character, renderer and border, how its pose fills it (``fill`` of its
+    height or width, ``aspect`` its width over height in pixels), its horizontal view direction
+    ``flat`` and ``elevation``, and the main view's actors it draws (by ``id``)."""
+
+    character: str
+    renderer: vtkRenderer
+    border: vtkActor2D
+    fill: float
+    aspect: float
+    flat: np.ndarray
+    elevation: float
+    actors: dict[int, vtkActor] = field(default_factory=dict)
+
+
 class _Inset:
     """The inset (a mixin of :class:`~torchhoi.viz.Viewer`)."""
 
-    _inset: dict | None = None
+    _inset: _InsetState | None = None
 
     def inset(self, character: str | None, *, width: float = 0.3, height: float = 0.8,
               fill: float = 0.95, elevation: float = 0.2, corner: str = "auto") -> None:
@@ -60,16 +78,20 @@ class _Inset:
         border = _border(viewport)
         self.plotter.renderer.AddViewProp(border)
         self.plotter.ren_win.AddRenderer(renderer)
-        self._inset = {"character": character, "renderer": renderer, "border": border, "fill": float(fill), "aspect": aspect, "flat": flat,
-                       "elevation": float(elevation), "actors": set(), "actors_by_id": {}}
+        self._inset = _InsetState(character, renderer, border, float(fill), aspect, flat, float(elevation))
         self._sync_inset()
         self.set_time(self.time)
+
+    @property
+    def inset_renderer(self) -> vtkRenderer | None:
+        """The inset's VTK renderer (its viewport, its camera), None without an inset."""
+        return None if self._inset is None else self._inset.renderer
 
     def _remove_inset(self) -> None:
         if self._inset is None:
             return
-        self.plotter.ren_win.RemoveRenderer(self._inset["renderer"])
-        self.plotter.renderer.RemoveViewProp(self._inset["border"])
+        self.plotter.ren_win.RemoveRenderer(self._inset.renderer)
+        self.plotter.renderer.RemoveViewProp(self._inset.border)
         self._inset = None
 
     def _sync_inset(self) -> None:
@@ -78,12 +100,11 @@ class _Inset:
         main = self.plotter.renderer.GetActors()
         now = {id(a): a for a in (main.GetItemAsObject(i) for i in range(main.GetNumberOfItems()))
                if isinstance(a, vtkActor)}
-        for key in inset["actors"] - now.keys():
-            inset["renderer"].RemoveActor(inset["actors_by_id"][key])
-        for key, actor in now.items():
-            if key not in inset["actors"]:
-                inset["renderer"].AddActor(actor)
-        inset["actors"], inset["actors_by_id"] = set(now), now
+        for key in inset.actors.keys() - now.keys():
+            inset.renderer.RemoveActor(inset.actors[key])
+        for key in now.keys() - inset.actors.keys():
+            inset.renderer.AddActor(now[key])
+        inset.actors = now
 
     def _pose_inset(self, bones: dict[str, np.ndarray]) -> None:
         """The inset's camera on its character's pose at the current time."""
@@ -91,8 +112,8 @@ class _Inset:
         if inset is None:
             return
         self._sync_inset()
-        joints = bones[inset["character"]]
-        view = inset["flat"] + np.array([0.0, inset["elevation"], 0.0])
+        joints = bones[inset.character]
+        view = inset.flat + np.array([0.0, inset.elevation, 0.0])
         view /= np.linalg.norm(view)
         right = np.cross(np.array([0.0, 1.0, 0.0]), view)
         right /= np.linalg.norm(right)
@@ -103,13 +124,13 @@ class _Inset:
         lo, hi = coords.min(0), coords.max(0)
         centre = mean + 0.5 * (lo[0] + hi[0]) * right + 0.5 * (lo[1] + hi[1]) * up
         across, tall, deep = hi - lo + 2 * _FLESH
-        distance = max(tall, across / inset["aspect"]) / inset["fill"] / (2 * np.tan(np.radians(15.0))) + 0.5 * deep
-        camera = inset["renderer"].GetActiveCamera()
+        distance = max(tall, across / inset.aspect) / inset.fill / (2 * np.tan(np.radians(15.0))) + 0.5 * deep
+        camera = inset.renderer.GetActiveCamera()
         camera.SetViewAngle(30.0)
         camera.SetFocalPoint(*centre.tolist())
         camera.SetPosition(*(centre + distance * view).tolist())
         camera.SetViewUp(0.0, 1.0, 0.0)
-        inset["renderer"].ResetCameraClippingRange()
+        inset.renderer.ResetCameraClippingRange()
 
     def _inset_direction(self, character: str, elevation: float) -> np.ndarray:
         """The inset's horizontal view direction (unit, towards the eye): of 16 around the
