@@ -434,3 +434,15 @@ def test_the_framing_does_not_hide_the_players_ball_behind_him():
         assert hidden() > 0.1
     finally:
         viewer.close()
+
+
+def test_each_contact_is_labelled_with_its_time_at_its_marker(viewer):
+    viewer.refresh()
+    events = [e for e in viewer.story.detected if e.kind not in ("rest", "release")]
+    assert events  # the paddle's hits
+    labels = viewer.contact_labels.points
+    texts = [str(s).strip() for s in labels.point_data["label"]]
+    assert texts == [f"{e.time:.2f}s" for e in events]
+    with torch.no_grad():
+        at = [viewer.editor.ball_paths(torch.tensor([e.time], dtype=D))[e.ball][0].numpy() for e in events]
+    np.testing.assert_allclose(labels.points, np.array(at), atol=1e-9)

@@ -27,8 +27,7 @@ from torch import Tensor
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
 import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text renderer)
-from vtkmodules.vtkRenderingCore import vtkActor2D, vtkTextActor, vtkTextRenderer  # noqa: E402
-from vtkmodules import vtkRenderingLabel  # noqa: E402
+from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
 from ..edit import Editor  # noqa: E402
 from ..rotations import quat_to_matrix  # noqa: E402
@@ -37,6 +36,7 @@ from .edits import _ViewerEdits  # noqa: E402
 from .camera import _CameraControl  # noqa: E402
 from .inset import _Inset  # noqa: E402
 from .onion import _OnionSkins  # noqa: E402
+from .overlays import ContactTimes, corner_panel  # noqa: E402
 from .shadows import PlanarShadows  # noqa: E402
 from .geometry import box_matrix, capsule_shaft, placed, plane_patch, transform, unit_cube, unit_cylinder  # noqa: E402
 
@@ -229,40 +229,8 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
                            culling="back", name=f"ghost:{name}")
         self.markers = pv.PolyData(np.zeros((1, 3)))
         p.add_mesh(self.markers, color="crimson", point_size=10, render_points_as_spheres=True, name="contacts")
-        self.time_labels = pv.PolyData(np.zeros((1, 3)) + 1e3)
-        self.time_labels.point_data["label"] = np.array([""])
-        # VTK >= 9.7 draws every label in one pass from a glyph atlas; the one-draw-call-a-label
-        # mapper cost ~3-4 ms a frame for a scene's ~30 contact times on llvmpipe
-        batched = hasattr(vtkRenderingLabel, "vtkBatchedLabeledDataMapper")
-        mapper = (vtkRenderingLabel.vtkBatchedLabeledDataMapper if batched else vtkRenderingLabel.vtkLabeledDataMapper)()
-        self._label_pad = "" if batched else " "  # (the time beside its marker, not on it)
-        if batched:  # (it centres a label on its point unless told where to anchor it)
-            mapper.SetTextAnchor(mapper.LeftEdge)
-            mapper.SetDisplayOffset(4, 0)
-        mapper.SetInputData(self.time_labels)
-        mapper.SetLabelModeToLabelFieldData()
-        mapper.SetFieldDataName("label")
-        text = mapper.GetLabelTextProperty()
-        text.SetFontSize(12)
-        text.SetColor(0.55, 0.0, 0.0)
-        text.SetShadow(False)
-        text.SetBold(True)  # (the one-draw-a-label mapper's defaults; the batched one's are plain)
-        text.SetItalic(True)
-        labels = vtkActor2D()
-        labels.SetMapper(mapper)
-        labels.SetVisibility(self.contact_times)
-        p.add_actor(labels, name="contact_times", reset_camera=False)
-        # a text actor in the upper left corner: VTK's corner annotation fits its font to the
-        # viewport by rendering a changed text many times (6-8 ms a frame whose panel changed on
-        # llvmpipe, and scrubbing changes the time line every frame; this one ~1 ms)
-        self.panel = vtkTextActor()
-        self.panel.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-        self.panel.SetPosition(0.005, 0.995)
-        style = self.panel.GetTextProperty()
-        style.SetFontSize(max(10, round(p.window_size[1] / 52)))
-        style.SetColor(0.0, 0.0, 0.0)
-        style.SetVerticalJustificationToTop()
-        p.add_actor(self.panel, name="panel", reset_camera=False)
+        self.contact_labels = ContactTimes(p, visible=self.contact_times)
+        self.panel = corner_panel(p)
 
     def meshes(self, t: float | None = None) -> dict[str, pv.PolyData]:
         """The scene at ``t`` (default: the viewer's time) as plain pyvista meshes, copies placed in
@@ -334,10 +302,7 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         contacts = [paths[e.ball][n + k] for k, e in enumerate(events)]
         self.markers.copy_from(pv.PolyData(np.array(contacts) if contacts else np.zeros((1, 3)) + 1e3))
         if self.contact_times:  # each contact's time beside its marker: the labelled points replaced in place
-            labelled = [(x, f"{self._label_pad}{e.time:.2f}s") for x, e in zip(contacts, events) if e.kind != "release"]
-            points = pv.PolyData(np.array([x for x, _ in labelled]) if labelled else np.zeros((1, 3)) + 1e3)
-            points.point_data["label"] = np.array([label for _, label in labelled] or [""])
-            self.time_labels.copy_from(points)
+            self.contact_labels.show([(x, f"{e.time:.2f}s") for x, e in zip(contacts, events) if e.kind != "release"])
         self.set_time(self.time, {b: x[-1] for b, x in paths.items()})
 
     @property
