@@ -357,27 +357,27 @@ def test_the_shadow_matrix_flattens_along_the_sun_onto_the_lifted_plane():
 
 
 def test_bodies_and_balls_cast_shadows_on_the_ground_and_walls_get_none(kick_viewer):
-    from torchhoi.viz.geometry import placed
     from torchhoi.viz.shadows import SUN
     viewer = kick_viewer
     viewer.set_time(1.2)
     ground = {n: p for n, p in viewer.scene.planes.items() if float(p.unit_normal().detach()[1]) > 0.5}
-    assert ground and all(f"shadow:body:kicker:{g}" in viewer.plotter.actors for g in ground)
+    assert ground and all(f"shadow:{g}:surfaces" in viewer.plotter.actors for g in ground)  # one actor a plane
+    ball = viewer.ball_actors["ball"]
+    body = viewer.plotter.actors["body:kicker"]
     for g, plane in ground.items():
         n, d = plane.unit_normal().detach().numpy(), float(plane.offset.detach())
-        ball = viewer.ball_actors["ball"]
-        shadow = viewer.plotter.actors[f"shadow:ball:ball:{g}"]
-        flat = placed(shadow.mapper.dataset, np.asarray(shadow.user_matrix))
-        np.testing.assert_allclose(flat.points @ n, d + 0.004, atol=1e-9)  # on the plane, lifted 4 mm
+        flat = viewer.shadows.of(ball)[g]
+        np.testing.assert_allclose(flat @ n, d + 0.004, atol=1e-9)  # on the plane, lifted 4 mm
         x = np.asarray(ball.user_matrix)[:3, 3]
         want = x - (n @ x - d - 0.004) / (n @ SUN) * SUN  # the centre's shadow along the sun
-        np.testing.assert_allclose(flat.points.mean(0), want, atol=1e-6)
-        body = viewer.plotter.actors[f"shadow:body:kicker:{g}"]
-        flat = placed(body.mapper.dataset, np.asarray(body.user_matrix))
-        np.testing.assert_allclose(flat.points @ n, d + 0.004, atol=1e-9)
+        np.testing.assert_allclose(flat.mean(0), want, atol=1e-6)
+        flat = viewer.shadows.of(body)[g]
+        np.testing.assert_allclose(flat @ n, d + 0.004, atol=1e-9)
         posed = viewer.bodies["kicker"].mesh.points  # the coarse shadow body is posed with the body
         along = posed - np.outer((posed @ n - d - 0.004) / (n @ SUN), SUN)
-        assert np.abs(flat.points.mean(0) - along.mean(0)).max() < 0.05
+        assert np.abs(flat.mean(0) - along.mean(0)).max() < 0.05
+        hidden = viewer.shadows.of(viewer.plotter.actors["skeleton:kicker"])[g]  # (the sticks: hidden)
+        assert np.ptp(hidden, axis=0).max() == 0.0
     on = viewer.render().astype(int)
     viewer.shadows.show(False)
     try:
@@ -393,8 +393,8 @@ def test_bodies_and_balls_cast_shadows_on_the_ground_and_walls_get_none(kick_vie
     scene.add_plane("wall", torchhoi.Plane([1.0, 0.0, 0.0], 0.0))
     walled = viz.Viewer(Editor(scene, 0.5), off_screen=True, interactive=False)
     try:
-        assert "shadow:ball:ball:ground" in walled.plotter.actors
-        assert not any(n.startswith("shadow:") and n.endswith(":wall") for n in walled.plotter.actors)
+        assert set(walled.shadows.of(walled.ball_actors["ball"])) == {"ground"}
+        assert not any(n.startswith("shadow:wall") for n in walled.plotter.actors)
     finally:
         walled.close()
 

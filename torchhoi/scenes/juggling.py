@@ -22,6 +22,8 @@ The scripted session (:func:`make_it_juggle`) does what the paper's animator doe
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
+
 import copy
 import math
 from typing import TYPE_CHECKING
@@ -206,7 +208,7 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
         except SimulationError:  # (the ball lingers on the hand that let it go: resting on a part)
             shaped = []
         reports += shaped
-        if not shaped or not shaped[-1].accepted or shaped[-1].residuals.get(pin.name, 0.0) > 1e-6:
+        if not _reached(shaped, pin):
             # a throw too weak to clear the hand's follow-through falls back onto it, and every step
             # towards a stronger one changes that story (the session kept inside the data, whose
             # arms move slowly, meets it at throws 2 and 3): shape it again with the ball free to pass
@@ -215,7 +217,16 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
             apart = scene.release_separation
             scene.release_separation = max(apart, _SHAPING_SEPARATION)
             try:
-                reports += reach(editor, pin, label=label + " (clear of the thrower)", max_steps=max_steps)
+                shaped = reach(editor, pin, label=label + " (clear of the thrower)", max_steps=max_steps)
+                reports += shaped
+                if not _reached(shaped, pin) and _priced_splines(scene):
+                    # through a prior (its spline at 10x the codes' cost), kept inside the data, the
+                    # arms' change stalls on the joint-speed bounds short of the catch (throw 3 of the
+                    # juggling session, 1 m short after 30 steps): the spline at the codes' cost
+                    # reaches it (in 20), the bounds still holding every joint inside the data
+                    with _splines_at_the_codes_cost(scene):
+                        reports += reach(editor, pin, label=label + " (the spline at the codes' cost)",
+                                         max_steps=3 * max_steps)
             finally:
                 scene.release_separation = apart
         if last and bad_throw:
@@ -224,6 +235,32 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
         _make_catch(editor, f"catch_{j}_{ball}", ball, catcher, until=again,
                     failure=f"throw {j}: {ball} did not reach the {catcher} at {catch:.3f} s")
     return reports
+
+
+def _reached(shaped: list, pin) -> bool:
+    """Whether a reach's steps ended accepted with ``pin`` held (within 1e-6 m)."""
+    return bool(shaped) and shaped[-1].accepted and shaped[-1].residuals.get(pin.name, 0.0) <= 1e-6
+
+
+def _priced_splines(scene) -> dict[str, float]:
+    """The spline groups of characters moved through a prior (``characters.<c>.motion`` beside a
+    ``characters.<c>.prior`` group) and their weights."""
+    groups = scene.groups()
+    return {g[: -len("prior")] + "motion": scene.weight(g[: -len("prior")] + "motion") for g in groups
+            if g.startswith("characters.") and g.endswith(".prior") and g[: -len("prior")] + "motion" in groups}
+
+
+@contextmanager
+def _splines_at_the_codes_cost(scene):
+    """The :func:`_priced_splines` at weight 1 while it runs, their weights restored after."""
+    weights = _priced_splines(scene)
+    try:
+        for group in weights:
+            scene.set_weight(group, 1.0)
+        yield
+    finally:
+        for group, w in weights.items():
+            scene.set_weight(group, w)
 
 
 def _make_catch(editor, name: str, ball: str, catcher: str, *, until: float | None, failure: str) -> None:

@@ -234,6 +234,10 @@ class Scene(nn.Module):
                 out.setdefault(self.group_of(name), []).append(name)
         return out
 
+    def weight(self, group: str) -> float:
+        """``group``'s weight in the edit's metric (1 unless set)."""
+        return self._weights.get(group, 1.0)
+
     def set_weight(self, group: str, weight: float) -> None:
         """Weight of ``group`` in the edit's metric ``D`` (larger = more expensive to change)."""
         if group not in self.groups():

@@ -165,7 +165,7 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
             colour = _BALL_COLOURS[k % len(_BALL_COLOURS)]
             sphere = pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16)
             self.ball_actors[name] = p.add_mesh(sphere, color=colour, smooth_shading=True, specular=0.4, name=f"ball:{name}")
-            self.shadows.cast(f"ball:{name}", self.ball_actors[name], sphere)
+            self.shadows.cast(self.ball_actors[name], sphere)
             # the spin marker: a dark cap on the ball's local +y pole, turned with its orientation
             cap = pv.Sphere(radius=0.45 * ball.radius, center=(0.0, 0.75 * ball.radius, 0.0), theta_resolution=12,
                             phi_resolution=8)
@@ -203,13 +203,13 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
                 self.bone_meshes[f"shaft:{name}"] = shaft
             self.collider_actors[name] = actors
             for k, actor in enumerate(actors):
-                self.shadows.cast(f"collider:{name}:{k}", actor, actor.mapper.dataset)
+                self.shadows.cast(actor, actor.mapper.dataset)
         for name, motion in self.scene.characters.items():
             skeleton = motion.skeleton
             sticks = StickMesh(skeleton)
             self.bone_meshes[f"character:{name}"] = sticks.mesh
             shown = p.add_mesh(sticks.mesh, color="#404048", line_width=5, name=f"skeleton:{name}")
-            self.shadows.cast(f"skeleton:{name}", shown, sticks.mesh)
+            self.shadows.cast(shown, sticks.mesh)
             human = skeleton.n_joints >= _SHADED_MIN_JOINTS  # (a prop rig stays sticks)
             if self.body_style == "shaded" and human:
                 shown.SetVisibility(False)
@@ -219,7 +219,7 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
                 # its shadow from a coarser body, posed too: the flattened 4010-vertex body's
                 # overlapping layers cost ~3 ms a 1280x720 frame on llvmpipe, this one's 578 ~0.5
                 self._shadow_bodies[name] = BodyMesh(skeleton, resolution=4)
-                self.shadows.cast(f"body:{name}", body, self._shadow_bodies[name].mesh)
+                self.shadows.cast(body, self._shadow_bodies[name].mesh)
             if ghost:
                 figure = BodyMesh(skeleton) if self.body_style == "shaded" and human else StickMesh(skeleton)
                 self.ghosts[name] = (figure, copy.deepcopy(motion).requires_grad_(False))
