@@ -180,11 +180,12 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
     a catch held until that hand throws the ball again (:meth:`Editor.add_grasp_at`) and keep it
     (:func:`keep_catch`). Ball-ball and ball-floor contacts are off while
     authoring; a throw that cannot be shaped without its ball falling back onto the hand that let
-    it go is shaped again with the two touching only once 0.2 m apart. With ``bad_throw = d`` the last throw is aimed ``d`` m in front of the catching
-    hand (a miss, for :func:`save_with_a_lean`)."""
-    from ..edit import BallOnPart
+    it go is shaped again with the two touching only once 0.2 m apart, and a character moved
+    through a prior a third time with its spline at the codes' cost. With ``bad_throw = d`` the
+    last throw is aimed ``d`` m in front of the catching hand (a miss, for :func:`save_with_a_lean`)."""
+    from ..edit import BallOnPart, EditError
     from ..sim import SimulationError
-    from .authoring import GAP, reach
+    from .authoring import GAP
 
     scene = editor.scene
     editor.max_drag = max(editor.max_drag, 0.15)  # authoring asks for moves of metres, not millimetres
@@ -203,38 +204,51 @@ def author_cascade(editor, plan, *, bad_throw: float = 0.0, max_steps: int = 15)
         pin = BallOnPart(f"throw_{j}", ball=ball, character="juggler", joint=_HANDS[catcher], time=catch,
                          separation=offset.tolist())
         label = f"throw {j}: {ball} to the {catcher}"
-        try:
-            shaped = reach(editor, pin, label=label, max_steps=max_steps)
-        except SimulationError:  # (the ball lingers on the hand that let it go: resting on a part)
-            shaped = []
-        reports += shaped
-        if not _reached(shaped, pin):
-            # a throw too weak to clear the hand's follow-through falls back onto it, and every step
-            # towards a stronger one changes that story (the session kept inside the data, whose
-            # arms move slowly, meets it at throws 2 and 3): shape it again with the ball free to pass
-            # through the hand that let it go until they are 0.2 m apart; the scene's own
-            # separation holds again once the ball lands
-            apart = scene.release_separation
-            scene.release_separation = max(apart, _SHAPING_SEPARATION)
+        # a throw too weak to clear the hand's follow-through falls back onto it, and every step
+        # towards a stronger one changes that story (the session kept inside the data, whose arms
+        # move slowly, meets it at throws 2 and 3): shape it again with the ball free to pass through
+        # the hand that let it go until they are 0.2 m apart (the scene's own separation holds again
+        # once the ball lands). Through a prior (its spline at 10x the codes' cost), kept inside the
+        # data, the arms' change can stall on the joint-speed bounds short of the catch (throw 3, 1 m
+        # short after 30 steps) or conflict with the last catch's arrival: a third time with the
+        # spline at the codes' cost, the bounds still holding every joint inside the data
+        stages = [("", False, False), (" (clear of the thrower)", True, False)]
+        if _priced_splines(scene):
+            stages.append((" (the spline at the codes' cost)", True, True))
+        for k, (suffix, clear, at_par) in enumerate(stages):
             try:
-                shaped = reach(editor, pin, label=label + " (clear of the thrower)", max_steps=max_steps)
-                reports += shaped
-                if not _reached(shaped, pin) and _priced_splines(scene):
-                    # through a prior (its spline at 10x the codes' cost), kept inside the data, the
-                    # arms' change stalls on the joint-speed bounds short of the catch (throw 3 of the
-                    # juggling session, 1 m short after 30 steps): the spline at the codes' cost
-                    # reaches it (in 20), the bounds still holding every joint inside the data
-                    with _splines_at_the_codes_cost(scene):
-                        reports += reach(editor, pin, label=label + " (the spline at the codes' cost)",
-                                         max_steps=3 * max_steps)
-            finally:
-                scene.release_separation = apart
+                shaped = _shape(editor, pin, label + suffix, clear=clear, at_par=at_par, max_steps=max_steps)
+            except (SimulationError, EditError):  # (a ball resting on the hand that let it go; a
+                if k == len(stages) - 1:  # conflict: nothing was changed) the next stage, if any
+                    raise
+                shaped = []
+            reports += shaped
+            if _reached(shaped, pin):
+                break
         if last and bad_throw:
             break  # it misses: nothing to catch
         again = next((r for b, _, r, _, _ in plan[j + 1:] if b == ball), None)
         _make_catch(editor, f"catch_{j}_{ball}", ball, catcher, until=again,
                     failure=f"throw {j}: {ball} did not reach the {catcher} at {catch:.3f} s")
     return reports
+
+
+def _shape(editor, pin, label: str, *, clear: bool, at_par: bool, max_steps: int) -> list:
+    """One shaping of a throw (:func:`author_cascade`): ``clear``: the thrower's contact held off
+    until 0.2 m apart; ``at_par``: the spline at the codes' cost, with three times the steps."""
+    from .authoring import reach
+
+    scene = editor.scene
+    apart = scene.release_separation
+    if clear:
+        scene.release_separation = max(apart, _SHAPING_SEPARATION)
+    try:
+        if at_par:
+            with _splines_at_the_codes_cost(scene):
+                return reach(editor, pin, label=label, max_steps=3 * max_steps)
+        return reach(editor, pin, label=label, max_steps=max_steps)
+    finally:
+        scene.release_separation = apart
 
 
 def _reached(shaped: list, pin) -> bool:
