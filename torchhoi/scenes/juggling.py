@@ -22,10 +22,9 @@ The scripted session (:func:`make_it_juggle`) does what the paper's animator doe
 """
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import copy
 import math
+from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
 import torch

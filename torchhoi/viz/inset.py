@@ -4,10 +4,12 @@ A wide scene (an 11 m kick, a batted ball, a pitcher and a batter 7 m apart) fra
 its people a few pixels tall; a followed camera shows them large and loses the flight. The inset
 does both, as sports broadcasts do: a second VTK renderer in a corner of the same window draws the
 same actors (shared, not copied: what moves in the main view moves in the inset) from a camera
-that looks at the character's root from ``distance`` m, at the main camera's azimuth, aimed at the pose's box centre, and
-``elevation`` (rise over run), moving with it as time changes. Its corner is the one the action's
-points fall in least (the sky's, usually); a thin border marks it. Text (the panel, the contact
-times) stays in the main view only.
+that follows the character: aimed at its pose's box centre, as far away as makes the box fill
+``fill`` of the inset (the eye moving in and out with the pose), from a fixed horizontal
+direction (of 16, the nearest the main view's where the balls near the character and its body
+hide each other least) raised by ``elevation`` (rise over run). Its corner is the one the
+action's points fall in least (the sky's, usually); a thin border marks it. Text (the panel, the
+contact times) stays in the main view only.
 """
 from __future__ import annotations
 

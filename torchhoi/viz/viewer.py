@@ -165,7 +165,8 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
             colour = _BALL_COLOURS[k % len(_BALL_COLOURS)]
             sphere = pv.Sphere(radius=ball.radius, theta_resolution=24, phi_resolution=16)
             self.ball_actors[name] = p.add_mesh(sphere, color=colour, smooth_shading=True, specular=0.4, name=f"ball:{name}")
-            self.shadows.cast(self.ball_actors[name], sphere)
+            # (its shadow a coarser sphere: a flattened disc shows no facets)
+            self.shadows.cast(self.ball_actors[name], pv.Sphere(radius=ball.radius, theta_resolution=12, phi_resolution=8))
             # the spin marker: a dark cap on the ball's local +y pole, turned with its orientation
             cap = pv.Sphere(radius=0.45 * ball.radius, center=(0.0, 0.75 * ball.radius, 0.0), theta_resolution=12,
                             phi_resolution=8)
