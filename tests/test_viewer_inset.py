@@ -28,7 +28,7 @@ def test_the_inset_follows_the_character_and_frames_its_pose(kick):
     viewer = kick
     before = viz.framing(viewer, 1.25)["body_fraction"]
     without = viewer.render().astype(int)
-    viewer.inset("kicker", corner="upper right", width=0.3, height=0.8)
+    viewer.inset("kicker", corner="upper right", width=0.3, height=0.8, reframe=False)
     try:
         renderer = viewer.inset_renderer
         x0, y0, x1, y1 = renderer.GetViewport()
@@ -59,6 +59,26 @@ def test_the_inset_follows_the_character_and_frames_its_pose(kick):
     assert viewer.inset_renderer is None
     viewer.set_time(1.25)
     np.testing.assert_array_equal(viewer.render().astype(int), without)  # removed without a trace
+
+
+def test_the_main_view_makes_room_for_the_inset(kick):
+    viewer = kick
+    viewer.set_time(1.25)
+    without = viewer.render().astype(int)
+    before = viz.framing(viewer, 1.25)["body_fraction"]
+    viewer.inset("kicker", corner="upper right")  # the main view framed again beside its strip
+    try:
+        x0 = viewer.inset_renderer.GetViewport()[0]
+        pts, _, _ = viewer.action_points()
+        W = viewer.plotter.window_size[0]
+        x = np.array([_display(viewer.plotter.renderer, p)[0] for p in pts[::5]]) / W
+        assert x.max() < x0  # no point of the action under the inset
+        after = viz.framing(viewer, 1.25)
+        assert after["paths_inside"] and after["body_fraction"] > before + 0.02
+    finally:
+        viewer.inset(None)  # framed again without the strip: the picture as it was
+    viewer.set_time(1.25)
+    np.testing.assert_array_equal(viewer.render().astype(int), without)
 
 
 def test_the_inset_takes_the_emptiest_corner_and_refuses_bad_arguments(kick):

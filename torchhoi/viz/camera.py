@@ -58,9 +58,11 @@ def _look(eye: np.ndarray, forward: np.ndarray, pts: np.ndarray) -> tuple[np.nda
     return (rel @ right) / depth, (rel @ up) / depth
 
 
-def _aim(eye: np.ndarray, forward: np.ndarray, pts: np.ndarray, aspect: float, reserved_bottom: float, margin: float):
-    """Turn the camera at ``eye`` so the points' picture is centred (above the reserved strip),
-    and the vertical half-angle tangent that just fits them: ``(forward, tan_half_v)``."""
+def _aim(eye: np.ndarray, forward: np.ndarray, pts: np.ndarray, aspect: float, reserved_bottom: float, margin: float,
+         reserved_side: float = 0.0):
+    """Turn the camera at ``eye`` so the points' picture is centred (above the reserved strip at
+    the bottom, beside the one at the right, ``reserved_side > 0``, or the left, ``< 0``), and the
+    vertical half-angle tangent that just fits them: ``(forward, tan_half_v)``."""
     for _ in range(3):
         x, y = _look(eye, forward, pts)
         right = np.cross(forward, _UP)
@@ -69,7 +71,13 @@ def _aim(eye: np.ndarray, forward: np.ndarray, pts: np.ndarray, aspect: float, r
         forward = forward + 0.5 * (x.min() + x.max()) * right + 0.5 * (y.min() + y.max()) * up
         forward /= np.linalg.norm(forward)
     x, y = _look(eye, forward, pts)
-    tan_v = margin * max(np.abs(y).max(), np.abs(x).max() / aspect) / (1.0 - reserved_bottom)
+    side = abs(reserved_side)
+    tan_v = margin * max(np.abs(y).max(), np.abs(x).max() / aspect / (1.0 - side)) / (1.0 - reserved_bottom)
+    if reserved_side:  # the picture's centre sits reserved_side (of the half width) beside the action's
+        right = np.cross(forward, _UP)
+        right /= np.linalg.norm(right)
+        forward = forward + reserved_side * tan_v * aspect * right
+        forward /= np.linalg.norm(forward)
     if reserved_bottom:  # the picture's centre sits reserved_bottom (of the half height) below the action's
         right = np.cross(forward, _UP)
         right /= np.linalg.norm(right)
@@ -136,7 +144,7 @@ def frame_points(plotter: pv.Plotter, pts: np.ndarray, bodies: list[np.ndarray],
                  direction: Sequence[float] | None = None, margin: float = 1.08,
                  elevations: Sequence[float] = (0.2, 0.42, 0.8), reserved_bottom: float = 0.0,
                  view_angles: Sequence[float] = (30.0, 45.0), max_view_angle: float = 50.0,
-                 samples: FramingSamples | None = None) -> None:
+                 samples: FramingSamples | None = None, reserved_side: float = 0.0) -> None:
     """Point ``plotter``'s camera at the points ``pts (N, 3)`` (see the module docstring);
     ``bodies``: each character's points, ``(N, 3)`` or poses ``(M, J, 3)``, whose share of the
     picture (a pose's box, averaged over the poses) picks the view; ``samples``: the poses'
@@ -162,7 +170,7 @@ def frame_points(plotter: pv.Plotter, pts: np.ndarray, bodies: list[np.ndarray],
         view = view / np.linalg.norm(view)
         for angle in view_angles:
             eye = centre + fit_distance(pts, centre, view, view_angle=angle, aspect=aspect, margin=1.0) * view
-            forward, tan_v = _aim(eye, -view, pts, aspect, reserved_bottom, margin)
+            forward, tan_v = _aim(eye, -view, pts, aspect, reserved_bottom, margin, reserved_side)
             tan_v = float(max(tan_v, np.tan(np.radians(5.0))))
             share = 0.0
             for b in poses:  # the characters' share of the picture (their poses' tangent boxes over the picture's)
@@ -227,12 +235,14 @@ class _CameraControl:
     def frame_camera(self, direction: Sequence[float] | None = None, *, margin: float = 1.08,
                      elevations: Sequence[float] = (0.2, 0.42, 0.8)) -> None:
         """Frame the action (:meth:`action_points`): every ball's whole path and the characters
-        inside the picture, from ``direction`` or, without it, from the view that shows the
-        characters largest without hiding the balls behind them
-        (:func:`~torchhoi.viz.camera.frame_points`). The scene's planes are sized to the action."""
+        inside the picture (beside an inset's strip, :meth:`inset`), from ``direction`` or,
+        without it, from the view that shows the characters largest without hiding the balls
+        behind them (:func:`~torchhoi.viz.camera.frame_points`). The scene's planes are sized to
+        the action."""
         pts, bodies, samples = self.action_points()
         frame_points(self.plotter, pts, bodies, direction=direction, margin=margin, elevations=elevations,
-                     reserved_bottom=self._reserved_bottom, samples=samples)
+                     reserved_bottom=self._reserved_bottom, samples=samples,
+                     reserved_side=self._reserved_side)
         lo, hi = pts.min(0), pts.max(0)
         centre = (lo + hi) / 2
         extent = float(max(hi[0] - lo[0], hi[2] - lo[2])) + 3.0

@@ -7,8 +7,10 @@ same actors (shared, not copied: what moves in the main view moves in the inset)
 that follows the character: aimed at its pose's box centre, as far away as makes the box fill
 ``fill`` of the inset (the eye moving in and out with the pose), from a fixed horizontal
 direction (of 16, the nearest the main view's where the balls near the character and its body
-hide each other least) raised by ``elevation`` (rise over run). Its corner is the one the
-action's points fall in least (the sky's, usually); a thin border marks it. Text (the panel, the
+hide each other least) raised by ``elevation`` (rise over run). Its strip is at the side (and
+corner) the action's points fall in least, and the main view is framed again beside it
+(``reserved_side`` of :func:`~torchhoi.viz.camera.frame_points`): the inset hides none of the
+action. A thin border marks it. Text (the panel, the
 contact times) stays in the main view only.
 """
 from __future__ import annotations
@@ -45,28 +47,33 @@ class _Inset:
 
     _inset: _InsetState | None = None
 
-    def inset(self, character: str | None, *, width: float = 0.3, height: float = 0.8,
-              fill: float = 0.95, elevation: float = 0.2, corner: str = "auto") -> None:
+    def inset(self, character: str | None, *, width: float = 0.3, height: float = 0.95,
+              fill: float = 0.95, elevation: float = 0.2, corner: str = "auto", reframe: bool = True) -> None:
         """Show ``character`` close up in a corner (None: remove the inset). ``width``, ``height``:
         the inset's share of the picture's (a standing person: taller than wide); ``fill``: the share
         of the inset's height (or width) the pose's box fills, the eye moving in and out with it;
         ``corner``: ``"upper right"``, ``"upper left"``, ``"lower right"``,
-        ``"lower left"`` or ``"auto"`` (the one the action covers least)."""
+        ``"lower left"`` or ``"auto"`` (the one the action covers least); ``reframe``: frame the
+        main view again beside the inset's strip (:meth:`frame_camera`), so the inset hides none of
+        the action (removing the inset frames it again without the strip)."""
         self._remove_inset()
         if character is None:
             return
         if character not in self.scene.characters:
             raise KeyError(f"no character {character!r}; characters: {', '.join(self.scene.characters)}")
-        if not (0.1 <= width <= 0.6 and 0.1 <= height <= 0.9):
-            raise ValueError(f"an inset is 0.1-0.6 of the picture's width and 0.1-0.9 of its height, got {width}, {height}")
+        if not (0.1 <= width <= 0.6 and 0.1 <= height <= 0.976):
+            raise ValueError(f"an inset is 0.1-0.6 of the picture's width and 0.1-0.976 of its height, got {width}, {height}")
         if corner != "auto" and corner not in _CORNERS:
             raise ValueError(f"corner must be 'auto' or one of {', '.join(_CORNERS)}, got {corner!r}")
         if not 0.2 <= fill <= 1.0:
             raise ValueError(f"fill is a share of the inset in [0.2, 1], got {fill}")
         w_px, h_px = self.plotter.window_size
         aspect = (width * w_px) / (height * h_px)
-        flat = self._inset_direction(character, elevation)
         cx, cy = _CORNERS[corner] if corner != "auto" else self._emptiest_corner(width, height)
+        if reframe:
+            self._reserved_side = (width + 0.024) * (1 if cx else -1)
+            self.frame_camera()
+        flat = self._inset_direction(character, elevation)
         margin = 0.012
         x0 = 1 - margin - width if cx else margin
         y0 = 1 - margin - height if cy else margin
@@ -95,6 +102,9 @@ class _Inset:
         self.plotter.ren_win.RemoveRenderer(self._inset.renderer)
         self.plotter.renderer.RemoveViewProp(self._inset.border)
         self._inset = None
+        if self._reserved_side:
+            self._reserved_side = 0.0
+            self.frame_camera()
 
     def _sync_inset(self) -> None:
         """Every 3-D actor of the main view in the inset too (onion skins come and go)."""

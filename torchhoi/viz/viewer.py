@@ -130,6 +130,7 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         self.collider_meshes: dict[str, dict[str, tuple[pv.PolyData, object]]] = {}
         self._trajectory = None
         self._reserved_bottom = 0.16 if interactive else 0.0  # the picture's share under the time slider
+        self._reserved_side = 0.0  # the picture's share beside the action kept for an inset (+ right, - left)
         self.contact_times = bool(contact_times)
         self._follow: tuple[str, float] | None = None
         self.shadows = PlanarShadows(self.plotter, {})
