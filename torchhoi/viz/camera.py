@@ -10,8 +10,8 @@ largest (each pose's tangent box over the picture's, averaged over the horizon),
 of the balls' samples near a character that no bone of it hides (a close view from behind a
 player kicking a ball in front of them loses); views needing more than 50 degrees come last.
 ``reserved_bottom``: the share of the picture's height kept free at
-the bottom (an interactive window's time slider): the action is fitted into the rest and lifted
-above it. :class:`_CameraControl` (a mixin of :class:`~torchhoi.viz.Viewer`) gathers the viewer's
+the bottom (an interactive window's time slider), ``reserved_side`` of its width at one side (an
+inset): the action is fitted into the rest and moved beside them. :class:`_CameraControl` (a mixin of :class:`~torchhoi.viz.Viewer`) gathers the viewer's
 action points, frames them, and can follow a character instead.
 """
 from __future__ import annotations
@@ -153,7 +153,9 @@ def frame_points(plotter: pv.Plotter, pts: np.ndarray, bodies: list[np.ndarray],
     at each of ``elevations``, or ``direction``) and each of ``view_angles`` the eye is placed at
     :func:`fit_distance`, then turned to centre the picture and its view angle narrowed until the
     points just fit (at least 10 degrees; views that need more than ``max_view_angle`` are
-    left out unless none is left)."""
+    left out unless none is left). ``reserved_bottom``, ``reserved_side``: shares of the
+    picture's height (at the bottom) and width (at the right, ``> 0``, or the left, ``< 0``) the
+    action is kept out of (a time slider, an inset)."""
     lo, hi = pts.min(0), pts.max(0)
     centre = (lo + hi) / 2
     width, height = plotter.window_size
