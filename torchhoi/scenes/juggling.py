@@ -289,7 +289,10 @@ def _make_catch(editor, name: str, ball: str, catcher: str, *, until: float | No
     t_catch = landings[0].time.item()
     editor.add_grasp_at(name, ball, catcher, hold=(until - t_catch) if until is not None else _HOLD_TO_THE_END)
     editor.scene.freeze(f"grasps.{name}.timing")  # thrown again on the beat
-    keep_catch(editor, name, ball, catcher, t_catch)
+    # through a prior, the next throws' reach steps let a kept catch drift by up to ~16 ms (measured
+    # at throw 4 of the session kept inside the data): an arrival 10 ms before it then falls inside
+    # the hold, where its rows lose a rank; 30 ms keeps it outside
+    keep_catch(editor, name, ball, catcher, t_catch, before=0.03 if _priced_splines(editor.scene) else 0.01)
 
 
 def keep_catch(editor, name: str, ball: str, catcher: str, t_catch: float, *, before: float = 0.01) -> None:
