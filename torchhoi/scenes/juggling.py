@@ -355,7 +355,8 @@ def keep_apart(editor, *, distance: float = 0.2, window: float = 0.15, samples: 
     ``distance`` (m), a :class:`~torchhoi.edit.Clearance` inequality over ``window`` s either side of
     the closest approach, solved by the arms; again (up to ``rounds`` times) where the solve
     brought a pair within ``distance`` outside the windows kept so far; then the balls collide
-    with each other again."""
+    with each other again. A character moved through a prior solves with its spline at the codes'
+    cost (as :func:`author_cascade`'s third stage), with three times the steps."""
     import itertools
 
     from ..edit import Clearance
@@ -389,7 +390,14 @@ def keep_apart(editor, *, distance: float = 0.2, window: float = 0.15, samples: 
                 added = True
         if not added:
             break
-        reports += solve(editor, "keep the balls apart", max_steps=max_steps)
+        # through a prior kept inside the data, the codes alone move the arms in steps of 1/64 that
+        # let the lean's catch drift off (its keep 0.03 s, then refused at a clearance of 0.107 m);
+        # with the spline at the codes' cost, the bounds still holding, it solves in ~25 steps
+        if _priced_splines(scene):
+            with _splines_at_the_codes_cost(scene):
+                reports += solve(editor, "keep the balls apart", max_steps=3 * max_steps)
+        else:
+            reports += solve(editor, "keep the balls apart", max_steps=max_steps)
     for a, b in itertools.combinations(scene.balls, 2):
         scene.allow_pair(a, b)
     return reports
