@@ -67,6 +67,22 @@ def test_every_scripted_session_ends_with_its_constraints_satisfied(tmp_path):
     assert main(["demo", "nosuch", "--out", str(tmp_path)]) == 2
 
 
+def test_the_demo_runs_a_session_through_the_shipped_prior_kept_inside_the_data(tmp_path, capsys):
+    assert main(["demo", "soccer", "--out", str(tmp_path), "--no-video", "--no-natural", "--prior"]) == 0
+    assert "through the prior, kept inside: ok" in capsys.readouterr().out
+    soccer = json.loads((tmp_path / "report.json").read_text())["scenes"]["soccer"]
+    assert "natural" not in soccer
+    p = soccer["prior"]
+    assert p["status"] == "ok" and p["max_residual"] <= 1e-8
+    assert p["naturalness"] <= p["data_range"] < p["naturalness_spline"]  # the plain session leaves the data
+    assert 0 < p["max_joint_change_deg"]
+    page = (tmp_path / "index.html").read_text()
+    assert "through the shipped pose prior" in page and f"{p['naturalness']:.3f}" in page
+    links = _Links()
+    links.feed(page)
+    assert links.links and all((tmp_path / link).is_file() for link in links.links)
+
+
 def _has_pyav() -> bool:
     try:
         import av  # noqa: F401

@@ -104,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--no-video", action="store_true", help="skip the movies")
     demo.add_argument("--no-natural", action="store_true",
                       help="skip the second run of each session with a person kept inside the data")
+    demo.add_argument("--prior", action="store_true",
+                      help="also run each session with a person through the shipped pose prior, kept inside the "
+                           "data (prior.mp4; the juggling session ~8 minutes)")
     demo.add_argument("--fps", type=float, default=30.0, help="movie frame rate")
     demo.add_argument("--size", default="1280x720", help="movie size, WIDTHxHEIGHT pixels")
     rend = sub.add_parser("render", help="render a built-in scene off-screen to PNG (and GIF)")
@@ -129,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         try:
             report = run_demo(args.scenes, args.out, video=not args.no_video, fps=args.fps, width=width,
-                              height=height, natural=not args.no_natural)
+                              height=height, natural=not args.no_natural,
+                              prior=args.prior)
         except KeyError as exc:
             print(f"error: {exc.args[0]}")
             return 2
@@ -137,12 +141,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}: {r['edit_steps']} edit steps ({r['accepted_steps']} accepted, median "
                   f"{r['step_ms_median']:.0f} ms), {r['n_contacts']} contacts, {r['n_controls']} controls, "
                   f"max residual {r['max_residual']:.2e}")
-            if "natural" in r:
-                n = r["natural"]
-                print(f"  kept inside the data: {n['status']}; naturalness {n['naturalness']:.3f} (spline "
-                      f"{n['naturalness_spline']:.3f}, input {n['naturalness_input']:.3f}, data {n['data_range']:g}), "
-                      f"largest joint change {n['max_joint_change_deg']:.1f} deg (spline "
-                      f"{n['max_joint_change_deg_spline']:.1f})")
+            for key, label in (("natural", "kept inside the data"), ("prior", "through the prior, kept inside")):
+                if key in r:
+                    n = r[key]
+                    print(f"  {label}: {n['status']}; naturalness {n['naturalness']:.3f} (spline "
+                          f"{n['naturalness_spline']:.3f}, input {n['naturalness_input']:.3f}, data "
+                          f"{n['data_range']:g}), largest joint change {n['max_joint_change_deg']:.1f} deg (spline "
+                          f"{n['max_joint_change_deg_spline']:.1f}), residual {n['max_residual']:.1e}")
         print(f"wrote {report['report']} and {report['index']}")
         return 0
     if args.command == "info":

@@ -17,6 +17,11 @@ within the shipped clips' ranges, as inequalities of the edit) and writes ``natu
 edit with the input as a ghost) where the session finishes; the report's ``natural`` says how the
 two compare (:func:`~torchhoi.motion.naturalness`' score, 1 = the data's range, and the largest
 joint change from the input, :func:`~torchhoi.motion.max_joint_change_deg`) or where it stopped.
+With ``prior`` (``--prior``; off by default: the juggling session through the prior takes ~8
+minutes on one core), the session runs a third time with each person moved through the shipped
+pose prior (:func:`~torchhoi.scenes.through_prior.through_prior`: the latent codes and, at 10x
+their cost, the spline are the controls) and kept inside the data, and writes ``prior.mp4``; the
+report's ``prior`` holds the same figures.
 """
 from __future__ import annotations
 
@@ -46,11 +51,17 @@ def _worst(scores: dict) -> float:
 
 
 def _natural_session(name: str, inputs: dict, edited: dict, folder: Path, *, video: bool, fps: float,
-                     size: tuple[int, int], progress: bool) -> dict | None:
+                     size: tuple[int, int], progress: bool, prior=None) -> dict | None:
     """The scene's session again, kept inside the data, beside the plain one (``edited``: its
-    characters after it); None for a scene without a person (no joint with a data range)."""
+    characters after it), with ``prior`` (a :class:`~torchhoi.motion.PosePrior`) its people moved
+    through it; None for a scene without a person (no joint with a data range)."""
     entry = SCENES[name]
-    editor = Editor(entry.build(), entry.horizon)
+    scene = entry.build()
+    if prior is not None:
+        from .scenes.through_prior import through_prior
+
+        through_prior(scene, prior)
+    editor = Editor(scene, entry.horizon)
     added = stay_natural(editor)
     if not added:
         return None
@@ -83,8 +94,9 @@ def _natural_session(name: str, inputs: dict, edited: dict, folder: Path, *, vid
             viewer.refresh()
             viewer.frame_camera()
             viewer.inset(entry.inset)
-            export_movie(viewer, folder / "natural.mp4", fps=fps, progress=progress)
-            result["files"].append(str(folder / "natural.mp4"))
+            movie = folder / ("prior.mp4" if prior is not None else "natural.mp4")
+            export_movie(viewer, movie, fps=fps, progress=progress)
+            result["files"].append(str(movie))
     finally:
         if viewer is not None:
             viewer.close()
@@ -92,15 +104,18 @@ def _natural_session(name: str, inputs: dict, edited: dict, folder: Path, *, vid
 
 
 def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: float = 30.0, width: int = 1280,
-             height: int = 720, preview_fps: float = 12.0, progress: bool = True, natural: bool = True) -> dict:
+             height: int = 720, preview_fps: float = 12.0, progress: bool = True, natural: bool = True,
+             prior: bool = False) -> dict:
     """Run the demo for ``names`` (default: every built-in scene) into ``out``; returns the report.
-    ``natural``: also run each session with a person kept inside the data (the module docstring)."""
+    ``natural``: also run each session with a person kept inside the data; ``prior``: and through
+    the shipped pose prior (the module docstring)."""
     names = list(SCENES) if not names else names
     unknown = [n for n in names if n not in SCENES]
     if unknown:
         raise KeyError(f"no built-in scene {', '.join(map(repr, unknown))}; scenes: {', '.join(SCENES)}")
     out.mkdir(parents=True, exist_ok=True)
     report: dict = {"scenes": {}}
+    pose_prior = None
     for name in tqdm(names, desc="scenes", unit="scene", disable=not progress):
         entry = SCENES[name]
         folder = out / name
@@ -179,11 +194,50 @@ def run_demo(names: list[str] | None, out: Path, *, video: bool = True, fps: flo
             if kept is not None:
                 report["scenes"][name]["natural"] = kept
                 files += kept["files"]
+        if prior:
+            if pose_prior is None:
+                from .motion import load_prior
+
+                pose_prior = load_prior()
+            through = _natural_session(name, inputs, editor.scene.characters, folder, video=video, fps=fps,
+                                       size=(width, height), progress=progress, prior=pose_prior)
+            if through is not None:
+                report["scenes"][name]["prior"] = through
+                files += through["files"]
     path = out / "report.json"
     path.write_text(json.dumps(report, indent=2))
     report["report"] = str(path)
     report["index"] = str(write_index(out, report))
     return report
+
+
+#: the sessions run again (report key, movie, heading, the run's name in the table)
+_SECOND_RUNS = (
+    ("natural", "natural.mp4", "<h3>the same session kept inside the data</h3><p>Every joint's angle, speed and "
+     "acceleration held within the shipped clips' ranges as inequalities of the edit "
+     "(<code>stay_natural</code>); the input as a ghost.</p>", "kept inside"),
+    ("prior", "prior.mp4", "<h3>the same session through the shipped pose prior, kept inside the data</h3><p>"
+     "Each person moved through the pose prior (<code>through_prior</code>: its latent codes and, at 10x "
+     "their cost, the spline) with <code>stay_natural</code>; the input as a ghost.</p>", "through the prior"),
+)
+
+
+def _second_run(n: dict, movie: str, heading: str, label: str, rel) -> list[str]:
+    """The index's section of a session run again (:func:`_natural_session`'s result ``n``)."""
+    parts = [heading]
+    found = [f for f in n["files"] if f.endswith(movie)]
+    if found:
+        parts.append(f"<video controls loop muted src=\"{rel(found[0])}\"></video>")
+    where = "" if n["status"] == "ok" else " (where it stopped)"
+    rows = [("session", n["status"]),
+            ("naturalness (1 = the data's range)", f"input {n['naturalness_input']:.3f}, spline session "
+                                                   f"{n['naturalness_spline']:.3f}, {label} {n['naturalness']:.3f}{where}"),
+            ("largest joint change from the input", f"spline session {n['max_joint_change_deg_spline']:.1f} "
+                                                    f"deg, {label} {n['max_joint_change_deg']:.1f} deg{where}"),
+            ("largest residual", f"{n['max_residual']:.2e}"), ("time", f"{n['seconds']:.1f} s")]
+    parts.append("<table>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>"
+                                     for k, v in rows) + "</table>")
+    return parts
 
 
 def write_index(out: Path, report: dict) -> Path:
@@ -219,25 +273,9 @@ def write_index(out: Path, report: dict) -> Path:
                                f"{r['step_ms_median']:.0f} ms")]
         parts.append("<table>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>"
                                          for k, v in rows) + "</table>")
-        if "natural" in r:
-            n = r["natural"]
-            parts.append("<h3>the same session kept inside the data</h3><p>Every joint's angle, speed and "
-                         "acceleration held within the shipped clips' ranges as inequalities of the edit "
-                         "(<code>stay_natural</code>); the input as a ghost.</p>")
-            found = [f for f in n["files"] if f.endswith("natural.mp4")]
-            if found:
-                parts.append(f"<video controls loop muted src=\"{rel(found[0])}\"></video>")
-            where = "" if n["status"] == "ok" else " (where it stopped)"
-            nat = [("session", n["status"]),
-                   ("naturalness (1 = the data's range)", f"input {n['naturalness_input']:.3f}, spline session "
-                                                          f"{n['naturalness_spline']:.3f}, kept inside "
-                                                          f"{n['naturalness']:.3f}{where}"),
-                   ("largest joint change from the input", f"spline session {n['max_joint_change_deg_spline']:.1f} "
-                                                           f"deg, kept inside {n['max_joint_change_deg']:.1f} deg"
-                                                           f"{where}"),
-                   ("largest residual", f"{n['max_residual']:.2e}"), ("time", f"{n['seconds']:.1f} s")]
-            parts.append("<table>" + "".join(f"<tr><td>{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>"
-                                             for k, v in nat) + "</table>")
+        for key, movie, heading, label in _SECOND_RUNS:
+            if key in r:
+                parts += _second_run(r[key], movie, heading, label, rel)
         parts.append("<p>files: " + ", ".join(f"<a href=\"{rel(f)}\">{html.escape(Path(f).name)}</a>"
                                                 for f in files) + "</p>")
     parts.append("</body></html>")
