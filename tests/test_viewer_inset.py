@@ -99,3 +99,23 @@ def test_the_inset_takes_the_emptiest_corner_and_refuses_bad_arguments(kick):
         assert counts[chosen] == min(counts.values())
     finally:
         viewer.inset(None)
+
+
+@pytest.mark.parametrize("name", ["baseball", "juggling", "kick", "passing", "soccer"])
+def test_every_scene_with_a_person_is_framed_as_the_demo_films_it(name):
+    """After its session, at mid-horizon and 1280x720, as ``python -m torchhoi demo`` frames the
+    movies (the camera fitted, the scene's inset): not blank, every ball's path inside the picture
+    and the people covering at least 5% of it (paddles: a prop rig, no person)."""
+    entry = SCENES[name]
+    editor = Editor(entry.build(), entry.horizon)
+    entry.script(editor)
+    viewer = viz.Viewer(editor, off_screen=True, window_size=(1280, 720), interactive=False, panel=False)
+    try:
+        viewer.refresh()
+        viewer.frame_camera()
+        viewer.inset(entry.inset)
+        report = viz.framing(viewer, 0.5 * (editor.scene.start_time + editor.t_end))
+    finally:
+        viewer.close()
+    assert report["not_blank"] and report["paths_inside"], report
+    assert report["body_fraction"] >= 0.05, report
