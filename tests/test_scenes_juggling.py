@@ -5,7 +5,8 @@ import torch
 
 from torchhoi.edit import Clearance, Editor
 from torchhoi.scenes import SCENES
-from torchhoi.scenes.juggling import cascade_plan, flight_windows
+from torchhoi.scenes.juggling import cascade_plan
+from torchhoi.scenes.juggling_session import flight_windows
 
 
 def per_ball(signature):

@@ -234,7 +234,8 @@ def _bench_jacrev_only(editor: Editor, drag, session_s: float, repeats: int, fd_
 
 
 def _cascade(throws: int = 10):
-    from torchhoi.scenes.juggling import author_cascade, three_ball_juggling
+    from torchhoi.scenes.juggling import three_ball_juggling
+    from torchhoi.scenes.juggling_session import author_cascade
 
     def build():
         return three_ball_juggling(throws=throws, release_separation=0.01)

@@ -10,7 +10,8 @@ import functools
 from typing import Callable, NamedTuple
 
 from .baseball import baseball, pitch_to_the_bat
-from .juggling import make_it_juggle, three_ball_juggling
+from .juggling import three_ball_juggling
+from .juggling_session import make_it_juggle
 from .kick import kick_higher, soccer_kick
 from .paddles import keep_juggling, three_paddles
 from .passing import make_them_pass, two_jugglers
