@@ -1,6 +1,7 @@
 """The three-ball juggling scene: crude input, then the scripted session makes it a cascade."""
 import itertools
 
+import pytest
 import torch
 
 from torchhoi.edit import Clearance, Editor
@@ -60,3 +61,14 @@ def test_crude_input_throws_nowhere_and_the_session_makes_a_cascade_with_a_saved
         # later edits, a pair may come a little closer: 0.179 m after the Newton-corrected session)
         assert gap.numel() == 0 or gap.min() > 0.17, (a, b)
     assert scene.flatten().numel() > 200
+
+
+def test_the_scene_module_still_answers_the_sessions_names():
+    import torchhoi.scenes.juggling as scene_module
+    import torchhoi.scenes.juggling_session as session
+
+    for name in session.__all__:  # (the session lived in the scene's module before)
+        assert getattr(scene_module, name) is getattr(session, name)
+    with pytest.raises(AttributeError, match="no attribute 'nosuch'"):
+        scene_module.nosuch
+    assert SCENES["juggling"].script is session.make_it_juggle
