@@ -72,3 +72,36 @@ def test_the_scene_module_still_answers_the_sessions_names():
     with pytest.raises(AttributeError, match="no attribute 'nosuch'"):
         scene_module.nosuch
     assert SCENES["juggling"].script is session.make_it_juggle
+
+
+_TWO_THREADS = """
+import json
+from torchhoi.edit import Editor, stay_natural
+from torchhoi.motion import naturalness
+from torchhoi.scenes import SCENES
+entry = SCENES["juggling"]
+editor = Editor(entry.build(), entry.horizon)
+stay_natural(editor)
+entry.script(editor)
+print(json.dumps({"residual": max(editor.residuals().values()),
+                  "naturalness": naturalness(editor.scene.characters["juggler"]).score}))
+"""
+
+
+@pytest.mark.slow
+def test_the_session_kept_inside_the_data_finishes_with_two_torch_threads():
+    """Two intra-op threads from the start (a fresh process: this suite runs on one) round
+    differently and move the session's path; with catches' arrivals kept 10 ms before them,
+    keep_apart's second round conflicted with catch 5's arrival and the session stopped."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from torchhoi.motion import DATA_RANGE
+
+    env = dict(os.environ, OMP_NUM_THREADS="2")
+    run = subprocess.run([sys.executable, "-c", _TWO_THREADS], env=env, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    assert result["residual"] <= 1e-8 and result["naturalness"] <= DATA_RANGE

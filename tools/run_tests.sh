@@ -9,7 +9,7 @@ bash tools/setup_env.sh test
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 .venv/bin/python -m pytest -m "not slow" "$@"
 # and the long runs: the property-based one (random scenes, edits and sessions: ~500 examples, ~4
-# min) and the sessions through the shipped prior (~10 min)
+# min), the sessions through the shipped prior (~10 min), juggling with two threads (~1 min)
 if [ "$#" -eq 0 ]; then
-    exec .venv/bin/python -m pytest -m slow tests/test_properties.py tests/test_sessions_through_the_prior.py
+    exec .venv/bin/python -m pytest -m slow
 fi

@@ -155,10 +155,21 @@ def _make_catch(editor, name: str, ball: str, catcher: str, *, until: float | No
     t_catch = landings[0].time.item()
     editor.add_grasp_at(name, ball, catcher, hold=(until - t_catch) if until is not None else _HOLD_TO_THE_END)
     editor.scene.freeze(f"grasps.{name}.timing")  # thrown again on the beat
-    # through a prior, the next throws' reach steps let a kept catch drift by up to ~16 ms (measured
-    # at throw 4 of the session kept inside the data): an arrival 10 ms before it then falls inside
-    # the hold, where its rows lose a rank; 30 ms keeps it outside
-    keep_catch(editor, name, ball, catcher, t_catch, before=0.03 if _priced_splines(editor.scene) else 0.01)
+    keep_catch(editor, name, ball, catcher, t_catch, before=_arrival_lead(editor))
+
+
+def _arrival_lead(editor) -> float:
+    """How long before a kept catch its arrival is kept (:func:`keep_catch`): 10 ms, or 30 ms
+    where the arms are slow (a character moved through a prior or kept inside the data by
+    :class:`~torchhoi.edit.WithinData` bounds). There the next throws' steps let a kept catch drift
+    by up to ~16 ms (throw 4 through the prior), an arrival 10 ms before it falls inside the hold,
+    where its rows lose a rank, and the session stops (so did the session kept inside the data,
+    with two torch threads, at keep_apart's second round against catch 5's arrival). The spline
+    session keeps 10 ms: at 30 ms two of its throws fall back onto the thrower first."""
+    from ..edit import WithinData
+
+    slow = _priced_splines(editor.scene) or any(isinstance(c, WithinData) for c in editor.constraints.values())
+    return 0.03 if slow else 0.01
 
 
 def keep_catch(editor, name: str, ball: str, catcher: str, t_catch: float, *, before: float = 0.01) -> None:
