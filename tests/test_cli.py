@@ -45,3 +45,18 @@ def test_render_command_lists_and_writes_png_and_gif(tmp_path, capsys):
     frames = iio.imread(tmp_path / "kick.gif", index=None)
     assert frames.shape[0] == 6  # the volley from its toss (0.6 s) to 1.9 s, at 4 fps
     assert main(["render", "nosuch", "--out", str(tmp_path)]) == 2
+
+
+def test_demo_and_render_take_one_torch_thread_unless_omp_num_threads_is_set():
+    import os
+    import subprocess
+    import sys
+
+    script = ("import torch; torch.set_num_threads(2); from torchhoi.cli import main; "
+              "main(['render', '--list']); print(torch.get_num_threads())")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    for extra, threads in (({}, "1"), ({"OMP_NUM_THREADS": "2"}, "2")):
+        run = subprocess.run([sys.executable, "-c", script], env={**env, **extra}, capture_output=True, text=True,
+                             timeout=300)
+        assert run.returncode == 0, run.stderr[-2000:]
+        assert run.stdout.strip().splitlines()[-1] == threads, extra

@@ -7,10 +7,14 @@ before/after GIFs, BVH, CSV and ``report.json``; ``render --list`` names the bui
 ``info [CLIP ...] [--scale S] [--tree]`` describes BVH clips (shipped names or paths): skeleton,
 DOF layout, rotation orders, frames and duration, units, and a few sanity numbers in metres (hip
 height, floor, how far the root travels). With no clip it describes every shipped clip.
+
+``demo`` and ``render`` run torch on one intra-op thread unless ``OMP_NUM_THREADS`` is set (their
+tensors are small: a second thread slows the sessions 1.6-3.5x on two cores).
 """
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 import torch
@@ -120,6 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     rend.add_argument("--height", type=int, default=480)
     args = parser.parse_args(argv)
 
+    if args.command in ("demo", "render") and "OMP_NUM_THREADS" not in os.environ:
+        # one intra-op thread unless asked otherwise: an edit step's tensors are small and a second
+        # thread costs more than it gives (the juggling session's step median 68-78 against 121-149
+        # ms with two on two cores; soccer's session through the prior 45 against 158 s)
+        torch.set_num_threads(1)
     if args.command == "render":
         return render(args)
     if args.command == "demo":
