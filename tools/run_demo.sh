@@ -6,7 +6,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/install_system_deps.sh
 bash tools/setup_env.sh viewer
-# one intra-op thread: an edit step's tensors are small, and a second thread costs more than it
-# gives (the juggling session's step median 121 against 68-78 ms here); the renderer keeps its own
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+# (the demo takes one intra-op thread unless OMP_NUM_THREADS is set: torchhoi/cli.py)
 exec .venv/bin/python -m torchhoi demo --out "${1:-out}"

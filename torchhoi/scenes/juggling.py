@@ -162,14 +162,11 @@ def three_ball_juggling(*, throws: int = 6, knot_spacing: int = 12, release_sepa
     return scene
 
 
-#: the scripted session's functions, in :mod:`torchhoi.scenes.juggling_session` (this module's
-#: names for them before it was split out)
-_SESSION = ("make_it_juggle", "author_cascade", "keep_catch", "keep_apart", "flight_windows", "save_with_a_lean")
-
-
 def __getattr__(name: str):
-    if name in _SESSION:
-        from . import juggling_session
+    """The scripted session's names (this module's before :mod:`torchhoi.scenes.juggling_session`
+    was split out of it)."""
+    from . import juggling_session
 
+    if name in juggling_session.__all__:
         return getattr(juggling_session, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -124,9 +124,9 @@ def _reached(shaped: list, pin) -> bool:
 def _priced_splines(scene) -> dict[str, float]:
     """The spline groups of characters moved through a prior (``characters.<c>.motion`` beside a
     ``characters.<c>.prior`` group) and their weights."""
-    groups = scene.groups()
-    return {g[: -len("prior")] + "motion": scene.weight(g[: -len("prior")] + "motion") for g in groups
-            if g.startswith("characters.") and g.endswith(".prior") and g[: -len("prior")] + "motion" in groups}
+    groups = set(scene.groups())
+    splines = (g.removesuffix("prior") + "motion" for g in groups if g.startswith("characters.") and g.endswith(".prior"))
+    return {g: scene.weight(g) for g in splines if g in groups}
 
 
 @contextmanager
@@ -269,12 +269,11 @@ def keep_apart(editor, *, distance: float = 0.2, window: float = 0.15, samples: 
             break
         # through a prior kept inside the data, the codes alone move the arms in steps of 1/64 that
         # let the lean's catch drift off (its keep 0.03 s, then refused at a clearance of 0.107 m);
-        # with the spline at the codes' cost, the bounds still holding, it solves in ~25 steps
-        if _priced_splines(scene):
-            with _splines_at_the_codes_cost(scene):
-                reports += solve(editor, "keep the balls apart", max_steps=3 * max_steps)
-        else:
-            reports += solve(editor, "keep the balls apart", max_steps=max_steps)
+        # with the spline at the codes' cost, the bounds still holding, it solves in ~25 steps (for
+        # a spline character the context changes nothing)
+        steps = 3 * max_steps if _priced_splines(scene) else max_steps
+        with _splines_at_the_codes_cost(scene):
+            reports += solve(editor, "keep the balls apart", max_steps=steps)
     for a, b in itertools.combinations(scene.balls, 2):
         scene.allow_pair(a, b)
     return reports
