@@ -93,9 +93,9 @@ def test_slider_and_keys(viewer):
     rep = viewer.slider.GetRepresentation()
     rep.SetValue(0.63)
     viewer.slider.InvokeEvent("InteractionEvent")
-    assert viewer.time == pytest.approx(0.63)
+    assert viewer.time == pytest.approx(38 / 60)  # the frame nearest 0.63 (60 frames a second from 0)
     press(viewer, "p")  # pin the selected ball here
-    assert any(n.startswith("pin:ball@0.63") for n in viewer.editor.constraints)
+    assert any(n.startswith("pin:ball@0.6333") for n in viewer.editor.constraints)
     viewer.set_time(0.0)
     press(viewer, "c")  # keep its next contact with the paddle
     assert any(n.startswith("keep:ball/paddle#0") for n in viewer.editor.constraints)
@@ -107,7 +107,7 @@ def test_slider_and_keys(viewer):
     press(viewer, "r")
     assert torch.equal(viewer.scene.flatten(), edited)
     panel = viewer.panel.GetInput()
-    assert "pin:ball@0.63" in panel and "last step" in panel
+    assert "pin:ball@0.6333" in panel and "last step" in panel
 
 
 def test_png_and_gif_export(viewer, tmp_path):

@@ -7,7 +7,9 @@ Keys per scene: ``drag_to_frame_ms`` (median over the drags), ``step_ms`` (the e
 it), ``refresh_ms`` (the rest of ``drag_ball``), ``render_ms``, ``accepted`` (steps the editor
 took), ``window``; then ``redraw_fps`` (scrubbing time over the horizon: pose and render, at
 ``redraw_window``, 1280x720 by default), ``redraw_fps_sticks`` (the same with stick bodies and no
-ghost, side by side), ``n_actors``.
+ghost, side by side), ``n_actors``. The scrub steps through the viewer's frames (its slider's
+steps: one batched evaluation after an edit, then a lookup a frame, :mod:`torchhoi.viz.frames`);
+``redraw_fps_between_frames`` scrubs times halfway between them, each evaluated alone.
 
 The drags move the ball's target by ``spacing`` m a drag, up and down in turn around its place
 at ``time`` (a hand on a mouse moving a handle a little, released each time), on the scene as
@@ -63,13 +65,18 @@ def bench_viewer(name: str = "juggling", *, drags: int = 12, at: float = 0.6, sp
                         interactive=False, body=style, ghost=ghost)
         try:
             viewer.render()
-            redraw[style] = (viewer.frames_per_second(redraw_frames), len(viewer.plotter.actors))
+            between = None
+            if "on_frames" in inspect.signature(viewer.frames_per_second).parameters:  # (a version with frames)
+                between = viewer.frames_per_second(redraw_frames, on_frames=False)
+            redraw[style] = (viewer.frames_per_second(redraw_frames), len(viewer.plotter.actors), between)
         finally:
             viewer.close()
     return {"scene": name, "ball": ball, "time": at, "drags": drags, "window": list(window),
             "redraw_window": list(redraw_window),
             "redraw_fps": round(redraw["shaded"][0], 1) if redraw else None,
             "redraw_fps_sticks": round(redraw["sticks"][0], 1) if redraw else None,
+            "redraw_fps_between_frames": (round(redraw["shaded"][2], 1)
+                                          if redraw and redraw["shaded"][2] is not None else None),
             "n_actors": redraw["shaded"][1] if redraw else None,
             "drag_to_frame_ms": median("total"), "step_ms": median("step"), "refresh_ms": median("refresh"),
             "render_ms": median("render"), "accepted": sum(r["accepted"] for r in rows),

@@ -206,10 +206,9 @@ class _CameraControl:
         horizon, every ball's whole path and the ghost's; paths beyond 60 m of the characters, a
         ball thrown off to nowhere, left out), each character's joints and end sites at
         ``n_poses`` times ``(n_poses, J, 3)``, and the :class:`FramingSamples` at those times."""
-        start, end = self.scene.start_time, self.editor.t_end
-        n = next(iter(self.trail_meshes.values())).n_points if self.trail_meshes else n_poses
-        index = np.unique(np.round(np.linspace(0, n - 1, n_poses)).astype(int))  # trail samples
-        times = torch.linspace(start, end, n, dtype=torch.float64)[torch.as_tensor(index)]
+        n = self.frame_times.size  # (the trails' samples)
+        index = np.unique(np.round(np.linspace(0, n - 1, n_poses)).astype(int))
+        times = torch.as_tensor(self.frame_times[index], dtype=torch.float64)
         bodies, bones = [], []
         with torch.no_grad():
             for motion in self.scene.characters.values():

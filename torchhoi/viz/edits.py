@@ -27,7 +27,7 @@ class _ViewerEdits:
         """The time slider, a handle per ball and per collider, and the keys."""
         p = self.plotter
         start, end = self.scene.start_time, self.editor.t_end
-        self.slider = p.add_slider_widget(self.set_time, [start, end], value=self.time, title="time (s)",
+        self.slider = p.add_slider_widget(self.scrub, [start, end], value=self.time, title="time (s)",
                                           pointa=(0.25, 0.08), pointb=(0.95, 0.08), style="modern",
                                           interaction_event="always")
         self.handles = {}
@@ -58,7 +58,7 @@ class _ViewerEdits:
     def _tick(self, _step) -> None:
         if self.playing:
             t = self.time + 1 / 30
-            self.set_time(self.scene.start_time if t > self.editor.t_end else t)
+            self.scrub(self.scene.start_time if t > self.editor.t_end + 1e-9 else t)
             self.plotter.render()
 
     def drag_ball(self, ball: str, target: Tensor | Sequence[float]) -> None:

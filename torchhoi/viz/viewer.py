@@ -32,6 +32,7 @@ from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 from ..edit import Editor  # noqa: E402
 from ..rotations import quat_to_matrix  # noqa: E402
 from .body import BodyMesh, StickMesh  # noqa: E402
+from .frames import Frames, Poses, frame_times, poses_at  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
 from .camera import _CameraControl  # noqa: E402
 from .inset import _Inset  # noqa: E402
@@ -60,6 +61,19 @@ def _light(plotter: pv.Plotter) -> None:
     plotter.add_light(pv.Light(position=(1.0, 1.5, 1.0), focal_point=(0.0, 0.0, 0.0), light_type="camera light",
                                intensity=0.8))
     plotter.add_light(pv.Light(light_type="headlight", intensity=0.45))
+
+
+def _one(poses: Poses, k: int) -> Poses:
+    """The ``k``-th of ``T`` poses."""
+    return Poses(poses.positions[k], poses.rotations[k], poses.bones[k])
+
+
+def _pose_figure(figure: BodyMesh | StickMesh, pose: Poses) -> None:
+    """Move a shaded body or a stick figure to one pose."""
+    if isinstance(figure, BodyMesh):
+        figure.pose(pose.positions, pose.rotations)
+    else:
+        figure.mesh.points[:] = pose.bones
 
 
 class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
@@ -129,6 +143,9 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         self.ghost_trails: dict[str, pv.PolyData] = {}
         self.collider_meshes: dict[str, dict[str, tuple[pv.PolyData, object]]] = {}
         self._trajectory = None
+        self.frame_times = frame_times(self.scene.start_time, self.editor.t_end, self.trajectory_fps)
+        self._frames: Frames | None = None  # what each frame shows since the last edit (made by refresh)
+        self._ghost_frames: dict[str, Poses] | None = None  # the ghosts' poses at the frame times (made once)
         self._reserved_bottom = 0.16 if interactive else 0.0  # the picture's share under the time slider
         self._reserved_side = 0.0  # the picture's share beside the action kept for an inset (+ right, - left)
         self.contact_times = bool(contact_times)
@@ -154,7 +171,6 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         # as a full-window pass before anything else, 6 ms a 1280x720 frame on llvmpipe (29-32
         # against 34-36 fps scrubbing the juggling scene, side by side)
         p.set_background("#eef2f6")
-        start, end = self.scene.start_time, self.editor.t_end
         for name, plane in self.scene.planes.items():  # sized and placed by frame_camera
             mesh = plane_patch(plane.unit_normal().detach().numpy(), 0.0, np.zeros(3), 1.0)
             self.bone_meshes[f"plane:{name}"] = mesh
@@ -176,9 +192,9 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
             self.trail_meshes[name] = trail
             p.add_mesh(trail, color=colour, line_width=2, name=f"trail:{name}")
         if ghost and self.scene.balls:  # the balls' paths as they are now, kept as they are
-            n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
+            n = self.frame_times.size
             with torch.no_grad():
-                paths = self.editor.ball_paths(torch.linspace(start, end, n, dtype=D))
+                paths = self.editor.ball_paths(torch.as_tensor(self.frame_times, dtype=D))
             for name, path in paths.items():
                 mesh = pv.PolyData(path.numpy(), lines=np.concatenate([[n], np.arange(n)]))
                 self.ghost_trails[name] = mesh
@@ -216,8 +232,9 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
             if self.body_style == "shaded" and human:
                 shown.SetVisibility(False)
                 self.bodies[name] = BodyMesh(skeleton)
+                # back faces culled (closed parts, seen from outside): 2.4 of 18 ms a 1280x720 frame
                 body = p.add_mesh(self.bodies[name].mesh, color="#7f95b5", smooth_shading=True, specular=0.25,
-                                  name=f"body:{name}")
+                                  culling="back", name=f"body:{name}")
                 # its shadow from a coarser body, posed too: the flattened 4010-vertex body's
                 # overlapping layers cost ~3 ms a 1280x720 frame on llvmpipe, this one's 578 ~0.5
                 self._shadow_bodies[name] = BodyMesh(skeleton, resolution=4)
@@ -288,13 +305,15 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         self._residuals = self.editor.residuals() if self.editor.constraints else {}
         self.story = self.editor.story()
         start, end = self.scene.start_time, self.editor.t_end
-        n = max(2, int(round((end - start) * self.trajectory_fps)) + 1)
+        self.frame_times = frame_times(start, end, self.trajectory_fps)
+        n = self.frame_times.size
         events = [e for e in self.story.detected if e.kind != "rest"]
         self.time = float(min(max(self.time, start), end))
-        # the trails, the contacts and the balls now, in one evaluation
-        t = torch.cat([torch.linspace(start, end, n, dtype=D), torch.tensor([e.time for e in events] + [self.time],
-                                                                            dtype=D)])
+        # the trails (the balls at every frame time), the contacts and the balls now, in one evaluation
+        t = torch.cat([torch.as_tensor(self.frame_times, dtype=D),
+                       torch.tensor([e.time for e in events] + [self.time], dtype=D)])
         paths = {b: x.numpy() for b, x in self.editor.ball_paths(t).items()}
+        self._frames = Frames(self.frame_times, {b: x[:n] for b, x in paths.items()}, self.scene.flatten())
         for name, trail in self.trail_meshes.items():
             pts = paths[name][:n]
             if trail.n_points != n:
@@ -314,48 +333,62 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
             self._trajectory = self.editor.trajectory()
         return self._trajectory
 
-    def _poses(self, t: Tensor) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Joint and end-site positions per character and collider points per collider at ``t``
-        (one forward-kinematics pass per character, the colliders' points read off its frames);
-        the shaded bodies and ghosts are posed on the way."""
-        bones, centres = {}, {}
-        for name, motion in self.scene.characters.items():
-            frames = motion.kinematics(t, with_velocity=False)
-            bones[name] = torch.cat([frames.positions, frames.end_site_positions]).numpy()
-            if name in self.bodies:
-                self.bodies[name].pose(frames.positions.numpy(), frames.rotations.numpy())
-                self._shadow_bodies[name].pose(frames.positions.numpy(), frames.rotations.numpy())
-            if name in self.ghosts and self._ghosts_at.get(name) != self.time:  # (an edit leaves the ghost as it was)
-                figure, before = self.ghosts[name]
-                figure.pose_frames(before.kinematics(t, with_velocity=False))
-                self._ghosts_at[name] = self.time
-            for cname, collider in self.scene.colliders.items():
-                if collider.points[0].motion is motion:  # a collider's points ride on one motion
-                    joints = [p.joint for p in collider.points]
-                    offsets = torch.stack([p.offset for p in collider.points]).to(frames.positions.dtype)
-                    centres[cname] = frames.points(joints, offsets)[0].numpy()
-        return bones, centres
+    def _ghost_poses(self, k: int | None, t: Tensor) -> dict[str, Poses]:
+        """The ghosts' poses (the motions as the viewer found them) at frame ``k`` (from their
+        poses at every frame time, made once) or, off the frames, at ``t``."""
+        before = {name: motion for name, (_, motion) in self.ghosts.items()}
+        if k is None:
+            return {name: _one(pose, 0) for name, pose in poses_at(before, {}, t.reshape(1))[0].items()}
+        if self._ghost_frames is None or next(iter(self._ghost_frames.values())).positions.shape[0] != self.frame_times.size:
+            self._ghost_frames = poses_at(before, {}, torch.as_tensor(self.frame_times, dtype=D))[0]
+        return {name: _one(pose, k) for name, pose in self._ghost_frames.items()}
 
-    def _orientations(self, t: Tensor) -> dict[str, np.ndarray]:
-        """The balls' rotation matrices at ``t`` where the exact trajectory is at hand (made for a
-        movie, a pin or a contact since the last edit; a drag does not wait for one): the spin
-        markers show them, and hide otherwise."""
+    def _orientations(self, k: int | None, t: Tensor) -> dict[str, np.ndarray]:
+        """The balls' rotation matrices at frame ``k`` (or, off the frames, at ``t``) where the
+        exact trajectory is at hand (made for a movie, a pin or a contact since the last edit; a
+        drag does not wait for one): the spin markers show them, and hide otherwise."""
         if not self.spin_markers or self._trajectory is None:
             return {}
+        if k is not None:
+            return {b: R[k] for b, R in self._frames.spins(self._trajectory).items()}
         with torch.no_grad():
             states = self._trajectory.states(t.reshape(1), detached=True)
         return {b: quat_to_matrix(s.orientation[0]).numpy() for b, s in states.items()}
 
+    def scrub(self, t: float) -> None:
+        """Show the frame nearest ``t`` (the time slider and playback step through the frames:
+        :mod:`~torchhoi.viz.frames`)."""
+        self.set_time(float(self.frame_times[int(np.argmin(np.abs(self.frame_times - t)))]))
+
     def set_time(self, t: float, balls: dict[str, np.ndarray] | None = None) -> None:
-        """Show the scene at time ``t`` (the slider calls this); ``balls``: their positions then,
-        where the caller has them already."""
+        """Show the scene at time ``t``; ``balls``: their positions then, where the caller has
+        them already. At a frame time (:attr:`frame_times`) everything is read from the frames'
+        batched evaluation (:class:`~torchhoi.viz.frames.Frames`), elsewhere evaluated at ``t``."""
         self.time = float(min(max(t, self.scene.start_time), self.editor.t_end))
+        k = self._frames.index(self.time, self.scene.flatten()) if balls is None and self._frames is not None else None
+        if k is not None:
+            self.time = float(self._frames.times[k])
         tt = torch.tensor(self.time, dtype=D)
-        with torch.no_grad():
+        if k is not None:
+            balls = {name: x[k] for name, x in self._frames.balls.items()}
+            poses, points = self._frames.poses(self.scene.characters, self.scene.colliders)
+            poses, centres = {n: _one(p, k) for n, p in poses.items()}, {n: x[k] for n, x in points.items()}
+        else:
             if balls is None:
-                balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
-            bones, centres = self._poses(tt)
-        spin = self._orientations(tt)
+                with torch.no_grad():
+                    balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
+            poses, points = poses_at(self.scene.characters, self.scene.colliders, tt.reshape(1))
+            poses, centres = {n: _one(p, 0) for n, p in poses.items()}, {n: x[0] for n, x in points.items()}
+        for name, pose in poses.items():  # the shaded bodies (and their shadows') on the joints' frames
+            if name in self.bodies:
+                self.bodies[name].pose(pose.positions, pose.rotations)
+                self._shadow_bodies[name].pose(pose.positions, pose.rotations)
+        if self.ghosts and any(self._ghosts_at.get(name) != self.time for name in self.ghosts):  # (an edit leaves them)
+            for name, pose in self._ghost_poses(k, tt).items():
+                _pose_figure(self.ghosts[name][0], pose)
+                self._ghosts_at[name] = self.time
+        bones = {name: pose.bones for name, pose in poses.items()}
+        spin = self._orientations(k, tt)
         for name, actor in self.ball_actors.items():
             actor.user_matrix = transform(balls[name])
             marker = self.spin_actors[name]
@@ -423,11 +456,18 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         """Close the window and release the renderer."""
         self.plotter.close()
 
-    def frames_per_second(self, n: int = 30) -> float:
-        """Redraw rate while scrubbing time (pose update + render), measured over ``n`` frames."""
-        times = np.linspace(self.scene.start_time, self.editor.t_end, n)
+    def frames_per_second(self, n: int = 30, *, on_frames: bool = True) -> float:
+        """Redraw rate while scrubbing time (pose update + render), measured over ``n`` times
+        spread over the horizon: frame times, as the slider steps (``on_frames``; the first
+        frame after an edit evaluates them all), or times between them (each evaluated alone)."""
+        start, end = self.scene.start_time, self.editor.t_end
+        if on_frames:
+            times = self.frame_times[np.unique(np.round(np.linspace(0, self.frame_times.size - 1, n)).astype(int))]
+        else:  # (halfway between frames)
+            times = np.linspace(start, end, n) + 0.5 / self.trajectory_fps
+            times = np.minimum(times, end - 0.25 / self.trajectory_fps)
         t0 = time.perf_counter()
         for t in times:
             self.set_time(float(t))
             self.plotter.render()
-        return n / (time.perf_counter() - t0)
+        return len(times) / (time.perf_counter() - t0)

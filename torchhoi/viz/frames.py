@@ -1,0 +1,112 @@
+"""The viewer's frames: the display's time grid, and the poses at its times from one batched pass.
+
+The viewer draws the scene at the frame times ``t_k = start + k / fps`` (``fps``: the viewer's
+``trajectory_fps``, 60 by default) and at the horizon's end: the trails' samples, the time
+slider's steps, a movie's frames at any rate dividing ``fps``. What a frame shows at ``t_k`` is
+read from :class:`Frames`, which evaluates every frame time at once the first time a frame is
+asked for after an edit: one forward-kinematics pass per character over all ``T`` times (the
+juggler's 198 frames: ~8 ms, against ~1.7 ms for one time alone), the balls' positions from the
+evaluation that drew the trails, each collider's points off its character's frames. Scrubbing then
+costs a lookup a frame instead of ~9 ms of single-time torch calls (``set_time`` at a time off the
+grid still evaluates that time exactly, as before). The values are the same functions' (the
+motions' ``kinematics``, the editor's ``ball_paths``), batched: equal to the single-time ones to
+rounding.
+
+Symbols: ``T`` frame times, ``J`` joints, ``E`` end sites, ``k`` points of a collider.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+__all__ = ["Frames", "Poses", "frame_times", "poses_at"]
+
+#: s: a time this close to a frame time is that frame
+_SAME_TIME = 1e-9
+
+
+def frame_times(start: float, end: float, fps: float) -> np.ndarray:
+    """``start + k / fps`` for ``k = 0, 1, ...`` up to ``end``, and ``end`` itself (at least two
+    times: a trail is a polyline)."""
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps!r}")
+    n = int(np.floor((end - start) * fps + 1e-6))
+    times = start + np.arange(n + 1) / fps
+    if end - times[-1] > _SAME_TIME or times.size < 2:
+        times = np.append(times, end)
+    return times
+
+
+class Poses(NamedTuple):
+    """One character's pose at ``T`` times (NumPy): joint ``positions (T, J, 3)``, ``rotations
+    (T, J, 3, 3)``, and ``bones (T, J + E, 3)`` (joints then end sites: a stick figure's points)."""
+
+    positions: np.ndarray
+    rotations: np.ndarray
+    bones: np.ndarray
+
+
+def poses_at(characters: dict, colliders: dict, times: torch.Tensor) -> tuple[dict[str, Poses], dict[str, np.ndarray]]:
+    """Every character's :class:`Poses` at ``times (T,)`` (one kinematics pass each) and the
+    points ``(T, k, 3)`` of every collider riding on one of them, read off its frames."""
+    poses, points = {}, {}
+    with torch.no_grad():
+        for name, motion in characters.items():
+            frames = motion.kinematics(times, with_velocity=False)
+            poses[name] = Poses(frames.positions.numpy(), frames.rotations.numpy(),
+                                torch.cat([frames.positions, frames.end_site_positions], -2).numpy())
+            for cname, collider in colliders.items():
+                if collider.points[0].motion is motion:  # a collider's points ride on one motion
+                    joints = [p.joint for p in collider.points]
+                    offsets = torch.stack([p.offset for p in collider.points]).to(frames.positions.dtype)
+                    points[cname] = frames.points(joints, offsets)[0].numpy()
+    return poses, points
+
+
+class Frames:
+    """What the viewer draws at each of its frame ``times (T,)`` since the last edit: the balls'
+    positions (given: the trails' samples), and, made on first use, every character's
+    :class:`Poses` and collider points (:func:`poses_at`) and the balls' rotations (where the exact
+    trajectory is at hand: the spin markers). ``parameters``: the scene's parameters they were
+    made at; :meth:`index` finds no frame once they changed (an edit not yet refreshed)."""
+
+    def __init__(self, times: np.ndarray, balls: dict[str, np.ndarray], parameters: torch.Tensor) -> None:
+        self.times = np.asarray(times, dtype=np.float64)
+        self.balls = balls
+        self.parameters = parameters.detach().clone()
+        self._poses: tuple[dict[str, Poses], dict[str, np.ndarray]] | None = None
+        self._spins: dict[str, np.ndarray] | None = None
+
+    def index(self, t: float, parameters: torch.Tensor | None = None) -> int | None:
+        """The frame at time ``t`` (None: ``t`` is not a frame time, or the scene's ``parameters``
+        are no longer the frames')."""
+        k = int(np.clip(np.searchsorted(self.times, t), 1, self.times.size - 1))
+        k = k - 1 if abs(self.times[k - 1] - t) <= abs(self.times[k] - t) else k
+        if abs(self.times[k] - t) > _SAME_TIME:
+            return None
+        if parameters is not None and not torch.equal(parameters, self.parameters):
+            return None
+        return k
+
+    def nearest(self, t: float) -> float:
+        """The frame time nearest ``t``."""
+        return float(self.times[int(np.argmin(np.abs(self.times - t)))])
+
+    def poses(self, characters: dict, colliders: dict) -> tuple[dict[str, Poses], dict[str, np.ndarray]]:
+        """Every character's :class:`Poses` and collider's points at the frame times (made once)."""
+        if self._poses is None:
+            self._poses = poses_at(characters, colliders, torch.as_tensor(self.times, dtype=torch.float64))
+        return self._poses
+
+    def spins(self, trajectory) -> dict[str, np.ndarray]:
+        """Each ball's rotation matrices ``(T, 3, 3)`` at the frame times along ``trajectory``
+        (made once)."""
+        if self._spins is None:
+            from ..rotations import quat_to_matrix
+
+            with torch.no_grad():
+                states = trajectory.states(torch.as_tensor(self.times, dtype=torch.float64), detached=True)
+            self._spins = {b: quat_to_matrix(s.orientation).numpy() for b, s in states.items()}
+        return self._spins
