@@ -9,7 +9,7 @@ import torchhoi.viz as viz
 import torchhoi.viz.viewer as viewer_module
 from torchhoi.edit import Editor
 from torchhoi.rotations import quat_to_matrix
-from torchhoi.viz.frames import frame_times
+from torchhoi.viz.frames import CHUNK, frame_times
 
 D = torch.float64
 
@@ -69,8 +69,14 @@ def test_a_frame_shows_what_the_scene_is_then_from_one_batched_pass(kick, monkey
             np.testing.assert_allclose(got[0][b], want[0][b], atol=1e-12)
         np.testing.assert_allclose(got[1], want[1], atol=1e-9)  # every vertex of the shaded body
         np.testing.assert_allclose(got[2], want[2], atol=1e-12)  # the kicking foot's collider
-    # the character (and, once, the ghost) evaluated at every frame time in one pass each, nothing one by one
-    assert calls and all(n == times.size for n in calls) and len(calls) <= 2
+    # the character (and the ghost) evaluated a chunk of frames at a time, nothing one by one
+    chunks = {min(CHUNK, times.size - c * CHUNK) for c in range(-(-times.size // CHUNK))}
+    assert calls and all(n in chunks for n in calls)
+    evaluated = len(calls)
+    for k in (2, times.size // 3 + 1, times.size - 2):  # frames of the chunks evaluated
+        kick.set_time(float(times[k]))
+        np.testing.assert_allclose(shown(kick)[1], exact(kick, float(times[k]))[1], atol=1e-9)
+    assert len(calls) == evaluated
 
 
 def test_a_time_between_frames_is_evaluated_alone(kick):

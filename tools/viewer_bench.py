@@ -8,7 +8,7 @@ it), ``refresh_ms`` (the rest of ``drag_ball``), ``render_ms``, ``accepted`` (st
 took), ``window``; then ``redraw_fps`` (scrubbing time over the horizon: pose and render, at
 ``redraw_window``, 1280x720 by default), ``redraw_fps_sticks`` (the same with stick bodies and no
 ghost, side by side), ``n_actors``. The scrub steps through the viewer's frames (its slider's
-steps: one batched evaluation after an edit, then a lookup a frame, :mod:`torchhoi.viz.frames`);
+steps: one batched evaluation per 120-frame chunk after an edit, then a lookup a frame, :mod:`torchhoi.viz.frames`);
 ``redraw_fps_between_frames`` scrubs times halfway between them, each evaluated alone.
 
 The drags move the ball's target by ``spacing`` m a drag, up and down in turn around its place

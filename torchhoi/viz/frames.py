@@ -3,11 +3,11 @@
 The viewer draws the scene at the frame times ``t_k = start + k / fps`` (``fps``: the viewer's
 ``trajectory_fps``, 60 by default) and at the horizon's end: the trails' samples, the time
 slider's steps, a movie's frames at any rate dividing ``fps``. What a frame shows at ``t_k`` is
-read from :class:`Frames`, which evaluates every frame time at once the first time a frame is
-asked for after an edit: one forward-kinematics pass per character over all ``T`` times (the
-juggler's 198 frames: ~8 ms, against ~1.7 ms for one time alone), the balls' positions from the
-evaluation that drew the trails, each collider's points off its character's frames. Scrubbing then
-costs a lookup a frame instead of ~9 ms of single-time torch calls (``set_time`` at a time off the
+read from :class:`Frames`, which evaluates a chunk of frame times at once the first time one of
+them is asked for after an edit: one forward-kinematics pass per character over the chunk (the
+juggler's 198 frames in one pass: ~8 ms, against ~1.7 ms for one time alone), the balls' positions
+from the evaluation that drew the trails, each collider's points off its character's frames.
+Scrubbing then costs a lookup a frame instead of ~9 ms of single-time torch calls (``set_time`` at a time off the
 grid still evaluates that time exactly, as before). The values are the same functions' (the
 motions' ``kinematics``, the editor's ``ball_paths``), batched: equal to the single-time ones to
 rounding.
@@ -21,10 +21,12 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-__all__ = ["Frames", "Poses", "frame_times", "poses_at"]
+__all__ = ["CHUNK", "Frames", "Poses", "frame_times", "poses_at"]
 
 #: s: a time this close to a frame time is that frame
 _SAME_TIME = 1e-9
+#: frames evaluated together (2 s at 60 fps: the juggler's 120 poses ~6 ms in one pass)
+CHUNK = 120
 
 
 def frame_times(start: float, end: float, fps: float) -> np.ndarray:
@@ -67,17 +69,19 @@ def poses_at(characters: dict, colliders: dict, times: torch.Tensor) -> tuple[di
 
 class Frames:
     """What the viewer draws at each of its frame ``times (T,)`` since the last edit: the balls'
-    positions (given: the trails' samples), and, made on first use, every character's
-    :class:`Poses` and collider points (:func:`poses_at`) and the balls' rotations (where the exact
-    trajectory is at hand: the spin markers). ``parameters``: the scene's parameters they were
-    made at; :meth:`index` finds no frame once they changed (an edit not yet refreshed)."""
+    positions (given: the trails' samples), and, made on first use for a chunk of
+    :data:`CHUNK` frames around the one asked for, every character's :class:`Poses` and collider
+    points (:func:`poses_at`) and the balls' rotations (where the exact trajectory is at hand: the
+    spin markers); a long clip costs the chunks scrubbed through, not the whole horizon at once.
+    ``parameters``: the scene's parameters they were made at; :meth:`index` finds no frame once
+    they changed (an edit not yet refreshed)."""
 
-    def __init__(self, times: np.ndarray, balls: dict[str, np.ndarray], parameters: torch.Tensor) -> None:
+    def __init__(self, times: np.ndarray, balls: dict[str, np.ndarray], parameters: torch.Tensor | None) -> None:
         self.times = np.asarray(times, dtype=np.float64)
         self.balls = balls
-        self.parameters = parameters.detach().clone()
-        self._poses: tuple[dict[str, Poses], dict[str, np.ndarray]] | None = None
-        self._spins: dict[str, np.ndarray] | None = None
+        self.parameters = None if parameters is None else parameters.detach().clone()
+        self._poses: dict[int, tuple[dict[str, Poses], dict[str, np.ndarray]]] = {}
+        self._spins: dict[int, dict[str, np.ndarray]] = {}
 
     def index(self, t: float, parameters: torch.Tensor | None = None) -> int | None:
         """The frame at time ``t`` (None: ``t`` is not a frame time, or the scene's ``parameters``
@@ -86,27 +90,33 @@ class Frames:
         k = k - 1 if abs(self.times[k - 1] - t) <= abs(self.times[k] - t) else k
         if abs(self.times[k] - t) > _SAME_TIME:
             return None
-        if parameters is not None and not torch.equal(parameters, self.parameters):
+        if parameters is not None and self.parameters is not None and not torch.equal(parameters, self.parameters):
             return None
         return k
 
-    def nearest(self, t: float) -> float:
-        """The frame time nearest ``t``."""
-        return float(self.times[int(np.argmin(np.abs(self.times - t)))])
+    def _chunk(self, k: int) -> tuple[int, torch.Tensor]:
+        c = k // CHUNK
+        return c, torch.as_tensor(self.times[c * CHUNK: (c + 1) * CHUNK], dtype=torch.float64)
 
-    def poses(self, characters: dict, colliders: dict) -> tuple[dict[str, Poses], dict[str, np.ndarray]]:
-        """Every character's :class:`Poses` and collider's points at the frame times (made once)."""
-        if self._poses is None:
-            self._poses = poses_at(characters, colliders, torch.as_tensor(self.times, dtype=torch.float64))
-        return self._poses
+    def poses(self, k: int, characters: dict, colliders: dict) -> tuple[dict[str, Poses], dict[str, np.ndarray]]:
+        """Every character's :class:`Poses` (of one pose) and collider's points ``(k, 3)`` at
+        frame ``k`` (its chunk's evaluated once)."""
+        c, times = self._chunk(k)
+        if c not in self._poses:
+            self._poses[c] = poses_at(characters, colliders, times)
+        poses, points = self._poses[c]
+        j = k - c * CHUNK
+        return ({n: Poses(p.positions[j], p.rotations[j], p.bones[j]) for n, p in poses.items()},
+                {n: x[j] for n, x in points.items()})
 
-    def spins(self, trajectory) -> dict[str, np.ndarray]:
-        """Each ball's rotation matrices ``(T, 3, 3)`` at the frame times along ``trajectory``
-        (made once)."""
-        if self._spins is None:
+    def spins(self, k: int, trajectory) -> dict[str, np.ndarray]:
+        """Each ball's rotation matrix ``(3, 3)`` at frame ``k`` along ``trajectory`` (its
+        chunk's evaluated once)."""
+        c, times = self._chunk(k)
+        if c not in self._spins:
             from ..rotations import quat_to_matrix
 
             with torch.no_grad():
-                states = trajectory.states(torch.as_tensor(self.times, dtype=torch.float64), detached=True)
-            self._spins = {b: quat_to_matrix(s.orientation).numpy() for b, s in states.items()}
-        return self._spins
+                states = trajectory.states(times, detached=True)
+            self._spins[c] = {b: quat_to_matrix(s.orientation).numpy() for b, s in states.items()}
+        return {b: R[k - c * CHUNK] for b, R in self._spins[c].items()}

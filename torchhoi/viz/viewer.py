@@ -145,7 +145,7 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         self._trajectory = None
         self.frame_times = frame_times(self.scene.start_time, self.editor.t_end, self.trajectory_fps)
         self._frames: Frames | None = None  # what each frame shows since the last edit (made by refresh)
-        self._ghost_frames: dict[str, Poses] | None = None  # the ghosts' poses at the frame times (made once)
+        self._ghost_frames: Frames | None = None  # the ghosts' poses at the frame times (made once)
         self._reserved_bottom = 0.16 if interactive else 0.0  # the picture's share under the time slider
         self._reserved_side = 0.0  # the picture's share beside the action kept for an inset (+ right, - left)
         self.contact_times = bool(contact_times)
@@ -334,14 +334,14 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         return self._trajectory
 
     def _ghost_poses(self, k: int | None, t: Tensor) -> dict[str, Poses]:
-        """The ghosts' poses (the motions as the viewer found them) at frame ``k`` (from their
-        poses at every frame time, made once) or, off the frames, at ``t``."""
+        """The ghosts' poses (the motions as the viewer found them) at frame ``k`` or, off the
+        frames, at ``t``."""
         before = {name: motion for name, (_, motion) in self.ghosts.items()}
         if k is None:
             return {name: _one(pose, 0) for name, pose in poses_at(before, {}, t.reshape(1))[0].items()}
-        if self._ghost_frames is None or next(iter(self._ghost_frames.values())).positions.shape[0] != self.frame_times.size:
-            self._ghost_frames = poses_at(before, {}, torch.as_tensor(self.frame_times, dtype=D))[0]
-        return {name: _one(pose, k) for name, pose in self._ghost_frames.items()}
+        if self._ghost_frames is None or not np.array_equal(self._ghost_frames.times, self.frame_times):
+            self._ghost_frames = Frames(self.frame_times, {}, None)  # (kept across edits: the ghosts stay)
+        return self._ghost_frames.poses(k, before, {})[0]
 
     def _orientations(self, k: int | None, t: Tensor) -> dict[str, np.ndarray]:
         """The balls' rotation matrices at frame ``k`` (or, off the frames, at ``t``) where the
@@ -350,7 +350,7 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         if not self.spin_markers or self._trajectory is None:
             return {}
         if k is not None:
-            return {b: R[k] for b, R in self._frames.spins(self._trajectory).items()}
+            return self._frames.spins(k, self._trajectory)
         with torch.no_grad():
             states = self._trajectory.states(t.reshape(1), detached=True)
         return {b: quat_to_matrix(s.orientation[0]).numpy() for b, s in states.items()}
@@ -371,8 +371,7 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
         tt = torch.tensor(self.time, dtype=D)
         if k is not None:
             balls = {name: x[k] for name, x in self._frames.balls.items()}
-            poses, points = self._frames.poses(self.scene.characters, self.scene.colliders)
-            poses, centres = {n: _one(p, k) for n, p in poses.items()}, {n: x[k] for n, x in points.items()}
+            poses, centres = self._frames.poses(k, self.scene.characters, self.scene.colliders)
         else:
             if balls is None:
                 with torch.no_grad():
