@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import torchhoi.viz as viz
-import torchhoi.viz.viewer as viewer_module
+import torchhoi.viz.frames as frames_module
 from torchhoi.edit import Editor
 from torchhoi.rotations import quat_to_matrix
 from torchhoi.viz.frames import CHUNK, frame_times
@@ -57,9 +57,8 @@ def test_frame_times_step_by_one_over_fps_and_end_at_the_horizon():
 def test_a_frame_shows_what_the_scene_is_then_from_one_batched_pass(kick, monkeypatch):
     kick.refresh()  # (as after an edit: the frames made anew, nothing evaluated at them yet)
     calls = []
-    real = viewer_module.poses_at
-    monkeypatch.setattr(viewer_module, "poses_at", lambda *a: calls.append(a[2].numel()) or real(*a))
-    monkeypatch.setattr("torchhoi.viz.frames.poses_at", lambda *a: calls.append(a[2].numel()) or real(*a))
+    real = frames_module.poses_at
+    monkeypatch.setattr(frames_module, "poses_at", lambda *a: calls.append(a[2].numel()) or real(*a))
     times = kick.frame_times
     for k in (1, times.size // 3, times.size - 1):
         kick.set_time(float(times[k]))

@@ -21,7 +21,10 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-__all__ = ["CHUNK", "Frames", "Poses", "frame_times", "poses_at"]
+from ..rotations import quat_to_matrix
+from .body import BodyMesh, StickMesh
+
+__all__ = ["CHUNK", "Frames", "Poses", "frame_times", "pose_figure", "poses_at"]
 
 #: s: a time this close to a frame time is that frame
 _SAME_TIME = 1e-9
@@ -114,9 +117,70 @@ class Frames:
         chunk's evaluated once)."""
         c, times = self._chunk(k)
         if c not in self._spins:
-            from ..rotations import quat_to_matrix
-
             with torch.no_grad():
                 states = trajectory.states(times, detached=True)
             self._spins[c] = {b: quat_to_matrix(s.orientation).numpy() for b, s in states.items()}
         return {b: R[k - c * CHUNK] for b, R in self._spins[c].items()}
+
+
+def _one(poses: Poses, k: int) -> Poses:
+    """The ``k``-th of ``T`` poses."""
+    return Poses(poses.positions[k], poses.rotations[k], poses.bones[k])
+
+
+def pose_figure(figure: BodyMesh | StickMesh, pose: Poses) -> None:
+    """Move a shaded body or a stick figure to one pose."""
+    if isinstance(figure, BodyMesh):
+        figure.pose(pose.positions, pose.rotations)
+    else:
+        figure.mesh.points[:] = pose.bones
+
+
+class _FrameLookup:
+    """The scene at a time for :class:`~torchhoi.viz.Viewer` (a mixin): read from its
+    :class:`Frames` at a frame time, evaluated alone elsewhere."""
+
+    def scrub(self, t: float) -> None:
+        """Show the frame nearest ``t`` (the time slider and playback step through the frames)."""
+        self.set_time(float(self.frame_times[int(np.argmin(np.abs(self.frame_times - t)))]))
+
+    def _scene_at(self, t: float, balls: dict[str, np.ndarray] | None):
+        """Set the viewer's time to ``t`` (within the horizon; a frame time within 1e-9 s is that
+        frame) and return ``(k, balls, poses, centres)``: the frame (None off the frames, or when
+        the caller gives the ``balls``' positions: an edit's refresh, evaluated alone), the balls'
+        positions, each character's :class:`Poses` of one pose and each collider's points."""
+        self.time = float(min(max(t, self.scene.start_time), self.editor.t_end))
+        frames = self._frames
+        k = frames.index(self.time, self.scene.flatten()) if balls is None and frames is not None else None
+        if k is not None:
+            self.time = float(frames.times[k])
+            return (k, {name: x[k] for name, x in frames.balls.items()},
+                    *frames.poses(k, self.scene.characters, self.scene.colliders))
+        tt = torch.tensor(self.time, dtype=torch.float64)
+        if balls is None:
+            with torch.no_grad():
+                balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
+        poses, points = poses_at(self.scene.characters, self.scene.colliders, tt.reshape(1))
+        return None, balls, {n: _one(p, 0) for n, p in poses.items()}, {n: x[0] for n, x in points.items()}
+
+    def _ghost_poses(self, k: int | None, t: torch.Tensor) -> dict[str, Poses]:
+        """The ghosts' poses (the motions as the viewer found them) at frame ``k`` or, off the
+        frames, at ``t``."""
+        before = {name: motion for name, (_, motion) in self.ghosts.items()}
+        if k is None:
+            return {name: _one(pose, 0) for name, pose in poses_at(before, {}, t.reshape(1))[0].items()}
+        if self._ghost_frames is None or not np.array_equal(self._ghost_frames.times, self.frame_times):
+            self._ghost_frames = Frames(self.frame_times, {}, None)  # (kept across edits: the ghosts stay)
+        return self._ghost_frames.poses(k, before, {})[0]
+
+    def _orientations(self, k: int | None, t: torch.Tensor) -> dict[str, np.ndarray]:
+        """The balls' rotation matrices at frame ``k`` (or, off the frames, at ``t``) where the
+        exact trajectory is at hand (made for a movie, a pin or a contact since the last edit; a
+        drag does not wait for one): the spin markers show them, and hide otherwise."""
+        if not self.spin_markers or self._trajectory is None:
+            return {}
+        if k is not None:
+            return self._frames.spins(k, self._trajectory)
+        with torch.no_grad():
+            states = self._trajectory.states(t.reshape(1), detached=True)
+        return {b: quat_to_matrix(s.orientation[0]).numpy() for b, s in states.items()}

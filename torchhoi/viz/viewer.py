@@ -22,7 +22,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-from torch import Tensor
 
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 import pyvista as pv  # noqa: E402  (the environment variable must be set first)
@@ -30,9 +29,8 @@ import vtkmodules.vtkRenderingFreeType  # noqa: E402,F401  (registers the text r
 from vtkmodules.vtkRenderingCore import vtkTextRenderer  # noqa: E402
 
 from ..edit import Editor  # noqa: E402
-from ..rotations import quat_to_matrix  # noqa: E402
 from .body import BodyMesh, StickMesh  # noqa: E402
-from .frames import Frames, Poses, frame_times, poses_at  # noqa: E402
+from .frames import Frames, _FrameLookup, frame_times, pose_figure  # noqa: E402
 from .edits import _ViewerEdits  # noqa: E402
 from .camera import _CameraControl  # noqa: E402
 from .inset import _Inset  # noqa: E402
@@ -63,20 +61,7 @@ def _light(plotter: pv.Plotter) -> None:
     plotter.add_light(pv.Light(light_type="headlight", intensity=0.45))
 
 
-def _one(poses: Poses, k: int) -> Poses:
-    """The ``k``-th of ``T`` poses."""
-    return Poses(poses.positions[k], poses.rotations[k], poses.bones[k])
-
-
-def _pose_figure(figure: BodyMesh | StickMesh, pose: Poses) -> None:
-    """Move a shaded body or a stick figure to one pose."""
-    if isinstance(figure, BodyMesh):
-        figure.pose(pose.positions, pose.rotations)
-    else:
-        figure.mesh.points[:] = pose.bones
-
-
-class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
+class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins, _FrameLookup):
     """Display and edit ``editor``'s scene (see the module docstring).
 
     Args:
@@ -333,58 +318,19 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins):
             self._trajectory = self.editor.trajectory()
         return self._trajectory
 
-    def _ghost_poses(self, k: int | None, t: Tensor) -> dict[str, Poses]:
-        """The ghosts' poses (the motions as the viewer found them) at frame ``k`` or, off the
-        frames, at ``t``."""
-        before = {name: motion for name, (_, motion) in self.ghosts.items()}
-        if k is None:
-            return {name: _one(pose, 0) for name, pose in poses_at(before, {}, t.reshape(1))[0].items()}
-        if self._ghost_frames is None or not np.array_equal(self._ghost_frames.times, self.frame_times):
-            self._ghost_frames = Frames(self.frame_times, {}, None)  # (kept across edits: the ghosts stay)
-        return self._ghost_frames.poses(k, before, {})[0]
-
-    def _orientations(self, k: int | None, t: Tensor) -> dict[str, np.ndarray]:
-        """The balls' rotation matrices at frame ``k`` (or, off the frames, at ``t``) where the
-        exact trajectory is at hand (made for a movie, a pin or a contact since the last edit; a
-        drag does not wait for one): the spin markers show them, and hide otherwise."""
-        if not self.spin_markers or self._trajectory is None:
-            return {}
-        if k is not None:
-            return self._frames.spins(k, self._trajectory)
-        with torch.no_grad():
-            states = self._trajectory.states(t.reshape(1), detached=True)
-        return {b: quat_to_matrix(s.orientation[0]).numpy() for b, s in states.items()}
-
-    def scrub(self, t: float) -> None:
-        """Show the frame nearest ``t`` (the time slider and playback step through the frames:
-        :mod:`~torchhoi.viz.frames`)."""
-        self.set_time(float(self.frame_times[int(np.argmin(np.abs(self.frame_times - t)))]))
-
     def set_time(self, t: float, balls: dict[str, np.ndarray] | None = None) -> None:
         """Show the scene at time ``t``; ``balls``: their positions then, where the caller has
         them already. At a frame time (:attr:`frame_times`) everything is read from the frames'
         batched evaluation (:class:`~torchhoi.viz.frames.Frames`), elsewhere evaluated at ``t``."""
-        self.time = float(min(max(t, self.scene.start_time), self.editor.t_end))
-        k = self._frames.index(self.time, self.scene.flatten()) if balls is None and self._frames is not None else None
-        if k is not None:
-            self.time = float(self._frames.times[k])
+        k, balls, poses, centres = self._scene_at(t, balls)
         tt = torch.tensor(self.time, dtype=D)
-        if k is not None:
-            balls = {name: x[k] for name, x in self._frames.balls.items()}
-            poses, centres = self._frames.poses(k, self.scene.characters, self.scene.colliders)
-        else:
-            if balls is None:
-                with torch.no_grad():
-                    balls = {name: x[0].numpy() for name, x in self.editor.ball_paths(tt).items()}
-            poses, points = poses_at(self.scene.characters, self.scene.colliders, tt.reshape(1))
-            poses, centres = {n: _one(p, 0) for n, p in poses.items()}, {n: x[0] for n, x in points.items()}
         for name, pose in poses.items():  # the shaded bodies (and their shadows') on the joints' frames
             if name in self.bodies:
                 self.bodies[name].pose(pose.positions, pose.rotations)
                 self._shadow_bodies[name].pose(pose.positions, pose.rotations)
         if self.ghosts and any(self._ghosts_at.get(name) != self.time for name in self.ghosts):  # (an edit leaves them)
             for name, pose in self._ghost_poses(k, tt).items():
-                _pose_figure(self.ghosts[name][0], pose)
+                pose_figure(self.ghosts[name][0], pose)
                 self._ghosts_at[name] = self.time
         bones = {name: pose.bones for name, pose in poses.items()}
         spin = self._orientations(k, tt)
