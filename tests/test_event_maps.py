@@ -14,6 +14,7 @@ from torchhoi.sim import CapsuleCollider, SphereCollider
 from torchhoi.sim.contact import held_state
 from torchhoi.sim.flight import ballistic
 from torchhoi.sim.linear.algebra import _EventAlgebra
+from torchhoi.sim.contact.duals import dual_jacobians
 from torchhoi.sim.linear.event_maps import (ball_event, batched_jacobians, catch_event, collider_event, plane_event,
                                             release_event, rotated)
 from torchhoi.sim.linear.records import _Seg
@@ -100,6 +101,51 @@ def test_batched_local_jacobians_are_each_events_jacrev_and_numpy_gives_the_same
         torch.testing.assert_close(J[k], ref, rtol=1e-12, atol=1e-12)
         plain = fn(*[a.numpy() for a in args], **static, **{name: c.numpy() for name, c in one.items()})
         np.testing.assert_allclose(plain, values[k].numpy(), rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("case", range(6), ids=["plane", "sphere", "capsule", "catch", "release", "ball"])
+def test_the_maps_on_dual_numbers_give_the_values_and_jacobians_of_autograd(case):
+    """The closed-form story's local Jacobians (forward mode on NumPy duals) are autograd's."""
+    fn, diff, static, consts = _cases()[case]
+    values, J = batched_jacobians(fn, diff, static, consts)
+    dual_values, dual_J = dual_jacobians(fn, [a.numpy() for a in diff], static, {k: c.numpy() for k, c in consts.items()})
+    assert dual_J.shape == tuple(J.shape)
+    np.testing.assert_allclose(dual_values, values.numpy(), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(dual_J, J.numpy(), rtol=1e-12, atol=1e-12)
+
+
+def test_dual_numbers_carry_each_operations_derivative():
+    from torchhoi.sim.contact.arrays import concat, constant, copysign, cross, minimum, skew, where
+    from torchhoi.sim.contact.duals import Dual
+
+    rng = np.random.default_rng(3)
+    x0, y0, R = rng.normal(size=(4, 3)), rng.normal(size=(4, 3)), rng.normal(size=(4, 3, 3))
+
+    def f(x, y):  # every rule once: arithmetic, powers, matmul, reductions, indexing, the namespace
+        n = (x * x).sum(-1) ** 0.5
+        s = ((x - y) * y).sum(-1).clip(-0.5, 0.5)
+        z = (R @ (x / n[..., None])[..., None])[..., 0] - 2.0 / (1.5 + y * y) + abs(x) * 0.1
+        z = z + cross(x, y) + cross(y, R[..., 0]) + (skew(x) @ y[..., None])[..., 0]
+        z = z + where(x > 0, x * y, -y) + minimum(x, y) + copysign(x, y)
+        return concat([z, s[..., None], (R.swapaxes(-1, -2) @ x[..., None])[..., 1, :] ** 3])
+
+    def numeric(i, j, eps=1e-6):  # central differences of output i in input column j
+        e = np.zeros(6)
+        e[j] = eps
+        plus, minus = f(x0 + e[:3], y0 + e[3:]), f(x0 - e[:3], y0 - e[3:])
+        return (plus - minus)[..., i] / (2 * eps)
+
+    eye = np.eye(6)
+    out = f(Dual(x0, eye[:, None, :3]), Dual(y0, eye[:, None, 3:]))
+    np.testing.assert_allclose(out.v, f(x0, y0), rtol=0, atol=1e-15)
+    for i in range(out.shape[-1]):
+        for j in range(6):
+            np.testing.assert_allclose(np.broadcast_to(out.t[j], out.shape)[..., i], numeric(i, j), rtol=1e-6,
+                                       atol=1e-7)
+    held = constant(Dual(x0, eye[:, None, :3])) * Dual(y0, eye[:, None, 3:])  # no derivative through constant()
+    np.testing.assert_allclose(np.broadcast_to(held.t, (6, 4, 3))[:3], 0.0)
+    with pytest.raises(TypeError, match="dual exponent"):
+        Dual(x0, eye[:, None, :3]) ** Dual(y0, eye[:, None, 3:])
 
 
 def test_rotated_is_the_first_order_rotation_and_its_jacobian_the_skew():

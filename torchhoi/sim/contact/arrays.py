@@ -1,12 +1,15 @@
-"""The operations whose spelling differs between torch tensors and NumPy arrays.
+"""The operations whose spelling differs between torch tensors, NumPy arrays and
+:class:`~torchhoi.sim.contact.duals.Dual` numbers (NumPy values with their derivatives).
 
 Everything else the contact definitions use is arithmetic, ``.sum(-1)``, ``[..., None]``,
-``.clip`` and ``** 0.5``, which both spell alike. Dispatch is on the first argument's type.
+``.clip`` and ``** 0.5``, which all three spell alike. Dispatch is on the arguments' types.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
+
+from .duals import Dual, dual_concat, dual_where
 
 __all__ = ["concat", "constant", "copysign", "cross", "isfinite", "where", "minimum", "norm", "rows_of", "skew"]
 
@@ -15,6 +18,8 @@ def cross(a, b):
     """``a x b`` over the last axis (NumPy: by components, ``np.cross`` costs ~10x on one pair)."""
     if isinstance(a, torch.Tensor):
         return torch.linalg.cross(a, b, dim=-1)
+    if isinstance(a, Dual) or isinstance(b, Dual):
+        return Dual.cross(a, b, cross)
     a0, a1, a2, b0, b1, b2 = a[..., 0], a[..., 1], a[..., 2], b[..., 0], b[..., 1], b[..., 2]
     parts = [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]
     return np.array(parts) if np.ndim(a0) == 0 else np.stack(parts, -1)
@@ -24,6 +29,8 @@ def where(condition, a, b):
     """``a`` where ``condition``, else ``b``."""
     if isinstance(condition, torch.Tensor):
         return torch.where(condition, a, b)
+    if isinstance(a, Dual) or isinstance(b, Dual):
+        return dual_where(condition, a, b)
     return np.where(condition, a, b)
 
 
@@ -31,13 +38,16 @@ def isfinite(a):
     """Elementwise: neither infinite nor NaN."""
     if isinstance(a, torch.Tensor):
         return torch.isfinite(a)
-    return np.isfinite(a)
+    return np.isfinite(a.v if isinstance(a, Dual) else a)
 
 
 def copysign(a, b):
     """``|a|`` with the sign of ``b``, elementwise."""
     if isinstance(a, torch.Tensor):
         return torch.copysign(a, b)
+    if isinstance(a, Dual):  # (|a| sign(b): the derivative a' sign(a) sign(b))
+        flip = np.sign(a.v) * np.sign(b.v if isinstance(b, Dual) else b)
+        return Dual(np.copysign(a.v, b.v if isinstance(b, Dual) else b), a.t * flip)
     return np.copysign(a, b)
 
 
@@ -45,6 +55,8 @@ def minimum(a, b):
     """Elementwise minimum."""
     if isinstance(a, torch.Tensor):
         return torch.minimum(a, b)
+    if isinstance(a, Dual) or isinstance(b, Dual):
+        return dual_where((a.v if isinstance(a, Dual) else a) <= (b.v if isinstance(b, Dual) else b), a, b)
     return np.minimum(a, b)
 
 
@@ -57,12 +69,16 @@ def concat(parts):
     """The arrays ``parts`` joined along the last axis."""
     if isinstance(parts[0], torch.Tensor):
         return torch.cat(parts, -1)
+    if any(isinstance(p, Dual) for p in parts):
+        return dual_concat(parts)
     return np.concatenate(parts, -1)
 
 
 def constant(x):
-    """``x`` with no derivative (``detach``; NumPy arrays have none)."""
-    return x.detach() if isinstance(x, torch.Tensor) else x
+    """``x`` with no derivative (``detach``; a dual's value; NumPy arrays have none)."""
+    if isinstance(x, torch.Tensor):
+        return x.detach()
+    return x.v if isinstance(x, Dual) else x
 
 
 def rows_of(x):
@@ -72,6 +88,9 @@ def rows_of(x):
 
 def skew(b):
     """``[b]_x`` ``(..., 3, 3)``, the matrix with ``[b]_x c = b x c``."""
+    if isinstance(b, Dual):  # (linear in b: the tangents' skew matrices)
+        t = np.broadcast_to(b.t, (b.t.shape[0], *b.shape))
+        return Dual(skew(b.v), skew(t))
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     z = 0.0 * b0
     rows = [[z, -b2, b1], [b2, z, -b0], [-b1, b0, z]]
