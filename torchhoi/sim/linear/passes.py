@@ -50,10 +50,10 @@ class _Passes:
                 k += c
         values: dict[str, np.ndarray] = {}
 
-        def value(name):  # a parameter's value as NumPy
+        def value(name):  # a parameter's value as NumPy (its Jacobian waits for the chain: ~0.3 ms a step)
             hit = values.get(name)
             if hit is None:
-                hit = values[name] = self.param(name)[0].numpy()
+                hit = values[name] = self._params[name].detach().to(D).numpy()
             return hit
 
         # a ball's states: [kind, x0, v0, t0, a, offset] per segment
