@@ -14,12 +14,13 @@ module                  definitions
 :mod:`.rest`            resting contact: on which touched planes a ball rests, and its projection
 ======================  ==========================================================================
 
-Each is plain arithmetic over its inputs (with :mod:`.arrays` where tensors and NumPy differ), so
-the same code runs on torch tensors (differentiable, under ``torch.func`` transforms) and on
-NumPy arrays (detection's sampled scans), and is tested against ``torch.func`` and closed forms
-(``tests/test_contact.py``). The closed-form edit path (:mod:`torchhoi.sim.linear`) takes its
-event maps from them and their derivatives from ``torch.func``-style batched reverse passes
-(:mod:`torchhoi.sim.linear.event_maps`).
+Each is plain arithmetic over its inputs (with :mod:`.arrays` where tensors, NumPy and dual
+numbers differ), so the same code runs on torch tensors (differentiable, under ``torch.func``
+transforms), on NumPy arrays (detection's sampled scans) and on NumPy dual numbers
+(:mod:`.duals`: values with their derivatives, forward mode), and is tested against
+``torch.func`` and closed forms (``tests/test_contact.py``). The closed-form edit path
+(:mod:`torchhoi.sim.linear`) takes its event maps from them (:mod:`torchhoi.sim.linear.event_maps`)
+and their local Jacobians from one evaluation on duals per event kind.
 """
 from .ball_pair import ball_gap, ball_impulse, ball_normal
 from .collider import box_point, capsule_closest, collider_contact, segment_point

@@ -7,7 +7,8 @@ autograd. :class:`LinearTrajectory` follows the same story with every quantity a
 ``(value, d/du)``: each event kind is one map from the state before it to the state after it,
 built from the interactions' definitions only (:mod:`.event_maps`: the implicit-function event
 time ``t_c = t* - g / g_dot`` on the interaction's own gap, its impulse, catch or release), its
-local Jacobians taken for all events of the kind at once by one batched reverse pass, and chained
+local Jacobians taken for all events of the kind at once by one evaluation on forward-mode dual
+numbers (:mod:`torchhoi.sim.contact.duals`), and chained
 along the story::
 
     d(state after) = J_local @ d(state before, the parameters and parts it meets)

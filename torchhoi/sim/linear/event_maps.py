@@ -15,12 +15,14 @@ frame ``R``, ``R(theta) = (I + [theta]_x) R``: its Jacobian column is the rotati
 ``dtheta`` the kinematic jets carry. Body-part states are carried from ``t*`` to ``t_c`` to first
 order (``t_c - t*`` is ~1e-12 s after refinement): ``p + v_p delta``, ``v_p + a_p delta``.
 
-:func:`batched_jacobians` evaluates one kind's map over all of its events at once with
-one forward pass (every map broadcasts over leading axes) and takes the Jacobians by one reverse
-pass batched over the outputs (``autograd.grad(..., is_grads_batched=True)``): on ten catches of a
-juggling story ~1.2 ms, against 1.8 ms with the forward under ``torch.vmap`` and 2.4 ms for
-``vmap(jacrev)`` (measured side by side). The story
-(:mod:`.story`) chains them: ``d(out) = J_local @ d(in)``.
+Every map broadcasts over leading axes, so one call evaluates all of a kind's events. The story
+(:mod:`.story`) takes their local Jacobians from one evaluation on NumPy dual numbers
+(:func:`~torchhoi.sim.contact.duals.dual_jacobians`: a juggling story's six catches and nine
+releases 0.45 + 0.37 ms) and chains them: ``d(out) = J_local @ d(in)``. :func:`batched_jacobians`
+is the same contract by autograd on tensors, which the tests hold the duals to: one forward pass
+over the batch, one reverse pass batched over the outputs (``autograd.grad(...,
+is_grads_batched=True)``; for those events 1.16 + 0.83 ms; on ten catches ~1.2 ms, against 1.8 ms
+with the forward under ``torch.vmap`` and 2.4 ms for ``vmap(jacrev)``, measured side by side).
 """
 from __future__ import annotations
 
