@@ -21,8 +21,12 @@ def cross(a, b):
     if isinstance(a, Dual) or isinstance(b, Dual):
         return Dual.cross(a, b, cross)
     a0, a1, a2, b0, b1, b2 = a[..., 0], a[..., 1], a[..., 2], b[..., 0], b[..., 1], b[..., 2]
-    parts = [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]
-    return np.array(parts) if np.ndim(a0) == 0 else np.stack(parts, -1)
+    first = a1 * b2 - a2 * b1
+    if np.ndim(first) == 0:
+        return np.array([first, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    out = np.empty((*np.shape(first), 3), dtype=np.result_type(first))  # (filled in place: np.stack's checks cost ~3 us a call)
+    out[..., 0], out[..., 1], out[..., 2] = first, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return out
 
 
 def where(condition, a, b):
