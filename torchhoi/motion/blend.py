@@ -142,8 +142,8 @@ class BlendMotion(MotionModel):
         a, a_dot = self.window_weight(t)
         out = v0
         for k, (motion, warp) in enumerate(zip(self.motions[1:], self.warps)):
-            tk = warp(t)
-            hk_dot = motion.velocity(tk) * warp.derivative(t)[..., None]
+            tk, rate = warp.value_and_derivative(t)
+            hk_dot = motion.velocity(tk) * rate[..., None]
             out = out + self.alpha[k] * (a_dot[..., None] * (motion(tk) - h0) + a[..., None] * (hk_dot - v0))
         return out
 
@@ -164,11 +164,11 @@ class BlendMotion(MotionModel):
         h, v = h0, v0
         for k in active:
             motion, warp = self.motions[k + 1], self.warps[k]
-            tk = warp(t)
+            tk, rate = warp.value_and_derivative(t)
             hk, vk = motion.dofs_and_rates(tk, dofs)
             alpha = self.alpha[k]
             h = h + (a * alpha)[..., None] * (hk - h0)
-            v = v + alpha * (a_dot[..., None] * (hk - h0) + a[..., None] * (vk * warp.derivative(t)[..., None] - v0))
+            v = v + alpha * (a_dot[..., None] * (hk - h0) + a[..., None] * (vk * rate[..., None] - v0))
         return h, v
 
     def dof_blocks(self, t: Tensor) -> list[tuple[str, Tensor, Tensor, Tensor, Tensor]]:
@@ -192,8 +192,7 @@ class BlendMotion(MotionModel):
             motion, warp = self.motions[k + 1], self.warps[k]
             if not any(p.numel() for p in motion.parameters()):
                 continue  # a locked clip: nothing of it is a control
-            tk = warp(t).detach()
-            rate = warp.derivative(t).detach()
+            tk, rate = (x.detach() for x in warp.value_and_derivative(t))
             for name, dofs, rows, W_h, W_hd in motion.dof_blocks(tk):
                 out.append((f"motions.{k + 1}.{name}", dofs, rows, (a * alpha[k])[:, None] * W_h,
                             alpha[k] * (a_dot[:, None] * W_h + (a * rate)[:, None] * W_hd)))
