@@ -90,7 +90,7 @@ class _Corrections:
             return off if inside_ok is None else torch.where(inside_ok, off.clamp(max=0.0), off)
 
         def worst(off) -> float:
-            return float(off[measured].abs().max()) if bool(measured.any()) else 0.0
+            return float(off[measured].abs().max().detach()) if bool(measured.any()) else 0.0  # (a measure: no graph)
 
         off = miss(u1, values)
         for _ in range(self.corrections):
