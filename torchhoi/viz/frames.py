@@ -53,6 +53,11 @@ class Poses(NamedTuple):
     bones: np.ndarray
 
 
+def _one(poses: Poses, k: int) -> Poses:
+    """The ``k``-th of ``T`` poses."""
+    return Poses(poses.positions[k], poses.rotations[k], poses.bones[k])
+
+
 def poses_at(characters: dict, colliders: dict, times: torch.Tensor) -> tuple[dict[str, Poses], dict[str, np.ndarray]]:
     """Every character's :class:`Poses` at ``times (T,)`` (one kinematics pass each) and the
     points ``(T, k, 3)`` of every collider riding on one of them, read off its frames."""
@@ -109,8 +114,7 @@ class Frames:
             self._poses[c] = poses_at(characters, colliders, times)
         poses, points = self._poses[c]
         j = k - c * CHUNK
-        return ({n: Poses(p.positions[j], p.rotations[j], p.bones[j]) for n, p in poses.items()},
-                {n: x[j] for n, x in points.items()})
+        return {n: _one(p, j) for n, p in poses.items()}, {n: x[j] for n, x in points.items()}
 
     def spins(self, k: int, trajectory) -> dict[str, np.ndarray]:
         """Each ball's rotation matrix ``(3, 3)`` at frame ``k`` along ``trajectory`` (its
@@ -121,11 +125,6 @@ class Frames:
                 states = trajectory.states(times, detached=True)
             self._spins[c] = {b: quat_to_matrix(s.orientation).numpy() for b, s in states.items()}
         return {b: R[k - c * CHUNK] for b, R in self._spins[c].items()}
-
-
-def _one(poses: Poses, k: int) -> Poses:
-    """The ``k``-th of ``T`` poses."""
-    return Poses(poses.positions[k], poses.rotations[k], poses.bones[k])
 
 
 def pose_figure(figure: BodyMesh | StickMesh, pose: Poses) -> None:

@@ -405,12 +405,9 @@ class Viewer(_CameraControl, _Inset, _ViewerEdits, _OnionSkins, _FrameLookup):
         """Redraw rate while scrubbing time (pose update + render), measured over ``n`` times
         spread over the horizon: frame times, as the slider steps (``on_frames``; the first
         frame after an edit evaluates them all), or times between them (each evaluated alone)."""
-        start, end = self.scene.start_time, self.editor.t_end
-        if on_frames:
-            times = self.frame_times[np.unique(np.round(np.linspace(0, self.frame_times.size - 1, n)).astype(int))]
-        else:  # (halfway between frames)
-            times = np.linspace(start, end, n) + 0.5 / self.trajectory_fps
-            times = np.minimum(times, end - 0.25 / self.trajectory_fps)
+        f = self.frame_times
+        times = f if on_frames else (f[:-1] + f[1:]) / 2  # (frames, or halfway between them)
+        times = times[np.unique(np.round(np.linspace(0, times.size - 1, n)).astype(int))]
         t0 = time.perf_counter()
         for t in times:
             self.set_time(float(t))

@@ -53,7 +53,7 @@ class _Passes:
         def value(name):  # a parameter's value as NumPy (its Jacobian waits for the chain: ~0.3 ms a step)
             hit = values.get(name)
             if hit is None:
-                hit = values[name] = self._params[name].detach().to(D).numpy()
+                hit = values[name] = self.param_value(name).numpy()
             return hit
 
         # a ball's states: [kind, x0, v0, t0, a, offset] per segment

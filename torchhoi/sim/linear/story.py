@@ -66,12 +66,16 @@ class LinearTrajectory(_Passes, _Chain, _EventAlgebra, _Queries):
             if grasp.held_from_start:
                 self._request(scene.colliders[grasp.collider].points[0], scene.start_time)
 
+    def param_value(self, name: str) -> Tensor:
+        """A scene parameter's value (float64, detached), without its Jacobian."""
+        return self._params[name].detach().to(D)
+
     def param(self, name: str) -> tuple[Tensor, Tensor]:
         """A scene parameter's value and its Jacobian ``(*shape, n_u)`` (identity if it is a control)."""
         hit = self._param_cache.get(name)
         if hit is not None:
             return hit
-        value = self._params[name].detach().to(D)
+        value = self.param_value(name)
         sl = self.columns.get(name)
         if sl is None:
             d = self._zero_u if value.dim() == 0 else self._zero_u.expand(*value.shape, self.n_u)
