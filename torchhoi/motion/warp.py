@@ -67,31 +67,32 @@ class TimeWarp(nn.Module):
         interior = (w1 + w2) / (w1 / slope[:-1] + w2 / slope[1:])
         return torch.cat([slope[:1], interior, slope[-1:]])
 
-    def value_and_derivative(self, t: Tensor) -> tuple[Tensor, Tensor]:
+    def value_and_derivative(self, t: Tensor, *, rate: bool = True) -> tuple[Tensor, Tensor | None]:
         """``(w(t), dw/dt)``, each the shape of ``t``, in one pass (the definition both
         :meth:`forward` and :meth:`derivative` read; a blend needs both at every time: ~40% of
-        the two separately, which each looked up the pieces and tangents)."""
+        the two separately, which each looked up the pieces and tangents); ``rate=False``: the
+        value alone (``None`` for the rate)."""
         s, w, h, slope, k = self._pieces(t)
         x = t - s[k]
         if not self.smooth:
-            rate = slope[k]
-            return w[k] + rate * x, rate
+            return w[k] + slope[k] * x, slope[k] if rate else None
         m = self._tangents(h, slope)
         hk, wk, wk1, mk, mk1 = h[k], w[k], w[k + 1], m[k], m[k + 1]
         z = (x / hk).clamp(0, 1)
         z2 = z * z
         z3 = z2 * z
         inside = wk * (2 * z3 - 3 * z2 + 1) + hk * mk * (z3 - 2 * z2 + z) + wk1 * (-2 * z3 + 3 * z2) + hk * mk1 * (z3 - z2)
-        inside_rate = (wk * (6 * z2 - 6 * z) + hk * mk * (3 * z2 - 4 * z + 1) + wk1 * (-6 * z2 + 6 * z)
-                       + hk * mk1 * (3 * z2 - 2 * z)) / hk
         before, after = t < s[0], t > s[-1]
         value = torch.where(before, w[0] + m[0] * (t - s[0]), torch.where(after, w[-1] + m[-1] * (t - s[-1]), inside))
-        rate = torch.where(before, m[0].expand_as(t), torch.where(after, m[-1].expand_as(t), inside_rate))
-        return value, rate
+        if not rate:
+            return value, None
+        inside_rate = (wk * (6 * z2 - 6 * z) + hk * mk * (3 * z2 - 4 * z + 1) + wk1 * (-6 * z2 + 6 * z)
+                       + hk * mk1 * (3 * z2 - 2 * z)) / hk
+        return value, torch.where(before, m[0].expand_as(t), torch.where(after, m[-1].expand_as(t), inside_rate))
 
     def forward(self, t: Tensor) -> Tensor:
         """Warped times, same shape as ``t``."""
-        return self.value_and_derivative(t)[0]
+        return self.value_and_derivative(t, rate=False)[0]
 
     def derivative(self, t: Tensor) -> Tensor:
         """``dw/dt``, same shape as ``t``; strictly positive."""
