@@ -168,6 +168,14 @@ def test_a_decoder_whose_ops_lack_forward_mode_rules_still_edits(pitch, activati
     J, C = jacrev(residual)(u), residual(u).detach()
     torch.testing.assert_close(fast[0][1].reshape(J.shape), J, atol=1e-9 * float(J.abs().max()), rtol=0)
     torch.testing.assert_close(fast[0][0], C, atol=1e-12, rtol=0)
+    # the jacrev path's rows (its kinematics the jets' first-order expansion: motion.linearized)
+    slow = Editor(scene, 1.2, fast=False)
+    slow.add(BallTarget("drag", ball="ball", time=1.0, target=drag.target))
+    with _warnings.catch_warnings():
+        _warnings.simplefilter("ignore")
+        rows = slow.rows()
+    assert not rows.closed_form
+    torch.testing.assert_close(rows.J, J, atol=1e-9 * float(J.abs().max()), rtol=0)
     with _warnings.catch_warnings():
         _warnings.simplefilter("ignore")
         editor.add(BallTarget("drag", ball="ball", time=1.0, target=x.tolist()))

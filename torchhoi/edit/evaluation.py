@@ -11,6 +11,7 @@ import torch
 from torch import Tensor
 
 from .._functional import call_with, float64_copies, floats_in_float64
+from ..motion.linearized import linearized_kinematics
 from ..sim import detect_events, replay, simulate
 from ..sim.detect import track_events
 from ..sim.trajectory import Story, Trajectory
@@ -179,7 +180,11 @@ class _Evaluation:
             flat = torch.cat(values) if values else x[:0]
             return flat, flat.detach()
 
-        J, C = torch.func.jacrev(f, has_aux=True)(u)
+        # no graph outside jacrev (nothing differentiates the rows), and the kinematics as their
+        # first-order expansion by the jets inside it (motion.linearized: one product in the
+        # graph instead of the chain kernel, whose backward ran once per row)
+        with torch.no_grad(), linearized_kinematics():
+            J, C = torch.func.jacrev(f, has_aux=True)(u)
         return J, C, box["sizes"], box["signature"]
 
     def _check_rows(self, u: Tensor, constraints: list[Constraint], fast, rtol: float = 1e-6) -> None:

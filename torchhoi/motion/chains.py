@@ -334,8 +334,11 @@ def _point_states(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Te
 def part_states(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:
     """:func:`~torchhoi.motion.body_part_states` by chain-only kinematics (fields ``(*t.shape,
     ...)``), differentiable in ``t`` and the motions' parameters (under ``jacrev`` and ``vmap``
-    too): one pass per motion through the joints on the points' chains only."""
-    return _by_motion(points, t, _point_states)
+    too): one pass per motion through the joints on the points' chains only (within
+    :func:`~torchhoi.motion.linearized.linearized_kinematics`, its first-order expansion where that
+    applies)."""
+    from .linearized import point_states  # (it builds on this module)
+    return _by_motion(points, t, point_states)
 
 
 def part_values(points: Sequence[BodyPart], t: Tensor) -> list[BodyPartState]:

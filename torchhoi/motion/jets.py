@@ -43,7 +43,7 @@ from .._functional import call_with
 from .body_part import BodyPart
 from .chains import _Chains, _chains, _kinematics_any, compiled_sizes, point_values, set_compiled
 
-__all__ = ["PointJets", "point_jets", "dof_rows", "point_values", "set_compiled", "compiled_sizes"]
+__all__ = ["PointJets", "JetColumns", "point_jets", "point_jet_columns", "dof_rows", "point_values", "set_compiled", "compiled_sizes"]
 
 _ACCEL_STEP = 1e-7  # as torchhoi.sim.simulate: events sit on spline knots, where the jerk jumps
 
@@ -83,43 +83,73 @@ def _chain_columns(chains: _Chains, which: Tensor, p, R, R_par, axes_local, hd: 
     return x, Rj @ chains.rotations[which], omega, J, rate, dof
 
 
+class JetColumns(NamedTuple):
+    """The Jacobian of :class:`PointJets`' four fields (position, rotation, velocity, angular
+    velocity: 12 rows a request) in sparse form: request ``n``'s entry ``k`` is the derivative
+    with respect to ``u[index[n, k]]``, ``values[n, :, k]`` (``index`` ``(N, K)``, ``values``
+    ``(N, 12, K)``; a column may appear in several parts, whose entries then add)."""
+
+    index: Tensor
+    values: Tensor
+
+
 def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns: dict[str, slice], n_u: int,
                *, prefix: str) -> PointJets:
     """States of ``points[which[n]]`` at ``times[n]`` ``(N,)`` and their Jacobians with respect
     to the flat control vector (``n_u`` entries; ``columns`` maps the scene's control parameter
     names to their slices, ``prefix`` is the motion's name in the scene, e.g.
     ``"characters.juggler."``). All points ride on the same motion."""
+    states, parts = point_jet_columns(points, which, times, columns, prefix=prefix)
+    N = times.shape[0]
+    D = torch.zeros(N, 4, 3, n_u, dtype=states[0].dtype)  # position, rotation, velocity, angular velocity
+    flat = D.view(N, 12, n_u)
+    for part in parts:
+        flat.scatter_add_(2, part.index[:, None, :].expand(N, 12, -1), part.values)
+    return PointJets(*states, D[:, 0], D[:, 1], D[:, 2], D[:, 3])
+
+
+def point_jet_columns(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns: dict[str, slice], *,
+                      prefix: str, accelerations: bool = True) -> tuple[tuple[Tensor, ...], list[JetColumns]]:
+    """:func:`point_jets`' states (``accelerations=False``: without the two accelerations, whose
+    DOF second derivatives cost two more evaluations of the motion) and its Jacobian as the
+    sparse :class:`JetColumns` parts it is made of (a request's B-spline support, a motion's
+    local columns, the dense ones)."""
     motion = points[0].motion
     skeleton = motion.skeleton
     chains = _chains(skeleton, tuple(p.joint for p in points), points)
     N = times.shape[0]
     h_step = _ACCEL_STEP
     with torch.no_grad():
-        # the DOFs' second derivatives by central differences of their rates (the motion alone:
-        # no kinematics at the shifted times), the accelerations then in closed form below
-        h3, hd3 = motion.dofs_and_rates(torch.cat([times, times - h_step, times + h_step]))
-        h, hd = h3[:N], hd3[:N]
-        hdd = (hd3[2 * N:] - hd3[N:2 * N]) / (2 * h_step)
+        if accelerations:
+            # the DOFs' second derivatives by central differences of their rates (the motion
+            # alone: no kinematics at the shifted times), the accelerations then in closed form below
+            h3, hd3 = motion.dofs_and_rates(torch.cat([times, times - h_step, times + h_step]))
+            h, hd = h3[:N], hd3[:N]
+            hdd = (hd3[2 * N:] - hd3[N:2 * N]) / (2 * h_step)
+        else:
+            h, hd = motion.dofs_and_rates(times)
         p, R, R_par, axes_local = _kinematics_any(skeleton, chains, h)
         x, Rx, omega, J, rate, dof = _chain_columns(chains, which, p, R, R_par, axes_local, hd)
-        rate2 = torch.cat([hdd, torch.zeros(N, 1, dtype=x.dtype)], -1)[torch.arange(N)[:, None], dof][..., None]
         Jr, Wr = J * rate, omega * rate
         vx, wx = Jr.sum(1), Wr.sum(1)
         V_from = Jr.flip(1).cumsum(1).flip(1)
         W_upto = Wr.cumsum(1)
         W_before, W_after = W_upto - Wr, W_upto[:, -1:] - W_upto
-        # dJ_m/dt = W_<=m x J_m + omega_m x V_>m and d omega_m/dt = W_<m x omega_m (the identities
-        # above, summed against the rates)
-        acc = ((torch.linalg.cross(W_upto, J, dim=-1) + torch.linalg.cross(omega, V_from - Jr, dim=-1)) * rate
-               + J * rate2).sum(1)
-        ang_acc = (torch.linalg.cross(W_before, omega, dim=-1) * rate + omega * rate2).sum(1)
+        states: tuple[Tensor, ...] = (x, Rx, vx, wx)
+        if accelerations:
+            # dJ_m/dt = W_<=m x J_m + omega_m x V_>m and d omega_m/dt = W_<m x omega_m (the
+            # identities above, summed against the rates)
+            rate2 = torch.cat([hdd, torch.zeros(N, 1, dtype=x.dtype)], -1)[torch.arange(N)[:, None], dof][..., None]
+            acc = ((torch.linalg.cross(W_upto, J, dim=-1) + torch.linalg.cross(omega, V_from - Jr, dim=-1)) * rate
+                   + J * rate2).sum(1)
+            ang_acc = (torch.linalg.cross(W_before, omega, dim=-1) * rate + omega * rate2).sum(1)
+            states = (*states, acc, ang_acc)
         dv_dh = torch.linalg.cross(omega, V_from, dim=-1) + torch.linalg.cross(W_before, J, dim=-1)
         dw_dh = torch.linalg.cross(omega, W_after, dim=-1)
 
-        D = torch.zeros(N, 4, 3, n_u, dtype=x.dtype)  # position, rotation, velocity, angular velocity
         by_h = torch.stack([J, omega, dv_dh, dw_dh], 1)  # (N, 4, L, 3)
         by_hd = torch.stack([torch.zeros_like(J), torch.zeros_like(J), J, omega], 1)
-        flat = D.view(N, 12, n_u)
+        parts = []
         blocks, local, dense = _control_parameters(motion, times, columns, prefix)
         for full, dofs, rows, W_h, W_hd in blocks:
             # e -> chain entry holding DOF dofs[e] (or L: a zero column), per point, then per request
@@ -132,31 +162,27 @@ def point_jets(points: Sequence[BodyPart], which: Tensor, times: Tensor, columns
             block = gh.permute(0, 1, 3, 2).reshape(N, 12, 1, E) * W_h[:, None, :, None] + \
                 ghd.permute(0, 1, 3, 2).reshape(N, 12, 1, E) * W_hd[:, None, :, None]
             index = columns[full].start + rows[:, :, None] * E + torch.arange(E)  # (N, R, E)
-            flat.scatter_add_(2, index.reshape(N, 1, -1).expand(N, 12, -1), block.reshape(N, 12, -1))
-        for full, jac in local:  # each DOF's columns on its own support: (N, 4, 3, C) blocks, scattered
-            M, C = jac.dofs.shape[0], jac.columns.shape[1]
+            parts.append(JetColumns(index.reshape(N, -1), block.reshape(N, 12, -1)))
+        for full, jac in local:  # each DOF's columns on its own support: (N, 4, 3, C) blocks
+            M = jac.dofs.shape[0]
             lmap = _entry_map(chains, jac.dofs)[which]  # (N, M): the chain entry holding DOF m, or L
             zero = torch.zeros(N, 4, 1, 3, dtype=x.dtype)
             gh = torch.cat([by_h, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, M, 3))  # (N, 4, M, 3)
             ghd = torch.cat([by_hd, zero], 2).gather(2, lmap[:, None, :, None].expand(N, 4, M, 3))
             block = torch.einsum("nqmc,nmk->nqck", gh, jac.d_h.to(x.dtype)) + \
                 torch.einsum("nqmc,nmk->nqck", ghd, jac.d_hd.to(x.dtype))
-            index = columns[full].start + jac.columns  # (N, C)
-            flat.scatter_add_(2, index[:, None, :].expand(N, 12, C), block.reshape(N, 12, C))
+            parts.append(JetColumns(columns[full].start + jac.columns, block.reshape(N, 12, -1)))
         if dense:
             d_h, d_hd = _dense_dof_jacobians(motion, [name[len(prefix):] for name in dense], times)
             zero = torch.zeros(N, 1, d_h.shape[-1], dtype=x.dtype)
             gh = torch.cat([d_h, zero], 1)[torch.arange(N)[:, None], dof]  # (N, L, Pd)
             ghd = torch.cat([d_hd, zero], 1)[torch.arange(N)[:, None], dof]
             cols = torch.einsum("nqlc,nlp->nqcp", by_h, gh) + torch.einsum("nqlc,nlp->nqcp", by_hd, ghd)
-            offset = 0
-            for name in dense:
-                size = columns[name].stop - columns[name].start
-                D[..., columns[name]] = cols[..., offset: offset + size]
-                offset += size
+            index = torch.cat([torch.arange(columns[name].start, columns[name].stop) for name in dense])
+            parts.append(JetColumns(index.expand(N, -1), cols.reshape(N, 12, -1)))
         # the offset arm of the point: x = p_j + R_j o moves with the joint's rotation (already in
         # J through x), and the point's rotation perturbation is the joint's.
-        return PointJets(x, Rx, vx, wx, acc, ang_acc, D[:, 0], D[:, 1], D[:, 2], D[:, 3])
+        return states, parts
 
 
 def dof_rows(motion, times: Tensor, weights: Tensor, owner: Tensor, n_rows: int, columns: dict[str, slice],
