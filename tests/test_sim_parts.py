@@ -359,6 +359,65 @@ def test_a_released_ball_turned_with_its_hand_and_its_orientation_gradient_match
                                atol=1e-12, rtol=0)
 
 
+def test_a_replay_without_orientations_has_the_same_motion_and_no_orientations():
+    """``orientations=False`` (what the editor replays when no constraint reads orientations):
+    every position, velocity, spin and event state as with them, through a catch, a held stretch
+    and a release, and every orientation None (states at any time, read in advance, detached)."""
+    from torchhoi.sim import Read
+    s = catching_scene(hold=0.45)
+    full = simulate(s, 1.6)
+    bare = replay(s, full.detected, 1.6, orientations=False)
+    assert full.orientations and not bare.orientations
+    assert simulate(s, 1.6, orientations=False).state("ball", torch.tensor(1.0, dtype=D)).orientation is None
+    assert [k for k, _, _ in bare.signature][:2] == ["catch", "release"]
+    for a, b in zip(full.events, bare.events):
+        torch.testing.assert_close(b.time, a.time, atol=0, rtol=0)
+        for x, y in zip((*a.before, *a.after), (*b.before, *b.after)):
+            torch.testing.assert_close(y, x, atol=0, rtol=0)
+    t = torch.tensor([0.2, 0.9, 1.1, 1.5], dtype=D)  # free, held, held, thrown again
+    with bare.reading([Read.at(t, ball="ball")]):
+        read = bare.state("ball", t)
+    for got in (bare.state("ball", t), bare.states(t, detached=True)["ball"], read):
+        want = full.state("ball", t)
+        assert got.orientation is None and want.orientation.shape == (4, 4)
+        for x, y in ((got.position, want.position), (got.velocity, want.velocity), (got.spin, want.spin)):
+            torch.testing.assert_close(x.detach(), y.detach(), atol=0, rtol=0)
+
+
+def test_the_editor_integrates_orientations_where_a_constraint_reads_them():
+    """The editor's replays skip the orientations for the built-in constraints (none reads
+    them); a constraint of one's own reads them by default (``reads_orientations``), and its rows
+    on the jacrev path are jacrev's through :func:`simulate` with them."""
+    from dataclasses import dataclass
+
+    from torchhoi.edit import BallTarget, Constraint, Editor
+
+    @dataclass
+    class Facing(Constraint):  # the ball's orientation at a time (a user's own constraint)
+        time: float = 1.2
+
+        def residual(self, traj, scene):
+            return traj.state("ball", torch.tensor(self.time, dtype=D)).orientation
+
+    s = catching_scene(hold=0.45)
+    editor = Editor(s, 1.6)
+    editor.add(BallTarget("aim", ball="ball", time=1.2, target=[0.0, 1.0, 0.0]))
+    editor.fast = False
+    assert not editor.rows().story.orientations
+    editor.add(Facing("facing"))
+    rows = editor.rows()
+    assert not rows.closed_form and rows.story.orientations
+    u = s.flatten()
+
+    def facing(v):
+        return torch.func.functional_call(s, s.unflatten(v), (1.6,)).state("ball", torch.tensor(1.2, dtype=D)).orientation
+
+    J = jacrev(facing)(u).detach()
+    assert J.abs().max() > 1e-3
+    torch.testing.assert_close(rows.J[3:], J, atol=1e-9 * float(J.abs().max()), rtol=0)
+    torch.testing.assert_close(rows.C[3:], facing(u).detach(), atol=1e-12, rtol=0)
+
+
 def test_a_ball_that_starts_inside_a_collider_is_refused_by_name():
     """Every free ball is checked against every collider at the start (the part's frame taken once
     per collider): the one inside is named with its depth, the clear one is not."""

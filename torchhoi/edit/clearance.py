@@ -34,6 +34,8 @@ class Clearance(Constraint):
     ''
     """
 
+    reads_orientations: ClassVar[bool] = False
+
     ball: str = ""
     other: str = ""
     start: float = 0.0

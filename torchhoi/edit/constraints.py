@@ -89,6 +89,10 @@ class Constraint:
     inequality: ClassVar[bool] = False
     #: ``C = value - target`` row by row (a drag then shifts ``C`` and leaves the rows alone)
     residual_is_value_minus_target: ClassVar[bool] = False
+    #: whether :meth:`residual` reads a ball's ``orientation``: the editor's replays integrate
+    #: orientations only where some constraint does (True unless a constraint says otherwise, so
+    #: that a constraint of one's own reads them as :func:`~torchhoi.sim.simulate` gives them)
+    reads_orientations: ClassVar[bool] = True
 
     def residual(self, traj: Trajectory, scene: Scene) -> Tensor:
         """``C (k,)`` on the trajectory ``traj`` of ``scene`` (zero, or ``<= 0`` for an inequality,
@@ -134,6 +138,8 @@ class BallTarget(Constraint):
     >>> BallTarget("land", ball="b1", time=1.2, target=[0.3, 0.9], axes="xz").spec()["type"]
     'BallTarget'
     """
+
+    reads_orientations: ClassVar[bool] = False
 
     residual_is_value_minus_target: ClassVar[bool] = True
 
@@ -192,6 +198,8 @@ class PartTarget(Constraint):
     >>> PartTarget("grab", character="juggler", joint="RightHand", time=0.8, target=[0.2, 1.1, 0.3]).axes
     'xyz'
     """
+
+    reads_orientations: ClassVar[bool] = False
 
     residual_is_value_minus_target: ClassVar[bool] = True
 
@@ -256,6 +264,8 @@ class BallOnPart(Constraint):
     [0.0, 0.0, 0.0]
     """
 
+    reads_orientations: ClassVar[bool] = False
+
     ball: str = ""
     character: str = ""
     joint: str = ""
@@ -298,6 +308,8 @@ class Collision(Constraint):
     ('collider', 'b1', 'rhand', 0)
     """
 
+    reads_orientations: ClassVar[bool] = False
+
     ball: str = ""
     other: str = ""
     occurrence: int = 0
@@ -337,6 +349,8 @@ class FootPlant(Constraint):
     >>> FootPlant("plant", character="juggler", joint="LeftFoot", times=[0.2, 0.4], target=[0.1, 0.0]).target
     [0.1, 0.0]
     """
+
+    reads_orientations: ClassVar[bool] = False
 
     character: str = ""
     joint: str = ""

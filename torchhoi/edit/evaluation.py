@@ -36,7 +36,8 @@ class Rows(NamedTuple):
     """The constraints' residuals ``C`` ``(m,)`` and rows ``J = dC/du`` ``(m, n_u)`` at a point, the
     number of rows of each constraint (``sizes``, in the editor's order), the ``story`` they were
     taken on, and whether the closed-form path took them (``closed_form``; else ``jacrev``
-    through the replay)."""
+    through the replay, and ``story`` is the replay's trajectory: its balls' orientations are
+    integrated only where a constraint reads them, :attr:`Constraint.reads_orientations`)."""
 
     J: Tensor
     C: Tensor
@@ -148,7 +149,8 @@ class _Evaluation:
                 return torch.full((1,), math.nan, dtype=torch.float64)
 
         def run():
-            traj = simulate(self.scene, self.t_end, **self.simulate_options)
+            traj = simulate(self.scene, self.t_end, **self.simulate_options,
+                            orientations=any(c.reads_orientations for c in constraints))
             with traj.reading(self._reads(constraints, traj, missing_ok)):
                 return traj, [value(c, traj) for c in constraints]
 
@@ -353,10 +355,14 @@ class _Evaluation:
         return fn() if floats_in_float64(self.scene) else call_with(self.scene, self._at(u), fn)
 
     def _run(self, constraints, detected=None):
+        """The constraints' residuals on the trajectory (``detected``: replayed, else simulated),
+        with the balls' orientations only where a constraint reads them."""
+        orientations = any(c.reads_orientations for c in constraints)
         if detected is None:
-            traj = simulate(self.scene, self.t_end, **self.simulate_options)
+            traj = simulate(self.scene, self.t_end, **self.simulate_options, orientations=orientations)
         else:
-            traj = replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"))
+            traj = replay(self.scene, detected, self.t_end, flight=self.simulate_options.get("flight", "auto"),
+                          orientations=orientations)
         with traj.reading(self._reads(constraints, traj)):
             return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
 

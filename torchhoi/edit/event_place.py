@@ -39,6 +39,8 @@ class EventPlace(Constraint):
     ('plane', 'b1', 'floor', 0)
     """
 
+    reads_orientations: ClassVar[bool] = False
+
     residual_is_value_minus_target: ClassVar[bool] = True
 
     ball: str = ""

@@ -71,6 +71,8 @@ class WithinData(Constraint):
     ['angle', 'speed', 'acceleration']
     """
 
+    reads_orientations: ClassVar[bool] = False
+
     character: str = ""
     joints: list[str] = field(default_factory=list)
     quantities: list[str] = field(default_factory=lambda: list(QUANTITIES))

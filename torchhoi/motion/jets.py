@@ -9,11 +9,11 @@ Forward kinematics runs only over the joints on the requested parts' chains. For
 on joint ``k`` and the chain entries ``l = 1..L`` from the root to ``k`` (each joint's channels in
 channel order), entry ``l`` has a rotation axis ``omega_l`` (world frame; zero for a translation
 channel), the column ``J_l = omega_l x (x - p_l)`` (``p_l`` the joint's origin) or the
-translation direction, and the DOF rate ``hd_l``. With
+translation direction, and the DOF rate ``hd_l``. With::
 
     V_l = sum_{m >= l} J_m hd_m,     W_<l = sum_{m < l} omega_m hd_m,     W_>l = sum_{m > l} omega_m hd_m
 
-the derivatives with respect to the DOFs ``h`` and their rates ``hd`` are exactly
+the derivatives with respect to the DOFs ``h`` and their rates ``hd`` are exactly::
 
     dx/dh_l = J_l,                   dv/dh_l = omega_l x V_l + W_<l x J_l,     dv/dhd_l = J_l
     dw/dh_l = omega_l x W_>l,        dw/dhd_l = omega_l,                        dtheta/dh_l = omega_l

@@ -47,11 +47,12 @@ _ACCEL_STEP = 1e-7  # central-difference step (s) for the detached part accelera
 # events sit on spline knots where the jerk jumps (a 1e-5 s step is ~1e-3 off there, 1e-7 ~1e-5; roundoff ~1e-8)
 
 
-def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start: Tensor):
+def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start: Tensor, orientations: bool = True):
     """Differentiable states of every collider point at the detected times of part events
     (``times``: every event's) and at the ``start`` (for balls held from it), in one
     forward-kinematics pass, plus detached linear and angular accelerations (central
-    differences); each part event's slot; and each point's state at the start."""
+    differences); each part event's slot; and each point's state at the start (with
+    ``orientations=False``, no quaternions: ``None``)."""
     points = collider_points(list(scene.colliders.values()))
     rows = [k for k, e in enumerate(detected) if e.kind in ("collider", "catch", "release")]
     part_events = [detected[k] for k in rows]
@@ -90,11 +91,13 @@ def _part_states(scene, detected: Sequence[DetectedEvent], times: Tensor, start:
             fields = tuple(f[:n + 1] for f in fields)
         w_d = fields[3][:n].detach()
         R_dot = skew(w_d) @ fields[1][:n].detach()
-        q = matrix_to_quat(fields[1])  # (the orientations a catch and a release read, all slots in one call)
-        q_dot = 0.5 * quat_mul(torch.cat([torch.zeros_like(w_d[:, :1]), w_d], -1), q[:n].detach())  # (0, w) q / 2
-        fields = (*fields, q)
+        rates = (s.velocity[:n].detach(), R_dot, acc, ang_acc)
+        if orientations:
+            q = matrix_to_quat(fields[1])  # (the orientations a catch and a release read, all slots in one call)
+            q_dot = 0.5 * quat_mul(torch.cat([torch.zeros_like(w_d[:, :1]), w_d], -1), q[:n].detach())  # (0, w) q / 2
+            fields, rates = (*fields, q), (*rates, q_dot)
         out[id(p)] = [_PointAt(*f) for f in zip(*(x.unbind(0) for x in fields))], \
-            [_PointAt(*f) for f in zip(*(x.unbind(0) for x in (s.velocity[:n].detach(), R_dot, acc, ang_acc, q_dot)))]
+            [_PointAt(*f) for f in zip(*(x.unbind(0) for x in rates))]
         at_start[id(p)] = out[id(p)][0][n]
     # slot of each part event (by identity) in the batched evaluation
     return {id(e): k for k, e in enumerate(part_events)}, {"states": out}, at_start
@@ -105,7 +108,7 @@ class _PointAt(NamedTuple):
     rotation: Tensor
     velocity: Tensor
     angular_velocity: Tensor
-    quaternion: Tensor  # the rotation's (w, x, y, z)
+    quaternion: Tensor | None = None  # the rotation's (w, x, y, z) (None: orientations not integrated)
 
 
 def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor | None = None) -> _PointAt:
@@ -116,11 +119,11 @@ def _point_at(parts: dict, point: BodyPart, slot: int, delta: Tensor | None = No
     if delta is None:
         return state
     rate = rates[slot]
-    return _PointAt(*(x + r * delta for x, r in zip(state, rate)))
+    return _PointAt(*(None if x is None else x + r * delta for x, r in zip(state, rate)))
 
 
 def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None = None, *, flight: str = "auto",
-           times: Tensor | None = None, exact_planes: bool = False) -> Trajectory:
+           times: Tensor | None = None, exact_planes: bool = False, orientations: bool = True) -> Trajectory:
     """Pass 2: the differentiable trajectory that follows ``detected`` (pure tensor program; works
     under ``jacrev``, ``jacfwd`` and ``vmap``). Its values are exact at the parameters the events
     were detected with; at other parameters it is one Newton step (first order) from them.
@@ -128,7 +131,10 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     under ``vmap`` each world's own, :func:`~torchhoi.sim.simulate_batch`). ``exact_planes``:
     each bounce on a plane at the closed-form root of the flight before it (``plane_roots``)
     instead of its given time, so that a whole chain of bounces lands on its roots in one replay
-    (the many-worlds tracker's passes; at detected times it changes nothing).
+    (the many-worlds tracker's passes; at detected times it changes nothing). ``orientations=False``:
+    the balls' orientations are not integrated (every :class:`BallState` of the trajectory has
+    ``orientation=None``), for a caller that reads none (the editor, unless a constraint declares
+    :attr:`~torchhoi.edit.Constraint.reads_orientations`): ~20% of a replay's graph under ``jacrev``.
 
     The trajectory is a snapshot: it reads copies of the scene's parameters (``clone``, through
     which gradients flow to them), so a graph built on it stays valid when the parameters are
@@ -137,14 +143,13 @@ def replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None 
     snapshot = {k: t.clone() for k, t in unique_tensors(scene).items() if t.requires_grad} \
         if torch.is_grad_enabled() else None  # (no graph, nothing to keep valid)
     if snapshot:
-        return call_with(scene, snapshot, _replay, scene, detected, t_end, flight, times, exact_planes)
-    return _replay(scene, detected, t_end, flight, times, exact_planes)
+        return call_with(scene, snapshot, _replay, scene, detected, t_end, flight, times, exact_planes, orientations)
+    return _replay(scene, detected, t_end, flight, times, exact_planes, orientations)
 
 
 def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None, flight: str, times: Tensor | None,
             exact_planes: bool, orientations: bool = True) -> Trajectory:
-    """:func:`replay` on the scene's tensors as they are; ``orientations=False`` leaves every
-    ball's orientation at its start value (the many-worlds story check reads none of them)."""
+    """:func:`replay` on the scene's tensors as they are."""
     g = scene.gravity
     t_end = scene.end_time if t_end is None else t_end
     if times is None:
@@ -153,7 +158,7 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
         raise ValueError(f"times has shape {tuple(times.shape)}; expected ({len(detected)},), one per event")
     times = times.detach().to(g.dtype)
     start = g.new_tensor(scene.start_time)
-    slot_of, parts, at_start = _part_states(scene, detected, times, start)
+    slot_of, parts, at_start = _part_states(scene, detected, times, start, orientations)
     current: dict[str, _Segment] = {}
     segments: dict[str, list[_Segment]] = {}
     catch_time: dict[str, Tensor] = {}
@@ -162,23 +167,23 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
         forces = AirForces(g, b.drag, b.lift, w) if flight == "ode" or b.has_air_forces else None
         return _Segment(SegmentKind.FREE, t0, x, v, g, w, q0, forces=forces)
 
-    def orientation_at(seg: _Segment, t: Tensor, hand: Tensor | None = None) -> Tensor:
+    def orientation_at(seg: _Segment, t: Tensor, hand: Tensor | None = None) -> Tensor | None:
         """The ball's orientation at ``t`` within ``seg`` (held: turning with the hand, whose
-        orientation then is ``hand``)."""
+        orientation then is ``hand``); None where orientations are not integrated."""
         if not orientations:
-            return seg.q0
+            return None
         if seg.kind == SegmentKind.HELD:
             return quat_mul(hand, quat_mul(quat_conjugate(seg.point_q0), seg.q0))
         return quat_integrate(seg.q0, seg.w, t - seg.t0)
 
     for name, b in scene.balls.items():
-        current[name] = free(name, start, b.position, b.velocity, b.spin, b.orientation)
+        current[name] = free(name, start, b.position, b.velocity, b.spin, b.orientation if orientations else None)
     held = [(gname, grasp) for gname, grasp in scene.grasps.items() if grasp.held_from_start]
     for gname, grasp in held:
         s = at_start[id(scene.colliders[grasp.collider].points[0])]
         current[grasp.ball] = _Segment(SegmentKind.HELD, start, *held_state(s.position, s.rotation, s.velocity,
                                                                   s.angular_velocity, grasp.offset),
-                                       g, s.angular_velocity, scene.balls[grasp.ball].orientation,
+                                       g, s.angular_velocity, scene.balls[grasp.ball].orientation if orientations else None,
                                        scene.colliders[grasp.collider].points[0], grasp.offset, s.quaternion)
         catch_time[gname] = start
     for name in scene.balls:
@@ -313,13 +318,13 @@ def _replay(scene: Scene, detected: Sequence[DetectedEvent], t_end: float | None
             vo_new = settle(e.other, e.other_rest_on, t_c, xo, vo_new, other_seg.w, orientation_at(other_seg, t_c))
             events.append(Event(t_c, e.kind, e.ball, e.other, (x, v), (x, v_new), simultaneous=e.simultaneous,
                                 other_after=(xo, vo_new), other_before=(xo, vo)))
-    trajectory = Trajectory(scene, events, segments, list(detected), t_end)
+    trajectory = Trajectory(scene, events, segments, list(detected), t_end, orientations=orientations)
     trajectory._impulse_velocities, trajectory._gap_rates, trajectory._steps = impulse_velocities, gap_rates, steps
     return trajectory
 
 
 def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,
-             max_events: int = 10_000, flight: str = "auto") -> Trajectory:
+             max_events: int = 10_000, flight: str = "auto", orientations: bool = True) -> Trajectory:
     """Simulate ``scene`` from its start time to ``t_end`` (default ``scene.end_time``).
 
     Args:
@@ -331,6 +336,7 @@ def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 2
         max_events: give up (``RuntimeError``) beyond this many events.
         flight: ``"auto"`` (closed-form ballistic flight, the ODE of :mod:`torchhoi.sim.flight`
             for balls with drag or lift) or ``"ode"`` (every ball by the ODE; autograd only).
+        orientations: ``False``: the balls' orientations are not integrated (:func:`replay`).
     A scene simulated before with the same horizon, options and parts first follows its last
     story (:func:`~torchhoi.sim.detect.track_events`: the times refined at the current
     parameters, then the story check), as a training loop's next step would; it is detected
@@ -357,7 +363,7 @@ def simulate(scene: Scene, t_end: float | None = None, *, grid_dt: float = 1 / 2
     with collector_paused():  # (as an edit step: many small objects kept, almost no cycles)
         detected = detect_story(scene, t_end, grid_dt=grid_dt, rest_speed=rest_speed, max_events=max_events,
                                 flight=flight)
-        return replay(scene, detected, t_end, flight=flight)
+        return replay(scene, detected, t_end, flight=flight, orientations=orientations)
 
 
 def detect_story(scene: Scene, t_end: float, *, grid_dt: float = 1 / 240, rest_speed: float = 0.02,

@@ -38,12 +38,17 @@ __all__ = ["BallState", "Event", "EventState", "Read", "Story", "Trajectory"]
 
 
 class BallState(NamedTuple):
-    """``position``, ``velocity`` ``(..., 3)``, ``orientation`` ``(..., 4)`` (w, x, y, z), ``spin`` ``(..., 3)``."""
+    """``position``, ``velocity`` ``(..., 3)``, ``orientation`` ``(..., 4)`` (w, x, y, z; None on
+    a trajectory replayed without orientations), ``spin`` ``(..., 3)``."""
 
     position: Tensor
     velocity: Tensor
-    orientation: Tensor
+    orientation: Tensor | None
     spin: Tensor
+
+
+def _detached(x: Tensor | None) -> Tensor | None:
+    return None if x is None else x.detach()
 
 
 class Read(NamedTuple):
@@ -80,7 +85,7 @@ class _Segment(NamedTuple):
     v0: Tensor
     a: Tensor
     w: Tensor  # spin (world frame), constant over the segment
-    q0: Tensor  # orientation (w, x, y, z) at the segment's start
+    q0: Tensor | None  # orientation (w, x, y, z) at the segment's start (None: not integrated)
     point: BodyPart | None = None
     offset: Tensor | None = None
     point_q0: Tensor | None = None  # the holding part's orientation at the segment's start
@@ -195,9 +200,11 @@ class Trajectory(Story):
     """
 
     def __init__(self, scene: Scene, events: list[Event], segments: dict[str, list[_Segment]], detected: list[DetectedEvent],
-                 t_end: float) -> None:
+                 t_end: float, *, orientations: bool = True) -> None:
         super().__init__(segments, detected, t_end)
         self.scene = scene
+        #: whether the balls' orientations were integrated (else every state's ``orientation`` is None)
+        self.orientations = orientations
         # The parameters the trajectory was computed with (inside torch.func.functional_call: the
         # swapped ones), for what is evaluated lazily: held balls ride on the motion at query time.
         self._tensors = current_tensors(scene)
@@ -235,7 +242,7 @@ class Trajectory(Story):
         with torch.no_grad() if detached else contextlib.nullcontext():
             parts = self._held_parts(t, detached)
             out = {b: self._ball_state(self.segments[b], t, parts, self._stacked(b, detached)) for b in balls}
-        return {b: BallState(*(x.detach() for x in s)) for b, s in out.items()} if detached else out
+        return {b: BallState(*(_detached(x) for x in s)) for b, s in out.items()} if detached else out
 
     def part_state(self, part: BodyPart, t: Tensor) -> BodyPartState:
         """``part``'s state at times ``t`` (any shape) with the parameters this trajectory was
@@ -296,7 +303,7 @@ class Trajectory(Story):
         for r in reads:
             key = ("ball", r.ball) if r.ball is not None else ("part", _point_key(r.part))
             index = torch.tensor([where[x] for x in r.times], device=like.device).reshape(r.shape)
-            values[key + (r.times, r.shape)] = type(states[key])(*(f[index] for f in states[key]))
+            values[key + (r.times, r.shape)] = type(states[key])(*(None if f is None else f[index] for f in states[key]))
         return _Reads(values, torch.is_grad_enabled())
 
     def _holding_parts(self) -> list[BodyPart]:
@@ -333,10 +340,12 @@ class Trajectory(Story):
         kept = self.__dict__.setdefault("_detached_stacks", {}) if detached else {}
         if ball not in kept:
             segs = self.segments[ball]
-            stacked = {f: torch.stack([getattr(s, f) for s in segs]) for f in ("t0", "x0", "v0", "a", "w", "q0")}
+            fields = ("t0", "x0", "v0", "a", "w", "q0") if self.orientations else ("t0", "x0", "v0", "a", "w")
+            stacked = {f: torch.stack([getattr(s, f) for s in segs]) for f in fields}
             if any(s.kind == SegmentKind.HELD for s in segs):  # the grip: offset in the hand, hand's turn at the catch
                 stacked["offset"] = torch.stack([s.offset if s.kind == SegmentKind.HELD else s.x0 * 0 for s in segs])
-                stacked["point_q0"] = torch.stack([s.point_q0 if s.kind == SegmentKind.HELD else s.q0 for s in segs])
+                if self.orientations:
+                    stacked["point_q0"] = torch.stack([s.point_q0 if s.kind == SegmentKind.HELD else s.q0 for s in segs])
             if not detached:
                 return stacked
             kept[ball] = {f: x.detach() for f, x in stacked.items()}
@@ -346,7 +355,8 @@ class Trajectory(Story):
     def _ball_state(segs: list[_Segment], t: Tensor, parts: dict[int, BodyPartState],
                     stacked: dict[str, Tensor]) -> BallState:
         """One ball's state at ``t`` from its segments (``stacked``: their fields, :meth:`_stacked`);
-        ``parts``: its holding parts' states at ``t``."""
+        ``parts``: its holding parts' states at ``t``; the orientation None where ``stacked`` has
+        none (a trajectory without orientations)."""
         starts = stacked["t0"].detach()
         # segment index by comparisons (vmap-safe): the last segment starting at or before t
         index = ((t.detach()[..., None] >= starts).sum(-1) - 1).clamp(0, len(segs) - 1)
@@ -356,7 +366,7 @@ class Trajectory(Story):
         a = stacked["a"][index]
         position, velocity = ballistic(x0, v0, a, (t - t0)[..., None])
         spin = stacked["w"][index]
-        orientation = quat_integrate(stacked["q0"][index], spin, t - t0)
+        orientation = quat_integrate(stacked["q0"][index], spin, t - t0) if "q0" in stacked else None
         if "offset" in stacked:  # every held segment at once: each time reads its own segment's hand and grip
             position, velocity, orientation, spin = Trajectory._held(segs, t, index, parts, stacked,
                                                                      (position, velocity, orientation, spin))
@@ -399,10 +409,12 @@ class Trajectory(Story):
                      for fields in zip(*(parts[h] for h in holders))]
         p, R, v, w = state
         x_held, v_held = held_state(p, R, v, w, stacked["offset"][flat])
-        q_rel = quat_mul(quat_conjugate(stacked["point_q0"][flat]), stacked["q0"][flat])
-        q_held = quat_mul(matrix_to_quat(R), q_rel)
+        q_held = None
+        if "q0" in stacked:
+            q_rel = quat_mul(quat_conjugate(stacked["point_q0"][flat]), stacked["q0"][flat])
+            q_held = quat_mul(matrix_to_quat(R), q_rel)
         held = torch.tensor([s.kind == SegmentKind.HELD for s in segs], device=device)[index][..., None]
-        return tuple(torch.where(held, x.reshape(*t.shape, -1), y)
+        return tuple(None if x is None else torch.where(held, x.reshape(*t.shape, -1), y)
                      for x, y in zip((x_held, v_held, q_held, w), free))
 
     def positions(self, t: Tensor) -> Tensor:
