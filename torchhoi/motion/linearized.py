@@ -103,13 +103,25 @@ def _expanded(points: Sequence[BodyPart], times: Tensor):
 
     def jets():  # (every tensor made in here is plain: made outside the transforms)
         which = torch.arange(P).repeat(T)  # request n = (time n // P, point n % P)
-        return point_jet_columns(points, which, at.repeat_interleave(P), columns, prefix="", accelerations=False)
+        states, parts = point_jet_columns(points, which, at.repeat_interleave(P), columns, prefix="",
+                                          accelerations=False)
+        # the Jacobian on the columns it touches (a B-spline's support: a few hundred of the
+        # motion's controls), dense: its product's backward is then one matrix product for all
+        # of jacrev's rows (a product over the sparse parts had a backward that copied its
+        # values once per row: 45 ms on the juggling scene's 59 rows)
+        if not parts:  # (no differentiated column reaches these points' chains)
+            return states, torch.zeros(T * P * 12, 0, dtype=states[0].dtype), torch.zeros(0, dtype=torch.long)
+        index = torch.cat([part.index for part in parts], 1)
+        used, slot = torch.unique(index, return_inverse=True)
+        J = torch.zeros(T * P, 12, used.shape[0], dtype=states[0].dtype)
+        J.scatter_add_(2, slot[:, None, :].expand(-1, 12, -1), torch.cat([part.values for part in parts], 2))
+        return states, J.reshape(T * P * 12, -1), used
 
     with torch.no_grad(), _outside_transforms():
-        (x, R, v, w), parts = call_with(motion, plain, jets)
+        (x, R, v, w), J, used = call_with(motion, plain, jets)
     # theta - theta*: zero, with the identity as derivative (the transform's own columns)
     delta = torch.cat([(t - t.detach()).reshape(-1) for t in varied.values()]).to(x.dtype)
-    moved = sum((part.values * delta[part.index][:, None, :]).sum(-1) for part in parts)  # (N, 12)
+    moved = J @ delta[used]  # (T P 12,)
     dx, dtheta, dv, dw = moved.reshape(T, P, 4, 3).unbind(2)
     R = R.reshape(T, P, 3, 3)
     return x.reshape(T, P, 3) + dx, R + skew(dtheta) @ R, v.reshape(T, P, 3) + dv, w.reshape(T, P, 3) + dw
