@@ -302,7 +302,9 @@ class Trajectory(Story):
         values = {}
         for r in reads:
             key = ("ball", r.ball) if r.ball is not None else ("part", _point_key(r.part))
-            index = torch.tensor([where[x] for x in r.times], device=like.device).reshape(r.shape)
+            # a scalar time by a plain index (a select; a 0-d index tensor is read back as a number)
+            index = where[r.times[0]] if r.shape == () else \
+                torch.tensor([where[x] for x in r.times], device=like.device).reshape(r.shape)
             values[key + (r.times, r.shape)] = type(states[key])(*(None if f is None else f[index] for f in states[key]))
         return _Reads(values, torch.is_grad_enabled())
 
