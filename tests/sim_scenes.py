@@ -88,3 +88,19 @@ def ball_dropped_on_hand(model, joint: str = "RightHand"):
     scene.add_ball("ball", Ball((x + torch.tensor([0.0, 0.1 + 0.5 * 9.81 * 0.4 ** 2, 0.0], dtype=torch.float64)).tolist(),
                                 [0.0, 0.0, 0.0], radius=0.05))
     return scene
+
+
+def juggler_points(blend_is_control: bool = False):
+    """The juggling scene and three points on its juggler (two hands, one of them offset, and a
+    turned point on the head); ``blend_is_control``: its blend weight, which has no separable
+    block (its columns by forward mode), is a control too, away from its bound."""
+    from torchhoi.scenes import three_ball_juggling
+    scene = three_ball_juggling()
+    if blend_is_control:
+        scene.unfreeze("characters.juggler.blend")
+        with torch.no_grad():
+            scene.characters["juggler"].alpha_param.fill_(0.05)
+    motion = scene.characters["juggler"]
+    points = [BodyPart.on(motion, "RightHand", [0.01, 0.02, -0.03]), BodyPart.on(motion, "LeftHand"),
+              BodyPart.on(motion, "Head", [0.0, 0.1, 0.0], rotation=[0.9238795, 0.3826834, 0.0, 0.0])]
+    return scene, points

@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch.func import jacrev
 
+from sim_scenes import juggler_points
 from torchhoi._functional import call_with
 from torchhoi.edit import BallOnPart, BallTarget, Clearance, Collision, Editor, PartTarget
 from torchhoi.motion import BodyPart, body_part_states
@@ -52,14 +53,7 @@ def _fast_rows(scene, detected, t_end, constraints, **options):
 
 @pytest.mark.parametrize("blend_is_control", [False, True])
 def test_point_jets_match_autograd_through_forward_kinematics(blend_is_control):
-    scene = three_ball_juggling()
-    if blend_is_control:  # the blend weight has no separable block: forward mode
-        scene.unfreeze("characters.juggler.blend")
-        with torch.no_grad():
-            scene.characters["juggler"].alpha_param.fill_(0.05)
-    motion = scene.characters["juggler"]
-    points = [BodyPart.on(motion, "RightHand", [0.01, 0.02, -0.03]), BodyPart.on(motion, "LeftHand"),
-              BodyPart.on(motion, "Head", [0.0, 0.1, 0.0], rotation=[0.9238795, 0.3826834, 0.0, 0.0])]
+    scene, points = juggler_points(blend_is_control)  # (the blend weight: forward mode)
     times = torch.tensor([0.5, 1.0, 3.1, 3.25, 0.9, 0.0], dtype=D)
     which = torch.tensor([0, 1, 0, 1, 2, 2])
     columns, n_u = control_columns(scene)

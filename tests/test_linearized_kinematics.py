@@ -7,6 +7,7 @@ import torch
 from torch.func import jacrev, vjp, vmap
 
 import torchhoi.motion.linearized as linearized
+from sim_scenes import juggler_points
 from torchhoi._functional import call_with
 from torchhoi.edit import BallOnPart, BallTarget, Editor
 from torchhoi.motion import BodyPart
@@ -32,18 +33,6 @@ def counted(monkeypatch):
     return calls
 
 
-def _juggler(blend_is_control: bool):
-    scene = three_ball_juggling()
-    if blend_is_control:  # the blend weight has no separable block: its columns by forward mode
-        scene.unfreeze("characters.juggler.blend")
-        with torch.no_grad():
-            scene.characters["juggler"].alpha_param.fill_(0.05)
-    motion = scene.characters["juggler"]
-    points = [BodyPart.on(motion, "RightHand", [0.01, 0.02, -0.03]), BodyPart.on(motion, "LeftHand"),
-              BodyPart.on(motion, "Head", [0.0, 0.1, 0.0], rotation=[0.9238795, 0.3826834, 0.0, 0.0])]
-    return scene, points
-
-
 def _states(scene, points, times):
     """u -> every field of every point's state at ``times``, flat."""
     def f(x):
@@ -56,7 +45,7 @@ def _states(scene, points, times):
 
 @pytest.mark.parametrize("blend_is_control", [False, True])
 def test_inside_jacrev_the_states_are_the_kinematics_values_and_first_derivatives(blend_is_control, counted):
-    scene, points = _juggler(blend_is_control)
+    scene, points = juggler_points(blend_is_control)
     times = torch.tensor([0.0, 0.5, 1.0, 3.1, 3.25], dtype=D)
     f = _states(scene, points, times)
     u = scene.flatten()
@@ -75,7 +64,7 @@ def test_where_more_than_a_first_derivative_could_be_asked_the_plain_kinematics_
     """A Hessian (nested transforms), a graph outside the transform (a backward through jacrev's
     result), a batch (vmap) and times that are differentiated: the plain program in each, with
     its results."""
-    scene, points = _juggler(True)
+    scene, points = juggler_points(True)
     times = torch.tensor([0.5, 1.0, 3.1], dtype=D)
     f = _states(scene, points, times)
     u = scene.flatten()
