@@ -115,3 +115,32 @@ def test_a_flight_that_only_planes_meet_is_integrated_once_to_its_contact(monkey
                                     rtol=1e-13, atol=1e-15, method="dopri8")
     assert traj.detected[0].time == pytest.approx(float(t), abs=1e-9)
     torch.testing.assert_close(traj.events[0].before[0].detach(), y[-1, :3], atol=1e-9, rtol=0)
+
+
+def test_a_ball_with_drag_edits_with_rows_by_autograd():
+    """The editor's rows for a ball that flies by the ODE (drag and lift) come from autograd, a
+    backward per row (torchdiffeq's solvers are old-style autograd Functions, which torch.func
+    cannot transform): they match central differences of the constraints through the exact
+    simulation across two bounces, two steps bring the ball to its target, and the closed-form
+    path refuses the scene by the ball's name."""
+    from torchhoi.edit import BallTarget, Editor
+    from torchhoi.sim.linear import Unsupported
+    scene = bouncing(drag=0.05, lift=0.02, spin=(0.0, 0.0, 3.0))
+    editor = Editor(scene, 1.2, max_drag=math.inf)
+    t = torch.tensor(1.0, dtype=D)
+    x = editor.trajectory().state("b", t).position.detach()
+    assert [e.kind for e in editor.story().detected][:2] == ["plane", "plane"]  # the wall, then the ground
+    editor.add(BallTarget("aim", ball="b", time=1.0, target=(x + torch.tensor([0.03, 0.02, 0.0], dtype=D)).tolist()))
+    rows = editor.rows()
+    assert not rows.closed_form
+    u, eps = scene.flatten(), 1e-6
+    fd = torch.stack([(editor.values(u + eps * e) - editor.values(u - eps * e)) / (2 * eps)
+                      for e in torch.eye(u.numel(), dtype=D)], -1)
+    assert fd.abs().max() > 0.1
+    torch.testing.assert_close(rows.J, fd, atol=1e-6 * float(fd.abs().max()), rtol=0)
+    assert float(rows.C.norm()) > 0.03
+    assert all(editor.step().accepted for _ in range(2))
+    assert float(editor.values().norm()) < 1e-9
+    editor.fast = True
+    with pytest.raises(Unsupported, match="ball 'b' has air forces"):
+        editor.rows()

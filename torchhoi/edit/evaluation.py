@@ -163,7 +163,8 @@ class _Evaluation:
         return traj, flat
 
     def _rows(self, u: Tensor, constraints: list[Constraint]):
-        """Residuals ``C``, rows ``J = dC/du`` (one jacrev), sizes per constraint, the trajectory."""
+        """Residuals ``C``, rows ``J = dC/du`` (one jacrev; by autograd, a backward per row, where
+        a ball flies by the ODE), sizes per constraint, the trajectory."""
         fast = self._fast_rows(u, constraints)
         if fast is not None:
             if self.check_rows:
@@ -182,12 +183,27 @@ class _Evaluation:
             flat = torch.cat(values) if values else x[:0]
             return flat, flat.detach()
 
+        if self.simulate_options.get("flight", "auto") == "ode" or any(b.has_air_forces for b in self.scene.balls.values()):
+            J, C = self._autograd_rows(f, u)
+            return J, C, box["sizes"], box["signature"]
         # no graph outside jacrev (nothing differentiates the rows), and the kinematics as their
         # first-order expansion by the jets inside it (motion.linearized: one product in the
         # graph instead of the chain kernel, whose backward ran once per row)
         with torch.no_grad(), linearized_kinematics():
             J, C = torch.func.jacrev(f, has_aux=True)(u)
         return J, C, box["sizes"], box["signature"]
+
+    @staticmethod
+    def _autograd_rows(f, u: Tensor) -> tuple[Tensor, Tensor]:
+        """``(df/du, f(u))`` by autograd, one backward per row: for flights by the ODE, whose
+        solver (torchdiffeq's old-style autograd Functions) ``torch.func`` cannot transform."""
+        x = u.detach().clone().requires_grad_(True)
+        with torch.enable_grad():
+            flat, C = f(x)
+        rows = [torch.autograd.grad(flat[i], x, retain_graph=i + 1 < flat.numel(), allow_unused=True)[0]
+                for i in range(flat.numel())]
+        J = torch.stack([torch.zeros_like(u) if r is None else r for r in rows]) if rows else u.new_zeros(0, u.numel())
+        return J.detach(), C
 
     def _check_rows(self, u: Tensor, constraints: list[Constraint], fast, rtol: float = 1e-6) -> None:
         """Raise :class:`EditError` where the closed-form rows ``fast`` differ from ``jacrev``
@@ -225,6 +241,11 @@ class _Evaluation:
         if self.fast is False or self.simulate_options.get("flight", "auto") != "auto":
             return None
         from ..sim.linear import Unsupported, linearize, rows_on
+        flying = [name for name, b in self.scene.balls.items() if b.has_air_forces]
+        if flying:  # (before any detection: the ODE's exact search would be thrown away)
+            if self.fast:
+                raise Unsupported(f"ball {flying[0]!r} has air forces (ODE flight)")
+            return None
         targets = tuple(tuple(getattr(c, "target", ())) for c in constraints)
         key = (*self._here(), tuple(c.name for c in constraints))
         for entry in self._fast_cache:
