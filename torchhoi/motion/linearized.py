@@ -67,12 +67,15 @@ def point_states(points: Sequence[BodyPart], times: Tensor) -> tuple[Tensor, Ten
 def _single_reverse_level() -> bool:
     """Whether exactly one ``torch.func`` transform is active, a reverse one, entered with
     gradients off (so that nothing outside it can differentiate its derivatives)."""
-    stack = _functorch.get_interpreter_stack()
-    if not stack or len(stack) != 1:
+    try:  # (torch's functorch internals: where another torch lacks them, the plain kinematics)
+        stack = _functorch.get_interpreter_stack()
+        if not stack or len(stack) != 1:
+            return False
+        from torch._functorch.pyfunctorch import TransformType, retrieve_current_functorch_interpreter
+        interpreter = retrieve_current_functorch_interpreter()
+        return interpreter.key() == TransformType.Grad and not interpreter.prev_grad_mode()
+    except (AttributeError, ImportError):  # pragma: no cover - (another torch)
         return False
-    from torch._functorch.pyfunctorch import TransformType, retrieve_current_functorch_interpreter
-    interpreter = retrieve_current_functorch_interpreter()
-    return interpreter.key() == TransformType.Grad and not interpreter.prev_grad_mode()
 
 
 def _expanded(points: Sequence[BodyPart], times: Tensor):
