@@ -150,7 +150,7 @@ class _Evaluation:
 
         def run():
             traj = simulate(self.scene, self.t_end, **self.simulate_options,
-                            orientations=any(c.reads_orientations for c in constraints))
+                            orientations=self._orientations_read(constraints))
             with traj.reading(self._reads(constraints, traj, missing_ok)):
                 return traj, [value(c, traj) for c in constraints]
 
@@ -184,7 +184,7 @@ class _Evaluation:
             return flat, flat.detach()
 
         if self.simulate_options.get("flight", "auto") == "ode" or any(b.has_air_forces for b in self.scene.balls.values()):
-            J, C = self._autograd_rows(f, u)
+            J, C = self._autograd_rows(f, u)  # (torchdiffeq's solvers: not for torch.func)
             return J, C, box["sizes"], box["signature"]
         # no graph outside jacrev (nothing differentiates the rows), and the kinematics as their
         # first-order expansion by the jets inside it (motion.linearized: one product in the
@@ -240,11 +240,12 @@ class _Evaluation:
         comes back alone, ``(None, None, None, story)``, before any rows are taken."""
         if self.fast is False or self.simulate_options.get("flight", "auto") != "auto":
             return None
-        from ..sim.linear import Unsupported, linearize, rows_on
-        flying = [name for name, b in self.scene.balls.items() if b.has_air_forces]
-        if flying:  # (before any detection: the ODE's exact search would be thrown away)
+        from ..sim.linear import Unsupported, check_balls, linearize, rows_on
+        try:  # (before any detection: an ODE flight's exact search would be thrown away)
+            check_balls(self.scene)
+        except Unsupported:
             if self.fast:
-                raise Unsupported(f"ball {flying[0]!r} has air forces (ODE flight)")
+                raise
             return None
         targets = tuple(tuple(getattr(c, "target", ())) for c in constraints)
         key = (*self._here(), tuple(c.name for c in constraints))
@@ -378,7 +379,7 @@ class _Evaluation:
     def _run(self, constraints, detected=None):
         """The constraints' residuals on the trajectory (``detected``: replayed, else simulated),
         with the balls' orientations only where a constraint reads them."""
-        orientations = any(c.reads_orientations for c in constraints)
+        orientations = self._orientations_read(constraints)
         if detected is None:
             traj = simulate(self.scene, self.t_end, **self.simulate_options, orientations=orientations)
         else:
@@ -386,6 +387,11 @@ class _Evaluation:
                           orientations=orientations)
         with traj.reading(self._reads(constraints, traj)):
             return traj, [c.residual(traj, self.scene).reshape(-1) for c in constraints]
+
+    @staticmethod
+    def _orientations_read(constraints) -> bool:
+        """Whether any constraint reads the balls' orientations (else the replays skip them)."""
+        return any(c.reads_orientations for c in constraints)
 
     def _reads(self, constraints, traj, missing_ok: bool = False) -> list:
         """Every state the constraints read, to evaluate in one pass (:meth:`Trajectory.reading`);

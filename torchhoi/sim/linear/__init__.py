@@ -46,9 +46,9 @@ import torch
 from torch import Tensor
 
 from .records import D, StateJet, Unsupported, control_columns
-from .story import LinearTrajectory
+from .story import LinearTrajectory, check_balls
 
-__all__ = ["LinearTrajectory", "Unsupported", "StateJet", "control_columns", "linearize", "rows_on"]
+__all__ = ["LinearTrajectory", "Unsupported", "check_balls", "StateJet", "control_columns", "linearize", "rows_on"]
 
 
 def linearize(scene, detected, t_end: float, constraints, *, tolerance: float = 1e-8, max_passes: int = 3,

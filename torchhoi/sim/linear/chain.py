@@ -1,8 +1,9 @@
 """Passes two and three of the closed-form story: every kind's local Jacobians in one batched call
 (:func:`~torchhoi.sim.contact.duals.dual_jacobians`: the maps on NumPy dual numbers, forward mode;
 1.9 -> 0.8 ms for a juggling story's catches and releases against one reverse pass of
-:func:`~.event_maps.batched_jacobians` each, which tests hold them to), then the chain ``d(out) = J_local @ d(in)`` level by
-level, a level's events of a kind in one ``bmm``, in one of two column spaces:
+:func:`~.event_maps.batched_jacobians` each, which tests hold them to), then the chain
+``d(out) = J_local @ d(in)`` level by level, a level's events of a kind in one ``bmm``, in one of
+two column spaces:
 
 * **the controls** (``n_u`` columns: the rows), only for the events whose rows the constraints
   read: a constraint reads a ball's state at a time, or an event, and what it reads depends on

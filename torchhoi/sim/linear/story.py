@@ -20,6 +20,16 @@ from .queries import _Queries
 from .records import D, Unsupported, _ParameterLookup, _Seg, control_columns
 
 
+def check_balls(scene) -> None:
+    """Raise :class:`Unsupported` for a ball the closed form does not model (air forces: an ODE
+    flight; friction: spin-coupled impulses): what can be told before any story is detected."""
+    for name, ball in scene.balls.items():
+        if ball.has_air_forces:
+            raise Unsupported(f"ball {name!r} has air forces (ODE flight)")
+        if ball.friction != 0.0:
+            raise Unsupported(f"ball {name!r} has friction (spin-coupled impulses)")
+
+
 class LinearTrajectory(_Passes, _Chain, _EventAlgebra, _Queries):
     """The trajectory of ``scene`` along the ``detected`` story with explicit Jacobians.
 
@@ -31,11 +41,7 @@ class LinearTrajectory(_Passes, _Chain, _EventAlgebra, _Queries):
         self.detected = list(detected)
         self.t_end = t_end
         self.columns, self.n_u = control_columns(scene)
-        for name, ball in scene.balls.items():
-            if ball.has_air_forces:
-                raise Unsupported(f"ball {name!r} has air forces (ODE flight)")
-            if ball.friction != 0.0:
-                raise Unsupported(f"ball {name!r} has friction (spin-coupled impulses)")
+        check_balls(scene)
         moving = {name for name in scene.planes
                   if any(c.startswith(f"planes.{name}.") and not c.endswith("restitution") for c in self.columns)}
         for e in detected:
